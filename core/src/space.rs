@@ -1,0 +1,228 @@
+//! Observation and action spaces, and the checks the server uses to reject bad states.
+
+use serde::{Deserialize, Serialize};
+
+/// A space of observations or actions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum Space {
+    /// Integers `0..n`. As an observation it is a vector of length 1 holding the index.
+    Discrete {
+        /// Number of elements.
+        n: usize,
+    },
+    /// A box of `f32` vectors of length `low.len()`; unbounded dimensions use infinite bounds.
+    Box {
+        /// Lower bounds, one per dimension.
+        low: Vec<f32>,
+        /// Upper bounds, one per dimension.
+        high: Vec<f32>,
+    },
+}
+
+/// Why a vector is not an element of a space.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SpaceError {
+    /// The vector has the wrong number of elements.
+    #[error("wrong length: expected {expected} values, got {got}")]
+    WrongLength {
+        /// Length the space expects.
+        expected: usize,
+        /// Length received.
+        got: usize,
+    },
+    /// An element is NaN or infinite.
+    #[error("value {index} is not finite ({value})")]
+    NotFinite {
+        /// Position of the element.
+        index: usize,
+        /// The offending value.
+        value: f32,
+    },
+    /// An element lies outside the bounds.
+    #[error("value {index} = {value} is outside [{low}, {high}]")]
+    OutOfBounds {
+        /// Position of the element.
+        index: usize,
+        /// The offending value.
+        value: f32,
+        /// Lower bound.
+        low: f32,
+        /// Upper bound.
+        high: f32,
+    },
+    /// A discrete element is not an integer in `0..n`.
+    #[error("value {value} is not an integer in 0..{n}")]
+    NotAnIndex {
+        /// The offending value.
+        value: f32,
+        /// Size of the discrete space.
+        n: usize,
+    },
+}
+
+impl Space {
+    /// A box with the same bounds on every dimension.
+    pub fn uniform_box(dim: usize, low: f32, high: f32) -> Self {
+        Space::Box {
+            low: vec![low; dim],
+            high: vec![high; dim],
+        }
+    }
+
+    /// Length of a vector of this space (1 for discrete spaces).
+    pub fn dim(&self) -> usize {
+        match self {
+            Space::Discrete { .. } => 1,
+            Space::Box { low, .. } => low.len(),
+        }
+    }
+
+    /// Checks that `x` is an element of this space: right length, finite, within bounds (and an integer
+    /// index for discrete spaces).
+    pub fn check(&self, x: &[f32]) -> Result<(), SpaceError> {
+        if x.len() != self.dim() {
+            return Err(SpaceError::WrongLength {
+                expected: self.dim(),
+                got: x.len(),
+            });
+        }
+        for (index, &value) in x.iter().enumerate() {
+            if !value.is_finite() {
+                return Err(SpaceError::NotFinite { index, value });
+            }
+        }
+        match self {
+            Space::Discrete { n } => {
+                let v = x[0];
+                if v < 0.0 || v.fract() != 0.0 || v as usize >= *n {
+                    return Err(SpaceError::NotAnIndex { value: v, n: *n });
+                }
+            }
+            Space::Box { low, high } => {
+                for (index, &value) in x.iter().enumerate() {
+                    if value < low[index] || value > high[index] {
+                        return Err(SpaceError::OutOfBounds {
+                            index,
+                            value,
+                            low: low[index],
+                            high: high[index],
+                        });
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// True when `x` is an element of this space.
+    pub fn contains(&self, x: &[f32]) -> bool {
+        self.check(x).is_ok()
+    }
+
+    /// Checks that `a` is a valid action of this (action) space.
+    pub fn check_action(&self, a: &Action) -> Result<(), SpaceError> {
+        match (self, a) {
+            (Space::Discrete { n }, Action::Discrete(i)) => {
+                if *i < *n {
+                    Ok(())
+                } else {
+                    Err(SpaceError::NotAnIndex {
+                        value: *i as f32,
+                        n: *n,
+                    })
+                }
+            }
+            (Space::Box { .. }, Action::Continuous(v)) => self.check(v),
+            (Space::Discrete { .. }, Action::Continuous(v)) => Err(SpaceError::WrongLength {
+                expected: 1,
+                got: v.len(),
+            }),
+            (Space::Box { low, .. }, Action::Discrete(_)) => Err(SpaceError::WrongLength {
+                expected: low.len(),
+                got: 1,
+            }),
+        }
+    }
+
+    /// Number of discrete elements, or `None` for a box.
+    pub fn n(&self) -> Option<usize> {
+        match self {
+            Space::Discrete { n } => Some(*n),
+            Space::Box { .. } => None,
+        }
+    }
+}
+
+/// An action: a discrete index or a continuous vector.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Action {
+    /// Index into a discrete action space.
+    Discrete(usize),
+    /// A point of a box action space.
+    Continuous(Vec<f32>),
+}
+
+impl Action {
+    /// The discrete index; panics on a continuous action (a programming error: spaces are checked
+    /// before actions reach an environment).
+    pub fn index(&self) -> usize {
+        match self {
+            Action::Discrete(i) => *i,
+            Action::Continuous(_) => panic!("expected a discrete action"),
+        }
+    }
+
+    /// The continuous vector; panics on a discrete action.
+    pub fn values(&self) -> &[f32] {
+        match self {
+            Action::Continuous(v) => v,
+            Action::Discrete(_) => panic!("expected a continuous action"),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn box_rejects_bad_vectors() {
+        let s = Space::Box {
+            low: vec![-1.0, f32::NEG_INFINITY],
+            high: vec![1.0, f32::INFINITY],
+        };
+        assert!(s.contains(&[0.5, 1e30]));
+        assert_eq!(
+            s.check(&[0.5]),
+            Err(SpaceError::WrongLength {
+                expected: 2,
+                got: 1
+            })
+        );
+        assert!(matches!(
+            s.check(&[f32::NAN, 0.0]),
+            Err(SpaceError::NotFinite { index: 0, .. })
+        ));
+        assert!(matches!(
+            s.check(&[0.0, f32::INFINITY]),
+            Err(SpaceError::NotFinite { index: 1, .. })
+        ));
+        assert!(matches!(
+            s.check(&[1.5, 0.0]),
+            Err(SpaceError::OutOfBounds { index: 0, .. })
+        ));
+    }
+
+    #[test]
+    fn discrete_accepts_only_indices() {
+        let s = Space::Discrete { n: 3 };
+        assert!(s.contains(&[2.0]));
+        assert!(!s.contains(&[3.0]));
+        assert!(!s.contains(&[1.5]));
+        assert!(!s.contains(&[-1.0]));
+        assert!(s.check_action(&Action::Discrete(2)).is_ok());
+        assert!(s.check_action(&Action::Discrete(3)).is_err());
+    }
+}

@@ -1,0 +1,2 @@
+//! Runs the learner.
+fn main() {}

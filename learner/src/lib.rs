@@ -1,0 +1,1 @@
+//! The learner (filled in by its own issue).

@@ -1,0 +1,19 @@
+//! Compiles `annotation/v1/*.proto` with a vendored `protoc`, so a fresh machine needs no system install.
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let protoc = protoc_bin_vendored::protoc_bin_path()?;
+    // SAFETY-free: build scripts are single-threaded, and prost-build reads PROTOC from the environment.
+    unsafe_env_set("PROTOC", protoc);
+    println!("cargo:rerun-if-changed=annotation/v1/annotation.proto");
+    tonic_prost_build::configure()
+        .build_server(true)
+        .build_client(true)
+        .compile_protos(&["annotation/v1/annotation.proto"], &["."])?;
+    Ok(())
+}
+
+#[allow(unsafe_code)]
+fn unsafe_env_set(key: &str, value: std::path::PathBuf) {
+    // Edition 2024 marks set_var unsafe because other threads may read the environment; a build
+    // script runs on one thread before prost-build starts.
+    unsafe { std::env::set_var(key, value) };
+}

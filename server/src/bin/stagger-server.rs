@@ -1,0 +1,2 @@
+//! Runs the annotation server.
+fn main() {}

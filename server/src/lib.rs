@@ -1,0 +1,1 @@
+//! The annotation server (filled in by its own issue).

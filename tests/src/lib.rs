@@ -1,0 +1,1 @@
+//! Integration test harness crate (tests live in `integration/`).
