@@ -21,6 +21,8 @@ pub trait Model: Policy {
     fn refit(&mut self, data: &Dataset) -> Result<FitReport, FitError>;
     /// A copy of the model (for ensembles and checkpoints).
     fn boxed_clone(&self) -> Box<dyn Model>;
+    /// The model's parameters as a `safetensors` file (bytes; the caller writes them).
+    fn to_safetensors(&self) -> Result<Vec<u8>, FitError>;
 }
 
 /// What a fit did.
