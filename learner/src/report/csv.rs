@@ -1,0 +1,156 @@
+//! Curves as CSV: a header row and one row per point, readable by pandas (`pd.read_csv`).
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use super::curve::{validate_all, write_atomically};
+use super::{CurvePoint, ReportError};
+
+/// The CSV header, in column order.
+pub const CSV_HEADER: [&str; 9] = [
+    "algo",
+    "seed",
+    "offline",
+    "interactive",
+    "cost",
+    "eval_mean",
+    "eval_std",
+    "eval_lo",
+    "eval_hi",
+];
+
+/// Writes the points as CSV with a header row (RFC 4180 quoting for names that need it).
+pub fn write_curve_csv(path: &Path, points: &[CurvePoint]) -> Result<(), ReportError> {
+    validate_all(points)?;
+    let mut out = CSV_HEADER.join(",");
+    out.push('\n');
+    for p in points {
+        // f64's Display is the shortest string that parses back to the same value, so the round trip is exact.
+        let _ = writeln!(
+            out,
+            "{},{},{},{},{},{},{},{},{}",
+            quote(&p.algo),
+            p.seed,
+            p.offline,
+            p.interactive,
+            p.cost,
+            p.eval_mean,
+            p.eval_std,
+            p.eval_lo,
+            p.eval_hi
+        );
+    }
+    write_atomically(path, out.as_bytes())
+}
+
+/// Reads a file written by [`write_curve_csv`]; columns are found by their header names.
+pub fn read_curve_csv(path: &Path) -> Result<Vec<CurvePoint>, ReportError> {
+    let text = std::fs::read_to_string(path).map_err(|e| ReportError::io(path, e))?;
+    let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l));
+    let (_, header) = lines.next().ok_or(ReportError::Parse {
+        line: 1,
+        message: "empty file, expected a header row".into(),
+    })?;
+    let header = split_row(header).map_err(|message| ReportError::Parse { line: 1, message })?;
+    let mut index = [0usize; CSV_HEADER.len()];
+    for (slot, name) in index.iter_mut().zip(CSV_HEADER) {
+        *slot = header
+            .iter()
+            .position(|h| h == name)
+            .ok_or_else(|| ReportError::Parse {
+                line: 1,
+                message: format!("header has no column `{name}`"),
+            })?;
+    }
+    let mut points = Vec::new();
+    for (line, row) in lines {
+        if row.trim().is_empty() {
+            continue;
+        }
+        let parse_err = |message: String| ReportError::Parse { line, message };
+        let fields = split_row(row).map_err(parse_err)?;
+        if fields.len() != header.len() {
+            return Err(parse_err(format!(
+                "{} fields, the header has {}",
+                fields.len(),
+                header.len()
+            )));
+        }
+        let field = |k: usize| fields[index[k]].as_str();
+        let int = |k: usize| {
+            field(k)
+                .parse::<u64>()
+                .map_err(|e| parse_err(format!("column `{}`: {e}: {:?}", CSV_HEADER[k], field(k))))
+        };
+        let float = |k: usize| {
+            field(k)
+                .parse::<f64>()
+                .map_err(|e| parse_err(format!("column `{}`: {e}: {:?}", CSV_HEADER[k], field(k))))
+        };
+        points.push(CurvePoint {
+            algo: field(0).to_string(),
+            seed: int(1)?,
+            offline: int(2)?,
+            interactive: int(3)?,
+            cost: int(4)?,
+            eval_mean: float(5)?,
+            eval_std: float(6)?,
+            eval_lo: float(7)?,
+            eval_hi: float(8)?,
+        });
+    }
+    Ok(points)
+}
+
+/// Quotes a field if it contains a separator, a quote or a line break.
+fn quote(field: &str) -> String {
+    if field.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", field.replace('"', "\"\""))
+    } else {
+        field.to_string()
+    }
+}
+
+/// Splits one CSV row into fields, undoing [`quote`].
+fn split_row(row: &str) -> Result<Vec<String>, String> {
+    let mut fields = Vec::new();
+    let mut field = String::new();
+    let mut chars = row.chars().peekable();
+    let mut quoted = false;
+    loop {
+        match chars.next() {
+            None => {
+                if quoted {
+                    return Err("unterminated quoted field".into());
+                }
+                fields.push(field);
+                return Ok(fields);
+            }
+            Some('"') if quoted => {
+                if chars.peek() == Some(&'"') {
+                    chars.next();
+                    field.push('"');
+                } else {
+                    quoted = false;
+                }
+            }
+            Some('"') if field.is_empty() => quoted = true,
+            Some(',') if !quoted => fields.push(std::mem::take(&mut field)),
+            Some(c) => field.push(c),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quoting_round_trips() {
+        for name in ["plain", "with,comma", "with \"quotes\"", ""] {
+            let row = format!("{},1", quote(name));
+            assert_eq!(split_row(&row).unwrap(), vec![name.to_string(), "1".into()]);
+        }
+        assert!(split_row("\"open,1").is_err());
+    }
+}

@@ -1,0 +1,26 @@
+//! Reports of learning runs: curve files, plots and the end-of-run table.
+//!
+//! - `curve`: [`CurvePoint`], one evaluation of one run.
+//! - `csv`, `jsonl`: curve files (CSV with a header for pandas, JSON lines), written atomically.
+//! - `band`: aggregation over seeds onto a common cost grid with a seeded bootstrap band of the mean.
+//! - `plot`: the papers' figure (return vs cumulative cost, bands, expert line) as PNG or SVG.
+//! - `font`: the embedded DejaVu Sans font plotters needs to draw text on machines without fonts.
+//! - `summary`: [`SummaryRow`] and the aligned terminal table.
+//! - `error`: [`ReportError`].
+
+mod band;
+mod csv;
+mod curve;
+mod error;
+mod font;
+mod jsonl;
+mod plot;
+mod summary;
+
+pub use band::{AlgoCurve, BandOptions, BandPoint, aggregate_curves, bootstrap_mean_band};
+pub use csv::{CSV_HEADER, read_curve_csv, write_curve_csv};
+pub use curve::CurvePoint;
+pub use error::ReportError;
+pub use jsonl::{read_curve_jsonl, write_curve_jsonl};
+pub use plot::{PlotOptions, X_LABEL, Y_LABEL, plot_curves, plot_curves_with};
+pub use summary::{SummaryRow, summarize_curves, summary_table};
