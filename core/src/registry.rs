@@ -1,3 +1,417 @@
-//! The built-in environments and experts, by name.
+//! The built-in catalogue: environments and experts by name, as the server and the learner use them.
 //!
-//! STUB: signatures only; implemented by the core-environments work.
+//! The trained expert files are embedded in the library (`include_bytes!`), so binaries work from any
+//! directory; [`MlpExpert::from_path`] loads other files.
+
+use std::sync::{Arc, OnceLock};
+
+use crate::env::Env;
+use crate::envs::{
+    Acrobot, CartPole, EnvError, HybridToy, HybridToyConfig, MountainCarContinuous, Pendulum, Xor,
+    XorConfig, XorExpert, acrobot, cartpole, mountain_car_continuous, pendulum,
+};
+use crate::expert::Expert;
+use crate::sb2::{MlpExpert, Sb2Error};
+use crate::space::Space;
+use crate::time_limit::TimeLimit;
+
+/// A built-in environment.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EnvEntry {
+    /// Registry name.
+    pub name: &'static str,
+    /// One-line description.
+    pub description: &'static str,
+    /// Episode length limit `H` of the time-limit wrapper.
+    pub horizon: usize,
+    /// Observation space.
+    pub observation_space: Space,
+    /// Action space.
+    pub action_space: Space,
+}
+
+/// A built-in expert.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExpertEntry {
+    /// Registry name.
+    pub name: &'static str,
+    /// The built-in environment it acts in, if there is one (otherwise it labels submitted states only).
+    pub environment: Option<&'static str>,
+    /// What it is and how well it does.
+    pub description: String,
+    /// Space of the states it labels.
+    pub observation_space: Space,
+    /// Space of its actions.
+    pub action_space: Space,
+}
+
+/// Why a registry lookup failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RegistryError {
+    /// No environment has this name.
+    #[error("unknown environment `{name}`; known environments: {}", known.join(", "))]
+    UnknownEnvironment {
+        /// The name asked for.
+        name: String,
+        /// The valid names.
+        known: Vec<String>,
+    },
+    /// No expert has this name.
+    #[error("unknown expert `{name}`; known experts: {}", known.join(", "))]
+    UnknownExpert {
+        /// The name asked for.
+        name: String,
+        /// The valid names.
+        known: Vec<String>,
+    },
+    /// An expert file failed to load.
+    #[error("cannot load expert `{name}`: {source}")]
+    Load {
+        /// The expert's name (or path).
+        name: String,
+        /// The loader's error.
+        source: Sb2Error,
+    },
+    /// A custom configuration is invalid.
+    #[error(transparent)]
+    Config(#[from] EnvError),
+}
+
+/// Names of the built-in environments, in catalogue order.
+pub const ENVIRONMENTS: [&str; 6] = [
+    "xor",
+    "hybrid-toy",
+    "cartpole",
+    "acrobot",
+    "mountain-car-continuous",
+    "pendulum",
+];
+
+/// A trained expert shipped with the library.
+struct EmbeddedMlp {
+    name: &'static str,
+    environment: Option<&'static str>,
+    /// Key in the experts README and manifest.
+    key: &'static str,
+    bytes: &'static [u8],
+    verified: &'static str,
+}
+
+macro_rules! expert_file {
+    ($path:literal) => {
+        include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/experts/", $path))
+    };
+}
+
+const EMBEDDED: [EmbeddedMlp; 10] = [
+    EmbeddedMlp {
+        name: "cartpole",
+        environment: Some("cartpole"),
+        key: "CartPole-v1 (ppo2)",
+        bytes: expert_file!("CartPole-v1.safetensors"),
+        verified: "500.00 ± 0.00",
+    },
+    EmbeddedMlp {
+        name: "acrobot",
+        environment: Some("acrobot"),
+        key: "Acrobot-v1 (ppo2)",
+        bytes: expert_file!("Acrobot-v1.safetensors"),
+        verified: "-80.85 ± 13.71",
+    },
+    EmbeddedMlp {
+        name: "mountain-car-continuous",
+        environment: Some("mountain-car-continuous"),
+        key: "MountainCarContinuous-v0 (ppo2)",
+        bytes: expert_file!("MountainCarContinuous-v0.safetensors"),
+        verified: "92.39 ± 1.35",
+    },
+    EmbeddedMlp {
+        name: "pendulum",
+        environment: Some("pendulum"),
+        key: "Pendulum-v0 (ppo2, evaluated on Pendulum-v1)",
+        bytes: expert_file!("Pendulum-v0.safetensors"),
+        verified: "-151.58 ± 102.80",
+    },
+    EmbeddedMlp {
+        name: "lunar-lander",
+        environment: None,
+        key: "LunarLander-v2 (trpo, alt/trpo)",
+        bytes: expert_file!("alt/trpo/LunarLander-v2.safetensors"),
+        verified: "149.44 ± 95.27 on LunarLander-v3",
+    },
+    EmbeddedMlp {
+        name: "lunar-lander-continuous",
+        environment: None,
+        key: "LunarLanderContinuous-v2 (ppo2)",
+        bytes: expert_file!("LunarLanderContinuous-v2.safetensors"),
+        verified: "250.22 ± 28.40 on LunarLander-v3 continuous",
+    },
+    EmbeddedMlp {
+        name: "hopper-bullet",
+        environment: None,
+        key: "HopperBulletEnv-v0 (ppo2)",
+        bytes: expert_file!("HopperBulletEnv-v0.safetensors"),
+        verified: "2510.94 ± 68.21 on pybullet 3.2.7",
+    },
+    EmbeddedMlp {
+        name: "half-cheetah-bullet",
+        environment: None,
+        key: "HalfCheetahBulletEnv-v0 (ppo2, time feature)",
+        bytes: expert_file!("HalfCheetahBulletEnv-v0.safetensors"),
+        verified: "2923.58 ± 307.25 on pybullet 3.2.7",
+    },
+    EmbeddedMlp {
+        name: "walker2d-bullet",
+        environment: None,
+        key: "Walker2DBulletEnv-v0 (ppo2, time feature)",
+        bytes: expert_file!("Walker2DBulletEnv-v0.safetensors"),
+        verified: "2267.70 ± 21.43 on pybullet 3.2.7",
+    },
+    EmbeddedMlp {
+        name: "ant-bullet",
+        environment: None,
+        key: "AntBulletEnv-v0 (trpo, time feature)",
+        bytes: expert_file!("AntBulletEnv-v0.safetensors"),
+        verified: "3067.09 ± 45.93 on pybullet 3.2.7",
+    },
+];
+
+/// Names of the built-in experts, in catalogue order.
+pub fn expert_names() -> Vec<&'static str> {
+    let mut names: Vec<&'static str> = EMBEDDED.iter().map(|e| e.name).collect();
+    names.insert(0, "hybrid-toy");
+    names.insert(0, "xor");
+    names
+}
+
+fn unknown_env(name: &str) -> RegistryError {
+    RegistryError::UnknownEnvironment {
+        name: name.to_string(),
+        known: ENVIRONMENTS.iter().map(|s| s.to_string()).collect(),
+    }
+}
+
+fn unknown_expert(name: &str) -> RegistryError {
+    RegistryError::UnknownExpert {
+        name: name.to_string(),
+        known: expert_names().iter().map(|s| s.to_string()).collect(),
+    }
+}
+
+/// The embedded MLP experts, parsed once.
+fn loaded() -> &'static [Result<Arc<MlpExpert>, String>] {
+    static LOADED: OnceLock<Vec<Result<Arc<MlpExpert>, String>>> = OnceLock::new();
+    LOADED.get_or_init(|| {
+        EMBEDDED
+            .iter()
+            .map(|e| {
+                MlpExpert::from_bytes(e.bytes)
+                    .map(Arc::new)
+                    .map_err(|err| err.to_string())
+            })
+            .collect()
+    })
+}
+
+/// CartPole-v1 with its 500-step limit.
+pub fn cartpole() -> TimeLimit<CartPole> {
+    TimeLimit::new(CartPole::new(), cartpole::MAX_EPISODE_STEPS)
+}
+
+/// Acrobot-v1 with its 500-step limit.
+pub fn acrobot() -> TimeLimit<Acrobot> {
+    TimeLimit::new(Acrobot::new(), acrobot::MAX_EPISODE_STEPS)
+}
+
+/// MountainCarContinuous-v0 with its 999-step limit.
+pub fn mountain_car_continuous() -> TimeLimit<MountainCarContinuous> {
+    TimeLimit::new(
+        MountainCarContinuous::new(),
+        mountain_car_continuous::MAX_EPISODE_STEPS,
+    )
+}
+
+/// Pendulum-v1 with its 200-step limit.
+pub fn pendulum() -> TimeLimit<Pendulum> {
+    TimeLimit::new(Pendulum::new(), pendulum::MAX_EPISODE_STEPS)
+}
+
+/// The XOR environment with a custom configuration, limited to its horizon.
+pub fn xor(config: &XorConfig) -> Result<TimeLimit<Xor>, RegistryError> {
+    config.validate()?;
+    Ok(TimeLimit::new(Xor::new(), config.horizon))
+}
+
+/// The hybrid toy MDP with a custom configuration, limited to its horizon; its expert is
+/// `env.inner().expert()`.
+pub fn hybrid_toy(config: &HybridToyConfig) -> Result<TimeLimit<HybridToy>, RegistryError> {
+    Ok(TimeLimit::new(
+        HybridToy::new(config.clone())?,
+        config.horizon,
+    ))
+}
+
+/// The built-in environments (default configurations).
+pub fn environments() -> Vec<EnvEntry> {
+    let descriptions = [
+        "XOR buttons (seed 003, Example 1): press XOR(picture, previous button); reward 1 when right",
+        "hybrid toy MDP of the Stagger paper: |E|=200, |E'|=1000, |A|=100, gamma=8/H; reward 1 per step in E",
+        "Gymnasium CartPole-v1: balance a pole on a cart; reward 1 per step",
+        "Gymnasium Acrobot-v1: swing a two-link pendulum above the bar; reward -1 per step",
+        "Gymnasium MountainCarContinuous-v0: drive up the hill; +100 at the goal, -0.1 a^2 per step",
+        "Gymnasium Pendulum-v1: swing up and hold a pendulum; reward -(angle^2 + 0.1 w^2 + 0.001 u^2)",
+    ];
+    ENVIRONMENTS
+        .iter()
+        .zip(descriptions)
+        .map(|(&name, description)| {
+            let env = make_env(name).expect("every catalogue name builds");
+            EnvEntry {
+                name,
+                description,
+                horizon: horizon(name).expect("every catalogue name has a horizon"),
+                observation_space: env.observation_space().clone(),
+                action_space: env.action_space().clone(),
+            }
+        })
+        .collect()
+}
+
+/// The time limit of a built-in environment.
+pub fn horizon(name: &str) -> Result<usize, RegistryError> {
+    Ok(match name {
+        "xor" => XorConfig::default().horizon,
+        "hybrid-toy" => HybridToyConfig::default().horizon,
+        "cartpole" => cartpole::MAX_EPISODE_STEPS,
+        "acrobot" => acrobot::MAX_EPISODE_STEPS,
+        "mountain-car-continuous" => mountain_car_continuous::MAX_EPISODE_STEPS,
+        "pendulum" => pendulum::MAX_EPISODE_STEPS,
+        _ => return Err(unknown_env(name)),
+    })
+}
+
+/// A fresh built-in environment by name, already wrapped in its time limit.
+pub fn make_env(name: &str) -> Result<Box<dyn Env>, RegistryError> {
+    Ok(match name {
+        "xor" => Box::new(xor(&XorConfig::default())?),
+        "hybrid-toy" => Box::new(hybrid_toy(&HybridToyConfig::default())?),
+        "cartpole" => Box::new(cartpole()),
+        "acrobot" => Box::new(acrobot()),
+        "mountain-car-continuous" => Box::new(mountain_car_continuous()),
+        "pendulum" => Box::new(pendulum()),
+        _ => return Err(unknown_env(name)),
+    })
+}
+
+/// The built-in experts.
+pub fn experts() -> Vec<ExpertEntry> {
+    let mut out = Vec::new();
+    let x = XorExpert::new();
+    out.push(ExpertEntry {
+        name: "xor",
+        environment: Some("xor"),
+        description: "XOR buttons expert: presses XOR(picture, previous button), never wrong"
+            .into(),
+        observation_space: x.observation_space().clone(),
+        action_space: x.action_space().clone(),
+    });
+    let toy = HybridToyConfig::default();
+    out.push(ExpertEntry {
+        name: "hybrid-toy",
+        environment: Some("hybrid-toy"),
+        description: format!(
+            "hybrid toy MDP expert: one random action per state (expert_seed {}), return about 92",
+            toy.expert_seed
+        ),
+        observation_space: Space::Discrete {
+            n: toy.num_states(),
+        },
+        action_space: Space::Discrete { n: toy.num_actions },
+    });
+    for (spec, expert) in EMBEDDED.iter().zip(loaded()) {
+        if let Ok(e) = expert {
+            out.push(ExpertEntry {
+                name: spec.name,
+                environment: spec.environment,
+                description: format!(
+                    "rl-baselines-zoo actor {}, MLP {}-{}-{}, verified deterministic return {}",
+                    spec.key,
+                    e.obs_dim(),
+                    e.metadata().get("hidden_sizes").map_or("?".into(), |h| h
+                        .trim_matches(['[', ']'])
+                        .replace(", ", "-")),
+                    e.act_dim(),
+                    spec.verified
+                ),
+                observation_space: e.observation_space().clone(),
+                action_space: e.action_space().clone(),
+            });
+        }
+    }
+    out
+}
+
+/// A trained built-in expert as its concrete type (for batch labelling through [`MlpExpert`]'s API).
+pub fn mlp_expert(name: &str) -> Result<Arc<MlpExpert>, RegistryError> {
+    let i = EMBEDDED
+        .iter()
+        .position(|e| e.name == name)
+        .ok_or_else(|| unknown_expert(name))?;
+    match &loaded()[i] {
+        Ok(e) => Ok(e.clone()),
+        // Re-parse to return the typed error (only reachable with a corrupted build).
+        Err(_) => Err(RegistryError::Load {
+            name: name.to_string(),
+            source: MlpExpert::from_bytes(EMBEDDED[i].bytes)
+                .err()
+                .unwrap_or(Sb2Error::MissingMetadata("format")),
+        }),
+    }
+}
+
+/// The bytes of an embedded expert file, by expert name.
+pub fn expert_file(name: &str) -> Option<&'static [u8]> {
+    EMBEDDED.iter().find(|e| e.name == name).map(|e| e.bytes)
+}
+
+/// A built-in expert by name.
+pub fn make_expert(name: &str) -> Result<Arc<dyn Expert>, RegistryError> {
+    match name {
+        "xor" => Ok(Arc::new(XorExpert::new())),
+        "hybrid-toy" => Ok(Arc::new(
+            HybridToy::new(HybridToyConfig::default())?.expert(),
+        )),
+        _ => Ok(mlp_expert(name)?),
+    }
+}
+
+/// An MLP expert loaded from an `sb2-mlp-actor/v1` file on disk.
+pub fn load_expert(path: impl AsRef<std::path::Path>) -> Result<Arc<dyn Expert>, RegistryError> {
+    let path = path.as_ref();
+    MlpExpert::from_path(path)
+        .map(|e| Arc::new(e) as Arc<dyn Expert>)
+        .map_err(|source| RegistryError::Load {
+            name: path.display().to_string(),
+            source,
+        })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_names_list_the_valid_ones() {
+        let err = make_env("cart-pole")
+            .err()
+            .expect("unknown name")
+            .to_string();
+        for name in ENVIRONMENTS {
+            assert!(err.contains(name), "{err}");
+        }
+        let err = make_expert("nope").err().expect("unknown name").to_string();
+        for name in expert_names() {
+            assert!(err.contains(name), "{err}");
+        }
+    }
+}

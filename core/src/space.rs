@@ -152,6 +152,36 @@ impl Space {
             Space::Box { .. } => None,
         }
     }
+
+    /// A random element as an action, as Gymnasium's `sample`: uniform for discrete spaces and bounded
+    /// box dimensions, `low + Exp(1)` / `high - Exp(1)` for half-bounded ones, `N(0, 1)` for unbounded ones.
+    pub fn sample<R: rand::Rng + ?Sized>(&self, rng: &mut R) -> Action {
+        use rand_distr::{Distribution, Exp1, StandardNormal};
+        match self {
+            Space::Discrete { n } => Action::Discrete(rng.random_range(0..(*n).max(1))),
+            Space::Box { low, high } => Action::Continuous(
+                low.iter()
+                    .zip(high)
+                    .map(|(&lo, &hi)| {
+                        let (lo, hi) = (lo as f64, hi as f64);
+                        let v = match (lo.is_finite(), hi.is_finite()) {
+                            (true, true) => lo + (hi - lo) * rng.random::<f64>(),
+                            (true, false) => {
+                                let e: f64 = Exp1.sample(rng);
+                                lo + e
+                            }
+                            (false, true) => {
+                                let e: f64 = Exp1.sample(rng);
+                                hi - e
+                            }
+                            (false, false) => StandardNormal.sample(rng),
+                        };
+                        (v as f32).clamp(lo as f32, hi as f32)
+                    })
+                    .collect(),
+            ),
+        }
+    }
 }
 
 /// An action: a discrete index or a continuous vector.
@@ -213,6 +243,25 @@ mod tests {
             s.check(&[1.5, 0.0]),
             Err(SpaceError::OutOfBounds { index: 0, .. })
         ));
+    }
+
+    #[test]
+    fn samples_are_members() {
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let spaces = [
+            Space::Discrete { n: 3 },
+            Space::Box {
+                low: vec![-2.0, 0.0, f32::NEG_INFINITY, f32::NEG_INFINITY],
+                high: vec![2.0, f32::INFINITY, 1.0, f32::INFINITY],
+            },
+        ];
+        for s in &spaces {
+            for _ in 0..200 {
+                let a = s.sample(&mut rng);
+                assert!(s.check_action(&a).is_ok(), "{a:?} not in {s:?}");
+            }
+        }
     }
 
     #[test]

@@ -1,0 +1,136 @@
+//! The determinism check every environment passes: the same seed gives the same trajectory, and
+//! different seeds give different ones where the environment is stochastic.
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::env::Env;
+use crate::space::Action;
+
+/// One recorded episode: reset observation, then per step the action, observation, reward and flags.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recorded {
+    /// Observation returned by `reset`.
+    pub initial_obs: Vec<f32>,
+    /// `(action, obs, reward, terminated, truncated)` per step.
+    pub steps: Vec<(Action, Vec<f32>, f64, bool, bool)>,
+}
+
+impl Recorded {
+    /// Bitwise equality (so that `-0.0 != 0.0` and NaN equals NaN with the same bits).
+    pub fn same_bits(&self, other: &Self) -> bool {
+        let obs_eq = |a: &[f32], b: &[f32]| {
+            a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+        };
+        obs_eq(&self.initial_obs, &other.initial_obs)
+            && self.steps.len() == other.steps.len()
+            && self.steps.iter().zip(&other.steps).all(|(a, b)| {
+                a.0 == b.0
+                    && obs_eq(&a.1, &b.1)
+                    && a.2.to_bits() == b.2.to_bits()
+                    && a.3 == b.3
+                    && a.4 == b.4
+            })
+    }
+}
+
+/// Runs one episode from `reset(seed)` for at most `max_steps` steps, with actions drawn uniformly
+/// from the action space by a generator seeded with `action_seed`.
+pub fn record(env: &mut dyn Env, seed: u64, action_seed: u64, max_steps: usize) -> Recorded {
+    let mut rng = ChaCha8Rng::seed_from_u64(action_seed);
+    let initial_obs = env.reset(seed);
+    let mut steps = Vec::new();
+    for _ in 0..max_steps {
+        let action = env.action_space().sample(&mut rng);
+        let s = env.step(&action);
+        let done = s.done();
+        steps.push((action, s.obs, s.reward, s.terminated, s.truncated));
+        if done {
+            break;
+        }
+    }
+    Recorded { initial_obs, steps }
+}
+
+/// What the determinism check found wrong.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DeterminismError {
+    /// Two fresh instances gave different trajectories for one seed.
+    #[error("seed {seed}: two fresh environments gave different trajectories")]
+    FreshInstancesDiffer {
+        /// The seed.
+        seed: u64,
+    },
+    /// Resetting a used instance with a seed did not reproduce that seed's trajectory.
+    #[error("seed {seed}: resetting a used environment did not reproduce the trajectory")]
+    ResetDoesNotRestart {
+        /// The seed.
+        seed: u64,
+    },
+    /// Every seed gave the same trajectory although the environment was declared stochastic.
+    #[error("seeds {seeds:?} all gave the same trajectory")]
+    SeedsIgnored {
+        /// The seeds tried.
+        seeds: Vec<u64>,
+    },
+    /// An observation left the observation space.
+    #[error("seed {seed}: observation {obs:?} is outside the observation space")]
+    ObservationOutOfSpace {
+        /// The seed.
+        seed: u64,
+        /// The observation.
+        obs: Vec<f32>,
+    },
+}
+
+/// Checks determinism on `seeds` (same seed, same trajectory, bit for bit, in two fresh instances and
+/// after re-use) and, when `stochastic`, that the seeds do not all give the same trajectory. Also
+/// checks that every observation lies in the observation space.
+pub fn check_determinism<E: Env>(
+    make: impl Fn() -> E,
+    seeds: &[u64],
+    max_steps: usize,
+    stochastic: bool,
+) -> Result<(), DeterminismError> {
+    let mut reused = make();
+    for &seed in seeds {
+        let action_seed = seed ^ 0x5eed;
+        let a = record(&mut make(), seed, action_seed, max_steps);
+        let b = record(&mut make(), seed, action_seed, max_steps);
+        if !a.same_bits(&b) {
+            return Err(DeterminismError::FreshInstancesDiffer { seed });
+        }
+        // Dirty the reused instance with another episode first.
+        record(
+            &mut reused,
+            seed.wrapping_add(1),
+            action_seed,
+            max_steps / 2,
+        );
+        if !record(&mut reused, seed, action_seed, max_steps).same_bits(&a) {
+            return Err(DeterminismError::ResetDoesNotRestart { seed });
+        }
+        let space = reused.observation_space().clone();
+        for obs in std::iter::once(&a.initial_obs).chain(a.steps.iter().map(|s| &s.1)) {
+            if !space.contains(obs) {
+                return Err(DeterminismError::ObservationOutOfSpace {
+                    seed,
+                    obs: obs.clone(),
+                });
+            }
+        }
+    }
+    if stochastic && seeds.len() > 1 {
+        // Use one action sequence for every seed so that only the environment's RNG differs.
+        let same_actions: Vec<_> = seeds
+            .iter()
+            .map(|&s| record(&mut make(), s, 0, max_steps))
+            .collect();
+        if same_actions.windows(2).all(|w| w[0].same_bits(&w[1])) {
+            return Err(DeterminismError::SeedsIgnored {
+                seeds: seeds.to_vec(),
+            });
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,144 @@
+//! The XOR buttons example (seed 003, Example 1): behaviour cloning's worst case.
+//!
+//! At step `t` the learner sees a picture `x_t` in {0, 1} (uniform, from the environment's RNG) and
+//! its own previous button `a_{t-1}` (with `a_0 = 0`); the correct button is `XOR(x_t, a_{t-1})`,
+//! which at `t = 1` is `x_1`. Reward 1 for the correct button, 0 otherwise.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::EnvError;
+use crate::env::{Env, Step};
+use crate::expert::Expert;
+use crate::space::{Action, Space};
+
+/// Configuration of the XOR environment.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct XorConfig {
+    /// Episode length `T` (default 10).
+    pub horizon: usize,
+}
+
+impl Default for XorConfig {
+    fn default() -> Self {
+        Self { horizon: 10 }
+    }
+}
+
+impl XorConfig {
+    /// Checks the configuration (the horizon must be at least 1).
+    pub fn validate(&self) -> Result<(), EnvError> {
+        if self.horizon == 0 {
+            return Err(EnvError::Config("xor: horizon must be at least 1".into()));
+        }
+        Ok(())
+    }
+}
+
+/// Observation index of `(picture, previous button)`: `2 * x + a_prev`.
+pub fn encode(picture: usize, previous: usize) -> usize {
+    2 * picture + previous
+}
+
+/// Inverse of [`encode`].
+pub fn decode(index: usize) -> (usize, usize) {
+    (index / 2, index % 2)
+}
+
+/// The XOR buttons environment. Observation: discrete index `2 * x_t + a_{t-1}` (4 states);
+/// actions: buttons 0 and 1. It never terminates: wrap it in a time limit of `horizon` steps.
+#[derive(Debug, Clone)]
+pub struct Xor {
+    picture: usize,
+    previous: usize,
+    rng: ChaCha8Rng,
+    observation_space: Space,
+    action_space: Space,
+}
+
+impl Default for Xor {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Xor {
+    /// A new environment (call `reset` before stepping).
+    pub fn new() -> Self {
+        Self {
+            picture: 0,
+            previous: 0,
+            rng: ChaCha8Rng::seed_from_u64(0),
+            observation_space: Space::Discrete { n: 4 },
+            action_space: Space::Discrete { n: 2 },
+        }
+    }
+
+    fn obs(&self) -> Vec<f32> {
+        vec![encode(self.picture, self.previous) as f32]
+    }
+}
+
+impl Env for Xor {
+    fn observation_space(&self) -> &Space {
+        &self.observation_space
+    }
+    fn action_space(&self) -> &Space {
+        &self.action_space
+    }
+    fn reset(&mut self, seed: u64) -> Vec<f32> {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.previous = 0;
+        self.picture = self.rng.random_range(0..2);
+        self.obs()
+    }
+    fn step(&mut self, action: &Action) -> Step {
+        let a = action.index();
+        let correct = self.picture ^ self.previous;
+        let reward = if a == correct { 1.0 } else { 0.0 };
+        self.previous = a.min(1);
+        self.picture = self.rng.random_range(0..2);
+        Step {
+            obs: self.obs(),
+            reward,
+            terminated: false,
+            truncated: false,
+        }
+    }
+}
+
+/// The XOR expert: presses `XOR(x_t, a_{t-1})`, always correct.
+#[derive(Debug, Clone)]
+pub struct XorExpert {
+    observation_space: Space,
+    action_space: Space,
+}
+
+impl Default for XorExpert {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl XorExpert {
+    /// The expert.
+    pub fn new() -> Self {
+        Self {
+            observation_space: Space::Discrete { n: 4 },
+            action_space: Space::Discrete { n: 2 },
+        }
+    }
+}
+
+impl Expert for XorExpert {
+    fn observation_space(&self) -> &Space {
+        &self.observation_space
+    }
+    fn action_space(&self) -> &Space {
+        &self.action_space
+    }
+    fn act(&self, obs: &[f32]) -> Action {
+        let (picture, previous) = decode(obs[0] as usize);
+        Action::Discrete((picture ^ previous) & 1)
+    }
+}
