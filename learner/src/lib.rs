@@ -1,3 +1,44 @@
-//! The learner (filled in by its own issue).
+//! The learner: Stagger, Warm-Stagger and their baselines, buying expert labels from the annotation
+//! server and reporting how well they imitate per unit of annotation cost.
+//!
+//! - [`annotator`]: the [`Annotator`] interface (open run, demonstrate, annotate, usage).
+//! - [`grpc_annotator`]: [`GrpcAnnotator`], the gRPC client (auth, timeouts, retries that reuse the
+//!   idempotency key, typed budget exhaustion).
+//! - [`in_process`]: [`InProcessAnnotator`], a core expert with the server's accounting, for tests.
+//! - [`convert`]: wire messages to and from core types.
+//! - [`config`]: [`RunConfig`], algorithm names and per-algorithm settings, validated.
+//! - [`run_loop`]: [`Session`], the loop every algorithm shares (budget, aggregate, refits, evaluation,
+//!   the learner's tally).
+//! - [`algos`]: one module per algorithm.
+//! - [`evaluation`]: return of a policy on fixed seeded episodes.
+//! - [`seeds`]: seed derivation.
+//! - [`progress`]: progress reporting (a terminal bar or nothing).
+//! - [`error`]: [`LearnerError`].
+//! - [`report`]: curve files, plots and the end-of-run table.
 
+pub mod algos;
+pub mod annotator;
+pub mod config;
+pub mod convert;
+pub mod error;
+pub mod evaluation;
+pub mod grpc_annotator;
+pub mod in_process;
+pub mod progress;
 pub mod report;
+pub mod run_loop;
+pub mod seeds;
+
+pub use annotator::{
+    Annotator, AnnotatorError, DemoMode, DemoStep, DemoTrajectory, Demonstration, Labels, Prices,
+    RunInfo, RunSpec, Usage,
+};
+pub use config::{
+    Algo, BetaSchedule, DaggerConfig, EvalConfig, RefitConfig, RunConfig, Selection, WarmStart,
+};
+pub use error::LearnerError;
+pub use evaluation::{EvalSummary, evaluate_policy};
+pub use grpc_annotator::{GrpcAnnotator, GrpcConfig};
+pub use in_process::InProcessAnnotator;
+pub use progress::{BarProgress, NoProgress, Progress};
+pub use run_loop::{EvalPoint, Session, SessionOutcome, SessionParts, StopReason, Tally};

@@ -1,0 +1,181 @@
+//! A tiny world for the algorithms' unit tests: a corridor whose expert never fails, where a wrong
+//! action ends the episode at once (so early-ending episodes happen), and a memorising model.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use rand::{Rng, RngCore};
+use stagger_core::{Action, Dataset, Env, Expert, FitError, FitReport, Model, Policy, Space, Step};
+
+use crate::annotator::{Annotator, Prices, RunSpec};
+use crate::config::{EvalConfig, RefitConfig};
+use crate::in_process::InProcessAnnotator;
+use crate::progress::NoProgress;
+use crate::run_loop::{Session, SessionOutcome, SessionParts};
+
+/// Corridor length (states) and time limit.
+pub const N: usize = 12;
+pub const H: usize = 8;
+
+/// The correct action in state `s`.
+pub fn correct(s: usize) -> usize {
+    (s * 7 + 3) % 3
+}
+
+pub struct Corridor {
+    obs_space: Space,
+    act_space: Space,
+    s: usize,
+    t: usize,
+}
+
+impl Corridor {
+    pub fn new() -> Self {
+        Self {
+            obs_space: Space::Discrete { n: N },
+            act_space: Space::Discrete { n: 3 },
+            s: 0,
+            t: 0,
+        }
+    }
+}
+
+impl Env for Corridor {
+    fn observation_space(&self) -> &Space {
+        &self.obs_space
+    }
+    fn action_space(&self) -> &Space {
+        &self.act_space
+    }
+    fn reset(&mut self, seed: u64) -> Vec<f32> {
+        self.s = (seed % 4) as usize;
+        self.t = 0;
+        vec![self.s as f32]
+    }
+    fn step(&mut self, action: &Action) -> Step {
+        self.t += 1;
+        let ok = action.index() == correct(self.s);
+        if ok {
+            self.s = (self.s + 1) % N;
+        }
+        Step {
+            obs: vec![self.s as f32],
+            reward: if ok { 1.0 } else { 0.0 },
+            terminated: !ok,
+            truncated: ok && self.t >= H,
+        }
+    }
+}
+
+pub struct CorridorExpert {
+    obs_space: Space,
+    act_space: Space,
+}
+
+impl Expert for CorridorExpert {
+    fn observation_space(&self) -> &Space {
+        &self.obs_space
+    }
+    fn action_space(&self) -> &Space {
+        &self.act_space
+    }
+    fn act(&self, obs: &[f32]) -> Action {
+        Action::Discrete(correct(obs[0] as usize))
+    }
+}
+
+/// Memorises labels; unseen states act uniformly at random.
+#[derive(Clone, Default)]
+pub struct Memo {
+    table: HashMap<usize, usize>,
+    pub fits: usize,
+    pub refits: usize,
+}
+
+impl Policy for Memo {
+    fn act(&self, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        match self.table.get(&(obs[0] as usize)) {
+            Some(&a) => Action::Discrete(a),
+            None => Action::Discrete(rng.random_range(0..3)),
+        }
+    }
+}
+
+impl Model for Memo {
+    fn fit(&mut self, data: &Dataset) -> Result<FitReport, FitError> {
+        self.fits += 1;
+        self.table = data
+            .items
+            .iter()
+            .map(|i| (i.state[0] as usize, i.action.index()))
+            .collect();
+        Ok(FitReport::default())
+    }
+    fn refit(&mut self, data: &Dataset) -> Result<FitReport, FitError> {
+        self.refits += 1;
+        let fits = self.fits;
+        self.fit(data)?;
+        self.fits = fits;
+        Ok(FitReport::default())
+    }
+    fn boxed_clone(&self) -> Box<dyn Model> {
+        Box::new(self.clone())
+    }
+    fn to_safetensors(&self) -> Result<Vec<u8>, FitError> {
+        Ok(Vec::new())
+    }
+}
+
+/// The seller for the corridor.
+pub fn annotator(prices: Prices, budget: u64) -> InProcessAnnotator {
+    InProcessAnnotator::new(
+        Box::new(Corridor::new()),
+        Arc::new(CorridorExpert {
+            obs_space: Space::Discrete { n: N },
+            act_space: Space::Discrete { n: 3 },
+        }),
+        prices,
+        budget,
+    )
+}
+
+/// Opens a run on `annotator` and runs `algo` in a fresh session.
+pub fn run_with(
+    annotator: &mut InProcessAnnotator,
+    budget: u64,
+    seed: u64,
+    algo: impl FnOnce(&mut Session<'_>) -> Result<(), crate::error::LearnerError>,
+) -> Result<SessionOutcome, crate::error::LearnerError> {
+    let run = annotator.open_run(&RunSpec {
+        expert: "corridor".into(),
+        environment: String::new(),
+        budget_cap: Some(budget),
+        label: String::new(),
+    })?;
+    let mut progress = NoProgress;
+    let mut s = Session::new(SessionParts {
+        annotator,
+        run,
+        env: Box::new(Corridor::new()),
+        eval_env: Box::new(Corridor::new()),
+        horizon: H,
+        model: Box::new(Memo::default()),
+        budget,
+        seed,
+        eval: EvalConfig {
+            every: 5,
+            episodes: 4,
+            seed: 99,
+        },
+        refit: RefitConfig::default(),
+        max_batch: 4,
+        progress: &mut progress,
+    });
+    algo(&mut s)?;
+    s.finish()
+}
+
+pub const UNIT: Prices = Prices {
+    offline: 1,
+    interactive: 1,
+};

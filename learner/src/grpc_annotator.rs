@@ -1,0 +1,364 @@
+//! The gRPC client of the annotation server, behind the [`Annotator`] interface.
+//!
+//! Every charging request gets an idempotency key derived from the run and a request counter; a retry
+//! after a transient error (UNAVAILABLE, DEADLINE_EXCEEDED, ABORTED) resends the same key, so the
+//! server replays instead of charging twice.
+
+use std::future::Future;
+use std::time::Duration;
+
+use futures::StreamExt;
+use stagger_proto::v1;
+use stagger_proto::v1::annotation_client::AnnotationClient;
+use tonic::metadata::MetadataValue;
+use tonic::service::Interceptor;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::{Channel, Endpoint};
+use tonic::{Code, Request, Status};
+
+use crate::annotator::{
+    Annotator, AnnotatorError, DemoMode, Demonstration, Labels, RunInfo, RunSpec, Usage,
+};
+use crate::convert;
+
+/// How to reach the server and how hard to try.
+#[derive(Debug, Clone)]
+pub struct GrpcConfig {
+    /// Server address, e.g. `http://127.0.0.1:50051`.
+    pub url: String,
+    /// The account's API key (sent as `authorization: Bearer <key>`).
+    pub api_key: String,
+    /// Time allowed to establish the connection (default 5 s).
+    pub connect_timeout: Duration,
+    /// Time allowed for one request (default 60 s).
+    pub request_timeout: Duration,
+    /// Retries after a transient error (default 6).
+    pub max_retries: u32,
+    /// First backoff delay, doubled after each retry (default 50 ms).
+    pub backoff_initial: Duration,
+    /// Longest backoff delay (default 2 s).
+    pub backoff_max: Duration,
+}
+
+impl GrpcConfig {
+    /// Defaults for a server at `url` with `api_key`.
+    pub fn new(url: impl Into<String>, api_key: impl Into<String>) -> Self {
+        Self {
+            url: url.into(),
+            api_key: api_key.into(),
+            connect_timeout: Duration::from_secs(5),
+            request_timeout: Duration::from_secs(60),
+            max_retries: 6,
+            backoff_initial: Duration::from_millis(50),
+            backoff_max: Duration::from_secs(2),
+        }
+    }
+}
+
+/// Adds the bearer token to every call.
+#[derive(Clone)]
+struct BearerAuth(MetadataValue<tonic::metadata::Ascii>);
+
+impl Interceptor for BearerAuth {
+    fn call(&mut self, mut req: Request<()>) -> Result<Request<()>, Status> {
+        req.metadata_mut().insert("authorization", self.0.clone());
+        Ok(req)
+    }
+}
+
+type Client = AnnotationClient<InterceptedService<Channel, BearerAuth>>;
+
+/// A learner's connection to the annotation server. Blocking: it drives its own small runtime, so
+/// call it from a plain thread (not from inside an async task).
+pub struct GrpcAnnotator {
+    rt: tokio::runtime::Runtime,
+    client: Client,
+    config: GrpcConfig,
+    run: Option<RunInfo>,
+    counter: u64,
+    retries: u64,
+}
+
+fn is_transient(code: Code) -> bool {
+    matches!(
+        code,
+        Code::Unavailable | Code::DeadlineExceeded | Code::Aborted
+    )
+}
+
+fn map_status(status: Status) -> AnnotatorError {
+    match status.code() {
+        Code::ResourceExhausted => AnnotatorError::BudgetExhausted(status.message().to_string()),
+        Code::Unauthenticated => AnnotatorError::Unauthenticated(status.message().to_string()),
+        code => AnnotatorError::Refused {
+            code: format!("{code:?}"),
+            message: status.message().to_string(),
+        },
+    }
+}
+
+impl GrpcAnnotator {
+    /// Connects and checks the key with one usage query; fails fast when the server cannot be reached
+    /// or refuses the key.
+    pub fn connect(config: GrpcConfig) -> Result<Self, AnnotatorError> {
+        let unreachable = |message: String| AnnotatorError::Unreachable {
+            url: config.url.clone(),
+            message,
+        };
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .map_err(|e| unreachable(format!("cannot start the client runtime: {e}")))?;
+        let token =
+            MetadataValue::try_from(format!("Bearer {}", config.api_key)).map_err(|_| {
+                AnnotatorError::Unauthenticated("the API key is not valid ASCII".into())
+            })?;
+        let endpoint = Endpoint::from_shared(config.url.clone())
+            .map_err(|e| unreachable(format!("invalid address: {e}")))?
+            .connect_timeout(config.connect_timeout)
+            .timeout(config.request_timeout);
+        let channel = rt
+            .block_on(endpoint.connect())
+            .map_err(|e| unreachable(format!("{e} ({})", source_chain(&e))))?;
+        let client = AnnotationClient::with_interceptor(channel, BearerAuth(token))
+            .max_decoding_message_size(256 << 20)
+            .max_encoding_message_size(256 << 20);
+        let mut me = Self {
+            rt,
+            client,
+            config,
+            run: None,
+            counter: 0,
+            retries: 0,
+        };
+        // One cheap authenticated call, so a wrong key fails here and not in the middle of a run.
+        me.account_usage()?;
+        Ok(me)
+    }
+
+    /// Usage of the whole account.
+    pub fn account_usage(&mut self) -> Result<Usage, AnnotatorError> {
+        let client = self.client.clone();
+        let usage = self.call(move || {
+            let mut c = client.clone();
+            async move {
+                c.get_usage(v1::GetUsageRequest {
+                    run_id: String::new(),
+                })
+                .await
+            }
+        })?;
+        Ok(convert::usage_from_proto(usage.into_inner()))
+    }
+
+    /// Transient-error retries performed so far.
+    pub fn retries(&self) -> u64 {
+        self.retries
+    }
+
+    fn run(&self) -> Result<&RunInfo, AnnotatorError> {
+        self.run.as_ref().ok_or(AnnotatorError::NoRun)
+    }
+
+    fn next_key(&mut self) -> Result<String, AnnotatorError> {
+        let run_id = self.run()?.run_id.clone();
+        self.counter += 1;
+        Ok(format!("{run_id}:{}", self.counter))
+    }
+
+    /// Runs `attempt` until it succeeds, fails for good, or the retries are used up.
+    fn call<T, F, Fut>(&mut self, mut attempt: F) -> Result<T, AnnotatorError>
+    where
+        F: FnMut() -> Fut,
+        Fut: Future<Output = Result<T, Status>>,
+    {
+        let cfg = self.config.clone();
+        let mut retries = 0u64;
+        let result = self.rt.block_on(async {
+            let mut delay = cfg.backoff_initial;
+            let mut tries = 0u32;
+            loop {
+                tries += 1;
+                match attempt().await {
+                    Ok(v) => return Ok(v),
+                    Err(s) if is_transient(s.code()) => {
+                        if tries > cfg.max_retries {
+                            return Err(AnnotatorError::RetriesExhausted {
+                                attempts: tries,
+                                message: format!("{:?}: {}", s.code(), s.message()),
+                            });
+                        }
+                        retries += 1;
+                        tokio::time::sleep(delay).await;
+                        delay = (delay * 2).min(cfg.backoff_max);
+                    }
+                    Err(s) => return Err(map_status(s)),
+                }
+            }
+        });
+        self.retries += retries;
+        result
+    }
+}
+
+fn source_chain(e: &dyn std::error::Error) -> String {
+    let mut parts = Vec::new();
+    let mut cur = e.source();
+    while let Some(s) = cur {
+        parts.push(s.to_string());
+        cur = s.source();
+    }
+    if parts.is_empty() {
+        "no further detail".into()
+    } else {
+        parts.join(": ")
+    }
+}
+
+impl Annotator for GrpcAnnotator {
+    fn open_run(&mut self, spec: &RunSpec) -> Result<RunInfo, AnnotatorError> {
+        let client = self.client.clone();
+        let req = v1::OpenRunRequest {
+            expert: spec.expert.clone(),
+            environment: spec.environment.clone(),
+            budget_cap: spec.budget_cap,
+            label: spec.label.clone(),
+        };
+        let run = self
+            .call(move || {
+                let mut c = client.clone();
+                let req = req.clone();
+                async move { c.open_run(req).await }
+            })?
+            .into_inner();
+        let info = RunInfo {
+            run_id: run.run_id,
+            prices: convert::prices_from_proto(run.prices)?,
+            budget_cap: run.budget_cap,
+        };
+        self.run = Some(info.clone());
+        self.counter = 0;
+        Ok(info)
+    }
+
+    fn demonstrate(
+        &mut self,
+        episodes: u32,
+        seed: u64,
+        mode: DemoMode,
+    ) -> Result<Demonstration, AnnotatorError> {
+        let key = self.next_key()?;
+        let run = self.run()?.clone();
+        let client = self.client.clone();
+        let req = v1::DemonstrateRequest {
+            run_id: run.run_id.clone(),
+            idempotency_key: key,
+            episodes,
+            seed,
+            mode: convert::mode_to_proto(mode) as i32,
+        };
+        let messages = self.call(move || {
+            let mut c = client.clone();
+            let req = req.clone();
+            async move {
+                let mut stream = c.demonstrate(req).await?.into_inner();
+                let mut out = Vec::new();
+                while let Some(t) = stream.next().await {
+                    out.push(t?);
+                }
+                Ok(out)
+            }
+        })?;
+        let mut trajectories = Vec::with_capacity(messages.len());
+        let mut reported = 0u64;
+        let mut replayed = false;
+        for t in messages {
+            reported += t.charged;
+            replayed |= t.replayed;
+            trajectories.push(convert::trajectory_from_proto(t)?);
+        }
+        if trajectories.len() != episodes as usize {
+            return Err(AnnotatorError::Malformed(format!(
+                "asked for {episodes} demonstrations, received {}",
+                trajectories.len()
+            )));
+        }
+        let demo = Demonstration {
+            trajectories,
+            charged: 0,
+        };
+        // The price is fixed for the run, so the charge is known; the server's figure must agree.
+        let charged = demo.states() * run.prices.offline;
+        if !replayed && reported != charged {
+            return Err(AnnotatorError::Malformed(format!(
+                "server charged {reported} credits for {} offline states at {} each",
+                demo.states(),
+                run.prices.offline
+            )));
+        }
+        Ok(Demonstration { charged, ..demo })
+    }
+
+    fn annotate(&mut self, states: &[Vec<f32>]) -> Result<Labels, AnnotatorError> {
+        let key = self.next_key()?;
+        let run = self.run()?.clone();
+        let client = self.client.clone();
+        let req = v1::AnnotateRequest {
+            run_id: run.run_id.clone(),
+            idempotency_key: key,
+            states: states.iter().map(|s| convert::state_to_proto(s)).collect(),
+        };
+        let resp = self
+            .call(move || {
+                let mut c = client.clone();
+                let req = req.clone();
+                async move { c.annotate(req).await }
+            })?
+            .into_inner();
+        if resp.actions.len() != states.len() {
+            return Err(AnnotatorError::Malformed(format!(
+                "sent {} states, received {} actions",
+                states.len(),
+                resp.actions.len()
+            )));
+        }
+        let charged = states.len() as u64 * run.prices.interactive;
+        if resp.charged != charged {
+            return Err(AnnotatorError::Malformed(format!(
+                "server charged {} credits for {} interactive states at {} each",
+                resp.charged,
+                states.len(),
+                run.prices.interactive
+            )));
+        }
+        let actions = resp
+            .actions
+            .into_iter()
+            .map(convert::action_from_proto)
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Labels { actions, charged })
+    }
+
+    fn usage(&mut self) -> Result<Usage, AnnotatorError> {
+        let run_id = self.run()?.run_id.clone();
+        let client = self.client.clone();
+        let usage = self.call(move || {
+            let mut c = client.clone();
+            let run_id = run_id.clone();
+            async move { c.get_usage(v1::GetUsageRequest { run_id }).await }
+        })?;
+        Ok(convert::usage_from_proto(usage.into_inner()))
+    }
+
+    fn close_run(&mut self) -> Result<(), AnnotatorError> {
+        let run_id = self.run()?.run_id.clone();
+        let client = self.client.clone();
+        self.call(move || {
+            let mut c = client.clone();
+            let run_id = run_id.clone();
+            async move { c.close_run(v1::CloseRunRequest { run_id }).await }
+        })?;
+        self.run = None;
+        Ok(())
+    }
+}

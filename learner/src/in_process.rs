@@ -1,0 +1,178 @@
+//! An in-process seller of labels: a core expert and its environment with the server's accounting
+//! (whole requests charged or refused, hard budget), for unit tests of the algorithms.
+
+use std::sync::Arc;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use stagger_core::{Env, Expert};
+
+use crate::annotator::{
+    Annotator, AnnotatorError, DemoMode, DemoStep, DemoTrajectory, Demonstration, Labels, Prices,
+    RunInfo, RunSpec, Usage,
+};
+use crate::seeds::derive_seed;
+
+/// Labels from an expert held in this process, charged like the annotation server would.
+pub struct InProcessAnnotator {
+    env: Box<dyn Env>,
+    expert: Arc<dyn Expert>,
+    prices: Prices,
+    budget: u64,
+    usage: Usage,
+    run: Option<RunInfo>,
+    runs_opened: u64,
+    requests: u64,
+}
+
+impl InProcessAnnotator {
+    /// A seller rolling `expert` out in `env` (time-limited), with `budget` credits at `prices`.
+    pub fn new(env: Box<dyn Env>, expert: Arc<dyn Expert>, prices: Prices, budget: u64) -> Self {
+        Self {
+            env,
+            expert,
+            prices,
+            budget,
+            usage: Usage::default(),
+            run: None,
+            runs_opened: 0,
+            requests: 0,
+        }
+    }
+
+    /// Number of charging requests served so far (refused ones included).
+    pub fn requests(&self) -> u64 {
+        self.requests
+    }
+
+    fn limit(&self) -> u64 {
+        match self.run.as_ref().and_then(|r| r.budget_cap) {
+            Some(cap) => cap.min(self.budget),
+            None => self.budget,
+        }
+    }
+
+    fn charge(&mut self, offline: u64, interactive: u64) -> Result<u64, AnnotatorError> {
+        let cost = offline * self.prices.offline + interactive * self.prices.interactive;
+        let limit = self.limit();
+        if self.usage.spent + cost > limit {
+            return Err(AnnotatorError::BudgetExhausted(format!(
+                "request costs {cost} credits, {} remaining",
+                limit - self.usage.spent
+            )));
+        }
+        self.usage.spent += cost;
+        self.usage.offline_count += offline;
+        self.usage.interactive_count += interactive;
+        self.usage.offline_cost += offline * self.prices.offline;
+        self.usage.interactive_cost += interactive * self.prices.interactive;
+        Ok(cost)
+    }
+
+    fn rollout_expert(&mut self, env_seed: u64) -> (Vec<DemoStep>, f64) {
+        let mut obs = self.env.reset(env_seed);
+        let mut steps = Vec::new();
+        let mut ret = 0.0;
+        for t in 0.. {
+            let action = self.expert.act(&obs);
+            let step = self.env.step(&action);
+            ret += step.reward;
+            let done = step.done();
+            steps.push(DemoStep {
+                t,
+                state: std::mem::replace(&mut obs, step.obs),
+                action,
+                reward: step.reward,
+                terminated: step.terminated,
+                truncated: step.truncated,
+            });
+            if done {
+                break;
+            }
+        }
+        (steps, ret)
+    }
+}
+
+impl Annotator for InProcessAnnotator {
+    fn open_run(&mut self, spec: &RunSpec) -> Result<RunInfo, AnnotatorError> {
+        self.runs_opened += 1;
+        let info = RunInfo {
+            run_id: format!("in-process-{}", self.runs_opened),
+            prices: self.prices,
+            budget_cap: spec.budget_cap,
+        };
+        self.run = Some(info.clone());
+        self.usage = Usage::default();
+        Ok(info)
+    }
+
+    fn demonstrate(
+        &mut self,
+        episodes: u32,
+        seed: u64,
+        mode: DemoMode,
+    ) -> Result<Demonstration, AnnotatorError> {
+        if self.run.is_none() {
+            return Err(AnnotatorError::NoRun);
+        }
+        self.requests += 1;
+        // Roll out first, then charge the whole request, as the server does.
+        let mut trajectories = Vec::with_capacity(episodes as usize);
+        for episode in 0..episodes {
+            let env_seed = derive_seed(seed, 0, u64::from(episode));
+            let (mut steps, episode_return) = self.rollout_expert(env_seed);
+            let episode_length = steps.len() as u32;
+            if mode == DemoMode::OneStatePerEpisode {
+                let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, 1, u64::from(episode)));
+                let pick = rng.random_range(0..steps.len());
+                steps = vec![steps.swap_remove(pick)];
+            }
+            trajectories.push(DemoTrajectory {
+                episode,
+                env_seed,
+                steps,
+                episode_return,
+                episode_length,
+            });
+        }
+        let states: u64 = trajectories.iter().map(|t| t.steps.len() as u64).sum();
+        let charged = self.charge(states, 0)?;
+        Ok(Demonstration {
+            trajectories,
+            charged,
+        })
+    }
+
+    fn annotate(&mut self, states: &[Vec<f32>]) -> Result<Labels, AnnotatorError> {
+        if self.run.is_none() {
+            return Err(AnnotatorError::NoRun);
+        }
+        self.requests += 1;
+        let space = self.expert.observation_space();
+        for (i, s) in states.iter().enumerate() {
+            space.check(s).map_err(|e| AnnotatorError::Refused {
+                code: "InvalidArgument".into(),
+                message: format!("state {i}: {e}"),
+            })?;
+        }
+        let charged = self.charge(0, states.len() as u64)?;
+        Ok(Labels {
+            actions: self.expert.act_batch(states),
+            charged,
+        })
+    }
+
+    fn usage(&mut self) -> Result<Usage, AnnotatorError> {
+        let limit = self.limit();
+        Ok(Usage {
+            budget: limit,
+            remaining: limit - self.usage.spent,
+            ..self.usage
+        })
+    }
+
+    fn close_run(&mut self) -> Result<(), AnnotatorError> {
+        self.run.take().map(|_| ()).ok_or(AnnotatorError::NoRun)
+    }
+}

@@ -1,0 +1,449 @@
+//! The run loop every algorithm shares: buying labels within the budget, aggregating them, refitting,
+//! evaluating every K annotations, and the learner's own tally of what it paid.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use stagger_core::{Action, AnnotationKind, Dataset, Env, LabeledState, Model, Policy};
+
+use crate::annotator::{Annotator, AnnotatorError, DemoMode, DemoTrajectory, RunInfo, Usage};
+use crate::config::{EvalConfig, RefitConfig};
+use crate::error::LearnerError;
+use crate::evaluation::{EvalSummary, evaluate_policy};
+use crate::progress::Progress;
+use crate::seeds::{derive_seed, stream};
+
+/// What the learner has bought and paid, counted on its side.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Tally {
+    /// Offline states bought.
+    pub offline: u64,
+    /// Interactive states bought.
+    pub interactive: u64,
+    /// Credits paid for offline states.
+    pub offline_cost: u64,
+    /// Credits paid for interactive states.
+    pub interactive_cost: u64,
+}
+
+impl Tally {
+    /// Credits paid in total.
+    pub fn cost(&self) -> u64 {
+        self.offline_cost + self.interactive_cost
+    }
+    /// Annotations bought in total.
+    pub fn annotations(&self) -> u64 {
+        self.offline + self.interactive
+    }
+    /// True when the server's ledger agrees with this tally exactly.
+    pub fn matches(&self, u: &Usage) -> bool {
+        u.offline_count == self.offline
+            && u.interactive_count == self.interactive
+            && u.offline_cost == self.offline_cost
+            && u.interactive_cost == self.interactive_cost
+            && u.spent == self.cost()
+    }
+    /// This tally in the shape of a usage report (budget fields as given).
+    pub fn as_usage(&self, budget: u64) -> Usage {
+        Usage {
+            budget,
+            spent: self.cost(),
+            remaining: budget.saturating_sub(self.cost()),
+            offline_count: self.offline,
+            interactive_count: self.interactive,
+            offline_cost: self.offline_cost,
+            interactive_cost: self.interactive_cost,
+        }
+    }
+}
+
+/// One point of a learning curve.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalPoint {
+    /// Offline states bought so far.
+    pub offline: u64,
+    /// Interactive states bought so far.
+    pub interactive: u64,
+    /// Credits paid so far.
+    pub cost: u64,
+    /// Evaluation of the current policy.
+    pub eval: EvalSummary,
+}
+
+/// Why a run stopped.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "reason", rename_all = "snake_case")]
+pub enum StopReason {
+    /// The remaining budget cannot pay for the algorithm's next request.
+    BudgetSpent,
+    /// The server refused a request for lack of budget (nothing of it was charged).
+    BudgetExhausted {
+        /// The server's message.
+        message: String,
+    },
+    /// The algorithm finished on its own.
+    Finished,
+}
+
+/// What a finished session hands back.
+pub struct SessionOutcome {
+    /// The learning curve.
+    pub curve: Vec<EvalPoint>,
+    /// What the learner paid.
+    pub tally: Tally,
+    /// The returned policy.
+    pub model: Box<dyn Model>,
+    /// Evaluation of the returned policy.
+    pub final_eval: EvalSummary,
+    /// Why the run stopped.
+    pub stop: StopReason,
+    /// The aggregate the policy was trained on.
+    pub data: Dataset,
+}
+
+/// The fixed parts a session is built from.
+pub struct SessionParts<'a> {
+    /// The seller of labels, with its run already open.
+    pub annotator: &'a mut dyn Annotator,
+    /// The opened run.
+    pub run: RunInfo,
+    /// The learner's own copy of the environment (rollouts while learning).
+    pub env: Box<dyn Env>,
+    /// A second copy for evaluation and validation rollouts.
+    pub eval_env: Box<dyn Env>,
+    /// Time limit H of an episode.
+    pub horizon: usize,
+    /// The policy being learned.
+    pub model: Box<dyn Model>,
+    /// Credits the run may spend.
+    pub budget: u64,
+    /// Seed of the run.
+    pub seed: u64,
+    /// Evaluation settings.
+    pub eval: EvalConfig,
+    /// Refit settings.
+    pub refit: RefitConfig,
+    /// Largest number of states in one request.
+    pub max_batch: usize,
+    /// Where progress is shown.
+    pub progress: &'a mut dyn Progress,
+}
+
+/// A learner run in progress: the state every algorithm works on.
+pub struct Session<'a> {
+    annotator: &'a mut dyn Annotator,
+    run: RunInfo,
+    env: Box<dyn Env>,
+    eval_env: Box<dyn Env>,
+    horizon: usize,
+    model: Box<dyn Model>,
+    data: Dataset,
+    rng: ChaCha8Rng,
+    budget: u64,
+    seed: u64,
+    eval: EvalConfig,
+    refit: RefitConfig,
+    max_batch: usize,
+    progress: &'a mut dyn Progress,
+    tally: Tally,
+    curve: Vec<EvalPoint>,
+    fitted: bool,
+    next_eval: u64,
+    last_full_fit: u64,
+    unrefitted: u64,
+    episodes: u64,
+    demo_requests: u64,
+    stop: Option<StopReason>,
+}
+
+impl<'a> Session<'a> {
+    /// Starts a session from its parts (nothing is bought yet).
+    pub fn new(parts: SessionParts<'a>) -> Self {
+        let every = parts.eval.every;
+        Self {
+            annotator: parts.annotator,
+            run: parts.run,
+            env: parts.env,
+            eval_env: parts.eval_env,
+            horizon: parts.horizon,
+            model: parts.model,
+            data: Dataset::new(),
+            rng: ChaCha8Rng::seed_from_u64(derive_seed(parts.seed, stream::DECISIONS, 0)),
+            budget: parts.budget,
+            seed: parts.seed,
+            eval: parts.eval,
+            refit: parts.refit,
+            max_batch: parts.max_batch,
+            progress: parts.progress,
+            tally: Tally::default(),
+            curve: Vec::new(),
+            fitted: false,
+            next_eval: every,
+            last_full_fit: 0,
+            unrefitted: 0,
+            episodes: 0,
+            demo_requests: 0,
+            stop: None,
+        }
+    }
+
+    /// Time limit H.
+    pub fn horizon(&self) -> usize {
+        self.horizon
+    }
+    /// Prices of the run.
+    pub fn prices(&self) -> crate::annotator::Prices {
+        self.run.prices
+    }
+    /// Credits the run may spend in total.
+    pub fn budget(&self) -> u64 {
+        self.budget
+    }
+    /// Credits left to spend.
+    pub fn remaining(&self) -> u64 {
+        self.budget.saturating_sub(self.tally.cost())
+    }
+    /// What was bought so far.
+    pub fn tally(&self) -> Tally {
+        self.tally
+    }
+    /// The aggregate of labelled states.
+    pub fn data(&self) -> &Dataset {
+        &self.data
+    }
+    /// The policy being learned.
+    pub fn model(&self) -> &dyn Model {
+        self.model.as_ref()
+    }
+    /// Replaces the policy (e.g. with a validation checkpoint before finishing).
+    pub fn set_model(&mut self, model: Box<dyn Model>) {
+        self.model = model;
+    }
+    /// The learner's random decisions (time steps, mixture coins).
+    pub fn rng(&mut self) -> &mut ChaCha8Rng {
+        &mut self.rng
+    }
+    /// True once the run must stop.
+    pub fn stopped(&self) -> bool {
+        self.stop.is_some()
+    }
+    /// Ends the run with `reason` (the first reason given wins).
+    pub fn stop(&mut self, reason: StopReason) {
+        if self.stop.is_none() {
+            self.stop = Some(reason);
+        }
+    }
+    /// How many states of `kind` the remaining budget pays for.
+    pub fn affordable(&self, kind: AnnotationKind) -> u64 {
+        let price = match kind {
+            AnnotationKind::Offline => self.run.prices.offline,
+            AnnotationKind::Interactive => self.run.prices.interactive,
+        };
+        if price == 0 {
+            u64::MAX
+        } else {
+            self.remaining() / price
+        }
+    }
+
+    /// A fresh episode of the learner's environment, with its seed drawn from the run seed.
+    pub fn reset_episode(&mut self) -> (u64, Vec<f32>) {
+        let episode = self.episodes;
+        self.episodes += 1;
+        let obs = self
+            .env
+            .reset(derive_seed(self.seed, stream::TRAIN_EPISODES, episode));
+        (episode, obs)
+    }
+
+    /// The current policy's action.
+    pub fn policy_act(&mut self, obs: &[f32]) -> Action {
+        self.model.act(obs, &mut self.rng)
+    }
+
+    /// One step of the learner's environment.
+    pub fn env_step(&mut self, action: &Action) -> stagger_core::Step {
+        self.env.step(action)
+    }
+
+    /// Buys `episodes` expert demonstrations and adds every delivered state to the aggregate as
+    /// offline. `Ok(None)` means the budget ran out (nothing charged) and the run is stopped.
+    pub fn demonstrate(
+        &mut self,
+        episodes: u32,
+        mode: DemoMode,
+    ) -> Result<Option<Vec<DemoTrajectory>>, LearnerError> {
+        let seed = derive_seed(self.seed, stream::DEMOS, self.demo_requests);
+        self.demo_requests += 1;
+        let demo = match self.annotator.demonstrate(episodes, seed, mode) {
+            Ok(d) => d,
+            Err(AnnotatorError::BudgetExhausted(message)) => {
+                self.stop(StopReason::BudgetExhausted { message });
+                return Ok(None);
+            }
+            Err(e) => return Err(e.into()),
+        };
+        let states = demo.states();
+        self.tally.offline += states;
+        self.tally.offline_cost += demo.charged;
+        for traj in &demo.trajectories {
+            let episode = self.episodes;
+            self.episodes += 1;
+            for s in &traj.steps {
+                self.data.push(LabeledState {
+                    state: s.state.clone(),
+                    action: s.action.clone(),
+                    kind: AnnotationKind::Offline,
+                    t: s.t,
+                    episode,
+                });
+            }
+        }
+        self.report_progress();
+        Ok(Some(demo.trajectories))
+    }
+
+    /// Buys interactive labels of `states` (state, time step, episode), in requests of at most
+    /// `max_batch`, adding each to the aggregate. Refuses without buying anything when the remaining
+    /// budget cannot pay for all of them; `Ok(None)` means the run is stopped.
+    pub fn annotate(
+        &mut self,
+        states: Vec<(Vec<f32>, u32, u64)>,
+    ) -> Result<Option<Vec<Action>>, LearnerError> {
+        if (states.len() as u64) > self.affordable(AnnotationKind::Interactive) {
+            self.stop(StopReason::BudgetSpent);
+            return Ok(None);
+        }
+        let mut actions = Vec::with_capacity(states.len());
+        for chunk in states.chunks(self.max_batch) {
+            let batch: Vec<Vec<f32>> = chunk.iter().map(|(s, _, _)| s.clone()).collect();
+            let labels = match self.annotator.annotate(&batch) {
+                Ok(l) => l,
+                Err(AnnotatorError::BudgetExhausted(message)) => {
+                    self.stop(StopReason::BudgetExhausted { message });
+                    return Ok(None);
+                }
+                Err(e) => return Err(e.into()),
+            };
+            self.tally.interactive += chunk.len() as u64;
+            self.tally.interactive_cost += labels.charged;
+            for ((state, t, episode), action) in chunk.iter().cloned().zip(labels.actions) {
+                self.data.push(LabeledState {
+                    state,
+                    action: action.clone(),
+                    kind: AnnotationKind::Interactive,
+                    t,
+                    episode,
+                });
+                actions.push(action);
+            }
+        }
+        self.report_progress();
+        Ok(Some(actions))
+    }
+
+    /// Updates the policy after `new` annotations were added: the first fit and the periodic full
+    /// fits are from scratch, all others are warm-started refits (one per `refit_every` new
+    /// annotations, each a bounded amount of work). Then evaluates when a multiple of K was crossed.
+    pub fn learn(&mut self, new: u64) -> Result<(), LearnerError> {
+        if self.data.is_empty() {
+            return Ok(());
+        }
+        let n = self.tally.annotations();
+        let full_due = self
+            .refit
+            .full_fit_every
+            .is_some_and(|every| n / every > self.last_full_fit / every);
+        if !self.fitted || full_due {
+            self.model.fit(&self.data)?;
+            self.fitted = true;
+            self.last_full_fit = n;
+            self.unrefitted = 0;
+        } else {
+            self.unrefitted += new;
+            while self.unrefitted >= self.refit.refit_every {
+                self.model.refit(&self.data)?;
+                self.unrefitted -= self.refit.refit_every;
+            }
+        }
+        self.maybe_evaluate();
+        Ok(())
+    }
+
+    fn maybe_evaluate(&mut self) {
+        let n = self.tally.annotations();
+        if n >= self.next_eval {
+            self.evaluate_now();
+            self.next_eval = (n / self.eval.every + 1) * self.eval.every;
+        }
+    }
+
+    /// Evaluates `policy` on the fixed evaluation episodes (environment reward only).
+    pub fn evaluate_policy(
+        &mut self,
+        policy: &dyn Policy,
+        episodes: usize,
+        seed: u64,
+    ) -> EvalSummary {
+        evaluate_policy(self.eval_env.as_mut(), policy, episodes, seed)
+    }
+
+    /// Return of `policy` on held-out validation episodes (distinct from the evaluation episodes).
+    pub fn validate(&mut self, policy: &dyn Policy, episodes: usize) -> f64 {
+        let seed = derive_seed(self.seed, stream::VALIDATION, 0);
+        evaluate_policy(self.eval_env.as_mut(), policy, episodes, seed).mean
+    }
+
+    fn evaluate_now(&mut self) {
+        let eval = evaluate_policy(
+            self.eval_env.as_mut(),
+            self.model.as_ref(),
+            self.eval.episodes,
+            self.eval.seed,
+        );
+        self.progress.evaluated(eval.mean);
+        self.curve.push(EvalPoint {
+            offline: self.tally.offline,
+            interactive: self.tally.interactive,
+            cost: self.tally.cost(),
+            eval,
+        });
+    }
+
+    fn report_progress(&mut self) {
+        self.progress.spent(self.tally.cost(), self.budget);
+    }
+
+    /// Draws `t` uniformly in `1..=H`.
+    pub fn draw_step(&mut self) -> usize {
+        self.rng.random_range(1..=self.horizon)
+    }
+
+    /// Ends the session: the last curve point (if the last annotations were not evaluated yet) and
+    /// the evaluation of the returned policy.
+    pub fn finish(mut self) -> Result<SessionOutcome, LearnerError> {
+        if !self.fitted && !self.data.is_empty() {
+            self.model.fit(&self.data)?;
+            self.fitted = true;
+        }
+        let n = self.tally.annotations();
+        let last = self.curve.last().map(|p| p.offline + p.interactive);
+        if last != Some(n) && n > 0 {
+            self.evaluate_now();
+        }
+        let final_eval = evaluate_policy(
+            self.eval_env.as_mut(),
+            self.model.as_ref(),
+            self.eval.episodes,
+            self.eval.seed,
+        );
+        Ok(SessionOutcome {
+            curve: self.curve,
+            tally: self.tally,
+            model: self.model,
+            final_eval,
+            stop: self.stop.unwrap_or(StopReason::Finished),
+            data: self.data,
+        })
+    }
+}
