@@ -5,6 +5,11 @@
 //! - [`expert`]: the [`Expert`] trait.
 //! - [`dataset`]: labelled states, annotation kinds, datasets.
 //! - [`policy`]: the [`Policy`] and [`Model`] (fitting oracle) traits.
+//! - [`policy_class`]: the policy classes by name, building a [`Model`] for a pair of spaces.
+//! - [`tabular`], [`linear`], [`mlp`]: the three classes (linear and MLP share the candle code).
+//! - [`trajectory`]: seeded episodes with JSON-lines save/load.
+//! - [`rollout`]: running a policy in an environment; an expert as a policy.
+//! - [`evaluate`]: returns with mean, std and bootstrap interval; plain losses on datasets.
 //! - [`envs`]: the built-in environments (classic control ports, XOR buttons, hybrid toy MDP).
 //! - [`time_limit`]: the [`TimeLimit`] wrapper; [`determinism`]: the shared determinism check.
 //! - [`sb2`]: trained MLP experts in the `sb2-mlp-actor/v1` safetensors format ([`MlpExpert`]).
@@ -14,19 +19,35 @@ pub mod dataset;
 pub mod determinism;
 pub mod env;
 pub mod envs;
+pub mod evaluate;
 pub mod expert;
+pub mod linear;
+pub mod mlp;
 pub mod policy;
+pub mod policy_class;
 pub mod registry;
+pub mod rollout;
 pub mod sb2;
 pub mod space;
+pub mod tabular;
 pub mod time_limit;
+pub mod trajectory;
 
-pub use dataset::{AnnotationKind, Dataset, LabeledState};
+pub use dataset::{AnnotationKind, Dataset, DatasetError, LabeledState};
 pub use env::{Env, Step};
 pub use envs::{EnvError, PhysicalState};
+pub use evaluate::{
+    EvalError, EvalStats, bootstrap_interval, episode_seed, evaluate, squared_error, zero_one_loss,
+};
 pub use expert::Expert;
+pub use linear::LinearConfig;
+pub use mlp::{MlpConfig, MlpModel, Normalization};
+pub use policy::{FitError, FitReport, LossKind, Model, Policy};
+pub use policy_class::{PolicyClass, UnknownPolicyClass};
 pub use registry::{EnvEntry, ExpertEntry, RegistryError, make_env, make_expert};
+pub use rollout::{ExpertPolicy, RolloutOptions, rollout, rollout_with};
 pub use sb2::{MlpExpert, Sb2Error};
-pub use policy::{FitError, FitReport, Model, Policy};
 pub use space::{Action, Space, SpaceError};
+pub use tabular::{TabularConfig, TabularModel};
 pub use time_limit::TimeLimit;
+pub use trajectory::{Trajectory, TrajectoryStep};

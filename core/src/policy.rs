@@ -1,6 +1,7 @@
 //! Policies and the fitting oracle's trait.
 
 use rand::RngCore;
+use serde::{Deserialize, Serialize};
 
 use crate::dataset::Dataset;
 use crate::space::Action;
@@ -10,6 +11,76 @@ use crate::space::Action;
 pub trait Policy: Send + Sync {
     /// The policy's action on one state.
     fn act(&self, obs: &[f32], rng: &mut dyn RngCore) -> Action;
+    /// A sample from the policy's action distribution (stochastic classes override it; the default is
+    /// the deterministic [`Policy::act`]).
+    fn sample(&self, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        self.act(obs, rng)
+    }
+}
+
+impl<P: Policy + ?Sized> Policy for Box<P> {
+    fn act(&self, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        (**self).act(obs, rng)
+    }
+    fn sample(&self, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        (**self).sample(obs, rng)
+    }
+}
+
+impl<P: Policy + ?Sized> Policy for &P {
+    fn act(&self, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        (**self).act(obs, rng)
+    }
+    fn sample(&self, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        (**self).sample(obs, rng)
+    }
+}
+
+impl<P: Policy + ?Sized> Policy for std::sync::Arc<P> {
+    fn act(&self, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        (**self).act(obs, rng)
+    }
+    fn sample(&self, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        (**self).sample(obs, rng)
+    }
+}
+
+/// The training loss a model minimises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LossKind {
+    /// Log loss: cross-entropy for discrete actions, Gaussian negative log-likelihood (with a
+    /// state-independent log-std) for continuous ones.
+    #[default]
+    Log,
+    /// The plain loss: squared error on the mean for continuous actions, squared error between the
+    /// softmax probabilities and the one-hot label (Brier score) for discrete ones.
+    Squared,
+}
+
+impl LossKind {
+    /// The valid names, as [`LossKind::parse`] accepts them.
+    pub const NAMES: [&'static str; 2] = ["log", "squared"];
+
+    /// Parses `log` or `squared` (an unknown name lists the valid ones).
+    pub fn parse(name: &str) -> Result<Self, FitError> {
+        match name {
+            "log" => Ok(LossKind::Log),
+            "squared" => Ok(LossKind::Squared),
+            other => Err(FitError::Config(format!(
+                "unknown loss {other:?}; valid losses: {}",
+                Self::NAMES.join(", ")
+            ))),
+        }
+    }
+
+    /// The name [`LossKind::parse`] accepts.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LossKind::Log => "log",
+            LossKind::Squared => "squared",
+        }
+    }
 }
 
 /// A trainable policy: the fitting oracle of one policy class and the policy it currently holds.
@@ -43,4 +114,13 @@ pub enum FitError {
     /// The training library failed.
     #[error("training failed: {0}")]
     Backend(String),
+    /// The policy class or its hyper-parameters cannot be used (unknown name, wrong space, bad value).
+    #[error("invalid policy configuration: {0}")]
+    Config(String),
+}
+
+impl From<candle_core::Error> for FitError {
+    fn from(e: candle_core::Error) -> Self {
+        FitError::Backend(e.to_string())
+    }
 }

@@ -1,0 +1,236 @@
+//! Evaluation: returns over seeded episodes with mean, standard deviation and a bootstrap interval,
+//! and the plain losses of a policy on a labelled dataset.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::dataset::Dataset;
+use crate::env::Env;
+use crate::policy::Policy;
+use crate::rollout::rollout;
+use crate::space::Action;
+
+/// Bootstrap resamples used by [`evaluate`].
+pub const EVAL_RESAMPLES: usize = 2000;
+/// Confidence level of [`EvalStats::ci80`].
+pub const EVAL_LEVEL: f64 = 0.8;
+
+/// Why an evaluation or a statistic could not be computed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EvalError {
+    /// No value (or no episode) to summarise.
+    #[error("nothing to summarise: {0}")]
+    Empty(&'static str),
+    /// A confidence level outside (0, 1) or zero resamples.
+    #[error("invalid bootstrap parameters: {0}")]
+    Invalid(String),
+    /// A value is NaN or infinite.
+    #[error("value {index} is not finite ({value})")]
+    NotFinite {
+        /// Position of the value.
+        index: usize,
+        /// The value.
+        value: f64,
+    },
+    /// The loss does not apply to the dataset's actions.
+    #[error("{0}")]
+    Mismatch(String),
+}
+
+/// Summary of the returns of a policy over seeded episodes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalStats {
+    /// Mean return.
+    pub mean: f64,
+    /// Population standard deviation of the returns (ddof = 0, as the experts README reports).
+    pub std: f64,
+    /// 80% percentile-bootstrap interval of the mean.
+    pub ci80: (f64, f64),
+    /// Return of each episode, in order.
+    pub returns: Vec<f64>,
+    /// Length of each episode, in order.
+    pub lengths: Vec<usize>,
+}
+
+/// The reset seed of episode `i` of an evaluation seeded with `seed` (a SplitMix64 mix, so nearby
+/// seeds give unrelated episodes).
+pub fn episode_seed(seed: u64, i: u64) -> u64 {
+    let mut z = seed
+        .wrapping_mul(0x9e37_79b9_7f4a_7c15)
+        .wrapping_add(i.wrapping_add(1).wrapping_mul(0xbf58_476d_1ce4_e5b9));
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// Returns of `policy` over `episodes` episodes: episode `i` resets with [`episode_seed`]`(seed, i)`
+/// and the policy randomises with a generator derived from the same seed, so one seed gives one result.
+pub fn evaluate(
+    env: &mut dyn Env,
+    policy: &dyn Policy,
+    episodes: usize,
+    seed: u64,
+) -> Result<EvalStats, EvalError> {
+    if episodes == 0 {
+        return Err(EvalError::Empty("zero evaluation episodes"));
+    }
+    let mut returns = Vec::with_capacity(episodes);
+    let mut lengths = Vec::with_capacity(episodes);
+    for i in 0..episodes as u64 {
+        let s = episode_seed(seed, i);
+        let mut rng = ChaCha8Rng::seed_from_u64(s ^ 0x5eed_0f_ac7);
+        let t = rollout(env, policy, s, &mut rng);
+        returns.push(t.total_return());
+        lengths.push(t.len());
+    }
+    let (mean, std) = mean_std(&returns);
+    let ci80 = bootstrap_interval(&returns, EVAL_LEVEL, EVAL_RESAMPLES, seed)?;
+    Ok(EvalStats {
+        mean,
+        std,
+        ci80,
+        returns,
+        lengths,
+    })
+}
+
+/// Mean and population standard deviation (0, 0 for no values).
+pub fn mean_std(values: &[f64]) -> (f64, f64) {
+    if values.is_empty() {
+        return (0.0, 0.0);
+    }
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
+    (mean, var.sqrt())
+}
+
+/// Percentile-bootstrap interval of the mean at confidence `level` (0.8 for the papers' 80% bands):
+/// `resamples` resamples with replacement, drawn from a generator seeded with `seed`; the bounds are
+/// the `(1 - level) / 2` and `(1 + level) / 2` quantiles of the resampled means (linear interpolation).
+pub fn bootstrap_interval(
+    values: &[f64],
+    level: f64,
+    resamples: usize,
+    seed: u64,
+) -> Result<(f64, f64), EvalError> {
+    if values.is_empty() {
+        return Err(EvalError::Empty("no values to bootstrap"));
+    }
+    if !(level > 0.0 && level < 1.0) {
+        return Err(EvalError::Invalid(format!(
+            "level {level} is not in (0, 1)"
+        )));
+    }
+    if resamples == 0 {
+        return Err(EvalError::Invalid("zero resamples".into()));
+    }
+    if let Some((index, &value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        return Err(EvalError::NotFinite { index, value });
+    }
+    let n = values.len();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut means: Vec<f64> = (0..resamples)
+        .map(|_| (0..n).map(|_| values[rng.random_range(0..n)]).sum::<f64>() / n as f64)
+        .collect();
+    means.sort_by(f64::total_cmp);
+    let q = |p: f64| {
+        let pos = p * (resamples - 1) as f64;
+        let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+        means[lo] + (means[hi] - means[lo]) * (pos - lo as f64)
+    };
+    Ok((q((1.0 - level) / 2.0), q((1.0 + level) / 2.0)))
+}
+
+/// Fraction of the labelled states on which the policy's action differs from the label (the plain
+/// 0-1 loss used for evaluation). Policies that randomise use a fixed-seed generator. 0 for no data.
+pub fn zero_one_loss(policy: &dyn Policy, data: &Dataset) -> f64 {
+    if data.is_empty() {
+        return 0.0;
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let wrong = data
+        .items
+        .iter()
+        .filter(|it| policy.act(&it.state, &mut rng) != it.action)
+        .count();
+    wrong as f64 / data.len() as f64
+}
+
+/// Mean over the labelled states of the squared distance between the policy's (deterministic)
+/// action and the label, for continuous actions.
+pub fn squared_error(policy: &dyn Policy, data: &Dataset) -> Result<f64, EvalError> {
+    if data.is_empty() {
+        return Err(EvalError::Empty("no labelled states"));
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let mut total = 0.0;
+    for (i, it) in data.items.iter().enumerate() {
+        match (policy.act(&it.state, &mut rng), &it.action) {
+            (Action::Continuous(a), Action::Continuous(y)) if a.len() == y.len() => {
+                total += a
+                    .iter()
+                    .zip(y)
+                    .map(|(a, y)| (*a as f64 - *y as f64).powi(2))
+                    .sum::<f64>();
+            }
+            (a, y) => {
+                return Err(EvalError::Mismatch(format!(
+                    "item {i}: squared error needs continuous actions of one length, got {a:?} for label {y:?}"
+                )));
+            }
+        }
+    }
+    Ok(total / data.len() as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bootstrap_contains_the_mean_and_narrows() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let draw = |rng: &mut ChaCha8Rng, n: usize| -> Vec<f64> {
+            (0..n).map(|_| rng.random_range(0.0..10.0)).collect()
+        };
+        let small = draw(&mut rng, 10);
+        let large = draw(&mut rng, 1000);
+        let (ms, _) = mean_std(&small);
+        let (ml, _) = mean_std(&large);
+        let (a, b) = bootstrap_interval(&small, 0.8, 2000, 3).unwrap();
+        let (c, d) = bootstrap_interval(&large, 0.8, 2000, 3).unwrap();
+        assert!(a < ms && ms < b, "{a} {ms} {b}");
+        assert!(c < ml && ml < d, "{c} {ml} {d}");
+        assert!(d - c < (b - a) / 3.0, "{} vs {}", d - c, b - a);
+        // A wider level gives a wider interval; the same seed gives the same interval.
+        let (e, f) = bootstrap_interval(&small, 0.95, 2000, 3).unwrap();
+        assert!(e <= a && f >= b);
+        assert_eq!(bootstrap_interval(&small, 0.8, 2000, 3).unwrap(), (a, b));
+        assert_eq!(bootstrap_interval(&[4.0], 0.8, 10, 0).unwrap(), (4.0, 4.0));
+    }
+
+    #[test]
+    fn bootstrap_rejects_bad_input() {
+        assert!(matches!(
+            bootstrap_interval(&[], 0.8, 10, 0),
+            Err(EvalError::Empty(_))
+        ));
+        assert!(bootstrap_interval(&[1.0], 1.0, 10, 0).is_err());
+        assert!(bootstrap_interval(&[1.0], 0.8, 0, 0).is_err());
+        assert!(matches!(
+            bootstrap_interval(&[1.0, f64::NAN], 0.8, 10, 0),
+            Err(EvalError::NotFinite { index: 1, .. })
+        ));
+    }
+
+    #[test]
+    fn episode_seeds_differ() {
+        let seeds: std::collections::HashSet<u64> = (0..3)
+            .flat_map(|s| (0..100).map(move |i| episode_seed(s, i)))
+            .collect();
+        assert_eq!(seeds.len(), 300);
+        assert_eq!(mean_std(&[1.0, 3.0]), (2.0, 1.0));
+    }
+}
