@@ -1,1 +1,29 @@
-//! The annotation server (filled in by its own issue).
+//! The annotation server: expert policies behind a metered gRPC and HTTP/JSON API.
+//!
+//! - [`config`]: [`ServerConfig`], validated from TOML, `STAGGER_*` variables and flags.
+//! - [`service`]: the transport-free [`Service`] (validate -> charge -> label) and its serde types,
+//!   including the dashboard queries.
+//! - [`ledger`]: the [`Ledger`] trait and the embedded [`SqliteLedger`] (WAL, group commit).
+//! - [`catalog`]: environments and experts by name ([`Catalog::builtin`] from `stagger_core::registry`).
+//! - [`auth`]: API keys, bearer parsing, the admin key file.
+//! - `error`: [`ServiceError`], one enum with the category of every failure.
+//! - `state`: [`AppState`], what the adapters share.
+//! - `grpc`: the tonic services (`Annotation`, `Admin`), conversions, the status mapping.
+//! - [`http`]: the axum router.
+//! - `server`: [`run`] and [`LocalServer`].
+
+pub mod auth;
+pub mod catalog;
+pub mod config;
+mod error;
+pub mod http;
+pub mod ledger;
+pub mod service;
+mod state;
+
+pub use catalog::{Catalog, EnvSpec, ExpertSpec};
+pub use config::{CliArgs, Limits, PriceConfig, PriceOverride, ServerConfig};
+pub use error::{ErrorCategory, ServiceError};
+pub use ledger::{Ledger, SqliteLedger};
+pub use service::Service;
+pub use state::AppState;

@@ -1,0 +1,136 @@
+//! What the server offers: environments (as factories, since every demonstration needs a fresh one)
+//! and loaded experts, by name.
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::sync::Arc;
+
+use stagger_core::{Env, Expert, Space};
+
+/// Makes a fresh, time-limited environment.
+pub type EnvFactory = Arc<dyn Fn() -> Result<Box<dyn Env>, String> + Send + Sync>;
+
+/// One environment the server can roll experts out in.
+#[derive(Clone)]
+pub struct EnvSpec {
+    /// Name.
+    pub name: String,
+    /// One-line description.
+    pub description: String,
+    /// Time limit `H`.
+    pub horizon: usize,
+    /// Observation space.
+    pub observation_space: Space,
+    /// Action space.
+    pub action_space: Space,
+    /// Makes a fresh instance.
+    pub factory: EnvFactory,
+}
+
+/// One loaded expert.
+#[derive(Clone)]
+pub struct ExpertSpec {
+    /// Name.
+    pub name: String,
+    /// The environment it acts in, if the server has it.
+    pub environment: Option<String>,
+    /// One-line description.
+    pub description: String,
+    /// The expert.
+    pub expert: Arc<dyn Expert>,
+}
+
+impl fmt::Debug for EnvSpec {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("EnvSpec")
+            .field("name", &self.name)
+            .field("horizon", &self.horizon)
+            .finish_non_exhaustive()
+    }
+}
+
+impl fmt::Debug for ExpertSpec {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("ExpertSpec")
+            .field("name", &self.name)
+            .field("environment", &self.environment)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Why a catalogue could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum CatalogError {
+    /// A configured expert name is unknown or failed to load.
+    #[error("cannot load expert {name:?}: {message}")]
+    Expert {
+        /// The name.
+        name: String,
+        /// Why.
+        message: String,
+    },
+    /// An environment could not be made.
+    #[error("cannot make environment {name:?}: {message}")]
+    Environment {
+        /// The name.
+        name: String,
+        /// Why.
+        message: String,
+    },
+}
+
+/// Environments and experts by name.
+#[derive(Debug, Clone, Default)]
+pub struct Catalog {
+    envs: BTreeMap<String, EnvSpec>,
+    experts: BTreeMap<String, ExpertSpec>,
+}
+
+impl Catalog {
+    /// An empty catalogue.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds (or replaces) an environment.
+    pub fn with_env(mut self, env: EnvSpec) -> Self {
+        self.envs.insert(env.name.clone(), env);
+        self
+    }
+
+    /// Adds (or replaces) an expert.
+    pub fn with_expert(mut self, expert: ExpertSpec) -> Self {
+        self.experts.insert(expert.name.clone(), expert);
+        self
+    }
+
+    /// The environments, by name.
+    pub fn envs(&self) -> impl Iterator<Item = &EnvSpec> {
+        self.envs.values()
+    }
+
+    /// The experts, by name.
+    pub fn experts(&self) -> impl Iterator<Item = &ExpertSpec> {
+        self.experts.values()
+    }
+
+    /// One environment.
+    pub fn env(&self, name: &str) -> Option<&EnvSpec> {
+        self.envs.get(name)
+    }
+
+    /// One expert.
+    pub fn expert(&self, name: &str) -> Option<&ExpertSpec> {
+        self.experts.get(name)
+    }
+
+    /// Names of the environments, for error messages.
+    pub fn env_names(&self) -> Vec<String> {
+        self.envs.keys().cloned().collect()
+    }
+
+    /// Names of the experts, for error messages.
+    pub fn expert_names(&self) -> Vec<String> {
+        self.experts.keys().cloned().collect()
+    }
+}

@@ -1,0 +1,497 @@
+//! Server configuration: a raw layer (TOML file, `STAGGER_*` environment variables, clap flags, all
+//! optional) merged in that order (flags win) and validated into [`ServerConfig`].
+//!
+//! Prices are per annotated state, in integer credit units. The hybrid experiments' ratio
+//! interactive = 2 x offline is one line of TOML:
+//! ```toml
+//! [prices]
+//! interactive = 2
+//! ```
+
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// Why a configuration was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The config file could not be read.
+    #[error("cannot read config file {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The config file is not valid TOML of the expected shape.
+    #[error("invalid config file {path}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message.
+        message: String,
+    },
+    /// An environment variable has a value of the wrong type.
+    #[error("environment variable {name}={value:?}: {message}")]
+    Env {
+        /// The variable.
+        name: String,
+        /// Its value.
+        value: String,
+        /// What was expected.
+        message: String,
+    },
+    /// A value is out of its allowed range.
+    #[error("invalid configuration: {0}")]
+    Invalid(String),
+}
+
+/// Price override of one expert (absent fields keep the defaults).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PriceOverride {
+    /// Offline price per state.
+    pub offline: Option<u64>,
+    /// Interactive price per state.
+    pub interactive: Option<u64>,
+}
+
+/// Prices per annotated state.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PriceConfig {
+    /// Default offline price (states inside demonstrations). Default 1.
+    pub offline: u64,
+    /// Default interactive price (single states asked about). Default 1.
+    pub interactive: u64,
+    /// Per-expert overrides, by expert name.
+    pub experts: BTreeMap<String, PriceOverride>,
+}
+
+impl Default for PriceConfig {
+    fn default() -> Self {
+        Self {
+            offline: 1,
+            interactive: 1,
+            experts: BTreeMap::new(),
+        }
+    }
+}
+
+impl PriceConfig {
+    /// The (offline, interactive) prices of an expert before per-account overrides.
+    pub fn for_expert(&self, expert: &str) -> (u64, u64) {
+        let o = self.experts.get(expert).copied().unwrap_or_default();
+        (
+            o.offline.unwrap_or(self.offline),
+            o.interactive.unwrap_or(self.interactive),
+        )
+    }
+}
+
+/// Request limits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Limits {
+    /// Most states in one annotate request. Default 4096.
+    pub max_batch: usize,
+    /// Most episodes in one demonstrate request. Default 1000.
+    pub max_demo_episodes: u32,
+    /// Largest gRPC/HTTP message in bytes. Default 16 MiB.
+    pub max_message_bytes: usize,
+    /// Most charges the ledger writer groups into one transaction. Default 512.
+    pub max_group_commit: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_batch: 4096,
+            max_demo_episodes: 1000,
+            max_message_bytes: 16 << 20,
+            max_group_commit: 512,
+        }
+    }
+}
+
+/// The validated server configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ServerConfig {
+    /// Directory of the ledger database and the generated admin key. Default `./data`.
+    pub data_dir: PathBuf,
+    /// gRPC listen address. Default `127.0.0.1:50051`.
+    pub grpc_addr: SocketAddr,
+    /// HTTP listen address. Default `127.0.0.1:8080`.
+    pub http_addr: SocketAddr,
+    /// Admin key; when absent one is generated at first start and saved in the data directory.
+    pub admin_key: Option<String>,
+    /// Prices.
+    pub prices: PriceConfig,
+    /// Limits.
+    pub limits: Limits,
+    /// Experts to serve, by name; `None` serves every built-in expert.
+    pub experts: Option<Vec<String>>,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        Self {
+            data_dir: PathBuf::from("data"),
+            grpc_addr: SocketAddr::from(([127, 0, 0, 1], 50051)),
+            http_addr: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            admin_key: None,
+            prices: PriceConfig::default(),
+            limits: Limits::default(),
+            experts: None,
+        }
+    }
+}
+
+impl ServerConfig {
+    /// The defaults with another data directory (what tests use).
+    pub fn with_data_dir(path: impl Into<PathBuf>) -> Self {
+        Self {
+            data_dir: path.into(),
+            ..Self::default()
+        }
+    }
+
+    /// Path of the SQLite ledger file.
+    pub fn ledger_path(&self) -> PathBuf {
+        self.data_dir.join("ledger.sqlite")
+    }
+
+    /// Path of the generated admin key file.
+    pub fn admin_key_path(&self) -> PathBuf {
+        self.data_dir.join("admin.key")
+    }
+
+    /// Checks ranges; every constructor path ends here.
+    pub fn validate(self) -> Result<Self, ConfigError> {
+        let l = &self.limits;
+        if l.max_batch == 0 || l.max_demo_episodes == 0 || l.max_group_commit == 0 {
+            return Err(ConfigError::Invalid(
+                "limits.max_batch, limits.max_demo_episodes and limits.max_group_commit must be at least 1"
+                    .into(),
+            ));
+        }
+        if l.max_message_bytes < 1024 {
+            return Err(ConfigError::Invalid(
+                "limits.max_message_bytes must be at least 1024".into(),
+            ));
+        }
+        if let Some(k) = &self.admin_key
+            && (k.len() < 16 || k.chars().any(char::is_whitespace))
+        {
+            return Err(ConfigError::Invalid(
+                "admin_key must be at least 16 characters without whitespace".into(),
+            ));
+        }
+        if self.data_dir.as_os_str().is_empty() {
+            return Err(ConfigError::Invalid("data_dir must not be empty".into()));
+        }
+        Ok(self)
+    }
+
+    /// Builds the configuration: defaults, then the file, then `STAGGER_*` variables of `env`, then
+    /// the flags.
+    pub fn load(
+        args: &CliArgs,
+        env: impl IntoIterator<Item = (String, String)>,
+    ) -> Result<Self, ConfigError> {
+        let mut raw = match &args.config {
+            Some(path) => RawConfig::from_file(path)?,
+            None => RawConfig::default(),
+        };
+        raw.merge(RawConfig::from_env(env)?);
+        raw.merge(args.to_raw());
+        raw.into_config()
+    }
+}
+
+/// Command-line flags of `stagger-server`.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct CliArgs {
+    /// TOML configuration file.
+    #[arg(long, short = 'c')]
+    pub config: Option<PathBuf>,
+    /// Data directory (ledger, generated admin key).
+    #[arg(long)]
+    pub data_dir: Option<PathBuf>,
+    /// gRPC listen address.
+    #[arg(long)]
+    pub grpc_addr: Option<SocketAddr>,
+    /// HTTP listen address.
+    #[arg(long)]
+    pub http_addr: Option<SocketAddr>,
+    /// Default offline price per state.
+    #[arg(long)]
+    pub offline_price: Option<u64>,
+    /// Default interactive price per state.
+    #[arg(long)]
+    pub interactive_price: Option<u64>,
+    /// Most states per annotate request.
+    #[arg(long)]
+    pub max_batch: Option<usize>,
+    /// Most episodes per demonstrate request.
+    #[arg(long)]
+    pub max_demo_episodes: Option<u32>,
+    /// Experts to serve (comma-separated); default all built-in experts.
+    #[arg(long, value_delimiter = ',')]
+    pub experts: Option<Vec<String>>,
+}
+
+impl CliArgs {
+    fn to_raw(&self) -> RawConfig {
+        RawConfig {
+            data_dir: self.data_dir.clone(),
+            grpc_addr: self.grpc_addr,
+            http_addr: self.http_addr,
+            admin_key: None,
+            prices: RawPrices {
+                offline: self.offline_price,
+                interactive: self.interactive_price,
+                experts: BTreeMap::new(),
+            },
+            limits: RawLimits {
+                max_batch: self.max_batch,
+                max_demo_episodes: self.max_demo_episodes,
+                ..RawLimits::default()
+            },
+            experts: self.experts.clone(),
+        }
+    }
+}
+
+/// The raw, unvalidated layer; every field optional so layers merge.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawConfig {
+    /// See [`ServerConfig::data_dir`].
+    pub data_dir: Option<PathBuf>,
+    /// See [`ServerConfig::grpc_addr`].
+    pub grpc_addr: Option<SocketAddr>,
+    /// See [`ServerConfig::http_addr`].
+    pub http_addr: Option<SocketAddr>,
+    /// See [`ServerConfig::admin_key`].
+    pub admin_key: Option<String>,
+    /// See [`ServerConfig::prices`].
+    #[serde(default)]
+    pub prices: RawPrices,
+    /// See [`ServerConfig::limits`].
+    #[serde(default)]
+    pub limits: RawLimits,
+    /// See [`ServerConfig::experts`].
+    pub experts: Option<Vec<String>>,
+}
+
+/// Raw prices.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPrices {
+    /// Default offline price.
+    pub offline: Option<u64>,
+    /// Default interactive price.
+    pub interactive: Option<u64>,
+    /// Per-expert overrides.
+    #[serde(default)]
+    pub experts: BTreeMap<String, PriceOverride>,
+}
+
+/// Raw limits.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawLimits {
+    /// See [`Limits::max_batch`].
+    pub max_batch: Option<usize>,
+    /// See [`Limits::max_demo_episodes`].
+    pub max_demo_episodes: Option<u32>,
+    /// See [`Limits::max_message_bytes`].
+    pub max_message_bytes: Option<usize>,
+    /// See [`Limits::max_group_commit`].
+    pub max_group_commit: Option<usize>,
+}
+
+impl RawConfig {
+    /// Parses TOML text.
+    pub fn from_toml(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: path.to_owned(),
+            message: e.to_string(),
+        })
+    }
+
+    /// Reads and parses a TOML file.
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::from_toml(&text, path)
+    }
+
+    /// Reads the `STAGGER_*` variables among `env`; others are ignored.
+    pub fn from_env(env: impl IntoIterator<Item = (String, String)>) -> Result<Self, ConfigError> {
+        fn parse<T: std::str::FromStr>(name: &str, value: &str) -> Result<T, ConfigError>
+        where
+            T::Err: std::fmt::Display,
+        {
+            value.trim().parse().map_err(|e: T::Err| ConfigError::Env {
+                name: name.into(),
+                value: value.into(),
+                message: e.to_string(),
+            })
+        }
+        let mut raw = RawConfig::default();
+        for (name, value) in env {
+            match name.as_str() {
+                "STAGGER_DATA_DIR" => raw.data_dir = Some(PathBuf::from(value)),
+                "STAGGER_GRPC_ADDR" => raw.grpc_addr = Some(parse(&name, &value)?),
+                "STAGGER_HTTP_ADDR" => raw.http_addr = Some(parse(&name, &value)?),
+                "STAGGER_ADMIN_KEY" => raw.admin_key = Some(value),
+                "STAGGER_OFFLINE_PRICE" => raw.prices.offline = Some(parse(&name, &value)?),
+                "STAGGER_INTERACTIVE_PRICE" => raw.prices.interactive = Some(parse(&name, &value)?),
+                "STAGGER_MAX_BATCH" => raw.limits.max_batch = Some(parse(&name, &value)?),
+                "STAGGER_MAX_DEMO_EPISODES" => {
+                    raw.limits.max_demo_episodes = Some(parse(&name, &value)?)
+                }
+                "STAGGER_MAX_MESSAGE_BYTES" => {
+                    raw.limits.max_message_bytes = Some(parse(&name, &value)?)
+                }
+                "STAGGER_EXPERTS" => {
+                    raw.experts = Some(
+                        value
+                            .split(',')
+                            .map(|s| s.trim().to_owned())
+                            .filter(|s| !s.is_empty())
+                            .collect(),
+                    )
+                }
+                _ => {}
+            }
+        }
+        Ok(raw)
+    }
+
+    /// Overlays `other` on `self`: fields set in `other` win.
+    pub fn merge(&mut self, other: RawConfig) {
+        fn over<T>(a: &mut Option<T>, b: Option<T>) {
+            if b.is_some() {
+                *a = b;
+            }
+        }
+        over(&mut self.data_dir, other.data_dir);
+        over(&mut self.grpc_addr, other.grpc_addr);
+        over(&mut self.http_addr, other.http_addr);
+        over(&mut self.admin_key, other.admin_key);
+        over(&mut self.prices.offline, other.prices.offline);
+        over(&mut self.prices.interactive, other.prices.interactive);
+        for (k, v) in other.prices.experts {
+            self.prices.experts.insert(k, v);
+        }
+        over(&mut self.limits.max_batch, other.limits.max_batch);
+        over(
+            &mut self.limits.max_demo_episodes,
+            other.limits.max_demo_episodes,
+        );
+        over(
+            &mut self.limits.max_message_bytes,
+            other.limits.max_message_bytes,
+        );
+        over(
+            &mut self.limits.max_group_commit,
+            other.limits.max_group_commit,
+        );
+        over(&mut self.experts, other.experts);
+    }
+
+    /// Fills defaults and validates.
+    pub fn into_config(self) -> Result<ServerConfig, ConfigError> {
+        let d = ServerConfig::default();
+        let dl = d.limits;
+        ServerConfig {
+            data_dir: self.data_dir.unwrap_or(d.data_dir),
+            grpc_addr: self.grpc_addr.unwrap_or(d.grpc_addr),
+            http_addr: self.http_addr.unwrap_or(d.http_addr),
+            admin_key: self.admin_key,
+            prices: PriceConfig {
+                offline: self.prices.offline.unwrap_or(d.prices.offline),
+                interactive: self.prices.interactive.unwrap_or(d.prices.interactive),
+                experts: self.prices.experts,
+            },
+            limits: Limits {
+                max_batch: self.limits.max_batch.unwrap_or(dl.max_batch),
+                max_demo_episodes: self
+                    .limits
+                    .max_demo_episodes
+                    .unwrap_or(dl.max_demo_episodes),
+                max_message_bytes: self
+                    .limits
+                    .max_message_bytes
+                    .unwrap_or(dl.max_message_bytes),
+                max_group_commit: self.limits.max_group_commit.unwrap_or(dl.max_group_commit),
+            },
+            experts: self.experts,
+        }
+        .validate()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn interactive_twice_offline_is_one_line() {
+        let raw = RawConfig::from_toml("[prices]\ninteractive = 2\n", Path::new("x.toml")).unwrap();
+        let c = raw.into_config().unwrap();
+        assert_eq!(c.prices.for_expert("cartpole"), (1, 2));
+    }
+
+    #[test]
+    fn per_expert_override_and_layers() {
+        let mut raw = RawConfig::from_toml(
+            "data_dir = \"/tmp/a\"\n[prices]\noffline = 3\n[prices.experts.cartpole]\ninteractive = 7\n",
+            Path::new("x.toml"),
+        )
+        .unwrap();
+        raw.merge(
+            RawConfig::from_env([
+                ("STAGGER_DATA_DIR".to_string(), "/tmp/b".to_string()),
+                ("STAGGER_OFFLINE_PRICE".to_string(), "5".to_string()),
+                ("HOME".to_string(), "/ignored".to_string()),
+            ])
+            .unwrap(),
+        );
+        let flags = CliArgs {
+            data_dir: Some(PathBuf::from("/tmp/c")),
+            ..CliArgs::default()
+        };
+        raw.merge(flags.to_raw());
+        let c = raw.into_config().unwrap();
+        assert_eq!(c.data_dir, PathBuf::from("/tmp/c"));
+        assert_eq!(c.prices.for_expert("cartpole"), (5, 7));
+        assert_eq!(c.prices.for_expert("acrobot"), (5, 1));
+    }
+
+    #[test]
+    fn bad_values_are_refused_with_a_message() {
+        let e = RawConfig::from_env([("STAGGER_MAX_BATCH".to_string(), "many".to_string())])
+            .unwrap_err();
+        assert!(e.to_string().contains("STAGGER_MAX_BATCH"), "{e}");
+        let e = RawConfig::from_toml("[limits]\nmax_batch = 0\n", Path::new("x.toml"))
+            .unwrap()
+            .into_config()
+            .unwrap_err();
+        assert!(e.to_string().contains("max_batch"), "{e}");
+        let e = RawConfig::from_toml("colour = 3\n", Path::new("x.toml")).unwrap_err();
+        assert!(e.to_string().contains("colour"), "{e}");
+        let e = ServerConfig {
+            admin_key: Some("short".into()),
+            ..ServerConfig::default()
+        }
+        .validate()
+        .unwrap_err();
+        assert!(e.to_string().contains("admin_key"), "{e}");
+    }
+}

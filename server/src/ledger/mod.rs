@@ -1,0 +1,290 @@
+//! The durable ledger: accounts, runs, append-only charges and idempotency records.
+//!
+//! [`Ledger`] is the storage-neutral trait (no SQLite types in it, so a PostgreSQL backend can follow);
+//! [`SqliteLedger`] is the embedded default in the data directory.
+//!
+//! The one operation that matters is [`Ledger::charge`]: idempotency check, budget check (account and run
+//! cap) and insert happen atomically, and the returned future resolves only after the charge is durable.
+
+mod sqlite;
+
+pub use sqlite::SqliteLedger;
+
+use futures::future::BoxFuture;
+use serde::{Deserialize, Serialize};
+use stagger_core::AnnotationKind;
+
+/// Why a ledger operation failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LedgerError {
+    /// Unknown account or run.
+    #[error("{0} not found")]
+    NotFound(String),
+    /// The charge would overspend; nothing was written.
+    #[error("budget exhausted: {scope} has {remaining} left, requested {requested}")]
+    BudgetExhausted {
+        /// "account" or "run".
+        scope: &'static str,
+        /// Credits left in that scope.
+        remaining: u64,
+        /// Credits the charge would cost.
+        requested: u64,
+    },
+    /// The idempotency key exists with another payload hash.
+    #[error("idempotency key {key:?} reused with another payload")]
+    IdempotencyMismatch {
+        /// The key.
+        key: String,
+    },
+    /// The run is closed.
+    #[error("run {run_id} is closed")]
+    RunClosed {
+        /// The run.
+        run_id: String,
+    },
+    /// The ledger was shut down.
+    #[error("the ledger is shut down")]
+    Closed,
+    /// The storage backend failed.
+    #[error("storage: {0}")]
+    Storage(String),
+}
+
+/// Result of ledger operations.
+pub type LedgerResult<T> = Result<T, LedgerError>;
+
+/// An account as stored.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AccountRecord {
+    /// Identifier (`acc_...`).
+    pub account_id: String,
+    /// Display name.
+    pub name: String,
+    /// Total credits granted (initial budget plus top-ups).
+    pub budget: u64,
+    /// Credits spent (kept in the same transaction as the charges; equals their sum).
+    pub spent: u64,
+    /// Per-account offline price override.
+    pub offline_price: Option<u64>,
+    /// Per-account interactive price override.
+    pub interactive_price: Option<u64>,
+    /// Unix milliseconds.
+    pub created_at_ms: i64,
+}
+
+/// A new account to insert.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NewAccount {
+    /// Identifier chosen by the caller.
+    pub account_id: String,
+    /// Display name.
+    pub name: String,
+    /// SHA-256 hex of the API key.
+    pub key_hash: String,
+    /// Initial budget.
+    pub budget: u64,
+    /// Offline price override.
+    pub offline_price: Option<u64>,
+    /// Interactive price override.
+    pub interactive_price: Option<u64>,
+    /// Unix milliseconds.
+    pub created_at_ms: i64,
+}
+
+/// A run as stored; its prices are fixed at open.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RunRecord {
+    /// Identifier (`run_...`).
+    pub run_id: String,
+    /// Owning account.
+    pub account_id: String,
+    /// Expert name.
+    pub expert: String,
+    /// Environment name (empty for experts without an environment).
+    pub environment: String,
+    /// Offline price per state.
+    pub offline_price: u64,
+    /// Interactive price per state.
+    pub interactive_price: u64,
+    /// Optional spending cap.
+    pub budget_cap: Option<u64>,
+    /// Credits spent on this run.
+    pub spent: u64,
+    /// Closed runs refuse charges.
+    pub closed: bool,
+    /// Free text.
+    pub label: String,
+    /// Unix milliseconds.
+    pub created_at_ms: i64,
+}
+
+/// One charge to apply atomically.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ChargeRequest {
+    /// Run charged.
+    pub run_id: String,
+    /// Account charged (must own the run).
+    pub account_id: String,
+    /// Offline or interactive.
+    pub kind: AnnotationKind,
+    /// Number of states.
+    pub count: u64,
+    /// Price per state.
+    pub unit_price: u64,
+    /// Client-chosen idempotency key (scoped by account).
+    pub idempotency_key: String,
+    /// Hash of the request payload (hex).
+    pub payload_hash: String,
+    /// The response to replay for a retry with the same key and payload.
+    pub response: Vec<u8>,
+    /// Unix milliseconds.
+    pub at_ms: i64,
+}
+
+/// A stored idempotency record.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct IdempotencyRecord {
+    /// Hash of the payload that first used the key.
+    pub payload_hash: String,
+    /// The stored response.
+    pub response: Vec<u8>,
+    /// Credits charged by the original request.
+    pub amount: u64,
+}
+
+/// What a charge did.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ChargeOutcome {
+    /// Newly charged and durable.
+    Charged {
+        /// Ledger entry id.
+        entry_id: u64,
+        /// Credits charged.
+        amount: u64,
+    },
+    /// The same key and payload were charged before: nothing charged now.
+    Replayed(IdempotencyRecord),
+}
+
+/// Counts and costs by kind.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Totals {
+    /// Offline states charged.
+    pub offline_count: u64,
+    /// Interactive states charged.
+    pub interactive_count: u64,
+    /// Credits for offline states.
+    pub offline_cost: u64,
+    /// Credits for interactive states.
+    pub interactive_cost: u64,
+}
+
+impl Totals {
+    /// Credits spent in total.
+    pub fn spent(&self) -> u64 {
+        self.offline_cost + self.interactive_cost
+    }
+}
+
+/// One ledger entry (an applied charge).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LedgerEntry {
+    /// Monotonic entry id.
+    pub entry_id: u64,
+    /// Run charged.
+    pub run_id: String,
+    /// Account charged.
+    pub account_id: String,
+    /// Offline or interactive.
+    pub kind: AnnotationKind,
+    /// Number of states.
+    pub count: u64,
+    /// Price per state.
+    pub unit_price: u64,
+    /// count x unit_price.
+    pub amount: u64,
+    /// Idempotency key of the request.
+    pub idempotency_key: String,
+    /// Payload hash of the request.
+    pub payload_hash: String,
+    /// Unix milliseconds.
+    pub created_at_ms: i64,
+}
+
+/// One bucket of a spending time series.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SeriesBucket {
+    /// Bucket start, Unix milliseconds (a multiple of the bucket width).
+    pub start_ms: i64,
+    /// Totals of the charges inside the bucket.
+    pub totals: Totals,
+}
+
+/// Which charges a query covers.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Scope {
+    /// All charges of an account.
+    Account(String),
+    /// All charges of a run.
+    Run(String),
+}
+
+/// The storage of the service. Methods return boxed futures so the trait stays object-safe and a
+/// network database can implement it without blocking threads.
+pub trait Ledger: Send + Sync + 'static {
+    /// Inserts an account.
+    fn create_account(&self, account: NewAccount) -> BoxFuture<'_, LedgerResult<AccountRecord>>;
+    /// The account whose API key hashes to `key_hash`.
+    fn account_by_key_hash(
+        &self,
+        key_hash: &str,
+    ) -> BoxFuture<'_, LedgerResult<Option<AccountRecord>>>;
+    /// One account.
+    fn account(&self, account_id: &str) -> BoxFuture<'_, LedgerResult<Option<AccountRecord>>>;
+    /// All accounts, oldest first.
+    fn list_accounts(&self) -> BoxFuture<'_, LedgerResult<Vec<AccountRecord>>>;
+    /// Adds credits; the same idempotency key applies the top-up once.
+    fn top_up(
+        &self,
+        account_id: &str,
+        amount: u64,
+        idempotency_key: &str,
+        at_ms: i64,
+    ) -> BoxFuture<'_, LedgerResult<AccountRecord>>;
+    /// Inserts a run.
+    fn open_run(&self, run: RunRecord) -> BoxFuture<'_, LedgerResult<RunRecord>>;
+    /// One run.
+    fn run(&self, run_id: &str) -> BoxFuture<'_, LedgerResult<Option<RunRecord>>>;
+    /// The runs of an account, oldest first.
+    fn runs_of(&self, account_id: &str) -> BoxFuture<'_, LedgerResult<Vec<RunRecord>>>;
+    /// Marks a run closed (idempotent).
+    fn close_run(&self, run_id: &str) -> BoxFuture<'_, LedgerResult<RunRecord>>;
+    /// The idempotency record of `(account, key)`, if any.
+    fn idempotency(
+        &self,
+        account_id: &str,
+        key: &str,
+    ) -> BoxFuture<'_, LedgerResult<Option<IdempotencyRecord>>>;
+    /// Atomically: replay or refuse by idempotency key, check budgets, append the charge. Resolves
+    /// only once the charge is durable.
+    fn charge(&self, charge: ChargeRequest) -> BoxFuture<'_, LedgerResult<ChargeOutcome>>;
+    /// Totals of the charges in `scope`, computed from the charges.
+    fn totals(&self, scope: Scope) -> BoxFuture<'_, LedgerResult<Totals>>;
+    /// Charges of a run with `entry_id > after`, oldest first, at most `limit`.
+    fn entries(
+        &self,
+        run_id: &str,
+        after: u64,
+        limit: u32,
+    ) -> BoxFuture<'_, LedgerResult<Vec<LedgerEntry>>>;
+    /// Non-empty buckets of width `bucket_ms` of the charges in `scope` within `[from_ms, to_ms)`.
+    fn series(
+        &self,
+        scope: Scope,
+        bucket_ms: i64,
+        from_ms: i64,
+        to_ms: i64,
+    ) -> BoxFuture<'_, LedgerResult<Vec<SeriesBucket>>>;
+    /// Stops accepting writes after the pending ones are committed.
+    fn shutdown(&self) -> BoxFuture<'_, ()>;
+}

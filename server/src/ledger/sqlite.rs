@@ -1,0 +1,747 @@
+//! The embedded SQLite ledger (WAL) with group commit.
+//!
+//! One writer thread owns the only write connection. It blocks for the first pending write, drains
+//! whatever else is queued (up to `max_group`), applies the jobs one after another inside ONE
+//! transaction (each in its own savepoint, so a failing job leaves the others intact, and budget
+//! checks see every earlier job of the group), commits, and only then answers each waiter.
+//!
+//! Durability: `journal_mode=WAL` with `synchronous=FULL`, so every commit is fsynced before it
+//! returns. With WAL, `synchronous=NORMAL` could lose the last commits on power loss, and those
+//! commits' labels may already have been delivered, which rule 1 forbids. Group commit pays one
+//! fsync per group instead of one per charge, which is where the speed comes from.
+//!
+//! Reads use a small pool of separate connections (WAL readers never block the writer).
+
+use std::path::Path;
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+
+use futures::future::BoxFuture;
+use rusqlite::{Connection, OptionalExtension, params};
+use stagger_core::AnnotationKind;
+use tokio::sync::oneshot;
+
+use super::{
+    AccountRecord, ChargeOutcome, ChargeRequest, IdempotencyRecord, Ledger, LedgerEntry,
+    LedgerError, LedgerResult, NewAccount, RunRecord, Scope, SeriesBucket, Totals,
+};
+
+const SCHEMA: &str = "
+CREATE TABLE IF NOT EXISTS accounts (
+    account_id TEXT PRIMARY KEY,
+    name TEXT NOT NULL,
+    key_hash TEXT NOT NULL UNIQUE,
+    budget INTEGER NOT NULL,
+    spent INTEGER NOT NULL DEFAULT 0,
+    offline_price INTEGER,
+    interactive_price INTEGER,
+    created_at_ms INTEGER NOT NULL
+);
+CREATE TABLE IF NOT EXISTS topups (
+    account_id TEXT NOT NULL REFERENCES accounts(account_id),
+    idempotency_key TEXT NOT NULL,
+    amount INTEGER NOT NULL,
+    created_at_ms INTEGER NOT NULL,
+    PRIMARY KEY (account_id, idempotency_key)
+);
+CREATE TABLE IF NOT EXISTS runs (
+    run_id TEXT PRIMARY KEY,
+    account_id TEXT NOT NULL REFERENCES accounts(account_id),
+    expert TEXT NOT NULL,
+    environment TEXT NOT NULL,
+    offline_price INTEGER NOT NULL,
+    interactive_price INTEGER NOT NULL,
+    budget_cap INTEGER,
+    spent INTEGER NOT NULL DEFAULT 0,
+    closed INTEGER NOT NULL DEFAULT 0,
+    label TEXT NOT NULL,
+    created_at_ms INTEGER NOT NULL
+);
+CREATE INDEX IF NOT EXISTS runs_by_account ON runs(account_id, created_at_ms);
+CREATE TABLE IF NOT EXISTS charges (
+    entry_id INTEGER PRIMARY KEY AUTOINCREMENT,
+    run_id TEXT NOT NULL REFERENCES runs(run_id),
+    account_id TEXT NOT NULL REFERENCES accounts(account_id),
+    kind TEXT NOT NULL CHECK (kind IN ('offline', 'interactive')),
+    count INTEGER NOT NULL,
+    unit_price INTEGER NOT NULL,
+    amount INTEGER NOT NULL,
+    idempotency_key TEXT NOT NULL,
+    payload_hash TEXT NOT NULL,
+    created_at_ms INTEGER NOT NULL
+);
+CREATE INDEX IF NOT EXISTS charges_by_run ON charges(run_id, entry_id);
+CREATE INDEX IF NOT EXISTS charges_by_account ON charges(account_id, created_at_ms);
+CREATE TABLE IF NOT EXISTS idempotency (
+    account_id TEXT NOT NULL,
+    idempotency_key TEXT NOT NULL,
+    payload_hash TEXT NOT NULL,
+    response BLOB NOT NULL,
+    amount INTEGER NOT NULL,
+    entry_id INTEGER NOT NULL REFERENCES charges(entry_id),
+    created_at_ms INTEGER NOT NULL,
+    PRIMARY KEY (account_id, idempotency_key)
+);
+";
+
+/// A job of the writer: runs inside the group transaction and returns whether it succeeded and
+/// how to answer its waiter once the commit outcome is known.
+type Finish = Box<dyn FnOnce(Option<&LedgerError>) + Send>;
+type Job = Box<dyn FnOnce(&Connection) -> (bool, Finish) + Send>;
+
+enum Msg {
+    Job(Job),
+    Stop(oneshot::Sender<()>),
+}
+
+/// The embedded SQLite ledger.
+pub struct SqliteLedger {
+    tx: mpsc::Sender<Msg>,
+    readers: Arc<Mutex<Vec<Connection>>>,
+    path: std::path::PathBuf,
+    writer: Mutex<Option<JoinHandle<()>>>,
+}
+
+impl std::fmt::Debug for SqliteLedger {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("SqliteLedger")
+            .field("path", &self.path)
+            .finish_non_exhaustive()
+    }
+}
+
+fn storage(e: rusqlite::Error) -> LedgerError {
+    LedgerError::Storage(e.to_string())
+}
+
+fn to_i64(v: u64, what: &str) -> LedgerResult<i64> {
+    i64::try_from(v).map_err(|_| LedgerError::Storage(format!("{what} {v} exceeds i64::MAX")))
+}
+
+fn open_connection(path: &Path) -> rusqlite::Result<Connection> {
+    let conn = Connection::open(path)?;
+    conn.busy_timeout(std::time::Duration::from_secs(10))?;
+    conn.pragma_update(None, "journal_mode", "WAL")?;
+    conn.pragma_update(None, "synchronous", "FULL")?;
+    conn.pragma_update(None, "foreign_keys", "ON")?;
+    Ok(conn)
+}
+
+fn kind_from(s: &str) -> rusqlite::Result<AnnotationKind> {
+    match s {
+        "offline" => Ok(AnnotationKind::Offline),
+        "interactive" => Ok(AnnotationKind::Interactive),
+        other => Err(rusqlite::Error::InvalidColumnType(
+            0,
+            format!("kind {other}"),
+            rusqlite::types::Type::Text,
+        )),
+    }
+}
+
+const ACCOUNT_COLS: &str =
+    "account_id, name, budget, spent, offline_price, interactive_price, created_at_ms";
+
+fn account_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<AccountRecord> {
+    Ok(AccountRecord {
+        account_id: r.get(0)?,
+        name: r.get(1)?,
+        budget: r.get::<_, i64>(2)? as u64,
+        spent: r.get::<_, i64>(3)? as u64,
+        offline_price: r.get::<_, Option<i64>>(4)?.map(|v| v as u64),
+        interactive_price: r.get::<_, Option<i64>>(5)?.map(|v| v as u64),
+        created_at_ms: r.get(6)?,
+    })
+}
+
+const RUN_COLS: &str = "run_id, account_id, expert, environment, offline_price, interactive_price, \
+                        budget_cap, spent, closed, label, created_at_ms";
+
+fn run_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<RunRecord> {
+    Ok(RunRecord {
+        run_id: r.get(0)?,
+        account_id: r.get(1)?,
+        expert: r.get(2)?,
+        environment: r.get(3)?,
+        offline_price: r.get::<_, i64>(4)? as u64,
+        interactive_price: r.get::<_, i64>(5)? as u64,
+        budget_cap: r.get::<_, Option<i64>>(6)?.map(|v| v as u64),
+        spent: r.get::<_, i64>(7)? as u64,
+        closed: r.get::<_, i64>(8)? != 0,
+        label: r.get(9)?,
+        created_at_ms: r.get(10)?,
+    })
+}
+
+fn get_account(conn: &Connection, id: &str) -> rusqlite::Result<Option<AccountRecord>> {
+    conn.prepare_cached(&format!(
+        "SELECT {ACCOUNT_COLS} FROM accounts WHERE account_id = ?1"
+    ))?
+    .query_row([id], account_row)
+    .optional()
+}
+
+fn get_run(conn: &Connection, id: &str) -> rusqlite::Result<Option<RunRecord>> {
+    conn.prepare_cached(&format!("SELECT {RUN_COLS} FROM runs WHERE run_id = ?1"))?
+        .query_row([id], run_row)
+        .optional()
+}
+
+fn get_idempotency(
+    conn: &Connection,
+    account: &str,
+    key: &str,
+) -> rusqlite::Result<Option<IdempotencyRecord>> {
+    conn.prepare_cached(
+        "SELECT payload_hash, response, amount FROM idempotency \
+         WHERE account_id = ?1 AND idempotency_key = ?2",
+    )?
+    .query_row([account, key], |r| {
+        Ok(IdempotencyRecord {
+            payload_hash: r.get(0)?,
+            response: r.get(1)?,
+            amount: r.get::<_, i64>(2)? as u64,
+        })
+    })
+    .optional()
+}
+
+/// The atomic charge: idempotency, run state, budgets, insert. Runs inside the group transaction.
+fn apply_charge(conn: &Connection, c: &ChargeRequest) -> LedgerResult<ChargeOutcome> {
+    if let Some(rec) = get_idempotency(conn, &c.account_id, &c.idempotency_key).map_err(storage)? {
+        return if rec.payload_hash == c.payload_hash {
+            Ok(ChargeOutcome::Replayed(rec))
+        } else {
+            Err(LedgerError::IdempotencyMismatch {
+                key: c.idempotency_key.clone(),
+            })
+        };
+    }
+    let run = get_run(conn, &c.run_id)
+        .map_err(storage)?
+        .filter(|r| r.account_id == c.account_id)
+        .ok_or_else(|| LedgerError::NotFound(format!("run {}", c.run_id)))?;
+    if run.closed {
+        return Err(LedgerError::RunClosed { run_id: run.run_id });
+    }
+    let account = get_account(conn, &c.account_id)
+        .map_err(storage)?
+        .ok_or_else(|| LedgerError::NotFound(format!("account {}", c.account_id)))?;
+    let amount = c.count.checked_mul(c.unit_price).unwrap_or(u64::MAX);
+    let account_left = account.budget.saturating_sub(account.spent);
+    if amount > account_left {
+        return Err(LedgerError::BudgetExhausted {
+            scope: "account",
+            remaining: account_left,
+            requested: amount,
+        });
+    }
+    if let Some(cap) = run.budget_cap {
+        let run_left = cap.saturating_sub(run.spent);
+        if amount > run_left {
+            return Err(LedgerError::BudgetExhausted {
+                scope: "run",
+                remaining: run_left,
+                requested: amount,
+            });
+        }
+    }
+    let amount_i = to_i64(amount, "amount")?;
+    conn.prepare_cached(
+        "INSERT INTO charges (run_id, account_id, kind, count, unit_price, amount, \
+         idempotency_key, payload_hash, created_at_ms) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+    )
+    .and_then(|mut s| {
+        s.execute(params![
+            c.run_id,
+            c.account_id,
+            c.kind.as_str(),
+            c.count as i64,
+            c.unit_price as i64,
+            amount_i,
+            c.idempotency_key,
+            c.payload_hash,
+            c.at_ms
+        ])
+    })
+    .map_err(storage)?;
+    let entry_id = conn.last_insert_rowid();
+    let exec = |sql: &str, p: &[&dyn rusqlite::ToSql]| -> LedgerResult<()> {
+        conn.prepare_cached(sql)
+            .and_then(|mut s| s.execute(p))
+            .map(|_| ())
+            .map_err(storage)
+    };
+    exec(
+        "UPDATE accounts SET spent = spent + ?1 WHERE account_id = ?2",
+        &[&amount_i, &c.account_id],
+    )?;
+    exec(
+        "UPDATE runs SET spent = spent + ?1 WHERE run_id = ?2",
+        &[&amount_i, &c.run_id],
+    )?;
+    exec(
+        "INSERT INTO idempotency (account_id, idempotency_key, payload_hash, response, amount, \
+         entry_id, created_at_ms) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+        &[
+            &c.account_id,
+            &c.idempotency_key,
+            &c.payload_hash,
+            &c.response,
+            &amount_i,
+            &entry_id,
+            &c.at_ms,
+        ],
+    )?;
+    Ok(ChargeOutcome::Charged {
+        entry_id: entry_id as u64,
+        amount,
+    })
+}
+
+fn writer_loop(conn: Connection, rx: mpsc::Receiver<Msg>, max_group: usize) {
+    while let Ok(first) = rx.recv() {
+        let mut batch = vec![first];
+        while batch.len() < max_group {
+            match rx.try_recv() {
+                Ok(m) => batch.push(m),
+                Err(_) => break,
+            }
+        }
+        let mut finishes: Vec<Finish> = Vec::with_capacity(batch.len());
+        let mut stop = None;
+        let begin = conn.execute_batch("BEGIN IMMEDIATE").map_err(storage);
+        for m in batch {
+            match m {
+                Msg::Stop(ack) => stop = Some(ack),
+                Msg::Job(job) => {
+                    if begin.is_err() {
+                        // Dropping the job drops its reply channel: the waiter sees the ledger as
+                        // unavailable and nothing was written.
+                        continue;
+                    }
+                    let sp = conn.execute_batch("SAVEPOINT job");
+                    let (ok, finish) = job(&conn);
+                    let end = if ok {
+                        conn.execute_batch("RELEASE job")
+                    } else {
+                        conn.execute_batch("ROLLBACK TO job; RELEASE job")
+                    };
+                    if let Err(e) = sp.and(end) {
+                        tracing::error!(error = %e, "ledger savepoint failed");
+                    }
+                    finishes.push(finish);
+                }
+            }
+        }
+        let commit_err = match begin {
+            Ok(()) => conn.execute_batch("COMMIT").err().map(|e| {
+                tracing::error!(error = %e, "ledger commit failed");
+                let _ = conn.execute_batch("ROLLBACK");
+                storage(e)
+            }),
+            Err(e) => Some(e),
+        };
+        for f in finishes {
+            f(commit_err.as_ref());
+        }
+        if let Some(ack) = stop {
+            let _ = ack.send(());
+            return;
+        }
+    }
+}
+
+impl SqliteLedger {
+    /// Opens (creating if needed) the ledger at `path`; `max_group` bounds a group commit.
+    pub fn open(path: &Path, max_group: usize) -> LedgerResult<Self> {
+        if let Some(dir) = path.parent()
+            && !dir.as_os_str().is_empty()
+        {
+            std::fs::create_dir_all(dir).map_err(|e| {
+                LedgerError::Storage(format!("cannot create {}: {e}", dir.display()))
+            })?;
+        }
+        let conn = open_connection(path).map_err(storage)?;
+        conn.execute_batch(SCHEMA).map_err(storage)?;
+        conn.pragma_update(None, "user_version", 1)
+            .map_err(storage)?;
+        let (tx, rx) = mpsc::channel();
+        let max_group = max_group.max(1);
+        let writer = std::thread::Builder::new()
+            .name("stagger-ledger-writer".into())
+            .spawn(move || writer_loop(conn, rx, max_group))
+            .map_err(|e| LedgerError::Storage(format!("cannot start the writer thread: {e}")))?;
+        Ok(Self {
+            tx,
+            readers: Arc::new(Mutex::new(Vec::new())),
+            path: path.to_owned(),
+            writer: Mutex::new(Some(writer)),
+        })
+    }
+
+    /// Queues a write job and resolves with its result after the group's commit.
+    fn write<T, F>(&self, f: F) -> BoxFuture<'static, LedgerResult<T>>
+    where
+        T: Send + 'static,
+        F: FnOnce(&Connection) -> LedgerResult<T> + Send + 'static,
+    {
+        let (tx, rx) = oneshot::channel::<LedgerResult<T>>();
+        let job: Job = Box::new(move |conn| {
+            let r = f(conn);
+            let ok = r.is_ok();
+            let finish: Finish = Box::new(move |commit_err| {
+                let out = match (commit_err, r) {
+                    (Some(e), Ok(_)) => Err(e.clone()),
+                    (_, r) => r,
+                };
+                let _ = tx.send(out);
+            });
+            (ok, finish)
+        });
+        let sent = self.tx.send(Msg::Job(job));
+        Box::pin(async move {
+            sent.map_err(|_| LedgerError::Closed)?;
+            rx.await.map_err(|_| LedgerError::Closed)?
+        })
+    }
+
+    /// Runs a read on a pooled connection in the blocking pool.
+    fn read<T, F>(&self, f: F) -> BoxFuture<'static, LedgerResult<T>>
+    where
+        T: Send + 'static,
+        F: FnOnce(&Connection) -> rusqlite::Result<T> + Send + 'static,
+    {
+        let pool = self.readers.clone();
+        let path = self.path.clone();
+        Box::pin(async move {
+            tokio::task::spawn_blocking(move || {
+                let conn = pool.lock().unwrap_or_else(|p| p.into_inner()).pop();
+                let conn = match conn {
+                    Some(c) => c,
+                    None => open_connection(&path).map_err(storage)?,
+                };
+                let out = f(&conn).map_err(storage);
+                pool.lock().unwrap_or_else(|p| p.into_inner()).push(conn);
+                out
+            })
+            .await
+            .map_err(|e| LedgerError::Storage(format!("read task failed: {e}")))?
+        })
+    }
+}
+
+fn totals_query(conn: &Connection, sql: &str, id: &str) -> rusqlite::Result<Totals> {
+    let mut t = Totals::default();
+    let mut stmt = conn.prepare_cached(sql)?;
+    let mut rows = stmt.query([id])?;
+    while let Some(r) = rows.next()? {
+        let kind = kind_from(&r.get::<_, String>(0)?)?;
+        let (count, cost) = (r.get::<_, i64>(1)? as u64, r.get::<_, i64>(2)? as u64);
+        match kind {
+            AnnotationKind::Offline => (t.offline_count, t.offline_cost) = (count, cost),
+            AnnotationKind::Interactive => {
+                (t.interactive_count, t.interactive_cost) = (count, cost)
+            }
+        }
+    }
+    Ok(t)
+}
+
+impl Ledger for SqliteLedger {
+    fn create_account(&self, a: NewAccount) -> BoxFuture<'_, LedgerResult<AccountRecord>> {
+        self.write(move |conn| {
+            let budget = to_i64(a.budget, "budget")?;
+            let op = a.offline_price.map(|v| to_i64(v, "price")).transpose()?;
+            let ip = a
+                .interactive_price
+                .map(|v| to_i64(v, "price"))
+                .transpose()?;
+            conn.prepare_cached(
+                "INSERT INTO accounts (account_id, name, key_hash, budget, spent, offline_price, \
+                 interactive_price, created_at_ms) VALUES (?1, ?2, ?3, ?4, 0, ?5, ?6, ?7)",
+            )
+            .and_then(|mut s| {
+                s.execute(params![
+                    a.account_id,
+                    a.name,
+                    a.key_hash,
+                    budget,
+                    op,
+                    ip,
+                    a.created_at_ms
+                ])
+            })
+            .map_err(storage)?;
+            conn.prepare_cached(
+                "INSERT INTO topups (account_id, idempotency_key, amount, created_at_ms) \
+                 VALUES (?1, 'initial', ?2, ?3)",
+            )
+            .and_then(|mut s| s.execute(params![a.account_id, budget, a.created_at_ms]))
+            .map_err(storage)?;
+            get_account(conn, &a.account_id)
+                .map_err(storage)?
+                .ok_or_else(|| LedgerError::Storage("inserted account vanished".into()))
+        })
+    }
+
+    fn account_by_key_hash(
+        &self,
+        key_hash: &str,
+    ) -> BoxFuture<'_, LedgerResult<Option<AccountRecord>>> {
+        let h = key_hash.to_owned();
+        self.read(move |conn| {
+            conn.prepare_cached(&format!(
+                "SELECT {ACCOUNT_COLS} FROM accounts WHERE key_hash = ?1"
+            ))?
+            .query_row([h], account_row)
+            .optional()
+        })
+    }
+
+    fn account(&self, account_id: &str) -> BoxFuture<'_, LedgerResult<Option<AccountRecord>>> {
+        let id = account_id.to_owned();
+        self.read(move |conn| get_account(conn, &id))
+    }
+
+    fn list_accounts(&self) -> BoxFuture<'_, LedgerResult<Vec<AccountRecord>>> {
+        self.read(|conn| {
+            let mut stmt = conn.prepare_cached(&format!(
+                "SELECT {ACCOUNT_COLS} FROM accounts ORDER BY created_at_ms, account_id"
+            ))?;
+            stmt.query_map([], account_row)?.collect()
+        })
+    }
+
+    fn top_up(
+        &self,
+        account_id: &str,
+        amount: u64,
+        idempotency_key: &str,
+        at_ms: i64,
+    ) -> BoxFuture<'_, LedgerResult<AccountRecord>> {
+        let (id, key) = (account_id.to_owned(), idempotency_key.to_owned());
+        self.write(move |conn| {
+            let amount_i = to_i64(amount, "amount")?;
+            let account = get_account(conn, &id)
+                .map_err(storage)?
+                .ok_or_else(|| LedgerError::NotFound(format!("account {id:?}")))?;
+            let previous: Option<i64> = conn
+                .prepare_cached(
+                    "SELECT amount FROM topups WHERE account_id = ?1 AND idempotency_key = ?2",
+                )
+                .and_then(|mut s| s.query_row([&id, &key], |r| r.get(0)).optional())
+                .map_err(storage)?;
+            match previous {
+                Some(p) if p == amount_i => return Ok(account),
+                Some(_) => return Err(LedgerError::IdempotencyMismatch { key }),
+                None => {}
+            }
+            to_i64(account.budget.saturating_add(amount), "budget")?;
+            conn.prepare_cached(
+                "INSERT INTO topups (account_id, idempotency_key, amount, created_at_ms) \
+                 VALUES (?1, ?2, ?3, ?4)",
+            )
+            .and_then(|mut s| s.execute(params![id, key, amount_i, at_ms]))
+            .map_err(storage)?;
+            conn.prepare_cached("UPDATE accounts SET budget = budget + ?1 WHERE account_id = ?2")
+                .and_then(|mut s| s.execute(params![amount_i, id]))
+                .map_err(storage)?;
+            get_account(conn, &id)
+                .map_err(storage)?
+                .ok_or_else(|| LedgerError::NotFound(format!("account {id:?}")))
+        })
+    }
+
+    fn open_run(&self, run: RunRecord) -> BoxFuture<'_, LedgerResult<RunRecord>> {
+        self.write(move |conn| {
+            if get_account(conn, &run.account_id)
+                .map_err(storage)?
+                .is_none()
+            {
+                return Err(LedgerError::NotFound(format!("account {}", run.account_id)));
+            }
+            let cap = run
+                .budget_cap
+                .map(|v| to_i64(v, "budget_cap"))
+                .transpose()?;
+            conn.prepare_cached(&format!(
+                "INSERT INTO runs ({RUN_COLS}) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, 0, 0, ?8, ?9)"
+            ))
+            .and_then(|mut s| {
+                s.execute(params![
+                    run.run_id,
+                    run.account_id,
+                    run.expert,
+                    run.environment,
+                    to_i64(run.offline_price, "price").unwrap_or(i64::MAX),
+                    to_i64(run.interactive_price, "price").unwrap_or(i64::MAX),
+                    cap,
+                    run.label,
+                    run.created_at_ms
+                ])
+            })
+            .map_err(storage)?;
+            get_run(conn, &run.run_id)
+                .map_err(storage)?
+                .ok_or_else(|| LedgerError::Storage("inserted run vanished".into()))
+        })
+    }
+
+    fn run(&self, run_id: &str) -> BoxFuture<'_, LedgerResult<Option<RunRecord>>> {
+        let id = run_id.to_owned();
+        self.read(move |conn| get_run(conn, &id))
+    }
+
+    fn runs_of(&self, account_id: &str) -> BoxFuture<'_, LedgerResult<Vec<RunRecord>>> {
+        let id = account_id.to_owned();
+        self.read(move |conn| {
+            let mut stmt = conn.prepare_cached(&format!(
+                "SELECT {RUN_COLS} FROM runs WHERE account_id = ?1 ORDER BY created_at_ms, run_id"
+            ))?;
+            stmt.query_map([id], run_row)?.collect()
+        })
+    }
+
+    fn close_run(&self, run_id: &str) -> BoxFuture<'_, LedgerResult<RunRecord>> {
+        let id = run_id.to_owned();
+        self.write(move |conn| {
+            conn.prepare_cached("UPDATE runs SET closed = 1 WHERE run_id = ?1")
+                .and_then(|mut s| s.execute([&id]))
+                .map_err(storage)?;
+            get_run(conn, &id)
+                .map_err(storage)?
+                .ok_or_else(|| LedgerError::NotFound(format!("run {id:?}")))
+        })
+    }
+
+    fn idempotency(
+        &self,
+        account_id: &str,
+        key: &str,
+    ) -> BoxFuture<'_, LedgerResult<Option<IdempotencyRecord>>> {
+        let (a, k) = (account_id.to_owned(), key.to_owned());
+        self.read(move |conn| get_idempotency(conn, &a, &k))
+    }
+
+    fn charge(&self, charge: ChargeRequest) -> BoxFuture<'_, LedgerResult<ChargeOutcome>> {
+        self.write(move |conn| apply_charge(conn, &charge))
+    }
+
+    fn totals(&self, scope: Scope) -> BoxFuture<'_, LedgerResult<Totals>> {
+        self.read(move |conn| match &scope {
+            Scope::Run(id) => totals_query(
+                conn,
+                "SELECT kind, SUM(count), SUM(amount) FROM charges WHERE run_id = ?1 GROUP BY kind",
+                id,
+            ),
+            Scope::Account(id) => totals_query(
+                conn,
+                "SELECT kind, SUM(count), SUM(amount) FROM charges WHERE account_id = ?1 \
+                 GROUP BY kind",
+                id,
+            ),
+        })
+    }
+
+    fn entries(
+        &self,
+        run_id: &str,
+        after: u64,
+        limit: u32,
+    ) -> BoxFuture<'_, LedgerResult<Vec<LedgerEntry>>> {
+        let id = run_id.to_owned();
+        let after = i64::try_from(after).unwrap_or(i64::MAX);
+        self.read(move |conn| {
+            let mut stmt = conn.prepare_cached(
+                "SELECT entry_id, run_id, account_id, kind, count, unit_price, amount, \
+                 idempotency_key, payload_hash, created_at_ms FROM charges \
+                 WHERE run_id = ?1 AND entry_id > ?2 ORDER BY entry_id LIMIT ?3",
+            )?;
+            stmt.query_map(params![id, after, limit as i64], |r| {
+                Ok(LedgerEntry {
+                    entry_id: r.get::<_, i64>(0)? as u64,
+                    run_id: r.get(1)?,
+                    account_id: r.get(2)?,
+                    kind: kind_from(&r.get::<_, String>(3)?)?,
+                    count: r.get::<_, i64>(4)? as u64,
+                    unit_price: r.get::<_, i64>(5)? as u64,
+                    amount: r.get::<_, i64>(6)? as u64,
+                    idempotency_key: r.get(7)?,
+                    payload_hash: r.get(8)?,
+                    created_at_ms: r.get(9)?,
+                })
+            })?
+            .collect()
+        })
+    }
+
+    fn series(
+        &self,
+        scope: Scope,
+        bucket_ms: i64,
+        from_ms: i64,
+        to_ms: i64,
+    ) -> BoxFuture<'_, LedgerResult<Vec<SeriesBucket>>> {
+        let bucket_ms = bucket_ms.max(1);
+        self.read(move |conn| {
+            let (column, id) = match &scope {
+                Scope::Run(id) => ("run_id", id),
+                Scope::Account(id) => ("account_id", id),
+            };
+            let sql = format!(
+                "SELECT (created_at_ms / ?2) * ?2 AS b, kind, SUM(count), SUM(amount) FROM charges \
+                 WHERE {column} = ?1 AND created_at_ms >= ?3 AND created_at_ms < ?4 \
+                 GROUP BY b, kind ORDER BY b"
+            );
+            let mut stmt = conn.prepare_cached(&sql)?;
+            let mut rows = stmt.query(params![id, bucket_ms, from_ms, to_ms])?;
+            let mut out: Vec<SeriesBucket> = Vec::new();
+            while let Some(r) = rows.next()? {
+                let start_ms: i64 = r.get(0)?;
+                let kind = kind_from(&r.get::<_, String>(1)?)?;
+                let (count, cost) = (r.get::<_, i64>(2)? as u64, r.get::<_, i64>(3)? as u64);
+                if out.last().is_none_or(|b| b.start_ms != start_ms) {
+                    out.push(SeriesBucket {
+                        start_ms,
+                        totals: Totals::default(),
+                    });
+                }
+                let t = &mut out.last_mut().expect("pushed above").totals;
+                match kind {
+                    AnnotationKind::Offline => (t.offline_count, t.offline_cost) = (count, cost),
+                    AnnotationKind::Interactive => {
+                        (t.interactive_count, t.interactive_cost) = (count, cost)
+                    }
+                }
+            }
+            Ok(out)
+        })
+    }
+
+    fn shutdown(&self) -> BoxFuture<'_, ()> {
+        let (ack, done) = oneshot::channel();
+        let sent = self.tx.send(Msg::Stop(ack)).is_ok();
+        let handle = self.writer.lock().unwrap_or_else(|p| p.into_inner()).take();
+        Box::pin(async move {
+            if sent {
+                let _ = done.await;
+            }
+            if let Some(h) = handle {
+                let _ = tokio::task::spawn_blocking(move || h.join()).await;
+            }
+        })
+    }
+}
+
+impl Drop for SqliteLedger {
+    fn drop(&mut self) {
+        // Let the writer finish what is queued and release the database file.
+        let (ack, _done) = oneshot::channel();
+        let _ = self.tx.send(Msg::Stop(ack));
+        if let Some(h) = self.writer.lock().unwrap_or_else(|p| p.into_inner()).take() {
+            let _ = h.join();
+        }
+    }
+}

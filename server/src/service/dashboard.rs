@@ -1,0 +1,180 @@
+//! Read queries behind the dashboard endpoints. Every number comes from the ledger (DESIGN.md
+//! rule 6); an account sees only its own data, the admin sees everything.
+
+use super::Service;
+use super::types::*;
+use crate::error::ServiceError;
+use crate::ledger::Scope;
+
+/// Default and largest page of ledger entries.
+const DEFAULT_PAGE: u32 = 100;
+const MAX_PAGE: u32 = 1000;
+/// Default bucket width of the spending series, and the most buckets one query may span.
+const DEFAULT_BUCKET_MS: i64 = 60_000;
+const MAX_BUCKETS: i64 = 100_000;
+
+impl Service {
+    /// Budget, spending and run counts of one account.
+    pub async fn account_summary(
+        &self,
+        caller: &Caller,
+        account_id: &str,
+    ) -> Result<AccountSummary, ServiceError> {
+        Self::require_reader(caller, account_id)?;
+        let account = self
+            .ledger
+            .account(account_id)
+            .await?
+            .ok_or_else(|| ServiceError::NotFound(format!("account {account_id:?}")))?;
+        let usage = self.account_usage(account_id).await?;
+        let runs = self.ledger.runs_of(account_id).await?;
+        Ok(AccountSummary {
+            account: account.into(),
+            usage,
+            run_count: runs.len() as u64,
+            open_runs: runs.iter().filter(|r| !r.closed).count() as u64,
+        })
+    }
+
+    /// The runs of one account with their usage, oldest first.
+    pub async fn list_runs(
+        &self,
+        caller: &Caller,
+        account_id: &str,
+    ) -> Result<Vec<RunView>, ServiceError> {
+        Self::require_reader(caller, account_id)?;
+        if self.ledger.account(account_id).await?.is_none() {
+            return Err(ServiceError::NotFound(format!("account {account_id:?}")));
+        }
+        let mut out = Vec::new();
+        for r in self.ledger.runs_of(account_id).await? {
+            out.push(self.run_view(r).await?);
+        }
+        Ok(out)
+    }
+
+    /// One run with its expert, environment, prices and usage.
+    pub async fn run_summary(
+        &self,
+        caller: &Caller,
+        run_id: &str,
+    ) -> Result<RunView, ServiceError> {
+        self.get_run(caller, run_id).await
+    }
+
+    /// Spending over time in buckets, for an account or one run.
+    pub async fn spending_series(
+        &self,
+        caller: &Caller,
+        q: SeriesQuery,
+    ) -> Result<SpendingSeries, ServiceError> {
+        let bucket_ms = q.bucket_ms.unwrap_or(DEFAULT_BUCKET_MS);
+        if bucket_ms < 1 {
+            return Err(ServiceError::InvalidArgument(
+                "bucket_ms must be at least 1".into(),
+            ));
+        }
+        let from_ms = q.from_ms.unwrap_or(0);
+        let to_ms = q.to_ms.unwrap_or(i64::MAX);
+        if from_ms >= to_ms {
+            return Err(ServiceError::InvalidArgument(
+                "from_ms must be before to_ms".into(),
+            ));
+        }
+        let scope = match (&q.run_id, &q.account_id) {
+            (Some(run_id), account) => {
+                let r = self.readable_run(caller, run_id).await?;
+                if let Some(a) = account
+                    && a != &r.account_id
+                {
+                    return Err(ServiceError::InvalidArgument(format!(
+                        "run {run_id} does not belong to account {a}"
+                    )));
+                }
+                Scope::Run(run_id.clone())
+            }
+            (None, Some(a)) => {
+                Self::require_reader(caller, a)?;
+                Scope::Account(a.clone())
+            }
+            (None, None) => match caller {
+                Caller::Account(a) => Scope::Account(a.clone()),
+                Caller::Admin => {
+                    return Err(ServiceError::InvalidArgument(
+                        "give account_id or run_id".into(),
+                    ));
+                }
+            },
+        };
+        let raw = self
+            .ledger
+            .series(scope.clone(), bucket_ms, from_ms, to_ms)
+            .await?;
+        if let (Some(first), Some(last)) = (raw.first(), raw.last())
+            && (last.start_ms - first.start_ms) / bucket_ms > MAX_BUCKETS
+        {
+            return Err(ServiceError::InvalidArgument(format!(
+                "the series spans more than {MAX_BUCKETS} buckets; use a wider bucket_ms"
+            )));
+        }
+        let mut cumulative = 0;
+        let buckets = raw
+            .into_iter()
+            .map(|b| {
+                cumulative += b.totals.spent();
+                SpendingBucket {
+                    start_ms: b.start_ms,
+                    offline_count: b.totals.offline_count,
+                    interactive_count: b.totals.interactive_count,
+                    offline_cost: b.totals.offline_cost,
+                    interactive_cost: b.totals.interactive_cost,
+                    spent: b.totals.spent(),
+                    cumulative,
+                }
+            })
+            .collect();
+        let (account_id, run_id) = match scope {
+            Scope::Account(a) => (Some(a), None),
+            Scope::Run(r) => (q.account_id, Some(r)),
+        };
+        Ok(SpendingSeries {
+            account_id,
+            run_id,
+            bucket_ms,
+            buckets,
+        })
+    }
+
+    /// One page of a run's ledger entries, oldest first.
+    pub async fn ledger_entries(
+        &self,
+        caller: &Caller,
+        run_id: &str,
+        page: PageQuery,
+    ) -> Result<EntriesPage, ServiceError> {
+        self.readable_run(caller, run_id).await?;
+        let limit = page.limit.unwrap_or(DEFAULT_PAGE);
+        if limit == 0 || limit > MAX_PAGE {
+            return Err(ServiceError::InvalidArgument(format!(
+                "limit must be between 1 and {MAX_PAGE}"
+            )));
+        }
+        // One extra row tells whether another page follows.
+        let mut entries = self
+            .ledger
+            .entries(run_id, page.after.unwrap_or(0), limit + 1)
+            .await?;
+        let more = entries.len() > limit as usize;
+        entries.truncate(limit as usize);
+        let next_after = if more {
+            entries.last().map(|e| e.entry_id)
+        } else {
+            None
+        };
+        Ok(EntriesPage {
+            run_id: run_id.to_owned(),
+            entries,
+            next_after,
+        })
+    }
+}

@@ -1,0 +1,404 @@
+//! Plain serde types of the service API: what the transports convert from and to.
+
+use serde::{Deserialize, Serialize};
+use stagger_core::{Action, Space};
+
+use crate::ledger::{AccountRecord, LedgerEntry, RunRecord, Totals};
+
+/// Who is calling, after authentication.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(tag = "type", content = "account_id", rename_all = "snake_case")]
+pub enum Caller {
+    /// The operator, with the server's admin key: reads everything, charges nothing.
+    Admin,
+    /// An account, with its own API key: sees only its own runs.
+    Account(String),
+}
+
+/// Prices in integer credit units per state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Prices {
+    /// Offline price (demonstration states).
+    pub offline: u64,
+    /// Interactive price (asked states).
+    pub interactive: u64,
+}
+
+/// One expert of the catalogue.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExpertInfo {
+    /// Name.
+    pub name: String,
+    /// Its environment, if the server has it (otherwise interactive annotation only).
+    pub environment: Option<String>,
+    /// One-line description.
+    pub description: String,
+    /// States it labels.
+    pub observation_space: Space,
+    /// Actions it returns.
+    pub action_space: Space,
+    /// Prices before per-account overrides.
+    pub default_prices: Prices,
+}
+
+/// One environment of the catalogue.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EnvironmentInfo {
+    /// Name.
+    pub name: String,
+    /// One-line description.
+    pub description: String,
+    /// Observation space.
+    pub observation_space: Space,
+    /// Action space.
+    pub action_space: Space,
+    /// Time limit `H`.
+    pub horizon: u32,
+}
+
+/// The catalogue.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CatalogView {
+    /// Experts by name.
+    pub experts: Vec<ExpertInfo>,
+    /// Environments by name.
+    pub environments: Vec<EnvironmentInfo>,
+}
+
+/// Spending of an account or a run, computed from the ledger.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct UsageView {
+    /// Credits available in this scope (account budget, or the run's cap when it has one).
+    pub budget: u64,
+    /// Credits spent in this scope.
+    pub spent: u64,
+    /// Credits that can still be spent in this scope (for a run, also bounded by the account).
+    pub remaining: u64,
+    /// Offline states charged.
+    pub offline_count: u64,
+    /// Interactive states charged.
+    pub interactive_count: u64,
+    /// Credits for offline states.
+    pub offline_cost: u64,
+    /// Credits for interactive states.
+    pub interactive_cost: u64,
+}
+
+impl UsageView {
+    /// Builds a usage from ledger totals.
+    pub fn from_totals(budget: u64, remaining: u64, t: Totals) -> Self {
+        Self {
+            budget,
+            spent: t.spent(),
+            remaining,
+            offline_count: t.offline_count,
+            interactive_count: t.interactive_count,
+            offline_cost: t.offline_cost,
+            interactive_cost: t.interactive_cost,
+        }
+    }
+}
+
+/// An account, without its key.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AccountView {
+    /// Identifier.
+    pub account_id: String,
+    /// Display name.
+    pub name: String,
+    /// Credits granted.
+    pub budget: u64,
+    /// Credits spent.
+    pub spent: u64,
+    /// Offline price override.
+    pub offline_price: Option<u64>,
+    /// Interactive price override.
+    pub interactive_price: Option<u64>,
+    /// Unix milliseconds.
+    pub created_at_ms: i64,
+}
+
+impl From<AccountRecord> for AccountView {
+    fn from(a: AccountRecord) -> Self {
+        Self {
+            account_id: a.account_id,
+            name: a.name,
+            budget: a.budget,
+            spent: a.spent,
+            offline_price: a.offline_price,
+            interactive_price: a.interactive_price,
+            created_at_ms: a.created_at_ms,
+        }
+    }
+}
+
+/// A run with its usage.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RunView {
+    /// Identifier.
+    pub run_id: String,
+    /// Owning account.
+    pub account_id: String,
+    /// Expert.
+    pub expert: String,
+    /// Environment (empty when the expert has none).
+    pub environment: String,
+    /// Prices fixed at open.
+    pub prices: Prices,
+    /// Spending cap.
+    pub budget_cap: Option<u64>,
+    /// Closed runs refuse charges.
+    pub closed: bool,
+    /// Free text.
+    pub label: String,
+    /// Unix milliseconds.
+    pub created_at_ms: i64,
+    /// Spending so far.
+    pub usage: UsageView,
+}
+
+impl RunView {
+    /// Combines a stored run with its usage.
+    pub fn new(r: RunRecord, usage: UsageView) -> Self {
+        Self {
+            run_id: r.run_id,
+            account_id: r.account_id,
+            expert: r.expert,
+            environment: r.environment,
+            prices: Prices {
+                offline: r.offline_price,
+                interactive: r.interactive_price,
+            },
+            budget_cap: r.budget_cap,
+            closed: r.closed,
+            label: r.label,
+            created_at_ms: r.created_at_ms,
+            usage,
+        }
+    }
+}
+
+/// Parameters of opening a run.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct OpenRun {
+    /// Expert name.
+    pub expert: String,
+    /// Environment name; `None` or empty: the expert's own.
+    #[serde(default)]
+    pub environment: Option<String>,
+    /// Spending cap of the run.
+    #[serde(default)]
+    pub budget_cap: Option<u64>,
+    /// Free text shown on dashboards.
+    #[serde(default)]
+    pub label: String,
+}
+
+/// Parameters of an interactive annotation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AnnotateParams {
+    /// Run charged.
+    pub run_id: String,
+    /// Client-chosen idempotency key.
+    pub idempotency_key: String,
+    /// States to label.
+    pub states: Vec<Vec<f32>>,
+}
+
+/// Result of an interactive annotation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Annotation {
+    /// The request's key.
+    pub idempotency_key: String,
+    /// One action per state, in order.
+    pub actions: Vec<Action>,
+    /// Credits the request cost (also on replays, where nothing new was charged).
+    pub charged: u64,
+    /// True for an idempotent replay.
+    pub replayed: bool,
+}
+
+/// How demonstration episodes are sampled.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DemoMode {
+    /// Every state of every episode.
+    #[default]
+    Full,
+    /// One uniformly drawn state per episode.
+    OneStatePerEpisode,
+}
+
+/// Parameters of an offline demonstration.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DemonstrateParams {
+    /// Run charged.
+    pub run_id: String,
+    /// Client-chosen idempotency key.
+    pub idempotency_key: String,
+    /// Number of episodes.
+    pub episodes: u32,
+    /// Rollout seed; episode `i` uses [`crate::service::episode_seed`]`(seed, i)`.
+    pub seed: u64,
+    /// Sampling mode.
+    #[serde(default)]
+    pub mode: DemoMode,
+}
+
+/// One step of a demonstration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DemoStep {
+    /// Time step in the episode (0 = reset state).
+    pub t: u32,
+    /// The state.
+    pub state: Vec<f32>,
+    /// The expert's action on it.
+    pub action: Action,
+    /// Reward of taking the action.
+    pub reward: f64,
+    /// The step ended the episode inside the MDP.
+    pub terminated: bool,
+    /// The step hit the time limit.
+    pub truncated: bool,
+}
+
+/// One delivered trajectory (or its one sampled step).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrajectoryView {
+    /// Episode index within the request.
+    pub episode: u32,
+    /// Environment seed of the episode.
+    pub env_seed: u64,
+    /// Delivered (charged) steps.
+    pub steps: Vec<DemoStep>,
+    /// Undiscounted return of the whole episode.
+    pub episode_return: f64,
+    /// Length of the whole episode.
+    pub episode_length: u32,
+    /// Credits charged for the delivered steps.
+    pub charged: u64,
+    /// True for an idempotent replay.
+    pub replayed: bool,
+}
+
+/// Result of an offline demonstration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Demonstration {
+    /// The trajectories, by episode.
+    pub trajectories: Vec<TrajectoryView>,
+    /// Credits of the whole request.
+    pub charged: u64,
+    /// True for an idempotent replay.
+    pub replayed: bool,
+}
+
+/// Parameters of creating an account.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct NewAccountParams {
+    /// Display name.
+    pub name: String,
+    /// Initial budget.
+    pub budget: u64,
+    /// Offline price override.
+    #[serde(default)]
+    pub offline_price: Option<u64>,
+    /// Interactive price override.
+    #[serde(default)]
+    pub interactive_price: Option<u64>,
+}
+
+/// A created account and its key (shown once).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CreatedAccount {
+    /// The account.
+    pub account: AccountView,
+    /// Its API key; the server keeps only the hash.
+    pub api_key: String,
+}
+
+/// Dashboard: one account.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AccountSummary {
+    /// The account.
+    pub account: AccountView,
+    /// Its spending, computed from the ledger.
+    pub usage: UsageView,
+    /// Number of runs.
+    pub run_count: u64,
+    /// Number of open runs.
+    pub open_runs: u64,
+}
+
+/// Dashboard: a spending time series query.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SeriesQuery {
+    /// Account (default: the caller's; required for the admin unless `run_id` is given).
+    #[serde(default)]
+    pub account_id: Option<String>,
+    /// Restrict to one run.
+    #[serde(default)]
+    pub run_id: Option<String>,
+    /// Bucket width in milliseconds (default 60 000).
+    #[serde(default)]
+    pub bucket_ms: Option<i64>,
+    /// Start, Unix milliseconds inclusive (default: everything).
+    #[serde(default)]
+    pub from_ms: Option<i64>,
+    /// End, Unix milliseconds exclusive (default: everything).
+    #[serde(default)]
+    pub to_ms: Option<i64>,
+}
+
+/// Dashboard: one bucket of spending.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SpendingBucket {
+    /// Bucket start, Unix milliseconds.
+    pub start_ms: i64,
+    /// Offline states charged in the bucket.
+    pub offline_count: u64,
+    /// Interactive states charged in the bucket.
+    pub interactive_count: u64,
+    /// Offline credits in the bucket.
+    pub offline_cost: u64,
+    /// Interactive credits in the bucket.
+    pub interactive_cost: u64,
+    /// All credits in the bucket.
+    pub spent: u64,
+    /// Credits spent up to the end of this bucket (within the query range).
+    pub cumulative: u64,
+}
+
+/// Dashboard: a spending time series (non-empty buckets only, oldest first).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SpendingSeries {
+    /// Account covered.
+    pub account_id: Option<String>,
+    /// Run covered.
+    pub run_id: Option<String>,
+    /// Bucket width.
+    pub bucket_ms: i64,
+    /// Buckets.
+    pub buckets: Vec<SpendingBucket>,
+}
+
+/// Dashboard: a page request over ledger entries.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PageQuery {
+    /// Return entries with `entry_id` greater than this (the previous page's `next_after`).
+    #[serde(default)]
+    pub after: Option<u64>,
+    /// Page size (default 100, at most 1000).
+    #[serde(default)]
+    pub limit: Option<u32>,
+}
+
+/// Dashboard: one page of a run's ledger entries.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct EntriesPage {
+    /// Run.
+    pub run_id: String,
+    /// Entries, oldest first.
+    pub entries: Vec<LedgerEntry>,
+    /// Pass as `after` to get the next page; `None` when this page is the last.
+    pub next_after: Option<u64>,
+}
