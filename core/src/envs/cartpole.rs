@@ -3,7 +3,7 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::{EnvError, PhysicalState, check_state, uniform};
+use super::{EnvError, PhysicalState, check_state, pow2, uniform};
 use crate::env::{Env, Step};
 use crate::space::{Action, Space};
 
@@ -103,9 +103,9 @@ impl Env for CartPole {
         let costheta = theta.cos();
         let sintheta = theta.sin();
         // Same operation order as Gymnasium, so that results agree to the last bit.
-        let temp = (force + POLEMASS_LENGTH * (theta_dot * theta_dot) * sintheta) / TOTAL_MASS;
+        let temp = (force + POLEMASS_LENGTH * pow2(theta_dot) * sintheta) / TOTAL_MASS;
         let thetaacc = (GRAVITY * sintheta - costheta * temp)
-            / (LENGTH * (4.0 / 3.0 - MASSPOLE * (costheta * costheta) / TOTAL_MASS));
+            / (LENGTH * (4.0 / 3.0 - MASSPOLE * pow2(costheta) / TOTAL_MASS));
         let xacc = temp - POLEMASS_LENGTH * thetaacc * costheta / TOTAL_MASS;
         let x = x + TAU * x_dot;
         let x_dot = x_dot + TAU * xacc;

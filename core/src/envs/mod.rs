@@ -84,6 +84,17 @@ pub(crate) fn check_state(state: &[f64], expected: usize) -> Result<(), EnvError
     }
 }
 
+/// Python's and numpy's `x ** 2` on a float64: C `pow(x, 2.0)`, which is not always bit-identical
+/// to `x * x`. `black_box` keeps the compiler from rewriting the call into a multiplication.
+pub(crate) fn pow2(x: f64) -> f64 {
+    x.powf(std::hint::black_box(2.0))
+}
+
+/// numpy's `u ** 2` on a float32 scalar: C `powf(u, 2.0f)`.
+pub(crate) fn pow2_f32(x: f32) -> f32 {
+    x.powf(std::hint::black_box(2.0))
+}
+
 /// numpy's `Generator.uniform(low, high)`: `low + (high - low) * U[0, 1)`.
 pub(crate) fn uniform(rng: &mut impl rand::Rng, low: f64, high: f64) -> f64 {
     low + (high - low) * rng.random::<f64>()

@@ -8,7 +8,7 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::{EnvError, PhysicalState, check_state, uniform};
+use super::{EnvError, PhysicalState, check_state, pow2, uniform};
 use crate::env::{Env, Step};
 use crate::space::{Action, Space};
 
@@ -160,9 +160,8 @@ impl Env for MountainCarContinuous {
         self.position = pos as f32 as f64;
         self.velocity = vel as f32 as f64;
         self.f32_state = true;
-        let a = a as f64;
         let goal = if terminated { 100.0 } else { 0.0 };
-        let reward = goal - a * a * 0.1;
+        let reward = goal - pow2(a as f64) * 0.1;
         Step {
             obs: self.obs(),
             reward,

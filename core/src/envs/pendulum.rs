@@ -6,7 +6,7 @@ use std::f64::consts::PI;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use super::{EnvError, PhysicalState, check_state, uniform};
+use super::{EnvError, PhysicalState, check_state, pow2, pow2_f32, uniform};
 use crate::env::{Env, Step};
 use crate::space::{Action, Space};
 
@@ -90,8 +90,8 @@ impl Env for Pendulum {
     fn step(&mut self, action: &Action) -> Step {
         let [th, thdot] = self.state;
         let u: f32 = action.values()[0].clamp(-MAX_TORQUE, MAX_TORQUE);
-        let an = angle_normalize(th);
-        let costs = an * an + 0.1 * (thdot * thdot) + (0.001f32 * (u * u)) as f64;
+        // `u ** 2` and `0.001 * u**2` are float32 operations in numpy 2; the squares are `pow` calls.
+        let costs = pow2(angle_normalize(th)) + 0.1 * pow2(thdot) + (0.001f32 * pow2_f32(u)) as f64;
         // `3.0 / (m l^2) * u` multiplies a float32 by a Python float: a float32 product.
         let torque_term = ((3.0 / (M * L * L)) as f32 * u) as f64;
         let newthdot = thdot + (3.0 * G / (2.0 * L) * th.sin() + torque_term) * DT;
