@@ -144,6 +144,7 @@ fn split_row(row: &str) -> Result<Vec<String>, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::report::test_dir::{TestDir, point};
 
     #[test]
     fn quoting_round_trips() {
@@ -152,5 +153,95 @@ mod tests {
             assert_eq!(split_row(&row).unwrap(), vec![name.to_string(), "1".into()]);
         }
         assert!(split_row("\"open,1").is_err());
+    }
+
+    fn awkward_points() -> Vec<CurvePoint> {
+        let mut a = point("stagger", 7, 0, 0.1 + 0.2);
+        a.eval_std = 1e-12;
+        let mut b = point("warm-stagger, WSD (1/4)", u64::MAX, 123_456, -17.25);
+        b.eval_lo = -1e300;
+        let c = point("dagger \"beta\"", 3, 40, 500.0);
+        vec![a, b, c]
+    }
+
+    #[test]
+    fn round_trip_is_exact_and_header_comes_first() {
+        let dir = TestDir::new("csv-round-trip");
+        let path = dir.path("curve.csv");
+        let points = awkward_points();
+        write_curve_csv(&path, &points).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert_eq!(
+            text.lines().next().unwrap(),
+            "algo,seed,offline,interactive,cost,eval_mean,eval_std,eval_lo,eval_hi"
+        );
+        assert_eq!(text.lines().count(), points.len() + 1);
+        assert_eq!(read_curve_csv(&path).unwrap(), points);
+    }
+
+    #[test]
+    fn columns_are_found_by_name() {
+        let dir = TestDir::new("csv-by-name");
+        let path = dir.path("curve.csv");
+        std::fs::write(
+            &path,
+            "cost,algo,seed,offline,interactive,eval_mean,eval_std,eval_lo,eval_hi,extra\n\
+             40,bc,1,40,0,12.5,1,11,14,ignored\n",
+        )
+        .unwrap();
+        let points = read_curve_csv(&path).unwrap();
+        assert_eq!(points.len(), 1);
+        assert_eq!((points[0].algo.as_str(), points[0].cost), ("bc", 40));
+        assert_eq!(points[0].eval_mean, 12.5);
+    }
+
+    #[test]
+    fn bad_rows_name_their_line() {
+        let dir = TestDir::new("csv-bad");
+        let path = dir.path("curve.csv");
+        let header = CSV_HEADER.join(",");
+        std::fs::write(
+            &path,
+            format!("{header}\nbc,1,0,0,0,1,1,1,1\nbc,x,0,0,0,1,1,1,1\n"),
+        )
+        .unwrap();
+        match read_curve_csv(&path) {
+            Err(ReportError::Parse { line, message }) => {
+                assert_eq!(line, 3);
+                assert!(message.contains("seed"), "{message}");
+            }
+            other => panic!("expected a parse error, got {other:?}"),
+        }
+        std::fs::write(&path, "algo,seed\nbc,1\n").unwrap();
+        assert!(matches!(
+            read_curve_csv(&path),
+            Err(ReportError::Parse { line: 1, .. })
+        ));
+        std::fs::write(&path, format!("{header}\nbc,1,0\n")).unwrap();
+        assert!(matches!(
+            read_curve_csv(&path),
+            Err(ReportError::Parse { line: 2, .. })
+        ));
+    }
+
+    #[test]
+    fn non_finite_values_are_refused_and_nothing_is_written() {
+        let dir = TestDir::new("csv-nan");
+        let path = dir.path("curve.csv");
+        let mut p = point("bc", 1, 10, 1.0);
+        p.eval_std = f64::NAN;
+        let err = write_curve_csv(&path, &[p]).unwrap_err();
+        assert!(matches!(err, ReportError::Invalid(_)), "{err}");
+        assert!(err.to_string().contains("eval_std"), "{err}");
+        assert!(!path.exists());
+    }
+
+    #[test]
+    fn a_missing_file_is_an_io_error_naming_it() {
+        let dir = TestDir::new("csv-missing");
+        let path = dir.path("nope.csv");
+        let err = read_curve_csv(&path).unwrap_err();
+        assert!(matches!(err, ReportError::Io(_)));
+        assert!(err.to_string().contains("nope.csv"), "{err}");
     }
 }

@@ -16,6 +16,8 @@ mod font;
 mod jsonl;
 mod plot;
 mod summary;
+#[cfg(test)]
+mod test_dir;
 
 pub use band::{AlgoCurve, BandOptions, BandPoint, aggregate_curves, bootstrap_mean_band};
 pub use csv::{CSV_HEADER, read_curve_csv, write_curve_csv};

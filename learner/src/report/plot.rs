@@ -213,3 +213,175 @@ where
         .map_err(plot_err)?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::test_dir::{TestDir, point};
+
+    fn two_algorithms() -> Vec<CurvePoint> {
+        let mut points = Vec::new();
+        for seed in 0..3u64 {
+            for k in 0..=10u64 {
+                let x = k as f64 / 10.0;
+                points.push(point(
+                    "stagger",
+                    seed,
+                    k * 20,
+                    500.0 * x.sqrt() + seed as f64 * 40.0 * (1.0 - x),
+                ));
+                points.push(point(
+                    "behaviour-cloning",
+                    seed,
+                    k * 20,
+                    300.0 * x - seed as f64 * 25.0,
+                ));
+            }
+        }
+        points
+    }
+
+    /// CRC-32 (ISO-HDLC), as PNG chunks use it.
+    fn crc32(bytes: &[u8]) -> u32 {
+        let mut crc = !0u32;
+        for &b in bytes {
+            crc ^= u32::from(b);
+            for _ in 0..8 {
+                crc = if crc & 1 == 1 {
+                    (crc >> 1) ^ 0xEDB8_8320
+                } else {
+                    crc >> 1
+                };
+            }
+        }
+        !crc
+    }
+
+    /// Walks a PNG's chunks, checking each CRC; returns (width, height, chunk types).
+    fn png_chunks(png: &[u8]) -> (u32, u32, Vec<String>) {
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "PNG signature");
+        let (mut at, mut types, mut size) = (8, Vec::new(), (0, 0));
+        while at < png.len() {
+            let len = u32::from_be_bytes(png[at..at + 4].try_into().unwrap()) as usize;
+            let body = &png[at + 4..at + 8 + len];
+            let crc = u32::from_be_bytes(png[at + 8 + len..at + 12 + len].try_into().unwrap());
+            assert_eq!(crc32(body), crc, "chunk CRC");
+            let kind = String::from_utf8(body[..4].to_vec()).unwrap();
+            if kind == "IHDR" {
+                let be = |i: usize| u32::from_be_bytes(body[i..i + 4].try_into().unwrap());
+                size = (be(4), be(8));
+            }
+            types.push(kind);
+            at += 12 + len;
+        }
+        (size.0, size.1, types)
+    }
+
+    #[test]
+    fn png_is_written_with_the_requested_size() {
+        let dir = TestDir::new("plot-png");
+        let path = dir.path("curve.png");
+        let options = PlotOptions {
+            width: 640,
+            height: 400,
+            ..PlotOptions::default()
+        };
+        plot_curves_with(&path, "cartpole", &two_algorithms(), Some(500.0), &options).unwrap();
+        // `STAGGER_KEEP_PLOT=/tmp/curve.png cargo test ...` keeps the figure for a look.
+        if let Ok(keep) = std::env::var("STAGGER_KEEP_PLOT") {
+            std::fs::copy(&path, keep).unwrap();
+        }
+        let (w, h, chunks) = png_chunks(&std::fs::read(&path).unwrap());
+        assert_eq!((w, h), (640, 400));
+        assert_eq!(chunks.first().map(String::as_str), Some("IHDR"));
+        assert!(chunks.iter().any(|c| c == "IDAT"));
+        assert_eq!(chunks.last().map(String::as_str), Some("IEND"));
+    }
+
+    #[test]
+    fn svg_holds_the_names_and_labels() {
+        let dir = TestDir::new("plot-svg");
+        let path = dir.path("curve.SVG");
+        plot_curves(&path, "Stagger on cartpole", &two_algorithms(), Some(487.5)).unwrap();
+        let svg = std::fs::read_to_string(&path).unwrap();
+        assert!(svg.starts_with("<svg"), "{}", &svg[..80.min(svg.len())]);
+        for text in [
+            "Stagger on cartpole",
+            "stagger (3 seeds)",
+            "behaviour-cloning (3 seeds)",
+            "expert (487.5)",
+            X_LABEL,
+            Y_LABEL,
+        ] {
+            assert!(svg.contains(text), "missing {text:?}");
+        }
+        // One shaded band per algorithm.
+        assert_eq!(svg.matches("<polygon").count(), 2);
+    }
+
+    #[test]
+    fn lines_bands_and_text_are_drawn() {
+        let curves = aggregate_curves(&two_algorithms(), &BandOptions::default()).unwrap();
+        let (w, h) = (480u32, 320u32);
+        let mut pixels = vec![0u8; (w * h * 3) as usize];
+        ensure_font().unwrap();
+        {
+            let root = BitMapBackend::with_buffer(&mut pixels, (w, h)).into_drawing_area();
+            draw(&root, "a title", &curves, Some(500.0)).unwrap();
+            root.present().unwrap();
+        }
+        let rgb = |x: u32, y: u32| {
+            let i = ((y * w + x) * 3) as usize;
+            (pixels[i], pixels[i + 1], pixels[i + 2])
+        };
+        let count = |f: &dyn Fn((u8, u8, u8)) -> bool, rows: std::ops::Range<u32>| {
+            rows.flat_map(|y| (0..w).map(move |x| (x, y)))
+                .filter(|&(x, y)| f(rgb(x, y)))
+                .count()
+        };
+        for i in 0..2 {
+            let c = Palette99::pick(i).to_rgba();
+            assert!(
+                count(&|p| p == (c.0, c.1, c.2), 0..h) > 50,
+                "line of algorithm {i}"
+            );
+        }
+        // The caption is glyphs, not nothing: dark pixels in the top margin.
+        assert!(count(&|(r, g, b)| r < 100 && g < 100 && b < 100, 0..30) > 20);
+    }
+
+    #[test]
+    fn bad_requests_are_refused() {
+        let dir = TestDir::new("plot-bad");
+        let points = two_algorithms();
+        let err = plot_curves(&dir.path("curve.pdf"), "t", &points, None).unwrap_err();
+        assert!(
+            matches!(err, ReportError::Plot(ref m) if m.contains(".png or .svg")),
+            "{err}"
+        );
+        assert!(matches!(
+            plot_curves(&dir.path("c.png"), "t", &[], None),
+            Err(ReportError::Invalid(_))
+        ));
+        assert!(matches!(
+            plot_curves(&dir.path("c.png"), "t", &points, Some(f64::NAN)),
+            Err(ReportError::Invalid(_))
+        ));
+        let missing_dir = dir.path("no/such/dir/c.svg");
+        assert!(plot_curves(&missing_dir, "t", &points, None).is_err());
+    }
+
+    #[test]
+    fn a_single_point_and_a_flat_curve_still_plot() {
+        let dir = TestDir::new("plot-degenerate");
+        let path = dir.path("one.svg");
+        plot_curves(&path, "one", &[point("bc", 1, 0, 3.0)], None).unwrap();
+        assert!(
+            std::fs::read_to_string(&path)
+                .unwrap()
+                .contains("bc (seed 1)")
+        );
+        let flat = [point("bc", 1, 0, 3.0), point("bc", 1, 10, 3.0)];
+        plot_curves(&dir.path("flat.png"), "flat", &flat, Some(3.0)).unwrap();
+    }
+}

@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::band::{BandOptions, algo_rng, bootstrap_mean_band, mean};
+use super::band::{AlgoRuns, BandOptions, algo_rng, bootstrap_mean_band, group_runs, mean};
 use super::{CurvePoint, ReportError};
 
 /// One algorithm's result over its seeds.
@@ -37,25 +37,13 @@ pub fn summarize_curves(
 ) -> Result<Vec<SummaryRow>, ReportError> {
     options.validate()?;
     super::curve::validate_all(points)?;
-    let mut finals: Vec<(&str, Vec<&CurvePoint>)> = Vec::new();
-    for p in points {
-        let algo = match finals.iter_mut().find(|(a, _)| *a == p.algo) {
-            Some((_, runs)) => runs,
-            None => {
-                finals.push((&p.algo, Vec::new()));
-                &mut finals.last_mut().expect("just pushed").1
-            }
-        };
-        match algo.iter_mut().find(|q| q.seed == p.seed) {
-            // Later points at the same cost are later evaluations, so `>=`.
-            Some(q) if p.cost >= q.cost => *q = p,
-            Some(_) => {}
-            None => algo.push(p),
-        }
-    }
-    Ok(finals
+    Ok(group_runs(points)
         .into_iter()
-        .map(|(algo, runs)| {
+        .map(|AlgoRuns { algo, runs }| {
+            let runs: Vec<&CurvePoint> = runs
+                .iter()
+                .map(|r| *r.points.last().expect("a run has points"))
+                .collect();
             let values: Vec<f64> = runs.iter().map(|p| p.eval_mean).collect();
             let final_mean = mean(&values);
             let (final_lo, final_hi) = match runs.as_slice() {
@@ -154,4 +142,97 @@ pub fn summary_table(rows: &[SummaryRow]) -> String {
         table.push_str(&line(row.each_ref().map(String::as_str)));
     }
     table
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::test_dir::point;
+
+    fn row(algo: &str, seeds: usize, final_mean: f64, cost: u64) -> SummaryRow {
+        SummaryRow {
+            algo: algo.to_string(),
+            seeds,
+            final_mean,
+            final_lo: final_mean - 1.5,
+            final_hi: final_mean + 12.25,
+            cost,
+            offline: cost / 2,
+            interactive: cost - cost / 2,
+            return_per_kcredit: final_mean * 1000.0 / cost as f64,
+        }
+    }
+
+    #[test]
+    fn the_table_aligns_columns_and_holds_every_row() {
+        let rows = [
+            row("bc", 1, 9.0, 100),
+            row("warm-stagger", 10, 500.0, 123_456),
+            row("stagger", 3, -7.125, 7),
+        ];
+        let table = summary_table(&rows);
+        let lines: Vec<&str> = table.lines().collect();
+        assert_eq!(lines.len(), rows.len() + 2);
+        assert!(lines[1].chars().all(|c| c == '-'));
+        let width = lines[0].chars().count();
+        assert!(lines.iter().all(|l| l.chars().count() == width), "{table}");
+        for (line, r) in lines[2..].iter().zip(&rows) {
+            assert!(line.starts_with(&r.algo), "{line}");
+            assert!(line.contains(&format!("{:.2}", r.final_mean)), "{line}");
+            assert!(line.contains(&r.cost.to_string()), "{line}");
+        }
+        // Right-aligned numeric columns end where their header ends.
+        for header in ["seeds", "cost", "interactive", "return/kcredit"] {
+            let end = lines[0].find(header).unwrap() + header.len();
+            for line in &lines[2..] {
+                let bytes = line.as_bytes();
+                assert!(bytes[end - 1].is_ascii_digit(), "{header} in {line:?}");
+                assert!(
+                    end == bytes.len() || bytes[end] == b' ',
+                    "{header} in {line:?}"
+                );
+            }
+        }
+        // The band column starts where its header starts.
+        let band = lines[0].find("final band").unwrap();
+        assert!(
+            lines[2..].iter().all(|l| l.as_bytes()[band] == b'['),
+            "{table}"
+        );
+    }
+
+    #[test]
+    fn non_finite_numbers_show_as_na() {
+        let mut r = row("bc", 1, 0.0, 0);
+        r.return_per_kcredit = f64::NAN;
+        assert!(summary_table(&[r]).lines().nth(2).unwrap().ends_with("n/a"));
+    }
+
+    #[test]
+    fn summaries_use_each_seeds_final_point() {
+        let points = [
+            point("stagger", 1, 0, 0.0),
+            point("stagger", 1, 300, 400.0),
+            point("stagger", 2, 0, 0.0),
+            point("stagger", 2, 300, 500.0),
+            point("stagger", 2, 100, 50.0),
+            point("bc", 9, 200, 80.0),
+        ];
+        let rows = summarize_curves(&points, &BandOptions::default()).unwrap();
+        assert_eq!(rows.len(), 2);
+        let s = &rows[0];
+        assert_eq!(
+            (s.algo.as_str(), s.seeds, s.final_mean, s.cost),
+            ("stagger", 2, 450.0, 300)
+        );
+        assert_eq!((s.offline, s.interactive), (100, 200));
+        assert!(
+            s.final_lo < s.final_mean && s.final_mean < s.final_hi,
+            "{s:?}"
+        );
+        assert_eq!(s.return_per_kcredit, 1500.0);
+        let b = &rows[1];
+        assert_eq!((b.seeds, b.final_lo, b.final_hi), (1, 75.0, 85.0));
+        assert_eq!(b.return_per_kcredit, 400.0);
+    }
 }
