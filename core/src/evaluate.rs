@@ -79,7 +79,7 @@ pub fn evaluate(
     let mut lengths = Vec::with_capacity(episodes);
     for i in 0..episodes as u64 {
         let s = episode_seed(seed, i);
-        let mut rng = ChaCha8Rng::seed_from_u64(s ^ 0x5eed_0f_ac7);
+        let mut rng = ChaCha8Rng::seed_from_u64(s ^ 0x0005_eed0_fac7);
         let t = rollout(env, policy, s, &mut rng);
         returns.push(t.total_return());
         lengths.push(t.len());

@@ -884,25 +884,54 @@ impl Model for MlpModel {
     }
 }
 
-/// Serialises F32 tensors (name, shape, values) and string metadata to safetensors bytes.
+/// Serialises F32 tensors (name, shape, values) and string metadata to safetensors bytes. Written
+/// here rather than with `safetensors::serialize`, whose header follows a `HashMap`'s random order:
+/// the same parameters must give the same bytes.
 pub(crate) fn safetensors_bytes(
     tensors: &[(&str, Vec<usize>, &[f32])],
     meta: HashMap<String, String>,
 ) -> Result<Vec<u8>, FitError> {
-    let bytes: Vec<Vec<u8>> = tensors
-        .iter()
-        .map(|(_, _, v)| v.iter().flat_map(|x| x.to_le_bytes()).collect())
-        .collect();
-    let views = tensors
-        .iter()
-        .zip(&bytes)
-        .map(|((name, shape, _), b)| {
-            safetensors::tensor::TensorView::new(safetensors::Dtype::F32, shape.clone(), b)
-                .map(|v| (name.to_string(), v))
-        })
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| FitError::Backend(e.to_string()))?;
-    safetensors::tensor::serialize(views, Some(meta)).map_err(|e| FitError::Backend(e.to_string()))
+    use serde_json::{Map, Value, json};
+    let mut header = Map::new();
+    header.insert(
+        "__metadata__".into(),
+        Value::Object(
+            meta.into_iter()
+                .collect::<std::collections::BTreeMap<_, _>>()
+                .into_iter()
+                .map(|(k, v)| (k, Value::String(v)))
+                .collect(),
+        ),
+    );
+    let mut offset = 0usize;
+    for (name, shape, values) in tensors {
+        if shape.iter().product::<usize>() != values.len() {
+            return Err(FitError::Backend(format!(
+                "tensor {name}: shape {shape:?} does not hold {} values",
+                values.len()
+            )));
+        }
+        let end = offset + 4 * values.len();
+        header.insert(
+            name.to_string(),
+            json!({"dtype": "F32", "shape": shape, "data_offsets": [offset, end]}),
+        );
+        offset = end;
+    }
+    // Keys are inserted in a fixed order, so the header is canonical whether serde_json's map sorts
+    // keys or (with its `preserve_order` feature) keeps insertion order.
+    let mut head =
+        serde_json::to_vec(&Value::Object(header)).map_err(|e| FitError::Backend(e.to_string()))?;
+    while head.len() % 8 != 0 {
+        head.push(b' ');
+    }
+    let mut out = Vec::with_capacity(8 + head.len() + offset);
+    out.extend_from_slice(&(head.len() as u64).to_le_bytes());
+    out.extend_from_slice(&head);
+    for (_, _, values) in tensors {
+        out.extend(values.iter().flat_map(|x| x.to_le_bytes()));
+    }
+    Ok(out)
 }
 
 #[cfg(test)]
