@@ -86,21 +86,37 @@ impl Default for EvalConfig {
     }
 }
 
+/// When the policy is refitted from scratch (besides the first fit).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum FullFit {
+    /// Never again: warm refits only.
+    Never,
+    /// Every this many annotations.
+    Every {
+        /// Annotations between full fits.
+        annotations: u64,
+    },
+    /// Whenever the aggregate has doubled since the last full fit. A full fit costs O(dataset), so
+    /// these add up to at most twice the last one: the total stays linear in the annotations, and
+    /// the input normaliser (set at a full fit) keeps up with the data.
+    Doubling,
+}
+
 /// How the policy is updated as labels arrive.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RefitConfig {
     /// One warm-started `Model::refit` (bounded work) per this many new annotations (default 1).
     pub refit_every: u64,
-    /// A from-scratch `Model::fit` on the aggregate every this many annotations (default: never,
-    /// besides the first fit).
-    pub full_fit_every: Option<u64>,
+    /// From-scratch fits besides the first (default [`FullFit::Doubling`]).
+    pub full_fit: FullFit,
 }
 
 impl Default for RefitConfig {
     fn default() -> Self {
         Self {
             refit_every: 1,
-            full_fit_every: None,
+            full_fit: FullFit::Doubling,
         }
     }
 }
@@ -253,6 +269,11 @@ pub struct RunConfig {
     pub bc_episodes_per_request: u32,
     /// Largest number of states in one annotation or sampled-demonstration request (default 256).
     pub max_batch: usize,
+    /// Training loss of the policy class (default: the class's own, log loss; `logloss-bc` always
+    /// uses the log loss).
+    pub loss: Option<stagger_core::LossKind>,
+    /// Gradient steps of one warm refit (default: the class's own).
+    pub refit_steps: Option<usize>,
 }
 
 impl RunConfig {
@@ -270,6 +291,8 @@ impl RunConfig {
             warm_start: WarmStart::default(),
             bc_episodes_per_request: 1,
             max_batch: 256,
+            loss: None,
+            refit_steps: None,
         }
     }
 
@@ -288,7 +311,7 @@ impl RunConfig {
         if self.refit.refit_every == 0 {
             return bad("refit_every must be at least 1");
         }
-        if self.refit.full_fit_every == Some(0) {
+        if self.refit.full_fit == (FullFit::Every { annotations: 0 }) {
             return bad("--full-fit-every must be at least 1");
         }
         if self.max_batch == 0 || self.bc_episodes_per_request == 0 {

@@ -1,11 +1,10 @@
-//! Evaluation of a policy on fixed seeded episodes, with the environment's reward only.
+//! Evaluation of a policy on fixed seeded episodes, with the environment's reward only (core's
+//! `evaluate`), summarised as mean, spread and the 80% bootstrap interval the papers report.
 
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use stagger_core::{Env, Policy};
+use stagger_core::{Env, Policy, evaluate};
 
-use crate::seeds::derive_seed;
+use crate::error::LearnerError;
 
 /// Mean, spread and 80% bootstrap interval of the returns of some episodes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -22,59 +21,36 @@ pub struct EvalSummary {
     pub episodes: usize,
 }
 
-/// Return of `policy` over `episodes` episodes; episode `i` uses the environment seed derived from
-/// `(seed, i)`, and the policy's own randomness is seeded from `seed` too, so the result is a pure
-/// function of its inputs.
+/// Return of `policy` over `episodes` seeded episodes (a pure function of its inputs).
 pub fn evaluate_policy(
     env: &mut dyn Env,
     policy: &dyn Policy,
     episodes: usize,
     seed: u64,
-) -> EvalSummary {
-    let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, 0xE7A1, 0));
-    let returns: Vec<f64> = (0..episodes)
-        .map(|i| {
-            let mut obs = env.reset(derive_seed(seed, 0xE7A1, 1 + i as u64));
-            let mut ret = 0.0;
-            loop {
-                let a = policy.act(&obs, &mut rng);
-                let step = env.step(&a);
-                ret += step.reward;
-                if step.done() {
-                    break ret;
-                }
-                obs = step.obs;
-            }
-        })
-        .collect();
-    summarise(&returns, seed)
+) -> Result<EvalSummary, LearnerError> {
+    let stats = evaluate(env, policy, episodes, seed)
+        .map_err(|e| LearnerError::Setup(format!("evaluation failed: {e}")))?;
+    Ok(EvalSummary {
+        mean: stats.mean,
+        std: stats.std,
+        lo: stats.ci80.0,
+        hi: stats.ci80.1,
+        episodes: stats.returns.len(),
+    })
 }
 
-/// Mean, standard deviation and seeded 80% bootstrap interval (2000 resamples) of `values`.
+/// Mean, standard deviation and seeded 80% bootstrap interval (2000 resamples) of `values`
+/// (for example the final returns of several seeds).
 pub fn summarise(values: &[f64], seed: u64) -> EvalSummary {
-    let n = values.len();
-    if n == 0 {
-        return EvalSummary {
-            mean: f64::NAN,
-            std: f64::NAN,
-            lo: f64::NAN,
-            hi: f64::NAN,
-            episodes: 0,
-        };
-    }
-    let mean = values.iter().sum::<f64>() / n as f64;
-    let std = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
-    let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, 0xB007, n as u64));
-    let mut means: Vec<f64> = (0..2000)
-        .map(|_| (0..n).map(|_| values[rng.random_range(0..n)]).sum::<f64>() / n as f64)
-        .collect();
-    means.sort_by(f64::total_cmp);
+    let (mean, std) = stagger_core::evaluate::mean_std(values);
+    let (lo, hi) =
+        stagger_core::bootstrap_interval(values, 0.8, 2000, seed).unwrap_or((mean, mean));
     EvalSummary {
         mean,
         std,
-        lo: means[200],
-        hi: means[1799],
-        episodes: n,
+        lo,
+        hi,
+        episodes: values.len(),
     }
 }
 

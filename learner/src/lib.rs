@@ -10,6 +10,9 @@
 //! - [`run_loop`]: [`Session`], the loop every algorithm shares (budget, aggregate, refits, evaluation,
 //!   the learner's tally).
 //! - [`algos`]: one module per algorithm.
+//! - [`compare`]: several algorithms over several seeds, pooled into one plot and table.
+//! - [`outputs`]: the files of a run directory.
+//! - [`experiment`]: one run from configuration to checked results.
 //! - [`evaluation`]: return of a policy on fixed seeded episodes.
 //! - [`seeds`]: seed derivation.
 //! - [`progress`]: progress reporting (a terminal bar or nothing).
@@ -18,12 +21,15 @@
 
 pub mod algos;
 pub mod annotator;
+pub mod compare;
 pub mod config;
 pub mod convert;
 pub mod error;
 pub mod evaluation;
+pub mod experiment;
 pub mod grpc_annotator;
 pub mod in_process;
+pub mod outputs;
 pub mod progress;
 pub mod report;
 pub mod run_loop;
@@ -34,7 +40,8 @@ pub use annotator::{
     RunInfo, RunSpec, Usage,
 };
 pub use config::{
-    Algo, BetaSchedule, DaggerConfig, EvalConfig, RefitConfig, RunConfig, Selection, WarmStart,
+    Algo, BetaSchedule, DaggerConfig, EvalConfig, FullFit, RefitConfig, RunConfig, Selection,
+    WarmStart,
 };
 pub use error::LearnerError;
 pub use evaluation::{EvalSummary, evaluate_policy};

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use stagger_core::{Action, AnnotationKind, Dataset, Env, LabeledState, Model, Policy};
 
 use crate::annotator::{Annotator, AnnotatorError, DemoMode, DemoTrajectory, RunInfo, Usage};
-use crate::config::{EvalConfig, RefitConfig};
+use crate::config::{EvalConfig, FullFit, RefitConfig};
 use crate::error::LearnerError;
 use crate::evaluation::{EvalSummary, evaluate_policy};
 use crate::progress::Progress;
@@ -99,6 +99,8 @@ pub struct SessionOutcome {
     pub stop: StopReason,
     /// The aggregate the policy was trained on.
     pub data: Dataset,
+    /// Returns of the expert episodes behind the bought demonstrations.
+    pub demo_returns: Vec<f64>,
 }
 
 /// The fixed parts a session is built from.
@@ -154,6 +156,7 @@ pub struct Session<'a> {
     episodes: u64,
     demo_requests: u64,
     stop: Option<StopReason>,
+    demo_returns: Vec<f64>,
 }
 
 impl<'a> Session<'a> {
@@ -184,6 +187,7 @@ impl<'a> Session<'a> {
             episodes: 0,
             demo_requests: 0,
             stop: None,
+            demo_returns: Vec::new(),
         }
     }
 
@@ -287,6 +291,7 @@ impl<'a> Session<'a> {
         self.tally.offline += states;
         self.tally.offline_cost += demo.charged;
         for traj in &demo.trajectories {
+            self.demo_returns.push(traj.episode_return);
             let episode = self.episodes;
             self.episodes += 1;
             for s in &traj.steps {
@@ -350,10 +355,11 @@ impl<'a> Session<'a> {
             return Ok(());
         }
         let n = self.tally.annotations();
-        let full_due = self
-            .refit
-            .full_fit_every
-            .is_some_and(|every| n / every > self.last_full_fit / every);
+        let full_due = match self.refit.full_fit {
+            FullFit::Never => false,
+            FullFit::Every { annotations } => n / annotations > self.last_full_fit / annotations,
+            FullFit::Doubling => n >= 2 * self.last_full_fit,
+        };
         if !self.fitted || full_due {
             self.model.fit(&self.data)?;
             self.fitted = true;
@@ -366,16 +372,16 @@ impl<'a> Session<'a> {
                 self.unrefitted -= self.refit.refit_every;
             }
         }
-        self.maybe_evaluate();
-        Ok(())
+        self.maybe_evaluate()
     }
 
-    fn maybe_evaluate(&mut self) {
+    fn maybe_evaluate(&mut self) -> Result<(), LearnerError> {
         let n = self.tally.annotations();
         if n >= self.next_eval {
-            self.evaluate_now();
+            self.evaluate_now()?;
             self.next_eval = (n / self.eval.every + 1) * self.eval.every;
         }
+        Ok(())
     }
 
     /// Evaluates `policy` on the fixed evaluation episodes (environment reward only).
@@ -384,23 +390,23 @@ impl<'a> Session<'a> {
         policy: &dyn Policy,
         episodes: usize,
         seed: u64,
-    ) -> EvalSummary {
+    ) -> Result<EvalSummary, LearnerError> {
         evaluate_policy(self.eval_env.as_mut(), policy, episodes, seed)
     }
 
     /// Return of `policy` on held-out validation episodes (distinct from the evaluation episodes).
-    pub fn validate(&mut self, policy: &dyn Policy, episodes: usize) -> f64 {
+    pub fn validate(&mut self, policy: &dyn Policy, episodes: usize) -> Result<f64, LearnerError> {
         let seed = derive_seed(self.seed, stream::VALIDATION, 0);
-        evaluate_policy(self.eval_env.as_mut(), policy, episodes, seed).mean
+        Ok(evaluate_policy(self.eval_env.as_mut(), policy, episodes, seed)?.mean)
     }
 
-    fn evaluate_now(&mut self) {
+    fn evaluate_now(&mut self) -> Result<(), LearnerError> {
         let eval = evaluate_policy(
             self.eval_env.as_mut(),
             self.model.as_ref(),
             self.eval.episodes,
             self.eval.seed,
-        );
+        )?;
         self.progress.evaluated(eval.mean);
         self.curve.push(EvalPoint {
             offline: self.tally.offline,
@@ -408,6 +414,7 @@ impl<'a> Session<'a> {
             cost: self.tally.cost(),
             eval,
         });
+        Ok(())
     }
 
     fn report_progress(&mut self) {
@@ -429,14 +436,14 @@ impl<'a> Session<'a> {
         let n = self.tally.annotations();
         let last = self.curve.last().map(|p| p.offline + p.interactive);
         if last != Some(n) && n > 0 {
-            self.evaluate_now();
+            self.evaluate_now()?;
         }
         let final_eval = evaluate_policy(
             self.eval_env.as_mut(),
             self.model.as_ref(),
             self.eval.episodes,
             self.eval.seed,
-        );
+        )?;
         Ok(SessionOutcome {
             curve: self.curve,
             tally: self.tally,
@@ -444,6 +451,7 @@ impl<'a> Session<'a> {
             final_eval,
             stop: self.stop.unwrap_or(StopReason::Finished),
             data: self.data,
+            demo_returns: self.demo_returns,
         })
     }
 }

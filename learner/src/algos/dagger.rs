@@ -22,7 +22,7 @@ pub fn run(s: &mut Session<'_>, cfg: &DaggerConfig) -> Result<(), LearnerError> 
         if let Some(trajectories) = s.demonstrate(cfg.initial_demos, DemoMode::Full)? {
             let new: usize = trajectories.iter().map(|t| t.steps.len()).sum();
             s.learn(new as u64)?;
-            consider(s, cfg, &mut best);
+            consider(s, cfg, &mut best)?;
         }
     }
     let mut round = 0u32;
@@ -36,7 +36,7 @@ pub fn run(s: &mut Session<'_>, cfg: &DaggerConfig) -> Result<(), LearnerError> 
         let new = mixture_round(s, beta)?;
         if new > 0 {
             s.learn(new)?;
-            consider(s, cfg, &mut best);
+            consider(s, cfg, &mut best)?;
         }
     }
     if let Some((_, model)) = best {
@@ -46,15 +46,20 @@ pub fn run(s: &mut Session<'_>, cfg: &DaggerConfig) -> Result<(), LearnerError> 
 }
 
 /// Keeps a checkpoint of the current policy when it is the best on validation so far.
-fn consider(s: &mut Session<'_>, cfg: &DaggerConfig, best: &mut Option<(f64, Box<dyn Model>)>) {
+fn consider(
+    s: &mut Session<'_>,
+    cfg: &DaggerConfig,
+    best: &mut Option<(f64, Box<dyn Model>)>,
+) -> Result<(), LearnerError> {
     if cfg.selection != Selection::BestOnValidation {
-        return;
+        return Ok(());
     }
     let candidate = s.model().boxed_clone();
-    let score = s.validate(candidate.as_ref(), cfg.validation_episodes);
+    let score = s.validate(candidate.as_ref(), cfg.validation_episodes)?;
     if best.as_ref().is_none_or(|(b, _)| score > *b) {
         *best = Some((score, candidate));
     }
+    Ok(())
 }
 
 /// One rollout of the mixture; returns how many states were bought.

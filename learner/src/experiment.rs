@@ -1,0 +1,346 @@
+//! One run from configuration to results: resolve names, open the run, build the policy and the
+//! learner's environments, run the algorithm in a [`Session`], and check the learner's tally against
+//! the server's usage.
+
+use serde::Serialize;
+use stagger_core::registry::{self, EnvEntry};
+use stagger_core::{LossKind, Model, PolicyClass, Space};
+
+use crate::algos;
+use crate::annotator::{Annotator, Prices, RunSpec, Usage};
+use crate::config::{Algo, RunConfig};
+use crate::error::LearnerError;
+use crate::evaluation::EvalSummary;
+use crate::progress::Progress;
+use crate::report::CurvePoint;
+use crate::run_loop::{Session, SessionParts, StopReason, Tally};
+use crate::seeds::{derive_seed, stream};
+
+/// The registry entry of an environment; an unknown name is refused with the list of valid ones.
+pub fn env_entry(name: &str) -> Result<EnvEntry, LearnerError> {
+    let all = registry::environments();
+    let valid = all.iter().map(|e| e.name.to_string()).collect();
+    all.into_iter()
+        .find(|e| e.name == name)
+        .ok_or_else(|| LearnerError::UnknownName {
+            what: "environment",
+            name: name.to_string(),
+            valid,
+        })
+}
+
+/// The default policy class of an environment: tabular for discrete states, an MLP otherwise.
+pub fn default_policy(env: &EnvEntry) -> &'static str {
+    match env.observation_space {
+        Space::Discrete { .. } => "tabular",
+        Space::Box { .. } => "mlp",
+    }
+}
+
+/// The policy class of a run, with its loss and refit settings.
+pub fn policy_class(config: &RunConfig) -> Result<PolicyClass, LearnerError> {
+    let mut class = PolicyClass::parse(&config.policy).map_err(|_| LearnerError::UnknownName {
+        what: "policy class",
+        name: config.policy.clone(),
+        valid: PolicyClass::NAMES.iter().map(|s| s.to_string()).collect(),
+    })?;
+    if config.algo == Algo::LoglossBc {
+        class = class.with_loss(LossKind::Log);
+    } else if let Some(loss) = config.loss {
+        class = class.with_loss(loss);
+    }
+    if let Some(steps) = config.refit_steps {
+        class = class.with_refit_steps(steps);
+    }
+    Ok(class)
+}
+
+/// Everything a finished run produced.
+pub struct RunResult {
+    /// The configuration it ran with.
+    pub config: RunConfig,
+    /// The resolved policy class.
+    pub policy_class: PolicyClass,
+    /// The server's run identifier.
+    pub run_id: String,
+    /// The run's prices.
+    pub prices: Prices,
+    /// Learning curve.
+    pub curve: Vec<CurvePoint>,
+    /// What the learner counted.
+    pub tally: Tally,
+    /// What the server's ledger reports for the run.
+    pub server_usage: Usage,
+    /// Evaluation of the returned policy.
+    pub final_eval: EvalSummary,
+    /// Mean return of the expert demonstrations the run bought (the plots' reference line; `None`
+    /// when it bought none: the learner never calls the expert except through the annotator).
+    pub expert_return: Option<f64>,
+    /// Why the run stopped.
+    pub stop: StopReason,
+    /// The returned policy.
+    pub model: Box<dyn Model>,
+    /// Labelled states in the aggregate.
+    pub dataset_size: usize,
+}
+
+/// The machine-readable summary of a run (`summary.json`).
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    /// Algorithm.
+    pub algo: String,
+    /// Environment.
+    pub env: String,
+    /// Seed.
+    pub seed: u64,
+    /// Server run id.
+    pub run_id: String,
+    /// Prices of the run.
+    pub prices: Prices,
+    /// Learner's tally.
+    pub tally: Tally,
+    /// Credits spent.
+    pub cost: u64,
+    /// The server's usage of the run.
+    pub server_usage: Usage,
+    /// True when the tally equals the server's usage exactly.
+    pub usage_matches: bool,
+    /// Evaluation of the returned policy.
+    pub final_eval: EvalSummary,
+    /// The expert's return on the same episodes.
+    pub expert_return: Option<f64>,
+    /// Why the run stopped.
+    pub stop: StopReason,
+    /// Labelled states the policy was trained on.
+    pub dataset_size: usize,
+}
+
+impl RunResult {
+    /// The summary of this run.
+    pub fn summary(&self) -> RunSummary {
+        RunSummary {
+            algo: self.config.algo.name().to_string(),
+            env: self.config.env.clone(),
+            seed: self.config.seed,
+            run_id: self.run_id.clone(),
+            prices: self.prices,
+            tally: self.tally,
+            cost: self.tally.cost(),
+            server_usage: self.server_usage,
+            usage_matches: self.tally.matches(&self.server_usage),
+            final_eval: self.final_eval.clone(),
+            expert_return: self.expert_return,
+            stop: self.stop.clone(),
+            dataset_size: self.dataset_size,
+        }
+    }
+
+    /// Fails with [`LearnerError::UsageMismatch`] unless the learner's tally equals the server's usage.
+    pub fn check_usage(&self) -> Result<(), LearnerError> {
+        if self.tally.matches(&self.server_usage) {
+            Ok(())
+        } else {
+            Err(LearnerError::UsageMismatch {
+                learner: Box::new(self.tally.as_usage(self.server_usage.budget)),
+                server: Box::new(self.server_usage),
+            })
+        }
+    }
+}
+
+/// Checks names and settings without contacting the server.
+pub fn check(config: &RunConfig) -> Result<(EnvEntry, PolicyClass), LearnerError> {
+    config.validate()?;
+    let entry = env_entry(&config.env)?;
+    let class = policy_class(config)?;
+    // Builds one model now so a class that does not fit the spaces is refused before any run opens.
+    class.build(&entry.observation_space, &entry.action_space, 0)?;
+    Ok((entry, class))
+}
+
+/// Runs one configuration against `annotator`: opens a run (budget cap = the budget), learns, reads
+/// the server's usage, closes the run. Budget exhaustion ends the run cleanly with its results.
+pub fn execute(
+    config: &RunConfig,
+    annotator: &mut dyn Annotator,
+    progress: &mut dyn Progress,
+) -> Result<RunResult, LearnerError> {
+    let (entry, class) = check(config)?;
+    let make_env =
+        || registry::make_env(&config.env).map_err(|e| LearnerError::Setup(e.to_string()));
+    let (env, eval_env) = (make_env()?, make_env()?);
+    let model = class.build(
+        &entry.observation_space,
+        &entry.action_space,
+        derive_seed(config.seed, stream::MODEL, 0),
+    )?;
+    let run = annotator.open_run(&RunSpec {
+        expert: config.env.clone(),
+        environment: config.env.clone(),
+        budget_cap: Some(config.budget),
+        label: format!("{} seed {}", config.algo, config.seed),
+    })?;
+    let run_id = run.run_id.clone();
+    let prices = run.prices;
+    let result = run_session(
+        config,
+        annotator,
+        progress,
+        SessionInputs {
+            run,
+            env,
+            eval_env,
+            horizon: entry.horizon,
+            model,
+        },
+    );
+    let outcome = match result {
+        Ok(o) => o,
+        Err(e) => {
+            // Best effort: the run is over either way, and the original error is what matters.
+            let _ = annotator.close_run();
+            return Err(e);
+        }
+    };
+    let server_usage = annotator.usage()?;
+    annotator.close_run()?;
+    let curve = outcome
+        .curve
+        .iter()
+        .map(|p| CurvePoint {
+            algo: config.algo.name().to_string(),
+            seed: config.seed,
+            offline: p.offline,
+            interactive: p.interactive,
+            cost: p.cost,
+            eval_mean: p.eval.mean,
+            eval_std: p.eval.std,
+            eval_lo: p.eval.lo,
+            eval_hi: p.eval.hi,
+        })
+        .collect();
+    Ok(RunResult {
+        config: config.clone(),
+        policy_class: class,
+        run_id,
+        prices,
+        curve,
+        tally: outcome.tally,
+        server_usage,
+        final_eval: outcome.final_eval,
+        expert_return: mean(&outcome.demo_returns),
+        stop: outcome.stop,
+        model: outcome.model,
+        dataset_size: outcome.data.len(),
+    })
+}
+
+struct SessionInputs {
+    run: crate::annotator::RunInfo,
+    env: Box<dyn stagger_core::Env>,
+    eval_env: Box<dyn stagger_core::Env>,
+    horizon: usize,
+    model: Box<dyn Model>,
+}
+
+fn run_session(
+    config: &RunConfig,
+    annotator: &mut dyn Annotator,
+    progress: &mut dyn Progress,
+    inputs: SessionInputs,
+) -> Result<crate::run_loop::SessionOutcome, LearnerError> {
+    let chunk = config.eval.every.min(config.max_batch as u64).max(1);
+    if config.algo == Algo::WarmStagger {
+        // Refused here, before anything is bought, when the offline part cannot be paid.
+        algos::warm_stagger::check_budget(
+            config.warm_start,
+            config.budget,
+            inputs.run.prices,
+            inputs.horizon,
+        )?;
+    }
+    let mut s = Session::new(SessionParts {
+        annotator,
+        run: inputs.run,
+        env: inputs.env,
+        eval_env: inputs.eval_env,
+        horizon: inputs.horizon,
+        model: inputs.model,
+        budget: config.budget,
+        seed: config.seed,
+        eval: config.eval.clone(),
+        refit: config.refit.clone(),
+        max_batch: config.max_batch,
+        progress,
+    });
+    match config.algo {
+        Algo::Bc => algos::bc::run(&mut s, config.bc_episodes_per_request)?,
+        Algo::LoglossBc => algos::logloss_bc::run(&mut s, config.bc_episodes_per_request)?,
+        Algo::BcSampled => algos::bc_sampled::run(&mut s, chunk)?,
+        Algo::Dagger => algos::dagger::run(&mut s, &config.dagger)?,
+        Algo::Stagger => algos::stagger::run(&mut s)?,
+        Algo::WarmStagger => algos::warm_stagger::run(&mut s, config.warm_start, chunk)?,
+    }
+    s.finish()
+}
+
+fn mean(v: &[f64]) -> Option<f64> {
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::annotator::Prices;
+    use crate::in_process::InProcessAnnotator;
+    use crate::progress::NoProgress;
+
+    fn cartpole_annotator(budget: u64) -> InProcessAnnotator {
+        InProcessAnnotator::new(
+            registry::make_env("cartpole").unwrap(),
+            registry::make_expert("cartpole").unwrap(),
+            Prices {
+                offline: 1,
+                interactive: 1,
+            },
+            budget,
+        )
+    }
+
+    #[test]
+    fn unknown_names_are_refused_with_the_valid_ones() {
+        let mut c = RunConfig::new(Algo::Stagger, "cartpol", "mlp", 10, 0);
+        let e = check(&c).unwrap_err().to_string();
+        assert!(
+            e.contains("cartpol") && e.contains("cartpole") && e.contains("hybrid-toy"),
+            "{e}"
+        );
+        c.env = "cartpole".into();
+        c.policy = "forest".into();
+        let e = check(&c).unwrap_err().to_string();
+        assert!(
+            e.contains("forest") && e.contains("tabular") && e.contains("mlp"),
+            "{e}"
+        );
+        c.policy = "tabular".into();
+        assert!(check(&c).unwrap_err().to_string().contains("discrete"));
+    }
+
+    #[test]
+    fn stagger_on_cartpole_in_process_learns_and_its_tally_matches() {
+        let mut c = RunConfig::new(Algo::Stagger, "cartpole", "mlp", 150, 1);
+        c.eval.every = 50;
+        c.eval.episodes = 3;
+        let mut ann = cartpole_annotator(10_000);
+        let t = std::time::Instant::now();
+        let r = execute(&c, &mut ann, &mut NoProgress).unwrap();
+        eprintln!(
+            "stagger cartpole 150: {:?} final {:?}",
+            t.elapsed(),
+            r.final_eval
+        );
+        r.check_usage().unwrap();
+        assert_eq!(r.tally.interactive, 150);
+        assert_eq!(r.curve.len(), 3);
+    }
+}

@@ -1,0 +1,86 @@
+//! The output directory of a run: resolved config (JSON), curve (CSV and JSON lines), summary (JSON),
+//! final policy (`model.safetensors`) and a plot.
+
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::error::LearnerError;
+use crate::experiment::RunResult;
+use crate::report;
+
+/// File names inside a run directory.
+pub mod files {
+    /// Resolved configuration.
+    pub const CONFIG: &str = "config.json";
+    /// Curve as CSV.
+    pub const CURVE_CSV: &str = "curve.csv";
+    /// Curve as JSON lines.
+    pub const CURVE_JSONL: &str = "curve.jsonl";
+    /// Summary.
+    pub const SUMMARY: &str = "summary.json";
+    /// Final policy.
+    pub const MODEL: &str = "model.safetensors";
+    /// Plot of return vs cost.
+    pub const PLOT: &str = "plot.png";
+}
+
+fn io_err(path: &Path, e: impl std::fmt::Display) -> LearnerError {
+    LearnerError::Output {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// Writes `value` as pretty JSON to `path`.
+pub fn write_json(path: &Path, value: &impl Serialize) -> Result<(), LearnerError> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| io_err(path, e))?;
+    std::fs::write(path, text + "\n").map_err(|e| io_err(path, e))
+}
+
+/// Creates `dir` (and its parents).
+pub fn create_dir(dir: &Path) -> Result<(), LearnerError> {
+    std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))
+}
+
+#[derive(Serialize)]
+struct ResolvedConfig<'a> {
+    run: &'a crate::config::RunConfig,
+    policy_class: &'a stagger_core::PolicyClass,
+    run_id: &'a str,
+    prices: crate::annotator::Prices,
+    server: &'a str,
+}
+
+/// Writes every file of one run into `dir`; `server` says where the labels came from.
+pub fn write_run(dir: &Path, result: &RunResult, server: &str) -> Result<(), LearnerError> {
+    create_dir(dir)?;
+    write_json(
+        &dir.join(files::CONFIG),
+        &ResolvedConfig {
+            run: &result.config,
+            policy_class: &result.policy_class,
+            run_id: &result.run_id,
+            prices: result.prices,
+            server,
+        },
+    )?;
+    let csv = dir.join(files::CURVE_CSV);
+    report::write_curve_csv(&csv, &result.curve).map_err(|e| io_err(&csv, e))?;
+    let jsonl = dir.join(files::CURVE_JSONL);
+    report::write_curve_jsonl(&jsonl, &result.curve).map_err(|e| io_err(&jsonl, e))?;
+    write_json(&dir.join(files::SUMMARY), &result.summary())?;
+    let model = dir.join(files::MODEL);
+    let bytes = result.model.to_safetensors()?;
+    std::fs::write(&model, bytes).map_err(|e| io_err(&model, e))?;
+    if !result.curve.is_empty() {
+        let plot = dir.join(files::PLOT);
+        let title = format!(
+            "{} on {} (seed {})",
+            result.config.algo, result.config.env, result.config.seed
+        );
+        report::plot_curves(&plot, &title, &result.curve, result.expert_return)
+            .map_err(|e| io_err(&plot, e))?;
+    }
+    Ok(())
+}
