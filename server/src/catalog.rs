@@ -134,3 +134,57 @@ impl Catalog {
         self.experts.keys().cloned().collect()
     }
 }
+
+impl Catalog {
+    /// The built-in environments and experts of `stagger_core::registry`; `only` keeps the named
+    /// experts (and every environment), and an unknown name is an error listing the valid ones.
+    pub fn builtin(only: Option<&[String]>) -> Result<Self, CatalogError> {
+        use stagger_core::registry;
+        let mut catalog = Catalog::new();
+        for e in registry::environments() {
+            let name = e.name;
+            catalog = catalog.with_env(EnvSpec {
+                name: name.to_owned(),
+                description: e.description.to_owned(),
+                horizon: e.horizon,
+                observation_space: e.observation_space,
+                action_space: e.action_space,
+                factory: Arc::new(move || registry::make_env(name).map_err(|e| e.to_string())),
+            });
+        }
+        let entries = registry::experts();
+        if let Some(names) = only {
+            for n in names {
+                if !entries.iter().any(|e| e.name == n) {
+                    return Err(CatalogError::Expert {
+                        name: n.clone(),
+                        message: format!(
+                            "unknown expert; known experts: {}",
+                            entries
+                                .iter()
+                                .map(|e| e.name)
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        ),
+                    });
+                }
+            }
+        }
+        for e in entries {
+            if only.is_some_and(|names| !names.iter().any(|n| n == e.name)) {
+                continue;
+            }
+            let expert = registry::make_expert(e.name).map_err(|err| CatalogError::Expert {
+                name: e.name.to_owned(),
+                message: err.to_string(),
+            })?;
+            catalog = catalog.with_expert(ExpertSpec {
+                name: e.name.to_owned(),
+                environment: e.environment.map(str::to_owned),
+                description: e.description,
+                expert,
+            });
+        }
+        Ok(catalog)
+    }
+}

@@ -8,7 +8,7 @@
 //! - [`auth`]: API keys, bearer parsing, the admin key file.
 //! - `error`: [`ServiceError`], one enum with the category of every failure.
 //! - `state`: [`AppState`], what the adapters share.
-//! - `grpc`: the tonic services (`Annotation`, `Admin`), conversions, the status mapping.
+//! - [`grpc`]: the tonic services (`Annotation`, `Admin`), conversions, the status mapping.
 //! - [`http`]: the axum router.
 //! - `server`: [`run`] and [`LocalServer`].
 
@@ -16,8 +16,10 @@ pub mod auth;
 pub mod catalog;
 pub mod config;
 mod error;
+pub mod grpc;
 pub mod http;
 pub mod ledger;
+mod server;
 pub mod service;
 mod state;
 
@@ -25,5 +27,6 @@ pub use catalog::{Catalog, EnvSpec, ExpertSpec};
 pub use config::{CliArgs, Limits, PriceConfig, PriceOverride, ServerConfig};
 pub use error::{ErrorCategory, ServiceError};
 pub use ledger::{Ledger, SqliteLedger};
+pub use server::{LocalServer, Prepared, ServerError, prepare, run, serve};
 pub use service::Service;
 pub use state::AppState;

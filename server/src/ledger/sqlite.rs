@@ -228,7 +228,7 @@ fn apply_charge(conn: &Connection, c: &ChargeRequest) -> LedgerResult<ChargeOutc
     let account = get_account(conn, &c.account_id)
         .map_err(storage)?
         .ok_or_else(|| LedgerError::NotFound(format!("account {}", c.account_id)))?;
-    let amount = c.count.checked_mul(c.unit_price).unwrap_or(u64::MAX);
+    let amount = c.count.saturating_mul(c.unit_price);
     let account_left = account.budget.saturating_sub(account.spent);
     if amount > account_left {
         return Err(LedgerError::BudgetExhausted {

@@ -1,0 +1,181 @@
+//! Conversions between protobuf messages and the service's types, all in one file.
+
+use stagger_core::{Action, Space};
+use stagger_proto::v1 as pb;
+use tonic::Status;
+
+use crate::service::types::*;
+
+/// A core space as a message.
+pub fn space(s: &Space) -> pb::Space {
+    let kind = match s {
+        Space::Discrete { n } => pb::space::Kind::Discrete(pb::DiscreteSpace { n: *n as u32 }),
+        Space::Box { low, high } => pb::space::Kind::Box(pb::BoxSpace {
+            low: low.clone(),
+            high: high.clone(),
+        }),
+    };
+    pb::Space { kind: Some(kind) }
+}
+
+/// A core action as a message.
+pub fn action(a: Action) -> pb::Action {
+    let kind = match a {
+        Action::Discrete(i) => pb::action::Kind::Discrete(i as u32),
+        Action::Continuous(values) => pb::action::Kind::Continuous(pb::ContinuousAction { values }),
+    };
+    pb::Action { kind: Some(kind) }
+}
+
+/// Prices as a message.
+pub fn prices(p: Prices) -> pb::Prices {
+    pb::Prices {
+        offline: p.offline,
+        interactive: p.interactive,
+    }
+}
+
+/// The catalogue as a message.
+pub fn catalog(c: CatalogView) -> pb::Catalog {
+    pb::Catalog {
+        experts: c
+            .experts
+            .into_iter()
+            .map(|e| pb::ExpertInfo {
+                name: e.name,
+                environment: e.environment.unwrap_or_default(),
+                description: e.description,
+                observation_space: Some(space(&e.observation_space)),
+                action_space: Some(space(&e.action_space)),
+                default_prices: Some(prices(e.default_prices)),
+            })
+            .collect(),
+        environments: c
+            .environments
+            .into_iter()
+            .map(|e| pb::EnvironmentInfo {
+                name: e.name,
+                description: e.description,
+                observation_space: Some(space(&e.observation_space)),
+                action_space: Some(space(&e.action_space)),
+                horizon: e.horizon,
+            })
+            .collect(),
+    }
+}
+
+/// Usage as a message.
+pub fn usage(u: UsageView) -> pb::Usage {
+    pb::Usage {
+        budget: u.budget,
+        spent: u.spent,
+        remaining: u.remaining,
+        offline_count: u.offline_count,
+        interactive_count: u.interactive_count,
+        offline_cost: u.offline_cost,
+        interactive_cost: u.interactive_cost,
+    }
+}
+
+/// A run as a message.
+pub fn run(r: RunView) -> pb::Run {
+    pb::Run {
+        run_id: r.run_id,
+        account_id: r.account_id,
+        expert: r.expert,
+        environment: r.environment,
+        prices: Some(prices(r.prices)),
+        budget_cap: r.budget_cap,
+        closed: r.closed,
+        label: r.label,
+        created_at_ms: r.created_at_ms,
+        usage: Some(usage(r.usage)),
+    }
+}
+
+/// An account as a message.
+pub fn account(a: AccountView) -> pb::Account {
+    pb::Account {
+        account_id: a.account_id,
+        name: a.name,
+        budget: a.budget,
+        spent: a.spent,
+        offline_price: a.offline_price,
+        interactive_price: a.interactive_price,
+        created_at_ms: a.created_at_ms,
+    }
+}
+
+/// An open-run request.
+pub fn open_run(r: pb::OpenRunRequest) -> OpenRun {
+    OpenRun {
+        expert: r.expert,
+        environment: Some(r.environment).filter(|s| !s.is_empty()),
+        budget_cap: r.budget_cap,
+        label: r.label,
+    }
+}
+
+/// An annotate request.
+pub fn annotate(r: pb::AnnotateRequest) -> AnnotateParams {
+    AnnotateParams {
+        run_id: r.run_id,
+        idempotency_key: r.idempotency_key,
+        states: r.states.into_iter().map(|s| s.values).collect(),
+    }
+}
+
+/// An annotate response.
+pub fn annotation(a: Annotation) -> pb::AnnotateResponse {
+    pb::AnnotateResponse {
+        idempotency_key: a.idempotency_key,
+        actions: a.actions.into_iter().map(action).collect(),
+        charged: a.charged,
+        replayed: a.replayed,
+    }
+}
+
+/// A demonstrate request; an unknown mode number is refused.
+pub fn demonstrate(r: pb::DemonstrateRequest) -> Result<DemonstrateParams, Status> {
+    let mode = match pb::DemonstrationMode::try_from(r.mode) {
+        Ok(pb::DemonstrationMode::Full) => DemoMode::Full,
+        Ok(pb::DemonstrationMode::OneStatePerEpisode) => DemoMode::OneStatePerEpisode,
+        Err(_) => {
+            return Err(Status::invalid_argument(format!(
+                "unknown demonstration mode {}",
+                r.mode
+            )));
+        }
+    };
+    Ok(DemonstrateParams {
+        run_id: r.run_id,
+        idempotency_key: r.idempotency_key,
+        episodes: r.episodes,
+        seed: r.seed,
+        mode,
+    })
+}
+
+/// A delivered trajectory as a message.
+pub fn trajectory(t: TrajectoryView) -> pb::Trajectory {
+    pb::Trajectory {
+        episode: t.episode,
+        env_seed: t.env_seed,
+        steps: t
+            .steps
+            .into_iter()
+            .map(|s| pb::DemoStep {
+                t: s.t,
+                state: Some(pb::State { values: s.state }),
+                action: Some(action(s.action)),
+                reward: s.reward,
+                terminated: s.terminated,
+                truncated: s.truncated,
+            })
+            .collect(),
+        episode_return: t.episode_return,
+        episode_length: t.episode_length,
+        charged: t.charged,
+        replayed: t.replayed,
+    }
+}

@@ -1,0 +1,283 @@
+//! Starting and stopping: [`run`] serves gRPC and HTTP on listeners the caller bound, until the
+//! shutdown future resolves; [`LocalServer`] does it on 127.0.0.1:0 in a task (tests, embedded mode).
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use tokio::net::TcpListener;
+use tokio::sync::watch;
+
+use crate::auth::{self, AdminKeySource};
+use crate::catalog::{Catalog, CatalogError};
+use crate::config::{ConfigError, ServerConfig};
+use crate::error::ServiceError;
+use crate::ledger::{Ledger, LedgerError, SqliteLedger};
+use crate::service::{Caller, NewAccountParams, Service};
+use crate::state::AppState;
+
+/// How long a graceful shutdown waits for in-flight requests and open streams.
+const DRAIN_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// Why the server could not start or stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum ServerError {
+    /// Bad configuration.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The catalogue could not be built.
+    #[error(transparent)]
+    Catalog(#[from] CatalogError),
+    /// The ledger could not be opened.
+    #[error("ledger: {0}")]
+    Ledger(#[from] LedgerError),
+    /// A service call failed.
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    /// Files or sockets.
+    #[error("{context}: {source}")]
+    Io {
+        /// What was being done.
+        context: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// A transport failed while serving.
+    #[error("{0}")]
+    Transport(String),
+}
+
+/// A service ready to serve, with its admin key.
+#[derive(Debug)]
+pub struct Prepared {
+    /// The service.
+    pub service: Arc<Service>,
+    /// The plain admin key.
+    pub admin_key: String,
+    /// Where the admin key came from.
+    pub admin_key_source: AdminKeySource,
+}
+
+/// Opens the data directory (ledger, admin key) and builds the service over `catalog`.
+pub fn prepare(config: ServerConfig, catalog: Catalog) -> Result<Prepared, ServerError> {
+    let config = config.validate()?;
+    std::fs::create_dir_all(&config.data_dir).map_err(|source| ServerError::Io {
+        context: format!("cannot create data dir {}", config.data_dir.display()),
+        source,
+    })?;
+    let (admin_key, admin_key_source) =
+        auth::load_or_create_admin_key(config.admin_key.as_deref(), &config.admin_key_path())
+            .map_err(|source| ServerError::Io {
+                context: format!("admin key file {}", config.admin_key_path().display()),
+                source,
+            })?;
+    let ledger: Arc<dyn Ledger> = Arc::new(SqliteLedger::open(
+        &config.ledger_path(),
+        config.limits.max_group_commit,
+    )?);
+    let service = Arc::new(Service::new(config, catalog, ledger, &admin_key));
+    Ok(Prepared {
+        service,
+        admin_key,
+        admin_key_source,
+    })
+}
+
+/// Serves a prepared service on the two listeners until `shutdown` resolves, then drains in-flight
+/// requests and closes the ledger.
+pub async fn serve(
+    service: Arc<Service>,
+    grpc: TcpListener,
+    http: TcpListener,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ServerError> {
+    let state = AppState::new(service.clone());
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let signal_state = state.clone();
+    tokio::spawn(async move {
+        shutdown.await;
+        signal_state.set_ready(false);
+        let _ = stop_tx.send(true);
+    });
+    let stopped = |mut rx: watch::Receiver<bool>| async move {
+        let _ = rx.wait_for(|s| *s).await;
+    };
+
+    let (annotation, admin) = crate::grpc::services(service.clone());
+    let incoming = tokio_stream::wrappers::TcpListenerStream::new(grpc);
+    let grpc_task = tokio::spawn(
+        tonic::transport::Server::builder()
+            .add_service(annotation)
+            .add_service(admin)
+            .serve_with_incoming_shutdown(incoming, stopped(stop_rx.clone())),
+    );
+    let router = crate::http::router(state);
+    let http_task = tokio::spawn(
+        axum::serve(http, router)
+            .with_graceful_shutdown(stopped(stop_rx.clone()))
+            .into_future(),
+    );
+
+    stopped(stop_rx).await;
+    let drained = tokio::time::timeout(DRAIN_TIMEOUT, async {
+        let g = grpc_task.await;
+        let h = http_task.await;
+        (g, h)
+    })
+    .await;
+    service.ledger().shutdown().await;
+    match drained {
+        Ok((g, h)) => {
+            g.map_err(|e| ServerError::Transport(format!("gRPC task: {e}")))?
+                .map_err(|e| ServerError::Transport(format!("gRPC: {e}")))?;
+            h.map_err(|e| ServerError::Transport(format!("HTTP task: {e}")))?
+                .map_err(|e| ServerError::Io {
+                    context: "HTTP server".into(),
+                    source: e,
+                })?;
+            Ok(())
+        }
+        Err(_) => {
+            tracing::warn!("shutdown drain timed out; open streams were cut");
+            Ok(())
+        }
+    }
+}
+
+/// Runs the server with the built-in catalogue on listeners the caller bound (port 0 works), until
+/// `shutdown` resolves.
+pub async fn run(
+    config: ServerConfig,
+    grpc: TcpListener,
+    http: TcpListener,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ServerError> {
+    let catalog = Catalog::builtin(config.experts.as_deref())?;
+    let prepared = prepare(config, catalog)?;
+    serve(prepared.service, grpc, http, shutdown).await
+}
+
+/// A server on 127.0.0.1 with OS-chosen ports, served in a task; for tests and the learner's
+/// embedded mode. Dropping it without [`LocalServer::shutdown`] still signals the stop.
+#[derive(Debug)]
+pub struct LocalServer {
+    grpc_addr: SocketAddr,
+    http_addr: SocketAddr,
+    admin_key: String,
+    service: Arc<Service>,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    task: Option<tokio::task::JoinHandle<Result<(), ServerError>>>,
+}
+
+impl LocalServer {
+    /// Starts with the built-in catalogue (filtered by `config.experts`).
+    pub async fn start(config: ServerConfig) -> Result<Self, ServerError> {
+        let catalog = Catalog::builtin(config.experts.as_deref())?;
+        Self::start_with_catalog(config, catalog).await
+    }
+
+    /// Starts with a custom catalogue.
+    pub async fn start_with_catalog(
+        config: ServerConfig,
+        catalog: Catalog,
+    ) -> Result<Self, ServerError> {
+        let bind = |what: &'static str| async move {
+            TcpListener::bind(("127.0.0.1", 0))
+                .await
+                .map_err(|source| ServerError::Io {
+                    context: format!("cannot bind the {what} listener"),
+                    source,
+                })
+        };
+        let grpc = bind("gRPC").await?;
+        let http = bind("HTTP").await?;
+        let addr = |l: &TcpListener| {
+            l.local_addr().map_err(|source| ServerError::Io {
+                context: "local_addr".into(),
+                source,
+            })
+        };
+        let (grpc_addr, http_addr) = (addr(&grpc)?, addr(&http)?);
+        let prepared = prepare(config, catalog)?;
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let service = prepared.service.clone();
+        let task = tokio::spawn(serve(prepared.service, grpc, http, async move {
+            let _ = stopped.await;
+        }));
+        Ok(Self {
+            grpc_addr,
+            http_addr,
+            admin_key: prepared.admin_key,
+            service,
+            stop: Some(stop),
+            task: Some(task),
+        })
+    }
+
+    /// `http://127.0.0.1:PORT` of the gRPC listener.
+    pub fn grpc_url(&self) -> String {
+        format!("http://{}", self.grpc_addr)
+    }
+
+    /// `http://127.0.0.1:PORT` of the HTTP listener.
+    pub fn http_url(&self) -> String {
+        format!("http://{}", self.http_addr)
+    }
+
+    /// The admin key.
+    pub fn admin_key(&self) -> &str {
+        &self.admin_key
+    }
+
+    /// The service, for in-process inspection.
+    pub fn service(&self) -> &Arc<Service> {
+        &self.service
+    }
+
+    /// Creates an account with the admin key; returns `(account_id, api_key)`.
+    pub async fn create_account(
+        &self,
+        name: &str,
+        budget: u64,
+    ) -> Result<(String, String), ServerError> {
+        let created = self
+            .service
+            .create_account(
+                &Caller::Admin,
+                NewAccountParams {
+                    name: name.to_owned(),
+                    budget,
+                    ..NewAccountParams::default()
+                },
+            )
+            .await?;
+        Ok((created.account.account_id, created.api_key))
+    }
+
+    /// Graceful stop: refuses new connections, finishes in-flight requests, closes the ledger.
+    pub async fn shutdown(mut self) {
+        self.stop_and_wait().await;
+    }
+
+    async fn stop_and_wait(&mut self) {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        if let Some(task) = self.task.take() {
+            match task.await {
+                Ok(Err(e)) => tracing::warn!(error = %e, "server stopped with an error"),
+                Err(e) => tracing::warn!(error = %e, "server task failed"),
+                Ok(Ok(())) => {}
+            }
+        }
+    }
+}
+
+impl Drop for LocalServer {
+    fn drop(&mut self) {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+    }
+}
