@@ -5,6 +5,7 @@
 //! - [`grpc_annotator`]: [`GrpcAnnotator`], the gRPC client (auth, timeouts, retries that reuse the
 //!   idempotency key, typed budget exhaustion).
 //! - [`in_process`]: [`InProcessAnnotator`], a core expert with the server's accounting, for tests.
+//! - [`embedded`]: the embedded annotation server (loopback, temporary ledger, an account).
 //! - [`convert`]: wire messages to and from core types.
 //! - [`config`]: [`RunConfig`], algorithm names and per-algorithm settings, validated.
 //! - [`run_loop`]: [`Session`], the loop every algorithm shares (budget, aggregate, refits, evaluation,
@@ -24,6 +25,7 @@ pub mod annotator;
 pub mod compare;
 pub mod config;
 pub mod convert;
+pub mod embedded;
 pub mod error;
 pub mod evaluation;
 pub mod experiment;

@@ -1,2 +1,304 @@
-//! Runs the learner.
-fn main() {}
+//! The learner's command line: `run` one algorithm or `compare` several over seeds, against a
+//! remote annotation server (`--server`, `--api-key`) or an embedded one on loopback.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use indicatif::MultiProgress;
+use stagger_core::LossKind;
+use stagger_learner::compare::{CompareConfig, compare};
+use stagger_learner::embedded::{EmbeddedConfig, EmbeddedServer};
+use stagger_learner::experiment::{self, env_entry};
+use stagger_learner::outputs;
+use stagger_learner::report::{BandOptions, summarize_curves, summary_table};
+use stagger_learner::{
+    Algo, BarProgress, BetaSchedule, FullFit, GrpcAnnotator, GrpcConfig, Progress, RunConfig,
+    Selection, WarmStart,
+};
+
+#[derive(Parser)]
+#[command(
+    name = "stagger-learner",
+    version,
+    about = "Stagger, Warm-Stagger, BC and DAgger against the annotation server. Without a command: \
+             a short comparison of bc, stagger and warm-stagger on cartpole with an embedded server."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Runs one algorithm with one seed.
+    Run(RunArgs),
+    /// Runs several algorithms over several seeds and prints a table.
+    Compare(CompareArgs),
+}
+
+#[derive(Args)]
+struct RunArgs {
+    /// Algorithm: bc, bc-sampled, logloss-bc, dagger, stagger, warm-stagger.
+    #[arg(long, default_value = "stagger")]
+    algo: String,
+    /// Seed of everything the learner draws.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output directory (default runs/run-ALGO-ENV-sSEED).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[command(flatten)]
+    common: Common,
+}
+
+#[derive(Args)]
+struct CompareArgs {
+    /// Comma-separated algorithms.
+    #[arg(long, default_value = "bc,stagger,warm-stagger", value_delimiter = ',')]
+    algos: Vec<String>,
+    /// Number of seeds per algorithm.
+    #[arg(long, default_value_t = 3)]
+    seeds: u64,
+    /// First seed.
+    #[arg(long, default_value_t = 0)]
+    first_seed: u64,
+    /// Output directory (default runs/compare-ENV).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[command(flatten)]
+    common: Common,
+}
+
+#[derive(Args, Clone)]
+struct Common {
+    /// Environment (and expert): xor, hybrid-toy, cartpole, acrobot, mountain-car-continuous, pendulum.
+    #[arg(long, default_value = "cartpole")]
+    env: String,
+    /// Policy class: tabular, linear, mlp (default: tabular for discrete states, mlp otherwise).
+    #[arg(long)]
+    policy: Option<String>,
+    /// Annotation server address; without it an embedded server runs on loopback.
+    #[arg(long, env = "STAGGER_SERVER", requires = "api_key")]
+    server: Option<String>,
+    /// API key of the account on --server.
+    #[arg(long, env = "STAGGER_API_KEY", hide_env_values = true)]
+    api_key: Option<String>,
+    /// Credits each run may spend.
+    #[arg(long, default_value_t = 600)]
+    budget: u64,
+    /// Evaluate every this many annotations.
+    #[arg(long, default_value_t = 50)]
+    eval_every: u64,
+    /// Episodes per evaluation.
+    #[arg(long, default_value_t = 5)]
+    eval_episodes: usize,
+    /// Warm-Stagger: this many full offline trajectories first.
+    #[arg(long, conflicts_with = "offline_fraction")]
+    offline_episodes: Option<u32>,
+    /// Warm-Stagger "WSD (1/k)": the first 1/k of the budget offline, one state per trajectory.
+    #[arg(long, default_value_t = 4)]
+    offline_fraction: u32,
+    /// DAgger's beta schedule: first, exp:P or linear:R.
+    #[arg(long, default_value = "first")]
+    dagger_schedule: String,
+    /// DAgger's offline expert trajectories in round 0.
+    #[arg(long, default_value_t = 1)]
+    dagger_initial_demos: u32,
+    /// DAgger's returned policy: last or best (on validation rollouts).
+    #[arg(long, default_value = "last")]
+    dagger_select: String,
+    /// Training loss: log or squared (logloss-bc always uses log).
+    #[arg(long)]
+    loss: Option<String>,
+    /// Gradient steps of one warm refit.
+    #[arg(long)]
+    refit_steps: Option<usize>,
+    /// From-scratch refits: doubling, never, or a number of annotations.
+    #[arg(long, default_value = "doubling")]
+    full_fit: String,
+    /// Embedded server: ledger data directory (default a temporary one).
+    #[arg(long)]
+    data_dir: Option<PathBuf>,
+    /// Embedded server: offline price per state for the learner's account.
+    #[arg(long)]
+    offline_price: Option<u64>,
+    /// Embedded server: interactive price per state for the learner's account.
+    #[arg(long)]
+    interactive_price: Option<u64>,
+}
+
+impl Common {
+    fn config(&self, algo: Algo, seed: u64) -> Result<RunConfig> {
+        let entry = env_entry(&self.env)?;
+        let policy = self
+            .policy
+            .clone()
+            .unwrap_or_else(|| experiment::default_policy(&entry).to_string());
+        let mut c = RunConfig::new(algo, &self.env, &policy, self.budget, seed);
+        c.eval.every = self.eval_every;
+        c.eval.episodes = self.eval_episodes;
+        c.warm_start = match self.offline_episodes {
+            Some(episodes) => WarmStart::Episodes { episodes },
+            None => WarmStart::Fraction {
+                k: self.offline_fraction,
+            },
+        };
+        c.dagger.schedule = BetaSchedule::parse(&self.dagger_schedule)?;
+        c.dagger.initial_demos = self.dagger_initial_demos;
+        c.dagger.selection = match self.dagger_select.as_str() {
+            "last" => Selection::Last,
+            "best" => Selection::BestOnValidation,
+            other => bail!("unknown --dagger-select {other:?}; valid: last, best"),
+        };
+        c.loss = self.loss.as_deref().map(LossKind::parse).transpose()?;
+        c.refit_steps = self.refit_steps;
+        c.refit.full_fit = match self.full_fit.as_str() {
+            "doubling" => FullFit::Doubling,
+            "never" => FullFit::Never,
+            n => FullFit::Every {
+                annotations: n.parse().with_context(|| {
+                    format!("--full-fit {n:?}: use doubling, never or a number of annotations")
+                })?,
+            },
+        };
+        experiment::check(&c)?;
+        Ok(c)
+    }
+
+    /// Connects to --server, or starts the embedded server with `budget` credits.
+    fn connect(&self, budget: u64) -> Result<(GrpcAnnotator, Option<EmbeddedServer>, String)> {
+        match (&self.server, &self.api_key) {
+            (Some(url), Some(key)) => {
+                let ann = GrpcAnnotator::connect(GrpcConfig::new(url, key))?;
+                Ok((ann, None, url.clone()))
+            }
+            _ => {
+                let server = EmbeddedServer::start(&EmbeddedConfig {
+                    data_dir: self.data_dir.clone(),
+                    budget,
+                    offline_price: self.offline_price,
+                    interactive_price: self.interactive_price,
+                })?;
+                let ann = GrpcAnnotator::connect(GrpcConfig::new(server.url(), server.api_key()))?;
+                let where_ = format!("embedded server at {}", server.url());
+                Ok((ann, Some(server), where_))
+            }
+        }
+    }
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match cli.command {
+        Some(Command::Run(args)) => run(args),
+        Some(Command::Compare(args)) => run_compare(args),
+        None => match Cli::parse_from(["stagger-learner", "compare"]).command {
+            Some(Command::Compare(args)) => run_compare(args),
+            _ => unreachable!("the compare subcommand parses to Compare"),
+        },
+    }
+}
+
+fn run(args: RunArgs) -> Result<()> {
+    let algo = Algo::parse(&args.algo)?;
+    let config = args.common.config(algo, args.seed)?;
+    let out = args.out.unwrap_or_else(|| {
+        PathBuf::from(format!("runs/run-{}-{}-s{}", algo, config.env, args.seed))
+    });
+    let (mut ann, server, where_) = args.common.connect(config.budget)?;
+    eprintln!(
+        "{algo} on {} (policy {}), labels from {where_}",
+        config.env, config.policy
+    );
+    let mut bar = BarProgress::new(&format!("{algo} seed {}", args.seed), config.budget, None);
+    let result = experiment::execute(&config, &mut ann, &mut bar)?;
+    bar.finish(&format!("return {:.1}", result.final_eval.mean));
+    outputs::write_run(&out, &result, &where_)?;
+    result.check_usage()?;
+    let rows = summarize_curves(&result.curve, &BandOptions::default())?;
+    println!("{}", summary_table(&rows));
+    println!(
+        "stopped: {:?}; spent {} credits ({} offline, {} interactive), equal to the server's ledger",
+        result.stop,
+        result.tally.cost(),
+        result.tally.offline,
+        result.tally.interactive
+    );
+    println!("results in {}", out.display());
+    // Close the connection first, so the server's graceful shutdown has no open stream to wait for.
+    drop(ann);
+    if let Some(s) = server {
+        s.shutdown();
+    }
+    Ok(())
+}
+
+fn run_compare(args: CompareArgs) -> Result<()> {
+    let algos = args
+        .algos
+        .iter()
+        .map(|a| Algo::parse(a.trim()))
+        .collect::<Result<Vec<_>, _>>()?;
+    let base = args.common.config(algos[0], args.first_seed)?;
+    let config = CompareConfig {
+        algos: algos.clone(),
+        seeds: args.seeds,
+        first_seed: args.first_seed,
+        base,
+    };
+    let out = args
+        .out
+        .unwrap_or_else(|| PathBuf::from(format!("runs/compare-{}", config.base.env)));
+    let runs = algos.len() as u64 * args.seeds;
+    let (mut ann, server, where_) = args.common.connect(config.base.budget * runs)?;
+    eprintln!(
+        "comparing {} on {} over {} seed(s), budget {} each, labels from {where_}",
+        args.algos.join(", "),
+        config.base.env,
+        args.seeds,
+        config.base.budget
+    );
+    let multi = MultiProgress::new();
+    let mut make = |label: &str, budget: u64| -> Box<dyn Progress> {
+        Box::new(FinishingBar(BarProgress::new(label, budget, Some(&multi))))
+    };
+    let result = compare(&config, &mut ann, &out, &where_, &mut make)?;
+    println!("{}", result.table);
+    println!(
+        "every run's spending equals the server's ledger; curves, plot and models in {} (plot: {})",
+        out.display(),
+        result.plot.display()
+    );
+    // Close the connection first, so the server's graceful shutdown has no open stream to wait for.
+    drop(ann);
+    if let Some(s) = server {
+        s.shutdown();
+    }
+    Ok(())
+}
+
+/// A bar that marks itself finished when its run is dropped.
+struct FinishingBar(BarProgress);
+
+impl Progress for FinishingBar {
+    fn spent(&mut self, spent: u64, budget: u64) {
+        self.0.spent(spent, budget);
+    }
+    fn evaluated(&mut self, mean_return: f64) {
+        self.0.evaluated(mean_return);
+    }
+}
+
+impl Drop for FinishingBar {
+    fn drop(&mut self) {
+        self.0.finish("done");
+    }
+}

@@ -1,0 +1,123 @@
+//! The embedded annotation server: a [`LocalServer`] on loopback in its own runtime, with an account
+//! created through the admin API, so one command runs the whole system over real gRPC.
+
+use std::path::PathBuf;
+
+use stagger_proto::v1;
+use stagger_proto::v1::admin_client::AdminClient;
+use stagger_server::{LocalServer, ServerConfig};
+
+use crate::error::LearnerError;
+
+/// A running embedded server and the account the learner uses on it.
+pub struct EmbeddedServer {
+    rt: tokio::runtime::Runtime,
+    server: Option<LocalServer>,
+    url: String,
+    api_key: String,
+    data_dir: PathBuf,
+    _temp: Option<tempfile::TempDir>,
+}
+
+/// Settings of the embedded server.
+#[derive(Debug, Clone, Default)]
+pub struct EmbeddedConfig {
+    /// Data directory of the ledger (default: a temporary directory removed at the end).
+    pub data_dir: Option<PathBuf>,
+    /// Credits of the learner's account.
+    pub budget: u64,
+    /// Per-account offline price (default: the server's, 1).
+    pub offline_price: Option<u64>,
+    /// Per-account interactive price (default: the server's, 1).
+    pub interactive_price: Option<u64>,
+}
+
+fn setup(what: &str, e: impl std::fmt::Display) -> LearnerError {
+    LearnerError::Setup(format!("embedded server: {what}: {e}"))
+}
+
+impl EmbeddedServer {
+    /// Starts the server on 127.0.0.1 (ephemeral ports) and creates the learner's account.
+    pub fn start(config: &EmbeddedConfig) -> Result<Self, LearnerError> {
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .map_err(|e| setup("cannot start its runtime", e))?;
+        let (temp, data_dir) = match &config.data_dir {
+            Some(d) => (None, d.clone()),
+            None => {
+                let t = tempfile::Builder::new()
+                    .prefix("stagger-ledger-")
+                    .tempdir()
+                    .map_err(|e| setup("cannot create a data directory", e))?;
+                let p = t.path().to_path_buf();
+                (Some(t), p)
+            }
+        };
+        let server = rt
+            .block_on(LocalServer::start(ServerConfig::with_data_dir(&data_dir)))
+            .map_err(|e| setup("cannot start", e))?;
+        let url = server.grpc_url();
+        let admin_key = server.admin_key().to_string();
+        let request = v1::CreateAccountRequest {
+            name: "stagger-learner".into(),
+            budget: config.budget,
+            offline_price: config.offline_price,
+            interactive_price: config.interactive_price,
+        };
+        let api_key = rt
+            .block_on(async {
+                let mut admin = AdminClient::connect(url.clone())
+                    .await
+                    .map_err(|e| e.to_string())?;
+                let mut req = tonic::Request::new(request);
+                let token = format!("Bearer {admin_key}")
+                    .parse()
+                    .map_err(|_| "admin key is not ASCII".to_string())?;
+                req.metadata_mut().insert("authorization", token);
+                admin
+                    .create_account(req)
+                    .await
+                    .map(|r| r.into_inner().api_key)
+                    .map_err(|s| s.message().to_string())
+            })
+            .map_err(|e| setup("cannot create the learner's account", e))?;
+        Ok(Self {
+            rt,
+            server: Some(server),
+            url,
+            api_key,
+            data_dir,
+            _temp: temp,
+        })
+    }
+
+    /// The gRPC address.
+    pub fn url(&self) -> &str {
+        &self.url
+    }
+    /// The learner account's API key.
+    pub fn api_key(&self) -> &str {
+        &self.api_key
+    }
+    /// The ledger's data directory.
+    pub fn data_dir(&self) -> &std::path::Path {
+        &self.data_dir
+    }
+
+    /// Stops the server gracefully.
+    pub fn shutdown(mut self) {
+        if let Some(s) = self.server.take() {
+            self.rt.block_on(s.shutdown());
+        }
+    }
+}
+
+impl Drop for EmbeddedServer {
+    fn drop(&mut self) {
+        if let Some(s) = self.server.take() {
+            self.rt.block_on(s.shutdown());
+        }
+    }
+}
