@@ -1,8 +1,12 @@
 //! The XOR buttons example (seed 003, Example 1): behaviour cloning's worst case.
 //!
 //! At step `t` the learner sees a picture `x_t` in {0, 1} (uniform, from the environment's RNG) and
-//! its own previous button `a_{t-1}` (with `a_0 = 0`); the correct button is `XOR(x_t, a_{t-1})`,
-//! which at `t = 1` is `x_1`. Reward 1 for the correct button, 0 otherwise.
+//! its own previous button `a_{t-1}` (with `a_0 = 0`). The correct button is `c_t = XOR(x_t, c_{t-1})`
+//! with `c_0 = 0` (so `c_1 = x_1`): while the learner has pressed only correct buttons, `a_{t-1} =
+//! c_{t-1}` and the expert's rule `XOR(x_t, a_{t-1})` is right. After one wrong press the observed
+//! `a_{t-1}` differs from `c_{t-1}`, and applying the XOR rule is wrong at every later step until the
+//! learner makes a second "mistake": this is how the example makes behaviour cloning pay `T^2 eps`.
+//! Reward 1 for the correct button, 0 otherwise.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -45,12 +49,15 @@ pub fn decode(index: usize) -> (usize, usize) {
     (index / 2, index % 2)
 }
 
-/// The XOR buttons environment. Observation: discrete index `2 * x_t + a_{t-1}` (4 states);
+/// The XOR buttons environment. Observation: discrete index `2 * x_t + a_{t-1}` (4 states; the
+/// correct previous button is hidden state);
 /// actions: buttons 0 and 1. It never terminates: wrap it in a time limit of `horizon` steps.
 #[derive(Debug, Clone)]
 pub struct Xor {
     picture: usize,
     previous: usize,
+    /// The correct previous button `c_{t-1}` (hidden from the learner).
+    correct_previous: usize,
     rng: ChaCha8Rng,
     observation_space: Space,
     action_space: Space,
@@ -68,6 +75,7 @@ impl Xor {
         Self {
             picture: 0,
             previous: 0,
+            correct_previous: 0,
             rng: ChaCha8Rng::seed_from_u64(0),
             observation_space: Space::Discrete { n: 4 },
             action_space: Space::Discrete { n: 2 },
@@ -89,13 +97,15 @@ impl Env for Xor {
     fn reset(&mut self, seed: u64) -> Vec<f32> {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         self.previous = 0;
+        self.correct_previous = 0;
         self.picture = self.rng.random_range(0..2);
         self.obs()
     }
     fn step(&mut self, action: &Action) -> Step {
         let a = action.index();
-        let correct = self.picture ^ self.previous;
+        let correct = self.picture ^ self.correct_previous;
         let reward = if a == correct { 1.0 } else { 0.0 };
+        self.correct_previous = correct;
         self.previous = a.min(1);
         self.picture = self.rng.random_range(0..2);
         Step {
@@ -107,7 +117,7 @@ impl Env for Xor {
     }
 }
 
-/// The XOR expert: presses `XOR(x_t, a_{t-1})`, always correct.
+/// The XOR expert: presses `XOR(x_t, a_{t-1})`; never wrong on the states its own rollouts reach.
 #[derive(Debug, Clone)]
 pub struct XorExpert {
     observation_space: Space,
