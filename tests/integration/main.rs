@@ -1,1 +1,4 @@
 //! Workspace integration tests.
+
+mod harness;
+mod server_grpc;

@@ -1,0 +1,123 @@
+//! The shared harness: a real [`LocalServer`] on 127.0.0.1:0 with a temporary data directory (a
+//! real SQLite ledger), stopped when the [`TestServer`] is dropped, plus authenticated gRPC clients.
+
+use std::path::Path;
+
+use stagger_proto::v1 as pb;
+use stagger_proto::v1::admin_client::AdminClient;
+use stagger_proto::v1::annotation_client::AnnotationClient;
+use stagger_server::{LocalServer, ServerConfig};
+use tonic::service::Interceptor;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::Channel;
+
+/// Adds `authorization: Bearer <key>` to every request.
+#[derive(Clone)]
+pub struct Bearer(pub Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>);
+
+impl Interceptor for Bearer {
+    fn call(&mut self, mut req: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
+        if let Some(v) = &self.0 {
+            req.metadata_mut().insert("authorization", v.clone());
+        }
+        Ok(req)
+    }
+}
+
+/// An annotation client that sends a key.
+pub type Client = AnnotationClient<InterceptedService<Channel, Bearer>>;
+/// An admin client that sends a key.
+pub type Admin = AdminClient<InterceptedService<Channel, Bearer>>;
+
+/// A running test server; dropping it stops the server and removes the data directory.
+pub struct TestServer {
+    /// The server (None only while restarting).
+    pub server: Option<LocalServer>,
+    /// The configuration it was started with (its `data_dir` is the temp dir).
+    pub config: ServerConfig,
+    /// The temporary data directory (kept alive, and reused by [`TestServer::restart`]).
+    #[allow(dead_code)]
+    pub dir: tempfile::TempDir,
+}
+
+impl TestServer {
+    /// Starts a server with the default configuration.
+    pub async fn start() -> Self {
+        Self::start_with(|_| {}).await
+    }
+
+    /// Starts a server after `tune` adjusted the default configuration.
+    pub async fn start_with(tune: impl FnOnce(&mut ServerConfig)) -> Self {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let mut config = ServerConfig::with_data_dir(dir.path());
+        tune(&mut config);
+        let server = LocalServer::start(config.clone())
+            .await
+            .expect("server starts");
+        Self {
+            server: Some(server),
+            config,
+            dir,
+        }
+    }
+
+    /// The running server.
+    pub fn server(&self) -> &LocalServer {
+        self.server.as_ref().expect("server is running")
+    }
+
+    /// The data directory.
+    #[allow(dead_code)] // for tests that inspect the ledger file
+    pub fn data_dir(&self) -> &Path {
+        self.dir.path()
+    }
+
+    /// Stops the server gracefully and starts a new one on the same data directory.
+    pub async fn restart(&mut self) {
+        if let Some(s) = self.server.take() {
+            s.shutdown().await;
+        }
+        self.server = Some(
+            LocalServer::start(self.config.clone())
+                .await
+                .expect("server restarts"),
+        );
+    }
+
+    async fn channel(&self) -> Channel {
+        Channel::from_shared(self.server().grpc_url())
+            .expect("url")
+            .connect()
+            .await
+            .expect("connects")
+    }
+
+    /// An annotation client sending `key` (or no key).
+    pub async fn client(&self, key: Option<&str>) -> Client {
+        let bearer = Bearer(key.map(|k| format!("Bearer {k}").parse().expect("ascii key")));
+        AnnotationClient::with_interceptor(self.channel().await, bearer)
+    }
+
+    /// An admin client with the server's admin key.
+    pub async fn admin(&self) -> Admin {
+        let key = format!("Bearer {}", self.server().admin_key());
+        AdminClient::with_interceptor(self.channel().await, Bearer(Some(key.parse().unwrap())))
+    }
+
+    /// Creates an account through the admin gRPC API; returns `(account_id, api_key)`.
+    pub async fn account(&self, name: &str, budget: u64) -> (String, String) {
+        let r = self
+            .admin()
+            .await
+            .create_account(pb::CreateAccountRequest {
+                name: name.into(),
+                budget,
+                offline_price: None,
+                interactive_price: None,
+            })
+            .await
+            .expect("create account")
+            .into_inner();
+        (r.account.expect("account").account_id, r.api_key)
+    }
+}

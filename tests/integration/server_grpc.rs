@@ -1,0 +1,634 @@
+//! The annotation server over real gRPC on loopback, with the real built-in experts and a real
+//! SQLite ledger: charges, budgets, idempotency, bad input, auth, restart, concurrency, streams.
+
+use std::collections::HashSet;
+
+use futures::StreamExt;
+use stagger_core::registry;
+use stagger_core::{Action, Env};
+use stagger_proto::v1 as pb;
+use tonic::Code;
+
+use crate::harness::{Client, TestServer};
+
+/// `n` distinct valid cartpole states from expert rollouts (seeded).
+fn cartpole_states(n: usize, seed: u64) -> Vec<Vec<f32>> {
+    let mut env = registry::make_env("cartpole").unwrap();
+    let expert = registry::make_expert("cartpole").unwrap();
+    let mut out = Vec::with_capacity(n);
+    let mut episode = 0;
+    while out.len() < n {
+        let mut obs = env.reset(seed.wrapping_add(episode));
+        episode += 1;
+        loop {
+            out.push(obs.clone());
+            if out.len() == n {
+                break;
+            }
+            let step = env.step(&expert.act(&obs));
+            if step.done() {
+                break;
+            }
+            obs = step.obs;
+        }
+    }
+    out
+}
+
+fn pb_states(states: &[Vec<f32>]) -> Vec<pb::State> {
+    states
+        .iter()
+        .map(|s| pb::State { values: s.clone() })
+        .collect()
+}
+
+fn core_action(a: &pb::Action) -> Action {
+    match a.kind.as_ref().expect("action kind") {
+        pb::action::Kind::Discrete(i) => Action::Discrete(*i as usize),
+        pb::action::Kind::Continuous(c) => Action::Continuous(c.values.clone()),
+    }
+}
+
+async fn open(c: &mut Client, expert: &str, cap: Option<u64>) -> pb::Run {
+    c.open_run(pb::OpenRunRequest {
+        expert: expert.into(),
+        environment: String::new(),
+        budget_cap: cap,
+        label: "test".into(),
+    })
+    .await
+    .expect("open run")
+    .into_inner()
+}
+
+async fn annotate(
+    c: &mut Client,
+    run: &str,
+    key: &str,
+    states: &[Vec<f32>],
+) -> Result<pb::AnnotateResponse, tonic::Status> {
+    c.annotate(pb::AnnotateRequest {
+        run_id: run.into(),
+        idempotency_key: key.into(),
+        states: pb_states(states),
+    })
+    .await
+    .map(|r| r.into_inner())
+}
+
+async fn demonstrate(
+    c: &mut Client,
+    run: &str,
+    key: &str,
+    episodes: u32,
+    seed: u64,
+    mode: pb::DemonstrationMode,
+) -> Result<Vec<pb::Trajectory>, tonic::Status> {
+    let mut stream = c
+        .demonstrate(pb::DemonstrateRequest {
+            run_id: run.into(),
+            idempotency_key: key.into(),
+            episodes,
+            seed,
+            mode: mode as i32,
+        })
+        .await?
+        .into_inner();
+    let mut out = Vec::new();
+    while let Some(t) = stream.next().await {
+        out.push(t?);
+    }
+    Ok(out)
+}
+
+async fn usage(c: &mut Client, run: &str) -> pb::Usage {
+    c.get_usage(pb::GetUsageRequest { run_id: run.into() })
+        .await
+        .expect("usage")
+        .into_inner()
+}
+
+fn delivered(ts: &[pb::Trajectory]) -> u64 {
+    ts.iter().map(|t| t.steps.len() as u64).sum()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn charges_equal_states_served_by_kind_and_price() {
+    // interactive = 2 x offline, the hybrid experiments' setting.
+    let t = TestServer::start_with(|c| c.prices.interactive = 2).await;
+    let (_, key) = t.account("alice", 100_000).await;
+    let mut c = t.client(Some(&key)).await;
+
+    let catalog = c
+        .list_catalog(pb::ListCatalogRequest {})
+        .await
+        .unwrap()
+        .into_inner();
+    let cp = catalog
+        .experts
+        .iter()
+        .find(|e| e.name == "cartpole")
+        .unwrap();
+    let p = cp.default_prices.unwrap();
+    assert_eq!((p.offline, p.interactive), (1, 2));
+    assert!(catalog.environments.iter().any(|e| e.name == "cartpole"));
+
+    let run = open(&mut c, "cartpole", None).await;
+    assert_eq!(run.environment, "cartpole");
+    let states = cartpole_states(5, 11);
+    let r = annotate(&mut c, &run.run_id, "k1", &states).await.unwrap();
+    assert_eq!(r.charged, 10);
+    assert!(!r.replayed);
+    // The labels are the real expert's.
+    let expert = registry::make_expert("cartpole").unwrap();
+    let got: Vec<Action> = r.actions.iter().map(core_action).collect();
+    let want: Vec<Action> = states.iter().map(|s| expert.act(s)).collect();
+    assert_eq!(got, want);
+
+    let demo = demonstrate(
+        &mut c,
+        &run.run_id,
+        "d1",
+        2,
+        7,
+        pb::DemonstrationMode::Full,
+    )
+    .await
+    .unwrap();
+    assert_eq!(demo.len(), 2);
+    let n = delivered(&demo);
+    assert!(n >= 2);
+    for tr in &demo {
+        assert_eq!(tr.steps.len() as u32, tr.episode_length);
+        assert_eq!(tr.charged, tr.steps.len() as u64);
+        // The server's trajectories are real expert rollouts: actions match the expert.
+        for s in &tr.steps {
+            let st = &s.state.as_ref().unwrap().values;
+            assert_eq!(core_action(s.action.as_ref().unwrap()), expert.act(st));
+        }
+    }
+
+    let u = usage(&mut c, &run.run_id).await;
+    assert_eq!((u.interactive_count, u.interactive_cost), (5, 10));
+    assert_eq!((u.offline_count, u.offline_cost), (n, n));
+    assert_eq!(u.spent, 10 + n);
+    let a = usage(&mut c, "").await;
+    assert_eq!(a.spent, 10 + n);
+    assert_eq!(a.remaining, 100_000 - 10 - n);
+    let got_run = c
+        .get_run(pb::GetRunRequest {
+            run_id: run.run_id.clone(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(got_run.usage.unwrap().spent, 10 + n);
+    let prices = got_run.prices.unwrap();
+    assert_eq!((prices.offline, prices.interactive), (1, 2));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn one_state_per_episode_charges_one_per_episode_and_replays() {
+    let t = TestServer::start().await;
+    let (_, key) = t.account("bob", 10_000).await;
+    let mut c = t.client(Some(&key)).await;
+    let run = open(&mut c, "cartpole", None).await;
+    let mode = pb::DemonstrationMode::OneStatePerEpisode;
+    let demo = demonstrate(&mut c, &run.run_id, "s1", 7, 3, mode)
+        .await
+        .unwrap();
+    assert_eq!(demo.len(), 7);
+    assert!(demo.iter().all(|t| t.steps.len() == 1 && t.charged == 1));
+    assert!(demo.iter().all(|t| t.steps[0].t < t.episode_length));
+    let u = usage(&mut c, &run.run_id).await;
+    assert_eq!((u.offline_count, u.spent), (7, 7));
+
+    // A replay regenerates the same trajectories and charges nothing.
+    let again = demonstrate(&mut c, &run.run_id, "s1", 7, 3, mode)
+        .await
+        .unwrap();
+    assert!(again.iter().all(|t| t.replayed));
+    let strip = |ts: &[pb::Trajectory]| {
+        ts.iter()
+            .map(|t| (t.env_seed, t.steps.clone(), t.episode_length))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(strip(&again), strip(&demo));
+    assert_eq!(usage(&mut c, &run.run_id).await.spent, 7);
+
+    // Same key, other seed: refused.
+    let e = demonstrate(&mut c, &run.run_id, "s1", 7, 4, mode)
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::FailedPrecondition, "{e:?}");
+    assert_eq!(usage(&mut c, &run.run_id).await.spent, 7);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn budget_refusal_charges_nothing_for_account_and_run_cap() {
+    let t = TestServer::start().await;
+    let (_, key) = t.account("carol", 3).await;
+    let mut c = t.client(Some(&key)).await;
+    let run = open(&mut c, "cartpole", None).await;
+    let states = cartpole_states(4, 5);
+    let e = annotate(&mut c, &run.run_id, "a", &states)
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::ResourceExhausted, "{e:?}");
+    assert_eq!(usage(&mut c, &run.run_id).await.spent, 0);
+    annotate(&mut c, &run.run_id, "b", &states[..3])
+        .await
+        .unwrap();
+    let e = annotate(&mut c, &run.run_id, "c", &states[..1])
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::ResourceExhausted);
+    let e = demonstrate(&mut c, &run.run_id, "d", 1, 0, pb::DemonstrationMode::Full)
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::ResourceExhausted);
+    let u = usage(&mut c, "").await;
+    assert_eq!((u.spent, u.remaining), (3, 0));
+
+    // A run cap below the account budget.
+    let (_, key) = t.account("dave", 1_000).await;
+    let mut c = t.client(Some(&key)).await;
+    let run = open(&mut c, "cartpole", Some(5)).await;
+    let states = cartpole_states(6, 9);
+    let e = annotate(&mut c, &run.run_id, "a", &states)
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::ResourceExhausted);
+    assert!(e.message().contains("run"), "{}", e.message());
+    annotate(&mut c, &run.run_id, "b", &states[..5])
+        .await
+        .unwrap();
+    let e = demonstrate(&mut c, &run.run_id, "d", 1, 0, pb::DemonstrationMode::Full)
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::ResourceExhausted);
+    let u = usage(&mut c, &run.run_id).await;
+    assert_eq!((u.budget, u.spent, u.remaining), (5, 5, 0));
+    assert_eq!(usage(&mut c, "").await.spent, 5);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn idempotent_replay_does_not_charge_twice_and_mismatch_is_refused() {
+    let t = TestServer::start().await;
+    let (_, key) = t.account("erin", 1_000).await;
+    let mut c = t.client(Some(&key)).await;
+    let run = open(&mut c, "cartpole", None).await;
+    let states = cartpole_states(8, 1);
+    let first = annotate(&mut c, &run.run_id, "same", &states)
+        .await
+        .unwrap();
+    let second = annotate(&mut c, &run.run_id, "same", &states)
+        .await
+        .unwrap();
+    assert!(!first.replayed && second.replayed);
+    assert_eq!(first.actions, second.actions);
+    assert_eq!(first.charged, second.charged);
+    assert_eq!(usage(&mut c, &run.run_id).await.spent, 8);
+
+    let e = annotate(&mut c, &run.run_id, "same", &states[1..])
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::FailedPrecondition, "{e:?}");
+    assert_eq!(usage(&mut c, &run.run_id).await.spent, 8);
+
+    // A closed run refuses new charges but still replays.
+    c.close_run(pb::CloseRunRequest {
+        run_id: run.run_id.clone(),
+    })
+    .await
+    .unwrap();
+    let e = annotate(&mut c, &run.run_id, "new", &states)
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::FailedPrecondition, "{e:?}");
+    let replay = annotate(&mut c, &run.run_id, "same", &states)
+        .await
+        .unwrap();
+    assert!(replay.replayed);
+    assert_eq!(usage(&mut c, &run.run_id).await.spent, 8);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn each_bad_input_gets_its_code_and_charges_nothing() {
+    let t = TestServer::start_with(|c| c.limits.max_batch = 8).await;
+    let (_, key) = t.account("frank", 1_000).await;
+    let mut c = t.client(Some(&key)).await;
+    let run = open(&mut c, "cartpole", None).await;
+    let good = cartpole_states(3, 2);
+    let cases: Vec<(&str, Vec<Vec<f32>>, &str)> = vec![
+        (
+            "wrong length",
+            vec![good[0].clone(), vec![0.0; 3]],
+            "wrong length",
+        ),
+        (
+            "NaN",
+            vec![good[0].clone(), good[1].clone(), vec![0.0, f32::NAN, 0.0, 0.0]],
+            "not finite",
+        ),
+        ("inf", vec![vec![0.0, 0.0, f32::INFINITY, 0.0]], "not finite"),
+        ("out of bounds", vec![vec![10.0, 0.0, 0.0, 0.0]], "outside"),
+        ("oversized", cartpole_states(9, 4), "exceeds"),
+        ("empty batch", vec![], "no states"),
+    ];
+    for (name, states, text) in cases {
+        let e = annotate(&mut c, &run.run_id, name, &states)
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), Code::InvalidArgument, "{name}: {e:?}");
+        assert!(e.message().contains(text), "{name}: {}", e.message());
+    }
+    // The bad state's index in the batch is named.
+    let e = annotate(
+        &mut c,
+        &run.run_id,
+        "idx",
+        &[good[0].clone(), good[1].clone(), vec![0.0, f32::NAN, 0.0, 0.0]],
+    )
+    .await
+    .unwrap_err();
+    assert!(e.message().contains("state 2"), "{}", e.message());
+
+    let e = annotate(&mut c, &run.run_id, "", &good).await.unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+    let e = annotate(&mut c, "run_nope", "k", &good).await.unwrap_err();
+    assert_eq!(e.code(), Code::NotFound);
+    let e = demonstrate(&mut c, &run.run_id, "z", 0, 0, pb::DemonstrationMode::Full)
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+    for (expert, env) in [("no-such-expert", ""), ("cartpole", "no-such-env")] {
+        let e = c
+            .open_run(pb::OpenRunRequest {
+                expert: expert.into(),
+                environment: env.into(),
+                budget_cap: None,
+                label: String::new(),
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), Code::NotFound, "{expert}/{env}: {e:?}");
+    }
+    // An expert without an environment cannot demonstrate.
+    let ll = open(&mut c, "lunar-lander", None).await;
+    let e = demonstrate(&mut c, &ll.run_id, "ll", 1, 0, pb::DemonstrationMode::Full)
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument, "{e:?}");
+
+    let u = usage(&mut c, "").await;
+    assert_eq!((u.spent, u.interactive_count, u.offline_count), (0, 0, 0));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn auth_is_required_and_runs_are_private() {
+    let t = TestServer::start().await;
+    let (_, key_a) = t.account("a", 100).await;
+    let (_, key_b) = t.account("b", 100).await;
+    let states = cartpole_states(1, 0);
+
+    for key in [None, Some("stg_wrong")] {
+        let mut c = t.client(key).await;
+        let e = c
+            .list_catalog(pb::ListCatalogRequest {})
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), Code::Unauthenticated, "{key:?}");
+        let e = annotate(&mut c, "run_x", "k", &states).await.unwrap_err();
+        assert_eq!(e.code(), Code::Unauthenticated, "{key:?}");
+    }
+
+    let mut a = t.client(Some(&key_a)).await;
+    let mut b = t.client(Some(&key_b)).await;
+    let run = open(&mut a, "cartpole", None).await;
+    let e = annotate(&mut b, &run.run_id, "k", &states).await.unwrap_err();
+    assert_eq!(e.code(), Code::PermissionDenied);
+    let e = b
+        .get_run(pb::GetRunRequest {
+            run_id: run.run_id.clone(),
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::PermissionDenied);
+    let e = b
+        .get_usage(pb::GetUsageRequest {
+            run_id: run.run_id.clone(),
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::PermissionDenied);
+    let e = demonstrate(&mut b, &run.run_id, "d", 1, 0, pb::DemonstrationMode::Full)
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::PermissionDenied);
+    assert_eq!(usage(&mut a, &run.run_id).await.spent, 0);
+
+    // An account key cannot use the admin API; the admin key can.
+    let mut fake_admin = stagger_proto::v1::admin_client::AdminClient::with_interceptor(
+        tonic::transport::Channel::from_shared(t.server().grpc_url())
+            .unwrap()
+            .connect()
+            .await
+            .unwrap(),
+        crate::harness::Bearer(Some(format!("Bearer {key_a}").parse().unwrap())),
+    );
+    let e = fake_admin
+        .list_accounts(pb::ListAccountsRequest {})
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::PermissionDenied);
+    let list = t
+        .admin()
+        .await
+        .list_accounts(pb::ListAccountsRequest {})
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(list.accounts.len(), 2);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn restart_keeps_accounts_runs_charges_and_idempotency() {
+    let mut t = TestServer::start().await;
+    let admin_key = t.server().admin_key().to_owned();
+    let (account_id, key) = t.account("gina", 5_000).await;
+    let mut c = t.client(Some(&key)).await;
+    let run = open(&mut c, "cartpole", None).await;
+    let states = cartpole_states(4, 8);
+    let first = annotate(&mut c, &run.run_id, "k", &states).await.unwrap();
+    let demo = demonstrate(&mut c, &run.run_id, "d", 2, 1, pb::DemonstrationMode::Full)
+        .await
+        .unwrap();
+    let spent = 4 + delivered(&demo);
+    t.admin()
+        .await
+        .top_up(pb::TopUpRequest {
+            account_id: account_id.clone(),
+            amount: 100,
+            idempotency_key: "t1".into(),
+        })
+        .await
+        .unwrap();
+    drop(c);
+
+    t.restart().await;
+    assert_eq!(t.server().admin_key(), admin_key, "admin key file reused");
+    let mut c = t.client(Some(&key)).await;
+    let u = usage(&mut c, &run.run_id).await;
+    assert_eq!(u.spent, spent);
+    assert_eq!(u.interactive_count, 4);
+    let replay = annotate(&mut c, &run.run_id, "k", &states).await.unwrap();
+    assert!(replay.replayed);
+    assert_eq!(replay.actions, first.actions);
+    let again = demonstrate(&mut c, &run.run_id, "d", 2, 1, pb::DemonstrationMode::Full)
+        .await
+        .unwrap();
+    assert!(again.iter().all(|t| t.replayed));
+    assert_eq!(delivered(&again), delivered(&demo));
+    let u = usage(&mut c, "").await;
+    assert_eq!((u.budget, u.spent), (5_100, spent));
+    // The top-up key is remembered too.
+    let acc = t
+        .admin()
+        .await
+        .top_up(pb::TopUpRequest {
+            account_id: account_id.clone(),
+            amount: 100,
+            idempotency_key: "t1".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(acc.budget, 5_100);
+    let list = t
+        .admin()
+        .await
+        .list_accounts(pb::ListAccountsRequest {})
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(list.accounts.len(), 1);
+    assert_eq!(list.accounts[0].spent, spent);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn concurrent_clients_never_overspend() {
+    const BUDGET: u64 = 1_000;
+    const BATCH: usize = 7;
+    let t = TestServer::start().await;
+    let (account_id, key) = t.account("race", BUDGET).await;
+    let mut c = t.client(Some(&key)).await;
+    let run = open(&mut c, "cartpole", None).await;
+    let states = cartpole_states(BATCH * 4, 21);
+    let mut tasks = Vec::new();
+    for client in 0..32 {
+        let mut c = t.client(Some(&key)).await;
+        let run_id = run.run_id.clone();
+        let states = states.clone();
+        tasks.push(tokio::spawn(async move {
+            let (mut received, mut charged) = (0u64, 0u64);
+            for i in 0.. {
+                let s = &states[(i % 4) * BATCH..(i % 4 + 1) * BATCH];
+                match annotate(&mut c, &run_id, &format!("c{client}-{i}"), s).await {
+                    Ok(r) => {
+                        assert_eq!(r.actions.len(), BATCH);
+                        received += r.actions.len() as u64;
+                        charged += r.charged;
+                    }
+                    Err(e) => {
+                        assert_eq!(e.code(), Code::ResourceExhausted, "{e:?}");
+                        break;
+                    }
+                }
+            }
+            (received, charged)
+        }));
+    }
+    let (mut received, mut charged) = (0, 0);
+    for task in tasks {
+        let (r, ch) = task.await.unwrap();
+        received += r;
+        charged += ch;
+    }
+    let u = usage(&mut c, "").await;
+    assert!(u.spent <= BUDGET);
+    assert_eq!(u.spent, charged);
+    assert_eq!(u.interactive_count, received);
+    // Every client stopped only when fewer than one batch was left.
+    assert!(BUDGET - u.spent < BATCH as u64, "spent {}", u.spent);
+
+    // The ledger entries add up to the same total.
+    let service = t.server().service();
+    let caller = service
+        .authenticate(Some(&format!("Bearer {key}")))
+        .await
+        .unwrap();
+    let (mut sum, mut after, mut keys) = (0, None, HashSet::new());
+    loop {
+        let page = service
+            .ledger_entries(
+                &caller,
+                &run.run_id,
+                stagger_server::service::PageQuery {
+                    after,
+                    limit: Some(50),
+                },
+            )
+            .await
+            .unwrap();
+        for e in &page.entries {
+            sum += e.amount;
+            assert_eq!(e.account_id, account_id);
+            assert!(keys.insert(e.idempotency_key.clone()), "one entry per key");
+        }
+        match page.next_after {
+            Some(a) => after = Some(a),
+            None => break,
+        }
+    }
+    assert_eq!(sum, charged);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn annotate_stream_answers_in_order_and_ends_on_error() {
+    let t = TestServer::start().await;
+    let (_, key) = t.account("hal", 1_000).await;
+    let mut c = t.client(Some(&key)).await;
+    let run = open(&mut c, "cartpole", None).await;
+    let states = cartpole_states(12, 3);
+    let mut requests: Vec<pb::AnnotateRequest> = (0..4)
+        .map(|i| pb::AnnotateRequest {
+            run_id: run.run_id.clone(),
+            idempotency_key: format!("s{i}"),
+            states: pb_states(&states[i * 3..(i + 1) * 3]),
+        })
+        .collect();
+    // The fourth request is bad: the stream must end with its status and charge nothing of it.
+    requests[3].states[1].values = vec![f32::NAN; 4];
+    let mut out = c
+        .annotate_stream(tokio_stream::iter(requests))
+        .await
+        .unwrap()
+        .into_inner();
+    let expert = registry::make_expert("cartpole").unwrap();
+    for i in 0..3 {
+        let r = out.next().await.unwrap().unwrap();
+        assert_eq!(r.idempotency_key, format!("s{i}"));
+        let got: Vec<Action> = r.actions.iter().map(core_action).collect();
+        let want: Vec<Action> = states[i * 3..(i + 1) * 3]
+            .iter()
+            .map(|s| expert.act(s))
+            .collect();
+        assert_eq!(got, want);
+    }
+    let e = out.next().await.unwrap().unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument, "{e:?}");
+    assert!(out.next().await.is_none());
+    let u = usage(&mut c, &run.run_id).await;
+    assert_eq!((u.interactive_count, u.spent), (9, 9));
+}
