@@ -2,3 +2,4 @@
 
 mod harness;
 mod server_grpc;
+mod learner_e2e;
