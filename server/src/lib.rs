@@ -9,7 +9,8 @@
 //! - `error`: [`ServiceError`], one enum with the category of every failure.
 //! - `state`: [`AppState`], what the adapters share.
 //! - [`grpc`]: the tonic services (`Annotation`, `Admin`), conversions, the status mapping.
-//! - [`http`]: the axum router.
+//! - [`http`]: the axum router: JSON API, dashboards, `/metrics`, `/openapi.json`.
+//! - [`metrics`]: the process-wide Prometheus recorder and the metric names.
 //! - `server`: [`run`] and [`LocalServer`].
 
 pub mod auth;
@@ -19,6 +20,7 @@ mod error;
 pub mod grpc;
 pub mod http;
 pub mod ledger;
+pub mod metrics;
 mod server;
 pub mod service;
 mod state;

@@ -1,25 +1,192 @@
-//! The HTTP adapter (placeholder: health endpoints; the JSON API, dashboards, `/metrics` and the
-//! OpenAPI document are built on [`crate::service::Service`] by their own work).
+//! The HTTP adapter: the JSON API, dashboards, `/metrics`, the OpenAPI document and health checks,
+//! thin over [`crate::service::Service`].
+//!
+//! - `api`: `/v1` operations (catalogue, runs, demonstrate, annotate, usage, admin).
+//! - `dashboard`: `/v1/dashboard` read-only views computed from the ledger.
+//! - [`schema`]: the JSON wire types with their OpenAPI schemas, and conversions.
+//! - `extract`: the bearer-key, JSON, query and path extractors (rejections in the error shape).
+//! - [`error`]: the one mapping of failures to statuses and `{"error": {"code", "message"}}`.
+//! - `openapi`: the document's fixed part and the bearer security scheme.
+//!
+//! Routes are registered with `utoipa-axum`, so the OpenAPI document lists exactly the served
+//! routes. Request metrics are recorded by one middleware, labelled with the route template.
+
+mod api;
+mod dashboard;
+pub mod error;
+mod extract;
+mod openapi;
+pub mod schema;
+
+use std::sync::OnceLock;
+use std::time::Instant;
 
 use axum::Router;
-use axum::extract::State;
-use axum::http::StatusCode;
-use axum::routing::get;
+use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
+use axum::http::{StatusCode, header};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use utoipa::OpenApi;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+pub use dashboard::parse_bucket;
+pub use error::ApiError;
+pub use openapi::ApiDoc;
 
 use crate::state::AppState;
 
-/// The HTTP router.
+/// The HTTP router of a server.
 pub fn router(state: AppState) -> Router {
-    Router::new()
-        .route("/healthz", get(|| async { "ok" }))
-        .route("/readyz", get(readyz))
+    crate::metrics::init();
+    let max_body = state.config.limits.max_message_bytes;
+    let (router, _) = api_router().split_for_parts();
+    router
+        .route_layer(middleware::from_fn(track))
+        .fallback(error::no_route)
+        .method_not_allowed_fallback(error::method_not_allowed)
+        .layer(DefaultBodyLimit::max(max_body))
         .with_state(state)
 }
 
+/// The OpenAPI document of [`router`] (the same for every server).
+pub fn openapi() -> utoipa::openapi::OpenApi {
+    api_router().split_for_parts().1
+}
+
+fn api_router() -> OpenApiRouter<AppState> {
+    let v1 = OpenApiRouter::new()
+        .routes(routes!(api::catalog))
+        .routes(routes!(api::open_run))
+        .routes(routes!(api::get_run))
+        .routes(routes!(api::close_run))
+        .routes(routes!(api::demonstrate))
+        .routes(routes!(api::annotate))
+        .routes(routes!(api::run_usage))
+        .routes(routes!(api::account_usage))
+        .routes(routes!(api::create_account, api::list_accounts))
+        .routes(routes!(api::top_up))
+        .routes(routes!(dashboard::accounts))
+        .routes(routes!(dashboard::account))
+        .routes(routes!(dashboard::account_runs))
+        .routes(routes!(dashboard::run))
+        .routes(routes!(dashboard::run_entries))
+        .routes(routes!(dashboard::series));
+    OpenApiRouter::with_openapi(ApiDoc::openapi())
+        .nest("/v1", v1)
+        .routes(routes!(healthz))
+        .routes(routes!(readyz))
+        .routes(routes!(metrics_text))
+        .routes(routes!(openapi_json))
+}
+
+/// Records the request counter, the latency histogram and the error counter of every routed request.
+async fn track(req: Request, next: Next) -> Response {
+    let start = Instant::now();
+    let method = match req.extensions().get::<MatchedPath>() {
+        Some(p) => format!("{} {}", req.method(), p.as_str()),
+        None => format!("{} unmatched", req.method()),
+    };
+    let response = next.run(req).await;
+    let code = match response.extensions().get::<error::ErrorCode>() {
+        Some(c) => c.0,
+        None if response.status().is_success() => "ok",
+        None => "other",
+    };
+    crate::metrics::record_request("http", method, code, start.elapsed().as_secs_f64());
+    response
+}
+
+/// Liveness: the process serves HTTP.
+#[utoipa::path(get, path = "/healthz", tag = "operations",
+    responses((status = 200, description = "Alive", body = String, content_type = "text/plain")))]
+async fn healthz() -> &'static str {
+    "ok"
+}
+
+/// Readiness: 200 while the server accepts work, 503 once shutdown began.
+#[utoipa::path(get, path = "/readyz", tag = "operations",
+    responses(
+        (status = 200, description = "Ready", body = String, content_type = "text/plain"),
+        (status = 503, description = "Draining", body = String, content_type = "text/plain"),
+    ))]
 async fn readyz(State(state): State<AppState>) -> (StatusCode, &'static str) {
     if state.is_ready() {
         (StatusCode::OK, "ready")
     } else {
         (StatusCode::SERVICE_UNAVAILABLE, "draining")
+    }
+}
+
+/// Prometheus metrics in the text exposition format.
+#[utoipa::path(get, path = "/metrics", tag = "operations",
+    responses((status = 200, description = "Metrics", body = String,
+        content_type = "text/plain; version=0.0.4")))]
+async fn metrics_text() -> impl IntoResponse {
+    (
+        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
+        crate::metrics::render(),
+    )
+}
+
+/// This OpenAPI document.
+#[utoipa::path(get, path = "/openapi.json", tag = "operations",
+    responses((status = 200, description = "The OpenAPI document", body = Object)))]
+async fn openapi_json() -> impl IntoResponse {
+    static DOC: OnceLock<String> = OnceLock::new();
+    let doc = DOC.get_or_init(|| {
+        openapi()
+            .to_json()
+            .unwrap_or_else(|e| format!(r#"{{"error":"cannot render the document: {e}"}}"#))
+    });
+    ([(header::CONTENT_TYPE, "application/json")], doc.as_str())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_document_lists_every_route_with_the_bearer_scheme() {
+        let doc = serde_json::to_value(openapi()).unwrap();
+        let paths = doc["paths"].as_object().unwrap();
+        for p in [
+            "/v1/catalog",
+            "/v1/runs",
+            "/v1/runs/{run_id}",
+            "/v1/runs/{run_id}/annotate",
+            "/v1/runs/{run_id}/demonstrate",
+            "/v1/runs/{run_id}/close",
+            "/v1/runs/{run_id}/usage",
+            "/v1/usage",
+            "/v1/admin/accounts",
+            "/v1/admin/accounts/{account_id}/top-up",
+            "/v1/dashboard/accounts",
+            "/v1/dashboard/accounts/{account_id}",
+            "/v1/dashboard/accounts/{account_id}/runs",
+            "/v1/dashboard/runs/{run_id}",
+            "/v1/dashboard/runs/{run_id}/entries",
+            "/v1/dashboard/series",
+            "/healthz",
+            "/readyz",
+            "/metrics",
+            "/openapi.json",
+        ] {
+            assert!(paths.contains_key(p), "missing {p}: {:?}", paths.keys());
+        }
+        assert!(paths["/v1/admin/accounts"]["get"].is_object());
+        assert!(paths["/v1/admin/accounts"]["post"].is_object());
+        let schemes = &doc["components"]["securitySchemes"];
+        assert_eq!(schemes["bearer"]["scheme"], "bearer");
+        let schemas = doc["components"]["schemas"].as_object().unwrap();
+        for s in [
+            "AnnotateBody",
+            "AnnotationJson",
+            "ErrorBody",
+            "SpaceJson",
+            "RunJson",
+        ] {
+            assert!(schemas.contains_key(s), "missing schema {s}");
+        }
     }
 }

@@ -1,0 +1,247 @@
+//! The `/v1` JSON API: the operations of the gRPC `Annotation` and `Admin` services, over the same
+//! [`crate::Service`] with the same semantics. Every handler authenticates, converts, calls the
+//! service and converts back; errors map in `error.rs`.
+//!
+//! Idempotency: the key travels in the JSON body (`idempotency_key`), as in the gRPC messages, so a
+//! request is self-contained and a retry resends the same body.
+
+use axum::Json;
+use axum::extract::State;
+
+use super::error::ApiError;
+use super::extract::{Auth, Body, Path};
+use super::schema::*;
+use crate::service::{AnnotateParams, DemonstrateParams};
+use crate::state::AppState;
+
+/// Result of a JSON handler.
+pub type ApiResult<T> = Result<Json<T>, ApiError>;
+
+/// Lists the experts and environments, with their spaces and default prices.
+#[utoipa::path(get, path = "/catalog", tag = "annotation",
+    responses(
+        (status = 200, description = "The catalogue", body = CatalogJson),
+        (status = 401, description = "Missing or unknown key", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
+pub async fn catalog(State(s): State<AppState>, Auth(_caller): Auth) -> ApiResult<CatalogJson> {
+    Ok(Json(s.service.catalog().into()))
+}
+
+/// Opens a run of the calling account; its prices are fixed now.
+#[utoipa::path(post, path = "/runs", tag = "annotation",
+    request_body = OpenRunBody,
+    responses(
+        (status = 200, description = "The new run", body = RunJson),
+        (status = 400, description = "Malformed body or expert/environment mismatch", body = ErrorBody),
+        (status = 401, description = "Missing or unknown key", body = ErrorBody),
+        (status = 403, description = "The admin key has no account", body = ErrorBody),
+        (status = 404, description = "Unknown expert or environment", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
+pub async fn open_run(
+    State(s): State<AppState>,
+    Auth(caller): Auth,
+    Body(body): Body<OpenRunBody>,
+) -> ApiResult<RunJson> {
+    Ok(Json(s.service.open_run(&caller, body.into()).await?.into()))
+}
+
+/// One run with its usage (an account reads its own, the admin any).
+#[utoipa::path(get, path = "/runs/{run_id}", tag = "annotation",
+    params(("run_id" = String, Path, description = "Run identifier")),
+    responses(
+        (status = 200, description = "The run", body = RunJson),
+        (status = 401, description = "Missing or unknown key", body = ErrorBody),
+        (status = 403, description = "Another account's run", body = ErrorBody),
+        (status = 404, description = "Unknown run", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
+pub async fn get_run(
+    State(s): State<AppState>,
+    Auth(caller): Auth,
+    Path(run_id): Path<String>,
+) -> ApiResult<RunJson> {
+    Ok(Json(s.service.get_run(&caller, &run_id).await?.into()))
+}
+
+/// Closes a run; later charges on it are refused (replays still work).
+#[utoipa::path(post, path = "/runs/{run_id}/close", tag = "annotation",
+    params(("run_id" = String, Path, description = "Run identifier")),
+    responses(
+        (status = 200, description = "The closed run", body = RunJson),
+        (status = 401, description = "Missing or unknown key", body = ErrorBody),
+        (status = 403, description = "Another account's run", body = ErrorBody),
+        (status = 404, description = "Unknown run", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
+pub async fn close_run(
+    State(s): State<AppState>,
+    Auth(caller): Auth,
+    Path(run_id): Path<String>,
+) -> ApiResult<RunJson> {
+    Ok(Json(s.service.close_run(&caller, &run_id).await?.into()))
+}
+
+/// Offline demonstrations: the server rolls the run's expert out for `episodes` seeded episodes,
+/// charges every delivered state at the offline price, commits, and returns all trajectories.
+#[utoipa::path(post, path = "/runs/{run_id}/demonstrate", tag = "annotation",
+    params(("run_id" = String, Path, description = "Run identifier")),
+    request_body = DemonstrateBody,
+    responses(
+        (status = 200, description = "The trajectories (charged, or replayed)", body = DemonstrationJson),
+        (status = 400, description = "Malformed body, bad episode count, no environment", body = ErrorBody),
+        (status = 401, description = "Missing or unknown key", body = ErrorBody),
+        (status = 402, description = "Over budget; nothing charged", body = ErrorBody),
+        (status = 403, description = "Another account's run", body = ErrorBody),
+        (status = 404, description = "Unknown run", body = ErrorBody),
+        (status = 409, description = "Same key in flight, or run closed", body = ErrorBody),
+        (status = 422, description = "Key reused with another payload", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
+pub async fn demonstrate(
+    State(s): State<AppState>,
+    Auth(caller): Auth,
+    Path(run_id): Path<String>,
+    Body(body): Body<DemonstrateBody>,
+) -> ApiResult<DemonstrationJson> {
+    let params = DemonstrateParams {
+        run_id,
+        idempotency_key: body.idempotency_key,
+        episodes: body.episodes,
+        seed: body.seed,
+        mode: body.mode.into(),
+    };
+    Ok(Json(s.service.demonstrate(&caller, params).await?.into()))
+}
+
+/// Interactive annotation: expert actions for a batch of states, each charged at the run's
+/// interactive price, committed before the labels are sent.
+#[utoipa::path(post, path = "/runs/{run_id}/annotate", tag = "annotation",
+    params(("run_id" = String, Path, description = "Run identifier")),
+    request_body = AnnotateBody,
+    responses(
+        (status = 200, description = "One action per state (charged, or replayed)", body = AnnotationJson),
+        (status = 400, description = "Malformed body, or a state outside the observation space", body = ErrorBody),
+        (status = 401, description = "Missing or unknown key", body = ErrorBody),
+        (status = 402, description = "Over budget; nothing charged", body = ErrorBody),
+        (status = 403, description = "Another account's run", body = ErrorBody),
+        (status = 404, description = "Unknown run", body = ErrorBody),
+        (status = 409, description = "Same key in flight, or run closed", body = ErrorBody),
+        (status = 413, description = "Batch or body over the limit", body = ErrorBody),
+        (status = 422, description = "Key reused with another payload", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
+pub async fn annotate(
+    State(s): State<AppState>,
+    Auth(caller): Auth,
+    Path(run_id): Path<String>,
+    Body(body): Body<AnnotateBody>,
+) -> ApiResult<AnnotationJson> {
+    let max = s.config.limits.max_batch;
+    if body.states.len() > max {
+        return Err(ApiError::too_large(format!(
+            "batch of {} states exceeds the limit of {max}",
+            body.states.len()
+        )));
+    }
+    let params = AnnotateParams {
+        run_id,
+        idempotency_key: body.idempotency_key,
+        states: body.states,
+    };
+    Ok(Json(s.service.annotate(&caller, params).await?.into()))
+}
+
+/// Usage of one run.
+#[utoipa::path(get, path = "/runs/{run_id}/usage", tag = "annotation",
+    params(("run_id" = String, Path, description = "Run identifier")),
+    responses(
+        (status = 200, description = "Spending of the run", body = UsageJson),
+        (status = 401, description = "Missing or unknown key", body = ErrorBody),
+        (status = 403, description = "Another account's run", body = ErrorBody),
+        (status = 404, description = "Unknown run", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
+pub async fn run_usage(
+    State(s): State<AppState>,
+    Auth(caller): Auth,
+    Path(run_id): Path<String>,
+) -> ApiResult<UsageJson> {
+    Ok(Json(s.service.usage(&caller, Some(&run_id)).await?.into()))
+}
+
+/// Usage of the calling account.
+#[utoipa::path(get, path = "/usage", tag = "annotation",
+    responses(
+        (status = 200, description = "Spending of the account", body = UsageJson),
+        (status = 401, description = "Missing or unknown key", body = ErrorBody),
+        (status = 403, description = "The admin key has no account", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
+pub async fn account_usage(State(s): State<AppState>, Auth(caller): Auth) -> ApiResult<UsageJson> {
+    Ok(Json(s.service.usage(&caller, None).await?.into()))
+}
+
+/// Creates an account (admin key); its API key is returned once.
+#[utoipa::path(post, path = "/admin/accounts", tag = "admin",
+    request_body = NewAccountBody,
+    responses(
+        (status = 200, description = "The account and its key", body = CreatedAccountJson),
+        (status = 400, description = "Malformed body", body = ErrorBody),
+        (status = 401, description = "Missing or unknown key", body = ErrorBody),
+        (status = 403, description = "Not the admin key", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
+pub async fn create_account(
+    State(s): State<AppState>,
+    Auth(caller): Auth,
+    Body(body): Body<NewAccountBody>,
+) -> ApiResult<CreatedAccountJson> {
+    Ok(Json(
+        s.service.create_account(&caller, body.into()).await?.into(),
+    ))
+}
+
+/// Lists every account (admin key).
+#[utoipa::path(get, path = "/admin/accounts", tag = "admin",
+    responses(
+        (status = 200, description = "All accounts", body = AccountListJson),
+        (status = 401, description = "Missing or unknown key", body = ErrorBody),
+        (status = 403, description = "Not the admin key", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
+pub async fn list_accounts(
+    State(s): State<AppState>,
+    Auth(caller): Auth,
+) -> ApiResult<AccountListJson> {
+    let accounts = s.service.list_accounts(&caller).await?;
+    Ok(Json(AccountListJson {
+        accounts: accounts.into_iter().map(Into::into).collect(),
+    }))
+}
+
+/// Adds credits to an account (admin key); a non-empty idempotency key applies it once.
+#[utoipa::path(post, path = "/admin/accounts/{account_id}/top-up", tag = "admin",
+    params(("account_id" = String, Path, description = "Account identifier")),
+    request_body = TopUpBody,
+    responses(
+        (status = 200, description = "The account after the top-up", body = AccountJson),
+        (status = 400, description = "Malformed body or zero amount", body = ErrorBody),
+        (status = 401, description = "Missing or unknown key", body = ErrorBody),
+        (status = 403, description = "Not the admin key", body = ErrorBody),
+        (status = 404, description = "Unknown account", body = ErrorBody),
+    ),
+    security(("bearer" = [])))]
+pub async fn top_up(
+    State(s): State<AppState>,
+    Auth(caller): Auth,
+    Path(account_id): Path<String>,
+    Body(body): Body<TopUpBody>,
+) -> ApiResult<AccountJson> {
+    let a = s
+        .service
+        .top_up(&caller, &account_id, body.amount, &body.idempotency_key)
+        .await?;
+    Ok(Json(a.into()))
+}
