@@ -34,3 +34,55 @@ impl From<ServiceError> for Status {
         to_status(&e)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_category_has_the_code_of_design_rules_2_to_4() {
+        let cases = [
+            (
+                ServiceError::InvalidArgument("x".into()),
+                Code::InvalidArgument,
+            ),
+            (ServiceError::NotFound("x".into()), Code::NotFound),
+            (
+                ServiceError::Unauthenticated("x".into()),
+                Code::Unauthenticated,
+            ),
+            (
+                ServiceError::PermissionDenied("x".into()),
+                Code::PermissionDenied,
+            ),
+            (
+                ServiceError::BudgetExhausted {
+                    scope: "account",
+                    remaining: 1,
+                    requested: 2,
+                },
+                Code::ResourceExhausted,
+            ),
+            (
+                ServiceError::IdempotencyMismatch { key: "k".into() },
+                Code::FailedPrecondition,
+            ),
+            (ServiceError::InFlight { key: "k".into() }, Code::Aborted),
+            (
+                ServiceError::RunClosed { run_id: "r".into() },
+                Code::FailedPrecondition,
+            ),
+            (ServiceError::Unavailable("x".into()), Code::Unavailable),
+            (ServiceError::Internal("x".into()), Code::Internal),
+        ];
+        for (e, want) in cases {
+            let s = to_status(&e);
+            assert_eq!(s.code(), want, "{e}");
+            assert_eq!(s.message(), e.to_string());
+            assert_eq!(
+                s.metadata().get("x-stagger-error").unwrap(),
+                e.category().as_str()
+            );
+        }
+    }
+}

@@ -745,3 +745,188 @@ impl Drop for SqliteLedger {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn account(id: &str, budget: u64) -> NewAccount {
+        NewAccount {
+            account_id: id.into(),
+            name: id.into(),
+            key_hash: format!("hash-{id}"),
+            budget,
+            offline_price: None,
+            interactive_price: Some(2),
+            created_at_ms: 1,
+        }
+    }
+
+    fn run(id: &str, account: &str, cap: Option<u64>) -> RunRecord {
+        RunRecord {
+            run_id: id.into(),
+            account_id: account.into(),
+            expert: "cartpole".into(),
+            environment: "cartpole".into(),
+            offline_price: 1,
+            interactive_price: 2,
+            budget_cap: cap,
+            spent: 0,
+            closed: false,
+            label: String::new(),
+            created_at_ms: 2,
+        }
+    }
+
+    fn charge(run: &str, account: &str, key: &str, count: u64, at_ms: i64) -> ChargeRequest {
+        ChargeRequest {
+            run_id: run.into(),
+            account_id: account.into(),
+            kind: AnnotationKind::Interactive,
+            count,
+            unit_price: 2,
+            idempotency_key: key.into(),
+            payload_hash: format!("h-{key}-{count}"),
+            response: format!("resp-{key}").into_bytes(),
+            at_ms,
+        }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn charges_are_atomic_idempotent_and_survive_reopening() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ledger.sqlite");
+        {
+            let l = SqliteLedger::open(&path, 64).unwrap();
+            l.create_account(account("a", 10)).await.unwrap();
+            l.open_run(run("r", "a", None)).await.unwrap();
+            let out = l.charge(charge("r", "a", "k1", 3, 10)).await.unwrap();
+            assert!(matches!(out, ChargeOutcome::Charged { amount: 6, .. }));
+            // Same key and payload: replay with the stored response.
+            match l.charge(charge("r", "a", "k1", 3, 11)).await.unwrap() {
+                ChargeOutcome::Replayed(rec) => {
+                    assert_eq!(rec.response, b"resp-k1");
+                    assert_eq!(rec.amount, 6);
+                }
+                other => panic!("expected a replay, got {other:?}"),
+            }
+            // Same key, other payload.
+            assert_eq!(
+                l.charge(charge("r", "a", "k1", 2, 12)).await.unwrap_err(),
+                LedgerError::IdempotencyMismatch { key: "k1".into() }
+            );
+            // Over budget: 4 left, 6 requested; nothing written.
+            assert_eq!(
+                l.charge(charge("r", "a", "k2", 3, 13)).await.unwrap_err(),
+                LedgerError::BudgetExhausted {
+                    scope: "account",
+                    remaining: 4,
+                    requested: 6
+                }
+            );
+            assert!(l.idempotency("a", "k2").await.unwrap().is_none());
+            l.shutdown().await;
+            assert_eq!(
+                l.charge(charge("r", "a", "k3", 1, 14)).await.unwrap_err(),
+                LedgerError::Closed
+            );
+        }
+        let l = SqliteLedger::open(&path, 64).unwrap();
+        let t = l.totals(Scope::Run("r".into())).await.unwrap();
+        assert_eq!((t.interactive_count, t.interactive_cost), (3, 6));
+        assert_eq!(l.account("a").await.unwrap().unwrap().spent, 6);
+        assert_eq!(l.run("r").await.unwrap().unwrap().spent, 6);
+        assert!(matches!(
+            l.charge(charge("r", "a", "k1", 3, 15)).await.unwrap(),
+            ChargeOutcome::Replayed(_)
+        ));
+        assert_eq!(
+            l.account_by_key_hash("hash-a")
+                .await
+                .unwrap()
+                .unwrap()
+                .account_id,
+            "a"
+        );
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn group_commit_keeps_budget_checks_exact_under_concurrency() {
+        let dir = tempfile::tempdir().unwrap();
+        let l = Arc::new(SqliteLedger::open(&dir.path().join("l.sqlite"), 16).unwrap());
+        l.create_account(account("a", 1_000)).await.unwrap();
+        l.open_run(run("r", "a", Some(500))).await.unwrap();
+        let mut tasks = Vec::new();
+        for i in 0..200 {
+            let l = l.clone();
+            tasks.push(tokio::spawn(async move {
+                l.charge(charge("r", "a", &format!("k{i}"), 3, i)).await
+            }));
+        }
+        let mut granted = 0;
+        for t in tasks {
+            match t.await.unwrap() {
+                Ok(ChargeOutcome::Charged { amount, .. }) => granted += amount,
+                Err(LedgerError::BudgetExhausted { scope: "run", .. }) => {}
+                other => panic!("unexpected {other:?}"),
+            }
+        }
+        // The run cap (500) binds before the account budget; 6 credits per charge.
+        assert_eq!(granted, 498);
+        let t = l.totals(Scope::Account("a".into())).await.unwrap();
+        assert_eq!(t.spent(), granted);
+        assert_eq!(l.run("r").await.unwrap().unwrap().spent, granted);
+    }
+
+    #[tokio::test]
+    async fn runs_close_top_ups_are_idempotent_and_queries_page_and_bucket() {
+        let dir = tempfile::tempdir().unwrap();
+        let l = SqliteLedger::open(&dir.path().join("l.sqlite"), 8).unwrap();
+        l.create_account(account("a", 100)).await.unwrap();
+        assert_eq!(l.top_up("a", 50, "t", 3).await.unwrap().budget, 150);
+        assert_eq!(l.top_up("a", 50, "t", 4).await.unwrap().budget, 150);
+        assert!(matches!(
+            l.top_up("a", 60, "t", 5).await,
+            Err(LedgerError::IdempotencyMismatch { .. })
+        ));
+        assert!(matches!(
+            l.top_up("nobody", 1, "t", 5).await,
+            Err(LedgerError::NotFound(_))
+        ));
+        l.open_run(run("r", "a", None)).await.unwrap();
+        for (i, at) in [(0, 1_000), (1, 1_500), (2, 2_100), (3, 5_000)] {
+            l.charge(charge("r", "a", &format!("k{i}"), 1, at))
+                .await
+                .unwrap();
+        }
+        let page = l.entries("r", 0, 3).await.unwrap();
+        assert_eq!(page.len(), 3);
+        let rest = l.entries("r", page[2].entry_id, 3).await.unwrap();
+        assert_eq!(rest.len(), 1);
+        assert_eq!(rest[0].idempotency_key, "k3");
+        let b = l
+            .series(Scope::Run("r".into()), 1_000, 0, i64::MAX)
+            .await
+            .unwrap();
+        let starts: Vec<(i64, u64)> = b
+            .iter()
+            .map(|b| (b.start_ms, b.totals.interactive_count))
+            .collect();
+        assert_eq!(starts, vec![(1_000, 2), (2_000, 1), (5_000, 1)]);
+        let b = l
+            .series(Scope::Account("a".into()), 1_000, 2_000, 5_000)
+            .await
+            .unwrap();
+        assert_eq!(b.len(), 1);
+        let closed = l.close_run("r").await.unwrap();
+        assert!(closed.closed);
+        assert_eq!(
+            l.charge(charge("r", "a", "k9", 1, 6_000))
+                .await
+                .unwrap_err(),
+            LedgerError::RunClosed { run_id: "r".into() }
+        );
+        assert_eq!(l.runs_of("a").await.unwrap().len(), 1);
+        assert_eq!(l.list_accounts().await.unwrap().len(), 1);
+    }
+}
