@@ -167,37 +167,47 @@ impl GrpcAnnotator {
     }
 
     /// Runs `attempt` until it succeeds, fails for good, or the retries are used up.
-    fn call<T, F, Fut>(&mut self, mut attempt: F) -> Result<T, AnnotatorError>
+    fn call<T, F, Fut>(&mut self, attempt: F) -> Result<T, AnnotatorError>
     where
         F: FnMut() -> Fut,
         Fut: Future<Output = Result<T, Status>>,
     {
-        let cfg = self.config.clone();
-        let mut retries = 0u64;
-        let result = self.rt.block_on(async {
-            let mut delay = cfg.backoff_initial;
-            let mut tries = 0u32;
-            loop {
-                tries += 1;
-                match attempt().await {
-                    Ok(v) => return Ok(v),
-                    Err(s) if is_transient(s.code()) => {
-                        if tries > cfg.max_retries {
-                            return Err(AnnotatorError::RetriesExhausted {
-                                attempts: tries,
-                                message: format!("{:?}: {}", s.code(), s.message()),
-                            });
-                        }
-                        retries += 1;
-                        tokio::time::sleep(delay).await;
-                        delay = (delay * 2).min(cfg.backoff_max);
-                    }
-                    Err(s) => return Err(map_status(s)),
-                }
-            }
-        });
+        let (result, retries) = self.rt.block_on(with_retries(&self.config, attempt));
         self.retries += retries;
         result
+    }
+}
+
+/// Calls `attempt` again after each transient error (UNAVAILABLE, DEADLINE_EXCEEDED, ABORTED), with
+/// exponential backoff, up to `config.max_retries` times. The caller builds every attempt from the
+/// same request, so a retry carries the same idempotency key. Returns the result and the retries made.
+pub async fn with_retries<T, F, Fut>(
+    config: &GrpcConfig,
+    mut attempt: F,
+) -> (Result<T, AnnotatorError>, u64)
+where
+    F: FnMut() -> Fut,
+    Fut: Future<Output = Result<T, Status>>,
+{
+    let mut delay = config.backoff_initial;
+    let mut retries = 0u64;
+    loop {
+        match attempt().await {
+            Ok(v) => return (Ok(v), retries),
+            Err(s) if is_transient(s.code()) => {
+                if retries >= u64::from(config.max_retries) {
+                    let err = AnnotatorError::RetriesExhausted {
+                        attempts: retries as u32 + 1,
+                        message: format!("{:?}: {}", s.code(), s.message()),
+                    };
+                    return (Err(err), retries);
+                }
+                retries += 1;
+                tokio::time::sleep(delay).await;
+                delay = (delay * 2).min(config.backoff_max);
+            }
+            Err(s) => return (Err(map_status(s)), retries),
+        }
     }
 }
 
@@ -360,5 +370,103 @@ impl Annotator for GrpcAnnotator {
         })?;
         self.run = None;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::{Arc, Mutex};
+    use std::time::Duration;
+
+    use super::*;
+
+    fn fast() -> GrpcConfig {
+        GrpcConfig {
+            backoff_initial: Duration::from_millis(1),
+            backoff_max: Duration::from_millis(4),
+            max_retries: 3,
+            ..GrpcConfig::new("http://127.0.0.1:1", "k")
+        }
+    }
+
+    /// Fails with each status of `script` in turn, then succeeds; records the key of every attempt.
+    fn scripted(
+        script: Vec<Code>,
+        keys: Arc<Mutex<Vec<String>>>,
+    ) -> impl FnMut() -> std::future::Ready<Result<u64, Status>> {
+        let req = v1::AnnotateRequest {
+            run_id: "r".into(),
+            idempotency_key: "r:7".into(),
+            states: vec![],
+        };
+        let mut n = 0;
+        move || {
+            keys.lock().unwrap().push(req.idempotency_key.clone());
+            n += 1;
+            std::future::ready(match script.get(n - 1) {
+                Some(code) => Err(Status::new(*code, "scripted")),
+                None => Ok(42),
+            })
+        }
+    }
+
+    fn block<T>(f: impl Future<Output = T>) -> T {
+        tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap()
+            .block_on(f)
+    }
+
+    #[test]
+    fn transient_errors_are_retried_with_the_same_idempotency_key() {
+        let keys = Arc::new(Mutex::new(Vec::new()));
+        let script = vec![Code::Unavailable, Code::DeadlineExceeded, Code::Aborted];
+        let (r, retries) = block(with_retries(&fast(), scripted(script, keys.clone())));
+        assert_eq!(r.unwrap(), 42);
+        assert_eq!(retries, 3);
+        assert_eq!(*keys.lock().unwrap(), vec!["r:7"; 4]);
+    }
+
+    #[test]
+    fn retries_give_up_after_the_limit() {
+        let keys = Arc::new(Mutex::new(Vec::new()));
+        let (r, retries) = block(with_retries(
+            &fast(),
+            scripted(vec![Code::Unavailable; 9], keys.clone()),
+        ));
+        assert!(
+            matches!(r, Err(AnnotatorError::RetriesExhausted { attempts: 4, .. })),
+            "{r:?}"
+        );
+        assert_eq!(retries, 3);
+        assert_eq!(keys.lock().unwrap().len(), 4);
+    }
+
+    #[test]
+    fn budget_and_auth_errors_are_typed_and_not_retried() {
+        let keys = Arc::new(Mutex::new(Vec::new()));
+        let (r, _) = block(with_retries(
+            &fast(),
+            scripted(vec![Code::ResourceExhausted], keys.clone()),
+        ));
+        assert!(
+            matches!(r, Err(AnnotatorError::BudgetExhausted(_))),
+            "{r:?}"
+        );
+        let (r, _) = block(with_retries(
+            &fast(),
+            scripted(vec![Code::Unauthenticated], keys.clone()),
+        ));
+        assert!(
+            matches!(r, Err(AnnotatorError::Unauthenticated(_))),
+            "{r:?}"
+        );
+        let (r, _) = block(with_retries(
+            &fast(),
+            scripted(vec![Code::InvalidArgument], keys.clone()),
+        ));
+        assert!(matches!(r, Err(AnnotatorError::Refused { .. })), "{r:?}");
+        assert_eq!(keys.lock().unwrap().len(), 3);
     }
 }

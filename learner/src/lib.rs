@@ -17,7 +17,7 @@
 //! - [`evaluation`]: return of a policy on fixed seeded episodes.
 //! - [`seeds`]: seed derivation.
 //! - [`progress`]: progress reporting (a terminal bar or nothing).
-//! - [`error`]: [`LearnerError`].
+//! - [`error`]: the error type, [`LearnerError`].
 //! - [`report`]: curve files, plots and the end-of-run table.
 
 pub mod algos;

@@ -243,11 +243,7 @@ impl<'a> Session<'a> {
             AnnotationKind::Offline => self.run.prices.offline,
             AnnotationKind::Interactive => self.run.prices.interactive,
         };
-        if price == 0 {
-            u64::MAX
-        } else {
-            self.remaining() / price
-        }
+        self.remaining().checked_div(price).unwrap_or(u64::MAX)
     }
 
     /// A fresh episode of the learner's environment, with its seed drawn from the run seed.

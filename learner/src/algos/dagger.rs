@@ -18,12 +18,12 @@ use crate::run_loop::{Session, StopReason};
 /// the best one on validation rollouts.
 pub fn run(s: &mut Session<'_>, cfg: &DaggerConfig) -> Result<(), LearnerError> {
     let mut best: Option<(f64, Box<dyn Model>)> = None;
-    if cfg.initial_demos > 0 {
-        if let Some(trajectories) = s.demonstrate(cfg.initial_demos, DemoMode::Full)? {
-            let new: usize = trajectories.iter().map(|t| t.steps.len()).sum();
-            s.learn(new as u64)?;
-            consider(s, cfg, &mut best)?;
-        }
+    if cfg.initial_demos > 0
+        && let Some(trajectories) = s.demonstrate(cfg.initial_demos, DemoMode::Full)?
+    {
+        let new: usize = trajectories.iter().map(|t| t.steps.len()).sum();
+        s.learn(new as u64)?;
+        consider(s, cfg, &mut best)?;
     }
     let mut round = 0u32;
     while !s.stopped() {

@@ -60,7 +60,7 @@ mod tests {
     #[test]
     fn buys_exactly_one_interactive_state_per_round_and_nothing_for_early_endings() {
         let mut ann = testkit::annotator(UNIT, 1_000);
-        let out = testkit::run_with(&mut ann, 30, 5, |s| super::run(s)).unwrap();
+        let out = testkit::run_with(&mut ann, 30, 5, super::run).unwrap();
         assert_eq!(out.tally.interactive, 30);
         assert_eq!(out.tally.offline, 0);
         assert_eq!(out.tally.cost(), 30);
@@ -96,7 +96,7 @@ mod tests {
     fn the_same_seed_gives_the_same_curve() {
         let run = |seed| {
             let mut ann = testkit::annotator(UNIT, 1_000);
-            let out = testkit::run_with(&mut ann, 12, seed, |s| super::run(s)).unwrap();
+            let out = testkit::run_with(&mut ann, 12, seed, super::run).unwrap();
             (out.curve, out.data)
         };
         assert_eq!(run(3), run(3));
