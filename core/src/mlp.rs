@@ -403,6 +403,9 @@ impl MlpModel {
         let width = self.encoding.width();
         let mut x = Vec::with_capacity(b * width);
         for &i in indices {
+            // Checking the sampled items costs O(batch), and keeps a mismatched aggregate handed to
+            // a warm refit an error rather than a panic in the loss.
+            self.check_item(i, &data.items[i])?;
             x.extend(self.encode(&data.items[i].state));
         }
         let x = Tensor::from_vec(x, (b, width), &Device::Cpu)?;

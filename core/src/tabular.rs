@@ -119,7 +119,10 @@ impl TabularModel {
         }
     }
 
+    /// Counts the labels of `items`; all are checked before any is counted, so an error leaves the
+    /// table as it was.
     fn count(&mut self, items: &[LabeledState]) -> Result<(), FitError> {
+        let mut pairs = Vec::with_capacity(items.len());
         for (i, item) in items.iter().enumerate() {
             let s = self.state_index(&item.state).ok_or_else(|| {
                 FitError::Mismatch(format!(
@@ -139,6 +142,9 @@ impl TabularModel {
                     )));
                 }
             };
+            pairs.push((s, a));
+        }
+        for (s, a) in pairs {
             let c = self.counts.entry(s).or_default();
             c.add(a);
             self.table[s] = c.majority();
@@ -185,10 +191,7 @@ impl Policy for TabularModel {
 impl Model for TabularModel {
     fn fit(&mut self, data: &Dataset) -> Result<FitReport, FitError> {
         self.reset();
-        if let Err(e) = self.count(&data.items) {
-            self.reset();
-            return Err(e);
-        }
+        self.count(&data.items)?;
         self.seen = data.len();
         self.last_seen = data.items.last().cloned();
         Ok(FitReport {

@@ -207,6 +207,66 @@ fn same_seed_gives_bitwise_identical_parameters() {
 }
 
 #[test]
+fn wide_one_hot_inputs_are_deterministic_too() {
+    // 1500 one-hot inputs make the first matmul large enough for candle's multi-threaded gemm.
+    let n = 1500;
+    let data = Dataset {
+        items: (0..3000)
+            .map(|i| item(vec![(i * 7 % n) as f32], Action::Discrete(i % 3)))
+            .collect(),
+    };
+    let run = || {
+        let mut m = mlp(MlpConfig {
+            hidden: vec![64],
+            min_fit_steps: 20,
+            fit_epochs: 0,
+            batch_size: 256,
+            ..MlpConfig::default()
+        })
+        .build(&Space::Discrete { n }, &Space::Discrete { n: 3 }, 4)
+        .unwrap();
+        m.fit(&data).unwrap();
+        m.refit(&data).unwrap();
+        m.to_safetensors().unwrap()
+    };
+    assert!(run() == run());
+}
+
+#[test]
+fn a_mismatched_aggregate_is_an_error_in_warm_refits_too() {
+    let data = points(50, 1, 0.0, xor_of_signs);
+    for class in ["linear", "mlp", "tabular"] {
+        let (obs, act) = if class == "tabular" {
+            (Space::Discrete { n: 4 }, Space::Discrete { n: 2 })
+        } else {
+            (square(), Space::Discrete { n: 2 })
+        };
+        let good = if class == "tabular" {
+            Dataset {
+                items: vec![item(vec![1.0], Action::Discrete(1))],
+            }
+        } else {
+            data.clone()
+        };
+        let mut m = PolicyClass::parse(class)
+            .unwrap()
+            .build(&obs, &act, 0)
+            .unwrap();
+        m.fit(&good).unwrap();
+        let mut bad = good.clone();
+        bad.items
+            .iter_mut()
+            .for_each(|it| it.action = Action::Continuous(vec![0.5]));
+        bad.push(item(vec![0.0, 0.0], Action::Discrete(5)));
+        let err = m.refit(&bad).err().expect("mismatched labels are refused");
+        assert!(
+            matches!(err, stagger_core::FitError::Mismatch(_)),
+            "{class}: {err}"
+        );
+    }
+}
+
+#[test]
 fn clones_are_independent_copies() {
     let data = points(100, 7, 0.0, xor_of_signs);
     let mut m = mlp(MlpConfig::default())
