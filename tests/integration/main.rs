@@ -2,4 +2,5 @@
 
 mod harness;
 mod server_grpc;
+mod server_http;
 mod learner_e2e;
