@@ -25,10 +25,12 @@ pub fn write_curve_csv(path: &Path, points: &[CurvePoint]) -> Result<(), ReportE
     let mut out = CSV_HEADER.join(",");
     out.push('\n');
     for p in points {
-        // f64's Display is the shortest string that parses back to the same value, so the round trip is exact.
+        // f64's Debug is the shortest string that parses back to the same value (exact round trip) and
+        // always has a `.` or an exponent, so pandas reads the evaluation columns as floats even when
+        // every return is whole.
         let _ = writeln!(
             out,
-            "{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{:?},{:?},{:?},{:?}",
             quote(&p.algo),
             p.seed,
             p.offline,
@@ -177,6 +179,14 @@ mod tests {
         );
         assert_eq!(text.lines().count(), points.len() + 1);
         assert_eq!(read_curve_csv(&path).unwrap(), points);
+        // Whole returns are still written as floats.
+        assert!(
+            text.lines()
+                .nth(3)
+                .unwrap()
+                .ends_with(",500.0,2.5,495.0,505.0"),
+            "{text}"
+        );
     }
 
     #[test]

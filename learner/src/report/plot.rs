@@ -100,14 +100,12 @@ fn plot_err(e: impl std::fmt::Display) -> ReportError {
     ReportError::Plot(e.to_string())
 }
 
-/// The axis ranges: every line, band and the expert's line fit, with a small margin on the y-axis.
+/// The axis ranges: x from 0 to the largest cost; y fits every line, band and the expert's line, with a margin.
 fn ranges(curves: &[AlgoCurve], expert: Option<f64>) -> ((f64, f64), (f64, f64)) {
     let points = || curves.iter().flat_map(|c| c.points.iter());
-    let x0 = points().map(|p| p.cost).min().unwrap_or(0) as f64;
-    let mut x1 = points().map(|p| p.cost).max().unwrap_or(0) as f64;
-    if x1 <= x0 {
-        x1 = x0 + 1.0;
-    }
+    // Cumulative cost starts at nothing spent, as in the papers' figures.
+    let x0 = 0.0;
+    let x1 = (points().map(|p| p.cost).max().unwrap_or(0) as f64).max(1.0);
     let ys = points().flat_map(|p| [p.lo, p.mean, p.hi]).chain(expert);
     let (lo, hi) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), y| {
         (lo.min(y), hi.max(y))
