@@ -141,6 +141,14 @@ impl Service {
         &self.ledger
     }
 
+    /// Number of charging requests being processed now (for shutdown and tests).
+    pub fn in_flight_requests(&self) -> usize {
+        self.in_flight
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .len()
+    }
+
     // ---------------------------------------------------------------- authentication
 
     /// Authenticates an `authorization` header value (`Bearer <key>`): the admin key or an

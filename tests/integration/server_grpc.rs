@@ -145,16 +145,9 @@ async fn charges_equal_states_served_by_kind_and_price() {
     let want: Vec<Action> = states.iter().map(|s| expert.act(s)).collect();
     assert_eq!(got, want);
 
-    let demo = demonstrate(
-        &mut c,
-        &run.run_id,
-        "d1",
-        2,
-        7,
-        pb::DemonstrationMode::Full,
-    )
-    .await
-    .unwrap();
+    let demo = demonstrate(&mut c, &run.run_id, "d1", 2, 7, pb::DemonstrationMode::Full)
+        .await
+        .unwrap();
     assert_eq!(demo.len(), 2);
     let n = delivered(&demo);
     assert!(n >= 2);
@@ -328,10 +321,18 @@ async fn each_bad_input_gets_its_code_and_charges_nothing() {
         ),
         (
             "NaN",
-            vec![good[0].clone(), good[1].clone(), vec![0.0, f32::NAN, 0.0, 0.0]],
+            vec![
+                good[0].clone(),
+                good[1].clone(),
+                vec![0.0, f32::NAN, 0.0, 0.0],
+            ],
             "not finite",
         ),
-        ("inf", vec![vec![0.0, 0.0, f32::INFINITY, 0.0]], "not finite"),
+        (
+            "inf",
+            vec![vec![0.0, 0.0, f32::INFINITY, 0.0]],
+            "not finite",
+        ),
         ("out of bounds", vec![vec![10.0, 0.0, 0.0, 0.0]], "outside"),
         ("oversized", cartpole_states(9, 4), "exceeds"),
         ("empty batch", vec![], "no states"),
@@ -348,7 +349,11 @@ async fn each_bad_input_gets_its_code_and_charges_nothing() {
         &mut c,
         &run.run_id,
         "idx",
-        &[good[0].clone(), good[1].clone(), vec![0.0, f32::NAN, 0.0, 0.0]],
+        &[
+            good[0].clone(),
+            good[1].clone(),
+            vec![0.0, f32::NAN, 0.0, 0.0],
+        ],
     )
     .await
     .unwrap_err();
@@ -394,10 +399,7 @@ async fn auth_is_required_and_runs_are_private() {
 
     for key in [None, Some("stg_wrong")] {
         let mut c = t.client(key).await;
-        let e = c
-            .list_catalog(pb::ListCatalogRequest {})
-            .await
-            .unwrap_err();
+        let e = c.list_catalog(pb::ListCatalogRequest {}).await.unwrap_err();
         assert_eq!(e.code(), Code::Unauthenticated, "{key:?}");
         let e = annotate(&mut c, "run_x", "k", &states).await.unwrap_err();
         assert_eq!(e.code(), Code::Unauthenticated, "{key:?}");
@@ -406,7 +408,9 @@ async fn auth_is_required_and_runs_are_private() {
     let mut a = t.client(Some(&key_a)).await;
     let mut b = t.client(Some(&key_b)).await;
     let run = open(&mut a, "cartpole", None).await;
-    let e = annotate(&mut b, &run.run_id, "k", &states).await.unwrap_err();
+    let e = annotate(&mut b, &run.run_id, "k", &states)
+        .await
+        .unwrap_err();
     assert_eq!(e.code(), Code::PermissionDenied);
     let e = b
         .get_run(pb::GetRunRequest {
@@ -631,4 +635,33 @@ async fn annotate_stream_answers_in_order_and_ends_on_error() {
     assert!(out.next().await.is_none());
     let u = usage(&mut c, &run.run_id).await;
     assert_eq!((u.interactive_count, u.spent), (9, 9));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn graceful_shutdown_finishes_in_flight_requests_and_keeps_their_charges() {
+    let mut t = TestServer::start().await;
+    let (_, key) = t.account("ivy", 1_000_000).await;
+    let mut c = t.client(Some(&key)).await;
+    let run = open(&mut c, "cartpole", None).await;
+    let run_id = run.run_id.clone();
+    // A long demonstration (many full cartpole episodes) is in flight when the stop comes.
+    let request = tokio::spawn(async move {
+        demonstrate(&mut c, &run_id, "long", 200, 9, pb::DemonstrationMode::Full).await
+    });
+    let service = t.server().service().clone();
+    while service.in_flight_requests() == 0 && !request.is_finished() {
+        tokio::task::yield_now().await;
+    }
+    let server = t.server.take().unwrap();
+    server.shutdown().await;
+    let demo = request
+        .await
+        .unwrap()
+        .expect("the in-flight request completes");
+    assert_eq!(demo.len(), 200);
+    let n = delivered(&demo);
+
+    t.restart().await;
+    let mut c = t.client(Some(&key)).await;
+    assert_eq!(usage(&mut c, &run.run_id).await.offline_count, n);
 }

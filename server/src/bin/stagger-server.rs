@@ -62,10 +62,16 @@ async fn main() -> anyhow::Result<()> {
         AdminKeySource::File => println!("admin key: in {}", key_path.display()),
         AdminKeySource::Configured => println!("admin key: from the configuration"),
     }
+    let key = key_path.display();
+    println!("create an account (its API key is printed once), over HTTP or gRPC:");
     println!(
-        "create an account (prints its API key once):\n  grpcurl -plaintext -H \"authorization: Bearer $(cat {})\" \
-         -d '{{\"name\":\"me\",\"budget\":10000}}' {grpc_addr} annotation.v1.Admin/CreateAccount",
-        key_path.display()
+        "  curl -s -X POST http://{http_addr}/v1/admin/accounts -H \"authorization: Bearer $(cat {key})\" \\\n    \
+         -H 'content-type: application/json' -d '{{\"name\":\"me\",\"budget\":10000}}'"
+    );
+    println!(
+        "  grpcurl -plaintext -import-path proto -proto annotation/v1/annotation.proto \\\n    \
+         -H \"authorization: Bearer $(cat {key})\" -d '{{\"name\":\"me\",\"budget\":10000}}' \\\n    \
+         {grpc_addr} annotation.v1.Admin/CreateAccount"
     );
 
     stagger_server::serve(prepared.service, grpc, http, shutdown_signal()).await?;
