@@ -2,6 +2,8 @@
 //! the pooled curves, the plot with 80% bootstrap bands over seeds, and the summary table.
 
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use serde::Serialize;
 
@@ -40,14 +42,22 @@ pub struct CompareResult {
     pub plot: PathBuf,
 }
 
-/// Runs every (algorithm, seed) pair against `annotator`, writing each run to `out/ALGO/seed-S` and
-/// the pooled results to `out`. `progress` makes the progress sink of one run from its label.
+/// Makes one annotator connection per worker.
+pub type AnnotatorFactory<'a> = dyn Fn() -> Result<Box<dyn Annotator>, LearnerError> + Sync + 'a;
+
+/// Makes the progress sink of one run from its label and budget.
+pub type ProgressFactory<'a> = dyn Fn(&str, u64) -> Box<dyn Progress + Send> + Sync + 'a;
+
+/// Runs every (algorithm, seed) pair, on `jobs` worker threads each with its own annotator from
+/// `connect`, writing each run to `out/ALGO/seed-S` and the pooled results to `out`. Runs are
+/// independent given their seed, so the results do not depend on `jobs`.
 pub fn compare(
     config: &CompareConfig,
-    annotator: &mut dyn Annotator,
+    connect: &AnnotatorFactory<'_>,
+    jobs: usize,
     out: &Path,
     server: &str,
-    progress: &mut dyn FnMut(&str, u64) -> Box<dyn Progress>,
+    progress: &ProgressFactory<'_>,
 ) -> Result<CompareResult, LearnerError> {
     if config.algos.is_empty() || config.seeds == 0 {
         return Err(LearnerError::Config(
@@ -63,28 +73,70 @@ pub fn compare(
     }
     outputs::create_dir(out)?;
     outputs::write_json(&out.join(files::CONFIG), config)?;
+    let tasks: Vec<RunConfig> = config
+        .algos
+        .iter()
+        .flat_map(|&algo| {
+            (config.first_seed..config.first_seed + config.seeds).map(move |seed| (algo, seed))
+        })
+        .map(|(algo, seed)| RunConfig {
+            algo,
+            seed,
+            ..config.base.clone()
+        })
+        .collect();
+    let next = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    let results: Mutex<Vec<Option<Result<RunDone, LearnerError>>>> =
+        Mutex::new((0..tasks.len()).map(|_| None).collect());
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.clamp(1, tasks.len()) {
+            scope.spawn(|| {
+                let mut annotator = match connect() {
+                    Ok(a) => a,
+                    Err(e) => {
+                        failed.store(true, Ordering::SeqCst);
+                        let i = next.fetch_add(1, Ordering::SeqCst);
+                        if i < tasks.len() {
+                            results.lock().expect("results lock")[i] = Some(Err(e));
+                        }
+                        return;
+                    }
+                };
+                loop {
+                    let i = next.fetch_add(1, Ordering::SeqCst);
+                    if i >= tasks.len() || failed.load(Ordering::SeqCst) {
+                        break;
+                    }
+                    let rc = &tasks[i];
+                    let mut sink = progress(&format!("{} seed {}", rc.algo, rc.seed), rc.budget);
+                    let r = run_one(rc, annotator.as_mut(), sink.as_mut(), out, server);
+                    if r.is_err() {
+                        failed.store(true, Ordering::SeqCst);
+                    }
+                    results.lock().expect("results lock")[i] = Some(r);
+                }
+            });
+        }
+    });
     let mut runs = Vec::new();
     let mut curve = Vec::new();
     let mut expert = Vec::new();
-    for &algo in &config.algos {
-        for seed in config.first_seed..config.first_seed + config.seeds {
-            let rc = RunConfig {
-                algo,
-                seed,
-                ..config.base.clone()
-            };
-            let mut sink = progress(&format!("{algo} seed {seed}"), rc.budget);
-            let result = experiment::execute(&rc, annotator, sink.as_mut())?;
-            outputs::write_run(
-                &out.join(algo.name()).join(format!("seed-{seed}")),
-                &result,
-                server,
-            )?;
-            result.check_usage()?;
-            expert.extend(result.expert_return);
-            curve.extend(result.curve.iter().cloned());
-            runs.push(result.summary());
-        }
+    for r in results
+        .into_inner()
+        .expect("results lock")
+        .into_iter()
+        .flatten()
+    {
+        let done = r?;
+        expert.extend(done.expert_return);
+        curve.extend(done.curve);
+        runs.push(done.summary);
+    }
+    if runs.len() != tasks.len() {
+        return Err(LearnerError::Setup(
+            "a comparison run did not finish".into(),
+        ));
     }
     let err = |p: &Path, e: report::ReportError| LearnerError::Output {
         path: p.display().to_string(),
@@ -137,5 +189,32 @@ pub fn compare(
         table,
         curve,
         plot,
+    })
+}
+
+struct RunDone {
+    summary: RunSummary,
+    curve: Vec<CurvePoint>,
+    expert_return: Option<f64>,
+}
+
+fn run_one(
+    rc: &RunConfig,
+    annotator: &mut dyn Annotator,
+    progress: &mut dyn Progress,
+    out: &Path,
+    server: &str,
+) -> Result<RunDone, LearnerError> {
+    let result = experiment::execute(rc, annotator, progress)?;
+    outputs::write_run(
+        &out.join(rc.algo.name()).join(format!("seed-{}", rc.seed)),
+        &result,
+        server,
+    )?;
+    result.check_usage()?;
+    Ok(RunDone {
+        summary: result.summary(),
+        curve: result.curve.clone(),
+        expert_return: result.expert_return,
     })
 }

@@ -13,8 +13,8 @@ use stagger_learner::experiment::{self, env_entry};
 use stagger_learner::outputs;
 use stagger_learner::report::{BandOptions, summarize_curves, summary_table};
 use stagger_learner::{
-    Algo, BarProgress, BetaSchedule, FullFit, GrpcAnnotator, GrpcConfig, Progress, RunConfig,
-    Selection, WarmStart,
+    Algo, Annotator, BarProgress, BetaSchedule, FullFit, GrpcAnnotator, GrpcConfig, LearnerError,
+    Progress, RunConfig, Selection, WarmStart,
 };
 
 #[derive(Parser)]
@@ -63,6 +63,9 @@ struct CompareArgs {
     /// First seed.
     #[arg(long, default_value_t = 0)]
     first_seed: u64,
+    /// Runs in parallel (each with its own connection).
+    #[arg(long, default_value_t = 2)]
+    jobs: usize,
     /// Output directory (default runs/compare-ENV).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -85,10 +88,10 @@ struct Common {
     #[arg(long, env = "STAGGER_API_KEY", hide_env_values = true)]
     api_key: Option<String>,
     /// Credits each run may spend.
-    #[arg(long, default_value_t = 600)]
+    #[arg(long, default_value_t = 500)]
     budget: u64,
     /// Evaluate every this many annotations.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = 10)]
     eval_every: u64,
     /// Episodes per evaluation.
     #[arg(long, default_value_t = 5)]
@@ -166,13 +169,11 @@ impl Common {
         Ok(c)
     }
 
-    /// Connects to --server, or starts the embedded server with `budget` credits.
-    fn connect(&self, budget: u64) -> Result<(GrpcAnnotator, Option<EmbeddedServer>, String)> {
-        match (&self.server, &self.api_key) {
-            (Some(url), Some(key)) => {
-                let ann = GrpcAnnotator::connect(GrpcConfig::new(url, key))?;
-                Ok((ann, None, url.clone()))
-            }
+    /// Checks --server and --api-key with one connection (fails fast when the server is unreachable
+    /// or refuses the key), or starts the embedded server with an account of `budget` credits.
+    fn endpoint(&self, budget: u64) -> Result<Endpoint> {
+        let (url, key, server, label) = match (&self.server, &self.api_key) {
+            (Some(url), Some(key)) => (url.clone(), key.clone(), None, url.clone()),
             _ => {
                 let server = EmbeddedServer::start(&EmbeddedConfig {
                     data_dir: self.data_dir.clone(),
@@ -180,10 +181,45 @@ impl Common {
                     offline_price: self.offline_price,
                     interactive_price: self.interactive_price,
                 })?;
-                let ann = GrpcAnnotator::connect(GrpcConfig::new(server.url(), server.api_key()))?;
-                let where_ = format!("embedded server at {}", server.url());
-                Ok((ann, Some(server), where_))
+                let label = format!("embedded server at {}", server.url());
+                (
+                    server.url().to_string(),
+                    server.api_key().to_string(),
+                    Some(server),
+                    label,
+                )
             }
+        };
+        drop(GrpcAnnotator::connect(GrpcConfig::new(&url, &key))?);
+        Ok(Endpoint {
+            url,
+            key,
+            server,
+            label,
+        })
+    }
+}
+
+/// Where the labels come from.
+struct Endpoint {
+    url: String,
+    key: String,
+    server: Option<EmbeddedServer>,
+    label: String,
+}
+
+impl Endpoint {
+    fn connect(&self) -> Result<GrpcAnnotator, LearnerError> {
+        Ok(GrpcAnnotator::connect(GrpcConfig::new(
+            &self.url, &self.key,
+        ))?)
+    }
+
+    /// Stops the embedded server, if any (after every connection was dropped, so its graceful
+    /// shutdown has no open stream to wait for).
+    fn close(self) {
+        if let Some(s) = self.server {
+            s.shutdown();
         }
     }
 }
@@ -213,7 +249,9 @@ fn run(args: RunArgs) -> Result<()> {
     let out = args.out.unwrap_or_else(|| {
         PathBuf::from(format!("runs/run-{}-{}-s{}", algo, config.env, args.seed))
     });
-    let (mut ann, server, where_) = args.common.connect(config.budget)?;
+    let endpoint = args.common.endpoint(config.budget)?;
+    let where_ = endpoint.label.clone();
+    let mut ann = endpoint.connect()?;
     eprintln!(
         "{algo} on {} (policy {}), labels from {where_}",
         config.env, config.policy
@@ -233,11 +271,8 @@ fn run(args: RunArgs) -> Result<()> {
         result.tally.interactive
     );
     println!("results in {}", out.display());
-    // Close the connection first, so the server's graceful shutdown has no open stream to wait for.
     drop(ann);
-    if let Some(s) = server {
-        s.shutdown();
-    }
+    endpoint.close();
     Ok(())
 }
 
@@ -258,7 +293,8 @@ fn run_compare(args: CompareArgs) -> Result<()> {
         .out
         .unwrap_or_else(|| PathBuf::from(format!("runs/compare-{}", config.base.env)));
     let runs = algos.len() as u64 * args.seeds;
-    let (mut ann, server, where_) = args.common.connect(config.base.budget * runs)?;
+    let endpoint = args.common.endpoint(config.base.budget * runs)?;
+    let where_ = endpoint.label.clone();
     eprintln!(
         "comparing {} on {} over {} seed(s), budget {} each, labels from {where_}",
         args.algos.join(", "),
@@ -267,21 +303,19 @@ fn run_compare(args: CompareArgs) -> Result<()> {
         config.base.budget
     );
     let multi = MultiProgress::new();
-    let mut make = |label: &str, budget: u64| -> Box<dyn Progress> {
+    let make = |label: &str, budget: u64| -> Box<dyn Progress + Send> {
         Box::new(FinishingBar(BarProgress::new(label, budget, Some(&multi))))
     };
-    let result = compare(&config, &mut ann, &out, &where_, &mut make)?;
+    let connect =
+        || -> Result<Box<dyn Annotator>, LearnerError> { Ok(Box::new(endpoint.connect()?)) };
+    let result = compare(&config, &connect, args.jobs, &out, &where_, &make)?;
     println!("{}", result.table);
     println!(
         "every run's spending equals the server's ledger; curves, plot and models in {} (plot: {})",
         out.display(),
         result.plot.display()
     );
-    // Close the connection first, so the server's graceful shutdown has no open stream to wait for.
-    drop(ann);
-    if let Some(s) = server {
-        s.shutdown();
-    }
+    endpoint.close();
     Ok(())
 }
 
