@@ -8,7 +8,10 @@
 //! Durability: `journal_mode=WAL` with `synchronous=FULL`, so every commit is fsynced before it
 //! returns. With WAL, `synchronous=NORMAL` could lose the last commits on power loss, and those
 //! commits' labels may already have been delivered, which rule 1 forbids. Group commit pays one
-//! fsync per group instead of one per charge, which is where the speed comes from.
+//! fsync per group instead of one per charge, which is where the speed comes from: with `c`
+//! clients each waiting for its answer, throughput is at most about `c / fsync latency` charges
+//! per second (an fsync took about 3 ms on the 2-core build machine), so the writer lingers up to
+//! half a millisecond for the waiters the previous commit just answered, to keep groups full.
 //!
 //! Reads use a small pool of separate connections (WAL readers never block the writer).
 
@@ -140,8 +143,11 @@ fn kind_from(s: &str) -> rusqlite::Result<AnnotationKind> {
     }
 }
 
-const ACCOUNT_COLS: &str =
-    "account_id, name, budget, spent, offline_price, interactive_price, created_at_ms";
+macro_rules! account_cols {
+    () => {
+        "account_id, name, budget, spent, offline_price, interactive_price, created_at_ms"
+    };
+}
 
 fn account_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<AccountRecord> {
     Ok(AccountRecord {
@@ -155,8 +161,12 @@ fn account_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<AccountRecord> {
     })
 }
 
-const RUN_COLS: &str = "run_id, account_id, expert, environment, offline_price, interactive_price, \
-                        budget_cap, spent, closed, label, created_at_ms";
+macro_rules! run_cols {
+    () => {
+        "run_id, account_id, expert, environment, offline_price, interactive_price, budget_cap, \
+         spent, closed, label, created_at_ms"
+    };
+}
 
 fn run_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<RunRecord> {
     Ok(RunRecord {
@@ -175,17 +185,23 @@ fn run_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<RunRecord> {
 }
 
 fn get_account(conn: &Connection, id: &str) -> rusqlite::Result<Option<AccountRecord>> {
-    conn.prepare_cached(&format!(
-        "SELECT {ACCOUNT_COLS} FROM accounts WHERE account_id = ?1"
+    conn.prepare_cached(concat!(
+        "SELECT ",
+        account_cols!(),
+        " FROM accounts WHERE account_id = ?1"
     ))?
     .query_row([id], account_row)
     .optional()
 }
 
 fn get_run(conn: &Connection, id: &str) -> rusqlite::Result<Option<RunRecord>> {
-    conn.prepare_cached(&format!("SELECT {RUN_COLS} FROM runs WHERE run_id = ?1"))?
-        .query_row([id], run_row)
-        .optional()
+    conn.prepare_cached(concat!(
+        "SELECT ",
+        run_cols!(),
+        " FROM runs WHERE run_id = ?1"
+    ))?
+    .query_row([id], run_row)
+    .optional()
 }
 
 fn get_idempotency(
@@ -300,7 +316,16 @@ fn apply_charge(conn: &Connection, c: &ChargeRequest) -> LedgerResult<ChargeOutc
     })
 }
 
+/// Longest wait for more jobs of a group (an fsync here takes a few milliseconds).
+const LINGER: std::time::Duration = std::time::Duration::from_micros(500);
+
+/// Runs a parameterless statement from the statement cache (no re-parsing per job).
+fn exec_cached(conn: &Connection, sql: &str) -> rusqlite::Result<()> {
+    conn.prepare_cached(sql)?.execute([]).map(|_| ())
+}
+
 fn writer_loop(conn: Connection, rx: mpsc::Receiver<Msg>, max_group: usize) {
+    let mut last_group = 1;
     while let Ok(first) = rx.recv() {
         let mut batch = vec![first];
         while batch.len() < max_group {
@@ -309,9 +334,23 @@ fn writer_loop(conn: Connection, rx: mpsc::Receiver<Msg>, max_group: usize) {
                 Err(_) => break,
             }
         }
+        // Waiters answered by the previous commit are usually about to send again; lingering a
+        // fraction of an fsync for them merges alternating half-groups into one commit.
+        let deadline = std::time::Instant::now() + LINGER;
+        while batch.len() < last_group.min(max_group) {
+            let now = std::time::Instant::now();
+            if now >= deadline {
+                break;
+            }
+            match rx.recv_timeout(deadline - now) {
+                Ok(m) => batch.push(m),
+                Err(_) => break,
+            }
+        }
+        last_group = batch.len();
         let mut finishes: Vec<Finish> = Vec::with_capacity(batch.len());
         let mut stop = None;
-        let begin = conn.execute_batch("BEGIN IMMEDIATE").map_err(storage);
+        let begin = exec_cached(&conn, "BEGIN IMMEDIATE").map_err(storage);
         for m in batch {
             match m {
                 Msg::Stop(ack) => stop = Some(ack),
@@ -321,12 +360,13 @@ fn writer_loop(conn: Connection, rx: mpsc::Receiver<Msg>, max_group: usize) {
                         // unavailable and nothing was written.
                         continue;
                     }
-                    let sp = conn.execute_batch("SAVEPOINT job");
+                    let sp = exec_cached(&conn, "SAVEPOINT job");
                     let (ok, finish) = job(&conn);
                     let end = if ok {
-                        conn.execute_batch("RELEASE job")
+                        exec_cached(&conn, "RELEASE job")
                     } else {
-                        conn.execute_batch("ROLLBACK TO job; RELEASE job")
+                        exec_cached(&conn, "ROLLBACK TO job")
+                            .and_then(|_| exec_cached(&conn, "RELEASE job"))
                     };
                     if let Err(e) = sp.and(end) {
                         tracing::error!(error = %e, "ledger savepoint failed");
@@ -336,7 +376,7 @@ fn writer_loop(conn: Connection, rx: mpsc::Receiver<Msg>, max_group: usize) {
             }
         }
         let commit_err = match begin {
-            Ok(()) => conn.execute_batch("COMMIT").err().map(|e| {
+            Ok(()) => exec_cached(&conn, "COMMIT").err().map(|e| {
                 tracing::error!(error = %e, "ledger commit failed");
                 let _ = conn.execute_batch("ROLLBACK");
                 storage(e)
@@ -492,8 +532,10 @@ impl Ledger for SqliteLedger {
     ) -> BoxFuture<'_, LedgerResult<Option<AccountRecord>>> {
         let h = key_hash.to_owned();
         self.read(move |conn| {
-            conn.prepare_cached(&format!(
-                "SELECT {ACCOUNT_COLS} FROM accounts WHERE key_hash = ?1"
+            conn.prepare_cached(concat!(
+                "SELECT ",
+                account_cols!(),
+                " FROM accounts WHERE key_hash = ?1"
             ))?
             .query_row([h], account_row)
             .optional()
@@ -507,8 +549,10 @@ impl Ledger for SqliteLedger {
 
     fn list_accounts(&self) -> BoxFuture<'_, LedgerResult<Vec<AccountRecord>>> {
         self.read(|conn| {
-            let mut stmt = conn.prepare_cached(&format!(
-                "SELECT {ACCOUNT_COLS} FROM accounts ORDER BY created_at_ms, account_id"
+            let mut stmt = conn.prepare_cached(concat!(
+                "SELECT ",
+                account_cols!(),
+                " FROM accounts ORDER BY created_at_ms, account_id"
             ))?;
             stmt.query_map([], account_row)?.collect()
         })
@@ -566,8 +610,10 @@ impl Ledger for SqliteLedger {
                 .budget_cap
                 .map(|v| to_i64(v, "budget_cap"))
                 .transpose()?;
-            conn.prepare_cached(&format!(
-                "INSERT INTO runs ({RUN_COLS}) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, 0, 0, ?8, ?9)"
+            conn.prepare_cached(concat!(
+                "INSERT INTO runs (",
+                run_cols!(),
+                ") VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, 0, 0, ?8, ?9)"
             ))
             .and_then(|mut s| {
                 s.execute(params![
@@ -597,8 +643,10 @@ impl Ledger for SqliteLedger {
     fn runs_of(&self, account_id: &str) -> BoxFuture<'_, LedgerResult<Vec<RunRecord>>> {
         let id = account_id.to_owned();
         self.read(move |conn| {
-            let mut stmt = conn.prepare_cached(&format!(
-                "SELECT {RUN_COLS} FROM runs WHERE account_id = ?1 ORDER BY created_at_ms, run_id"
+            let mut stmt = conn.prepare_cached(concat!(
+                "SELECT ",
+                run_cols!(),
+                " FROM runs WHERE account_id = ?1 ORDER BY created_at_ms, run_id"
             ))?;
             stmt.query_map([id], run_row)?.collect()
         })
