@@ -143,6 +143,7 @@ impl From<crate::ledger::LedgerError> for ServiceError {
             },
             L::IdempotencyMismatch { key } => ServiceError::IdempotencyMismatch { key },
             L::RunClosed { run_id } => ServiceError::RunClosed { run_id },
+            L::Invalid(msg) => ServiceError::InvalidArgument(msg),
             L::Closed => ServiceError::Unavailable("the ledger is shut down".into()),
             L::Storage(msg) => ServiceError::Internal(format!("ledger: {msg}")),
         }

@@ -101,6 +101,17 @@ fn check_text(what: &str, s: &str, required: bool) -> Result<(), ServiceError> {
     Ok(())
 }
 
+/// Credits are stored as SQL integers: anything above `i64::MAX` is refused up front.
+fn check_credits(what: &str, v: u64) -> Result<(), ServiceError> {
+    if v > i64::MAX as u64 {
+        return Err(ServiceError::InvalidArgument(format!(
+            "{what} {v} is larger than {}",
+            i64::MAX
+        )));
+    }
+    Ok(())
+}
+
 /// Stored response of an annotate request (replayed byte for byte).
 #[derive(serde::Serialize, serde::Deserialize)]
 struct StoredAnnotation {
@@ -316,6 +327,9 @@ impl Service {
     pub async fn open_run(&self, caller: &Caller, p: OpenRun) -> Result<RunView, ServiceError> {
         let account_id = Self::require_account(caller)?;
         check_text("label", &p.label, false)?;
+        if let Some(cap) = p.budget_cap {
+            check_credits("budget_cap", cap)?;
+        }
         let expert = self.catalog.expert(&p.expert).ok_or_else(|| {
             ServiceError::NotFound(format!(
                 "expert {:?}; known experts: {}",
@@ -630,6 +644,10 @@ impl Service {
     ) -> Result<CreatedAccount, ServiceError> {
         Self::require_admin(caller)?;
         check_text("name", &p.name, true)?;
+        check_credits("budget", p.budget)?;
+        for price in [p.offline_price, p.interactive_price].into_iter().flatten() {
+            check_credits("price", price)?;
+        }
         let api_key = auth::generate_key(auth::ACCOUNT_KEY_PREFIX);
         let record = self
             .ledger
@@ -664,6 +682,7 @@ impl Service {
                 "amount must be positive".into(),
             ));
         }
+        check_credits("amount", amount)?;
         let key = if idempotency_key.is_empty() {
             new_id("auto_")
         } else {

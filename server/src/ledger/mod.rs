@@ -42,6 +42,9 @@ pub enum LedgerError {
         /// The run.
         run_id: String,
     },
+    /// A value the ledger cannot store (for example a budget above `i64::MAX`).
+    #[error("invalid: {0}")]
+    Invalid(String),
     /// The ledger was shut down.
     #[error("the ledger is shut down")]
     Closed,

@@ -119,7 +119,7 @@ fn storage(e: rusqlite::Error) -> LedgerError {
 }
 
 fn to_i64(v: u64, what: &str) -> LedgerResult<i64> {
-    i64::try_from(v).map_err(|_| LedgerError::Storage(format!("{what} {v} exceeds i64::MAX")))
+    i64::try_from(v).map_err(|_| LedgerError::Invalid(format!("{what} {v} exceeds i64::MAX")))
 }
 
 fn open_connection(path: &Path) -> rusqlite::Result<Connection> {
@@ -582,7 +582,10 @@ impl Ledger for SqliteLedger {
                 Some(_) => return Err(LedgerError::IdempotencyMismatch { key }),
                 None => {}
             }
-            to_i64(account.budget.saturating_add(amount), "budget")?;
+            to_i64(
+                account.budget.saturating_add(amount),
+                "budget after the top-up",
+            )?;
             conn.prepare_cached(
                 "INSERT INTO topups (account_id, idempotency_key, amount, created_at_ms) \
                  VALUES (?1, ?2, ?3, ?4)",
@@ -941,6 +944,11 @@ mod tests {
             l.top_up("nobody", 1, "t", 5).await,
             Err(LedgerError::NotFound(_))
         ));
+        assert!(matches!(
+            l.top_up("a", i64::MAX as u64, "big", 5).await,
+            Err(LedgerError::Invalid(_))
+        ));
+        assert_eq!(l.account("a").await.unwrap().unwrap().budget, 150);
         l.open_run(run("r", "a", None)).await.unwrap();
         for (i, at) in [(0, 1_000), (1, 1_500), (2, 2_100), (3, 5_000)] {
             l.charge(charge("r", "a", &format!("k{i}"), 1, at))
