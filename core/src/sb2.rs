@@ -471,15 +471,98 @@ impl Dense {
     /// `out[b, o] = act(W[o, :] . x[b, :] + bias[o])` for every row `b` of the batch.
     fn apply(&self, x: &[f32], batch: usize, out: &mut [f32], tanh: bool) {
         let (n_in, n_out) = (self.input, self.output);
-        for bi in 0..batch {
+        let mut bi = 0;
+        // Four batch rows at a time: each weight row is loaded once for four dot products.
+        while bi + 4 <= batch {
+            let rows: [&[f32]; 4] = std::array::from_fn(|k| &x[(bi + k) * n_in..][..n_in]);
+            for (o, (wr, bias)) in self.weight.chunks_exact(n_in).zip(&self.bias).enumerate() {
+                let d = dot4(wr, rows);
+                for (k, v) in d.iter().enumerate() {
+                    out[(bi + k) * n_out + o] = v + bias;
+                }
+            }
+            bi += 4;
+        }
+        for bi in bi..batch {
             let xr = &x[bi * n_in..(bi + 1) * n_in];
             let orow = &mut out[bi * n_out..(bi + 1) * n_out];
             for (o, (wr, bias)) in self.weight.chunks_exact(n_in).zip(&self.bias).enumerate() {
-                let v = dot(wr, xr) + bias;
-                orow[o] = if tanh { v.tanh() } else { v };
+                orow[o] = dot(wr, xr) + bias;
+            }
+        }
+        if tanh {
+            // A separate pass over the whole batch so that the rational tanh vectorises.
+            for v in out[..batch * n_out].iter_mut() {
+                *v = fast_tanh(*v);
             }
         }
     }
+}
+
+/// Four dot products of `w` with four rows, with the same summation order as [`dot`] so that a
+/// state's label does not depend on its position in a batch.
+#[inline]
+fn dot4(w: &[f32], rows: [&[f32]; 4]) -> [f32; 4] {
+    let mut acc = [[0.0f32; 8]; 4];
+    let [r0, r1, r2, r3] = rows;
+    let chunks = w
+        .chunks_exact(8)
+        .zip(r0.chunks_exact(8))
+        .zip(r1.chunks_exact(8))
+        .zip(r2.chunks_exact(8))
+        .zip(r3.chunks_exact(8));
+    for ((((wc, c0), c1), c2), c3) in chunks {
+        for k in 0..8 {
+            acc[0][k] += wc[k] * c0[k];
+            acc[1][k] += wc[k] * c1[k];
+            acc[2][k] += wc[k] * c2[k];
+            acc[3][k] += wc[k] * c3[k];
+        }
+    }
+    let n = w.len() / 8 * 8;
+    std::array::from_fn(|j| {
+        let a = &acc[j];
+        let mut s = ((a[0] + a[4]) + (a[1] + a[5])) + ((a[2] + a[6]) + (a[3] + a[7]));
+        for (x, y) in w[n..].iter().zip(&rows[j][n..]) {
+            s += x * y;
+        }
+        s
+    })
+}
+
+/// `tanh` for f32 as a clamped rational function (the minimax approximation Eigen uses for
+/// `tanh` on floats): a few ulp from the exact value, branch-free, so a loop over it vectorises.
+/// libm's `tanhf` was most of the cost of a label.
+#[inline]
+pub fn fast_tanh(x: f32) -> f32 {
+    const CLAMP: f32 = 7.905_311;
+    const A1: f32 = 4.893_524_6e-3;
+    const A3: f32 = 6.372_619_3e-4;
+    const A5: f32 = 1.485_722_4e-5;
+    const A7: f32 = 5.122_297e-8;
+    const A9: f32 = -8.604_672e-11;
+    const A11: f32 = 2.000_188e-13;
+    const A13: f32 = -2.760_768_5e-16;
+    const B0: f32 = 4.893_525e-3;
+    const B2: f32 = 2.268_434_6e-3;
+    const B4: f32 = 1.185_347_1e-4;
+    const B6: f32 = 1.198_258_4e-6;
+    let tiny = x.abs() < 4e-4;
+    let c = x.clamp(-CLAMP, CLAMP);
+    let x2 = c * c;
+    let mut p = A13;
+    p = p * x2 + A11;
+    p = p * x2 + A9;
+    p = p * x2 + A7;
+    p = p * x2 + A5;
+    p = p * x2 + A3;
+    p = p * x2 + A1;
+    p *= c;
+    let mut q = B6;
+    q = q * x2 + B4;
+    q = q * x2 + B2;
+    q = q * x2 + B0;
+    if tiny { x } else { p / q }
 }
 
 /// Dot product with eight independent accumulators so that the compiler can vectorise it.
@@ -535,6 +618,37 @@ mod tests {
     fn garbage_is_a_clear_error() {
         let err = MlpExpert::from_bytes(b"not a file").unwrap_err();
         assert!(matches!(err, Sb2Error::SafeTensors(_)), "{err}");
+    }
+
+    #[test]
+    fn fast_tanh_is_close_to_libm() {
+        let mut worst = 0.0f64;
+        for i in -200_000..=200_000 {
+            let x = i as f32 * 1e-4;
+            let err = (fast_tanh(x) as f64 - (x as f64).tanh()).abs();
+            worst = worst.max(err);
+        }
+        for x in [-1e30f32, -30.0, 30.0, 1e30, 0.0, -0.0, 1e-7] {
+            let err = (fast_tanh(x) as f64 - (x as f64).tanh()).abs();
+            worst = worst.max(err);
+        }
+        assert!(worst < 1e-6, "max error {worst}");
+    }
+
+    #[test]
+    fn dot4_sums_like_dot() {
+        let w: Vec<f32> = (0..70).map(|i| (i as f32 * 0.37).cos()).collect();
+        let rows: Vec<Vec<f32>> = (0..4)
+            .map(|r| {
+                (0..70)
+                    .map(|i| ((i * (r + 2)) as f32 * 0.11).sin())
+                    .collect()
+            })
+            .collect();
+        let d = dot4(&w, std::array::from_fn(|k| rows[k].as_slice()));
+        for k in 0..4 {
+            assert_eq!(d[k].to_bits(), dot(&w, &rows[k]).to_bits());
+        }
     }
 
     #[test]
