@@ -258,7 +258,7 @@ fn a_mismatched_aggregate_is_an_error_in_warm_refits_too() {
             .iter_mut()
             .for_each(|it| it.action = Action::Continuous(vec![0.5]));
         bad.push(item(vec![0.0, 0.0], Action::Discrete(5)));
-        let err = m.refit(&bad).err().expect("mismatched labels are refused");
+        let err = m.refit(&bad).expect_err("mismatched labels are refused");
         assert!(
             matches!(err, stagger_core::FitError::Mismatch(_)),
             "{class}: {err}"
