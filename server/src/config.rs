@@ -475,6 +475,15 @@ mod tests {
     }
 
     #[test]
+    fn the_example_file_is_valid() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("stagger-server.example.toml");
+        let c = RawConfig::from_file(&path).unwrap().into_config().unwrap();
+        assert_eq!(c.prices.for_expert("cartpole"), (1, 2));
+        assert_eq!(c.prices.for_expert("pendulum"), (1, 3));
+        assert_eq!(c, c.clone().validate().unwrap());
+    }
+
+    #[test]
     fn bad_values_are_refused_with_a_message() {
         let e = RawConfig::from_env([("STAGGER_MAX_BATCH".to_string(), "many".to_string())])
             .unwrap_err();
