@@ -134,3 +134,115 @@ pub fn check_determinism<E: Env>(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::Step;
+    use crate::envs::CartPole;
+    use crate::space::Space;
+    use std::sync::atomic::{AtomicU64, Ordering};
+
+    /// An environment whose resets ignore the seed and follow a process-wide counter instead.
+    struct Leaky {
+        space: Space,
+        actions: Space,
+        value: f32,
+    }
+
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+
+    impl Env for Leaky {
+        fn observation_space(&self) -> &Space {
+            &self.space
+        }
+        fn action_space(&self) -> &Space {
+            &self.actions
+        }
+        fn reset(&mut self, _seed: u64) -> Vec<f32> {
+            self.value = COUNTER.fetch_add(1, Ordering::Relaxed) as f32;
+            vec![self.value]
+        }
+        fn step(&mut self, _action: &Action) -> Step {
+            Step {
+                obs: vec![self.value],
+                reward: 0.0,
+                terminated: true,
+                truncated: false,
+            }
+        }
+    }
+
+    /// An environment that ignores its seed entirely.
+    struct Constant(Space, Space);
+
+    impl Env for Constant {
+        fn observation_space(&self) -> &Space {
+            &self.0
+        }
+        fn action_space(&self) -> &Space {
+            &self.1
+        }
+        fn reset(&mut self, _seed: u64) -> Vec<f32> {
+            vec![0.0]
+        }
+        fn step(&mut self, _action: &Action) -> Step {
+            Step {
+                obs: vec![0.0],
+                reward: 1.0,
+                terminated: true,
+                truncated: false,
+            }
+        }
+    }
+
+    fn spaces() -> (Space, Space) {
+        (Space::uniform_box(1, -1e9, 1e9), Space::Discrete { n: 2 })
+    }
+
+    #[test]
+    fn a_real_environment_passes() {
+        check_determinism(CartPole::new, &[0, 1, 2], 50, true).expect("cartpole");
+    }
+
+    #[test]
+    fn hidden_state_across_instances_is_caught() {
+        let err = check_determinism(
+            || {
+                let (space, actions) = spaces();
+                Leaky {
+                    space,
+                    actions,
+                    value: 0.0,
+                }
+            },
+            &[0],
+            5,
+            false,
+        )
+        .unwrap_err();
+        assert_eq!(err, DeterminismError::FreshInstancesDiffer { seed: 0 });
+    }
+
+    #[test]
+    fn ignored_seeds_are_caught_only_when_stochastic() {
+        let make = || {
+            let (a, b) = spaces();
+            Constant(a, b)
+        };
+        assert!(matches!(
+            check_determinism(make, &[0, 1], 5, true),
+            Err(DeterminismError::SeedsIgnored { .. })
+        ));
+        assert!(check_determinism(make, &[0, 1], 5, false).is_ok());
+    }
+
+    #[test]
+    fn observations_outside_the_space_are_caught() {
+        let make = || Constant(Space::uniform_box(1, 1.0, 2.0), Space::Discrete { n: 2 });
+        assert!(matches!(
+            check_determinism(make, &[0], 5, false),
+            Err(DeterminismError::ObservationOutOfSpace { .. })
+        ));
+    }
+}

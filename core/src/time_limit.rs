@@ -69,3 +69,24 @@ impl<E: Env> Env for TimeLimit<E> {
         step
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::envs::CartPole;
+
+    #[test]
+    fn truncates_on_the_limit_and_restarts_on_reset() {
+        let mut env = TimeLimit::new(CartPole::new(), 3);
+        for _ in 0..2 {
+            env.reset(0);
+            // Alternate pushes keep the pole up for a few steps.
+            let flags: Vec<bool> = (0..3)
+                .map(|t| env.step(&Action::Discrete(t % 2)).truncated)
+                .collect();
+            assert_eq!(flags, [false, false, true]);
+            assert_eq!(env.elapsed(), 3);
+        }
+        assert_eq!(env.max_steps(), 3);
+    }
+}

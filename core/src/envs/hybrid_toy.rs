@@ -250,3 +250,42 @@ impl Expert for HybridToyExpert {
         Action::Discrete(self.table[s])
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_the_papers() {
+        let c = HybridToyConfig::default();
+        assert_eq!(
+            (c.num_good, c.num_recovery, c.num_actions, c.horizon),
+            (200, 1000, 100, 100)
+        );
+        assert_eq!(c.gamma, 0.08);
+        assert_eq!(
+            (c.num_states(), c.recoverable_bad(), c.absorbing_bad()),
+            (1202, 1200, 1201)
+        );
+        assert_eq!(HybridToyConfig::with_horizon(50).gamma, 8.0 / 50.0);
+    }
+
+    #[test]
+    fn expert_shares_the_env_table_and_starts_in_e() {
+        let mut env = HybridToy::new(HybridToyConfig::default()).expect("valid");
+        let expert = env.expert();
+        for seed in 0..50 {
+            let obs = env.reset(seed);
+            let s = obs[0] as usize;
+            assert!(s < 200);
+            assert_eq!(expert.act(&obs), Action::Discrete(expert.table()[s]));
+        }
+        assert!(
+            HybridToy::new(HybridToyConfig {
+                num_actions: 1,
+                ..HybridToyConfig::default()
+            })
+            .is_err()
+        );
+    }
+}

@@ -152,3 +152,26 @@ impl Expert for XorExpert {
         Action::Discrete((picture ^ previous) & 1)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn encoding_round_trips_and_the_first_answer_is_the_picture() {
+        for x in 0..2 {
+            for a in 0..2 {
+                assert_eq!(decode(encode(x, a)), (x, a));
+            }
+        }
+        let mut env = Xor::new();
+        let expert = XorExpert::new();
+        for seed in 0..20 {
+            let obs = env.reset(seed);
+            let (picture, previous) = decode(obs[0] as usize);
+            assert_eq!(previous, 0);
+            assert_eq!(expert.act(&obs), Action::Discrete(picture));
+            assert_eq!(env.step(&Action::Discrete(picture)).reward, 1.0);
+        }
+    }
+}
