@@ -663,3 +663,40 @@ fn learned_mlp_loads_as_an_expert_with_the_same_actions() {
         }
     }
 }
+
+#[test]
+fn tabular_behaviour_cloning_on_the_toy_mdps() {
+    for (name, episodes) in [("xor", 20u64), ("hybrid-toy", 40)] {
+        let expert = make_expert(name).unwrap();
+        let mut env = make_env(name).unwrap();
+        let expert_policy = ExpertPolicy(expert.clone());
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let mut data = Dataset::new();
+        for ep in 0..episodes {
+            let t = rollout(&mut *env, &expert_policy, 500 + ep, &mut rng);
+            data.extend(t.labeled_states(AnnotationKind::Offline, ep));
+        }
+        let mut model = PolicyClass::parse("tabular")
+            .unwrap()
+            .build(env.observation_space(), env.action_space(), 0)
+            .unwrap();
+        model.fit(&data).unwrap();
+        // A deterministic expert: the table reproduces every label it saw.
+        assert_eq!(zero_one_loss(&*model, &data), 0.0, "{name}");
+        let learned = evaluate(&mut *env, &*model, 20, 3).unwrap();
+        let reference = evaluate(&mut *env, &expert_policy, 20, 3).unwrap();
+        let untrained = PolicyClass::parse("tabular")
+            .unwrap()
+            .build(env.observation_space(), env.action_space(), 0)
+            .unwrap();
+        let random = evaluate(&mut *env, &*untrained, 20, 3).unwrap();
+        eprintln!(
+            "{name}: expert {:.2}, tabular BC ({} states) {:.2}, random {:.2}",
+            reference.mean,
+            data.len(),
+            learned.mean,
+            random.mean
+        );
+        assert!(learned.mean > random.mean, "{name}");
+    }
+}
