@@ -84,7 +84,20 @@ fn loader_reproduces_the_test_vectors() {
 fn embedded_experts_match_the_files() {
     let files = [
         ("cartpole", "CartPole-v1.safetensors"),
+        ("acrobot", "Acrobot-v1.safetensors"),
+        (
+            "mountain-car-continuous",
+            "MountainCarContinuous-v0.safetensors",
+        ),
+        ("pendulum", "Pendulum-v0.safetensors"),
         ("lunar-lander", "alt/trpo/LunarLander-v2.safetensors"),
+        (
+            "lunar-lander-continuous",
+            "LunarLanderContinuous-v2.safetensors",
+        ),
+        ("hopper-bullet", "HopperBulletEnv-v0.safetensors"),
+        ("half-cheetah-bullet", "HalfCheetahBulletEnv-v0.safetensors"),
+        ("walker2d-bullet", "Walker2DBulletEnv-v0.safetensors"),
         ("ant-bullet", "AntBulletEnv-v0.safetensors"),
     ];
     for (name, file) in files {
@@ -95,6 +108,7 @@ fn embedded_experts_match_the_files() {
             "{name}"
         );
     }
+    assert_eq!(registry::expert_file("xor"), None);
     let ant = registry::mlp_expert("ant-bullet").expect("ant");
     assert_eq!(ant.time_feature_max_steps(), Some(1000));
     assert_eq!(ant.obs_dim(), 29);
