@@ -8,8 +8,8 @@
 //! - [`policy_class`]: the policy classes by name, building a [`Model`] for a pair of spaces.
 //! - [`tabular`], [`linear`], [`mlp`]: the three classes (linear and MLP share the candle code).
 //! - [`trajectory`]: seeded episodes with JSON-lines save/load.
-//! - [`rollout`]: running a policy in an environment; an expert as a policy.
-//! - [`evaluate`]: returns with mean, std and bootstrap interval; plain losses on datasets.
+//! - [`rollout`](mod@rollout): running a policy in an environment; an expert as a policy.
+//! - [`evaluate`](mod@evaluate): returns with mean, std and bootstrap interval; plain losses on datasets.
 //! - [`envs`]: the built-in environments (classic control ports, XOR buttons, hybrid toy MDP).
 //! - [`time_limit`]: the [`TimeLimit`] wrapper; [`determinism`]: the shared determinism check.
 //! - [`sb2`]: trained MLP experts in the `sb2-mlp-actor/v1` safetensors format ([`MlpExpert`]).
