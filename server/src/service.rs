@@ -596,8 +596,8 @@ impl Service {
         .await
         .map_err(|e| ServiceError::Internal(format!("rollout task failed: {e}")))??;
         let count: u64 = trajectories.iter().map(|t| t.steps.len() as u64).sum();
-        if previous.is_some() {
-            return Ok(replayed_demo(trajectories, count * price));
+        if let Some(rec) = previous {
+            return Ok(replayed_demo(trajectories, rec.amount));
         }
         let outcome = self
             .ledger
