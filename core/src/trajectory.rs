@@ -81,6 +81,68 @@ impl Trajectory {
     pub fn read_jsonl(r: impl BufRead) -> Result<Vec<Trajectory>, DatasetError> {
         read_json_lines(r)
     }
+
+    /// Writes one CSV row per step that pandas reads: `episode` (position in `trajectories`), `seed`,
+    /// `t`, `reward`, `terminated`, `truncated`, then `action` (discrete) or `action_0..`, then
+    /// `obs_0..`. Every step must have the first step's layout.
+    pub fn write_csv(trajectories: &[Trajectory], mut w: impl Write) -> Result<(), DatasetError> {
+        let first = trajectories.iter().find_map(|t| t.steps.first());
+        let Some(first) = first else {
+            writeln!(w, "episode,seed,t,reward,terminated,truncated,action")?;
+            return Ok(());
+        };
+        let obs_dim = first.obs.len();
+        let action_dim = match &first.action {
+            Action::Discrete(_) => None,
+            Action::Continuous(v) => Some(v.len()),
+        };
+        let mut header: Vec<String> = ["episode", "seed", "t", "reward", "terminated", "truncated"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        match action_dim {
+            None => header.push("action".into()),
+            Some(k) => header.extend((0..k).map(|i| format!("action_{i}"))),
+        }
+        header.extend((0..obs_dim).map(|i| format!("obs_{i}")));
+        writeln!(w, "{}", header.join(","))?;
+        let mut index = 0;
+        for (episode, traj) in trajectories.iter().enumerate() {
+            for (t, step) in traj.steps.iter().enumerate() {
+                let inconsistent = |message: String| DatasetError::Inconsistent { index, message };
+                if step.obs.len() != obs_dim {
+                    return Err(inconsistent(format!(
+                        "observation has {} values, the first step {obs_dim}",
+                        step.obs.len()
+                    )));
+                }
+                let mut row = vec![
+                    episode.to_string(),
+                    traj.seed.to_string(),
+                    t.to_string(),
+                    step.reward.to_string(),
+                    step.terminated.to_string(),
+                    step.truncated.to_string(),
+                ];
+                match (&step.action, action_dim) {
+                    (Action::Discrete(a), None) => row.push(a.to_string()),
+                    (Action::Continuous(v), Some(k)) if v.len() == k => {
+                        row.extend(v.iter().map(|x| x.to_string()))
+                    }
+                    (a, _) => {
+                        return Err(inconsistent(format!(
+                            "action {a:?} differs in kind or length from the first step's"
+                        )));
+                    }
+                }
+                row.extend(step.obs.iter().map(|x| x.to_string()));
+                writeln!(w, "{}", row.join(","))?;
+                index += 1;
+            }
+        }
+        w.flush()?;
+        Ok(())
+    }
 }
 
 #[cfg(test)]
@@ -122,6 +184,16 @@ mod tests {
         let mut buf = Vec::new();
         Trajectory::write_jsonl(&ts, &mut buf).unwrap();
         assert_eq!(Trajectory::read_jsonl(&buf[..]).unwrap(), ts);
+        let mut csv = Vec::new();
+        Trajectory::write_csv(&ts, &mut csv).unwrap();
+        let text = String::from_utf8(csv).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(
+            lines[0],
+            "episode,seed,t,reward,terminated,truncated,action,obs_0,obs_1"
+        );
+        assert_eq!(lines.len(), 7);
+        assert_eq!(lines[6], "1,2,2,3,true,false,0,0.2,-0.3");
         buf.extend_from_slice(b"{\"seed\": -1}\n");
         let err = Trajectory::read_jsonl(&buf[..]).unwrap_err();
         assert!(err.to_string().starts_with("line 3:"), "{err}");
