@@ -80,6 +80,25 @@ impl Default for MlpConfig {
 }
 
 impl MlpConfig {
+    /// The papers' realizable learner: 2x64 tanh, Adam lr 2.5e-4, batch 100 (other values default).
+    pub fn papers() -> Self {
+        Self {
+            hidden: vec![64, 64],
+            lr: 2.5e-4,
+            batch_size: 100,
+            ..Self::default()
+        }
+    }
+
+    /// The papers' non-realizable learner: one tanh hidden layer of `width` units (4 for Hopper, 8 Ant,
+    /// 12 HalfCheetah, 24 Walker), otherwise as [`MlpConfig::papers`].
+    pub fn papers_narrow(width: usize) -> Self {
+        Self {
+            hidden: vec![width],
+            ..Self::papers()
+        }
+    }
+
     /// Checks the values a fit relies on.
     pub fn validate(&self) -> Result<(), FitError> {
         let bad = |m: &str| Err(FitError::Config(m.to_string()));
