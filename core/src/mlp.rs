@@ -595,10 +595,11 @@ fn softmax(v: &[f32]) -> Vec<f32> {
     log_softmax(v).into_iter().map(|l| l.exp() as f32).collect()
 }
 
-/// Glorot-uniform weights and zero biases from a seeded generator (candle's own initialisers draw
-/// from an unseeded thread RNG, which would break same-seed reproducibility).
+/// Weights, biases and the Gaussian head's log-std.
 type Params = (Vec<Var>, Vec<Var>, Option<Var>);
 
+/// Glorot-uniform weights and zero biases from a seeded generator (candle's own initialisers draw
+/// from an unseeded thread RNG, which would break same-seed reproducibility).
 fn init_params(
     config: &MlpConfig,
     encoding: &Encoding,
