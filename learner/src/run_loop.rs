@@ -85,6 +85,18 @@ pub enum StopReason {
     Finished,
 }
 
+impl std::fmt::Display for StopReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            StopReason::BudgetSpent => f.write_str("the budget cannot pay for another request"),
+            StopReason::BudgetExhausted { message } => {
+                write!(f, "the server refused a request for lack of budget ({message})")
+            }
+            StopReason::Finished => f.write_str("the algorithm finished"),
+        }
+    }
+}
+
 /// What a finished session hands back.
 pub struct SessionOutcome {
     /// The learning curve.

@@ -264,7 +264,7 @@ fn run(args: RunArgs) -> Result<()> {
     let rows = summarize_curves(&result.curve, &BandOptions::default())?;
     println!("{}", summary_table(&rows));
     println!(
-        "stopped: {:?}; spent {} credits ({} offline, {} interactive), equal to the server's ledger",
+        "stopped: {}; spent {} credits ({} offline, {} interactive), equal to the server's ledger",
         result.stop,
         result.tally.cost(),
         result.tally.offline,
