@@ -5,11 +5,16 @@
 //! server replays instead of charging twice.
 
 use std::future::Future;
+use std::pin::Pin;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::task::{Context, Poll};
 use std::time::Duration;
 
 use futures::StreamExt;
 use stagger_proto::v1;
 use stagger_proto::v1::annotation_client::AnnotationClient;
+use tonic::codegen::http;
 use tonic::metadata::MetadataValue;
 use tonic::service::Interceptor;
 use tonic::service::interceptor::InterceptedService;
@@ -66,7 +71,44 @@ impl Interceptor for BearerAuth {
     }
 }
 
-type Client = AnnotationClient<InterceptedService<Channel, BearerAuth>>;
+/// The channel, able to lose responses on purpose: after the server has answered (so any charge is
+/// committed), the answer is replaced by UNAVAILABLE, as a dropped connection would do. Used to test
+/// that retries reuse the idempotency key and never pay twice; inactive unless asked for.
+#[derive(Clone)]
+struct LossyChannel {
+    inner: Channel,
+    lose: Arc<AtomicU32>,
+}
+
+impl tonic::codegen::Service<http::Request<tonic::body::Body>> for LossyChannel {
+    type Response = http::Response<tonic::body::Body>;
+    type Error = tonic::transport::Error;
+    type Future = Pin<Box<dyn Future<Output = Result<Self::Response, Self::Error>> + Send>>;
+
+    fn poll_ready(&mut self, cx: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+        tonic::codegen::Service::poll_ready(&mut self.inner, cx)
+    }
+
+    fn call(&mut self, req: http::Request<tonic::body::Body>) -> Self::Future {
+        let fut = tonic::codegen::Service::call(&mut self.inner, req);
+        let lose = self.lose.clone();
+        Box::pin(async move {
+            let resp = fut.await?;
+            let lost = lose
+                .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| n.checked_sub(1))
+                .is_ok();
+            if lost {
+                // Response headers come only after the handler returned, so any charge is
+                // committed by now; dropping the answer is what a broken connection does.
+                drop(resp);
+                return Ok(Status::unavailable("response lost (injected)").into_http());
+            }
+            Ok(resp)
+        })
+    }
+}
+
+type Client = AnnotationClient<InterceptedService<LossyChannel, BearerAuth>>;
 
 /// A learner's connection to the annotation server. Blocking: it drives its own small runtime, so
 /// call it from a plain thread (not from inside an async task).
@@ -77,6 +119,7 @@ pub struct GrpcAnnotator {
     run: Option<RunInfo>,
     counter: u64,
     retries: u64,
+    lose: Arc<AtomicU32>,
 }
 
 fn is_transient(code: Code) -> bool {
@@ -120,6 +163,11 @@ impl GrpcAnnotator {
         let channel = rt
             .block_on(endpoint.connect())
             .map_err(|e| unreachable(format!("{e} ({})", source_chain(&e))))?;
+        let lose = Arc::new(AtomicU32::new(0));
+        let channel = LossyChannel {
+            inner: channel,
+            lose: lose.clone(),
+        };
         let client = AnnotationClient::with_interceptor(channel, BearerAuth(token))
             .max_decoding_message_size(256 << 20)
             .max_encoding_message_size(256 << 20);
@@ -130,6 +178,7 @@ impl GrpcAnnotator {
             run: None,
             counter: 0,
             retries: 0,
+            lose,
         };
         // One cheap authenticated call, so a wrong key fails here and not in the middle of a run.
         me.account_usage()?;
@@ -149,6 +198,13 @@ impl GrpcAnnotator {
             }
         })?;
         Ok(convert::usage_from_proto(usage.into_inner()))
+    }
+
+    /// Test hook: the next `n` answers of the server are thrown away after they arrived (any charge
+    /// is committed) and reported as UNAVAILABLE, as a broken connection would. The retries that
+    /// follow must replay, not pay again.
+    pub fn lose_next_responses(&self, n: u32) {
+        self.lose.store(n, Ordering::SeqCst);
     }
 
     /// Transient-error retries performed so far.

@@ -242,3 +242,40 @@ async fn bad_setups_fail_fast_and_charge_nothing() {
 
     assert_eq!(server_usage(&ts, &key, "").await.spent, 0);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_retry_after_a_lost_response_replays_and_never_pays_twice() {
+    let ts = TestServer::start_with(|c| c.prices.interactive = 2).await;
+    let (_, key) = ts.account("flaky", 10_000).await;
+    let (url, k) = (ts.server().grpc_url(), key.clone());
+    let (run_id, retries, labels, demo_states) = tokio::task::spawn_blocking(move || {
+        use stagger_learner::{Annotator, DemoMode, RunSpec};
+        let mut ann = GrpcAnnotator::connect(GrpcConfig::new(url, k)).unwrap();
+        let run = ann
+            .open_run(&RunSpec {
+                expert: "cartpole".into(),
+                environment: "cartpole".into(),
+                budget_cap: None,
+                label: "flaky".into(),
+            })
+            .unwrap();
+        let states = vec![vec![0.01, 0.0, -0.02, 0.0], vec![0.0, 0.1, 0.0, -0.1]];
+        // The first two answers are lost after the server charged; the third attempt replays.
+        ann.lose_next_responses(2);
+        let labels = ann.annotate(&states).unwrap();
+        ann.lose_next_responses(1);
+        let demo = ann.demonstrate(2, 7, DemoMode::OneStatePerEpisode).unwrap();
+        (run.run_id, ann.retries(), labels, demo.states())
+    })
+    .await
+    .unwrap();
+    assert_eq!(retries, 3);
+    assert_eq!(labels.actions.len(), 2);
+    assert_eq!(labels.charged, 4);
+    assert_eq!(demo_states, 2);
+    // Each state was charged exactly once although its request reached the server several times.
+    let u = server_usage(&ts, &key, &run_id).await;
+    assert_eq!((u.interactive_count, u.interactive_cost), (2, 4));
+    assert_eq!((u.offline_count, u.offline_cost), (2, 2));
+    assert_eq!(u.spent, 6);
+}
