@@ -1,6 +1,6 @@
 //! Workspace integration tests.
 
 mod harness;
+mod learner_e2e;
 mod server_grpc;
 mod server_http;
-mod learner_e2e;
