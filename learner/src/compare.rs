@@ -218,3 +218,73 @@ fn run_one(
         expert_return: result.expert_return,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use stagger_core::registry;
+
+    use super::*;
+    use crate::annotator::Prices;
+    use crate::in_process::InProcessAnnotator;
+    use crate::progress::NoProgress;
+
+    fn toy() -> Result<Box<dyn Annotator>, LearnerError> {
+        Ok(Box::new(InProcessAnnotator::new(
+            registry::make_env("hybrid-toy").unwrap(),
+            registry::make_expert("hybrid-toy").unwrap(),
+            Prices {
+                offline: 1,
+                interactive: 2,
+            },
+            1_000_000,
+        )))
+    }
+
+    fn run(jobs: usize, out: &Path) -> CompareResult {
+        let mut base = RunConfig::new(Algo::Stagger, "hybrid-toy", "tabular", 300, 0);
+        base.eval.every = 100;
+        base.eval.episodes = 3;
+        let config = CompareConfig {
+            algos: vec![Algo::BcSampled, Algo::WarmStagger],
+            seeds: 2,
+            first_seed: 3,
+            base,
+        };
+        let progress = |_: &str, _: u64| -> Box<dyn Progress + Send> { Box::new(NoProgress) };
+        compare(&config, &toy, jobs, out, "in-process", &progress).unwrap()
+    }
+
+    #[test]
+    fn writes_every_run_and_the_pooled_files_independently_of_the_worker_count() {
+        let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+        let one = run(1, a.path());
+        let two = run(2, b.path());
+        assert_eq!(one.curve, two.curve);
+        assert_eq!(one.rows, two.rows);
+        assert_eq!(one.rows.len(), 2);
+        assert_eq!(one.runs.len(), 4);
+        assert!(one.table.contains("bc-sampled") && one.table.contains("warm-stagger"));
+        for f in [
+            "config.json",
+            "curve.csv",
+            "curve.jsonl",
+            "summary.json",
+            "plot.png",
+            "table.txt",
+        ] {
+            assert!(a.path().join(f).is_file(), "{f}");
+        }
+        for d in [
+            "bc-sampled/seed-3",
+            "bc-sampled/seed-4",
+            "warm-stagger/seed-3",
+            "warm-stagger/seed-4",
+        ] {
+            assert!(a.path().join(d).join("model.safetensors").is_file(), "{d}");
+        }
+        // bc-sampled spends all 300; warm-stagger 75 offline + 112 queries at 2 = 299.
+        assert!(one.runs.iter().all(|r| r.usage_matches), "{:?}", one.runs);
+        let costs: Vec<u64> = one.runs.iter().map(|r| r.cost).collect();
+        assert_eq!(costs, vec![300, 300, 299, 299]);
+    }
+}
