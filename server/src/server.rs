@@ -94,11 +94,20 @@ pub async fn serve(
 ) -> Result<(), ServerError> {
     let state = AppState::new(service.clone());
     let (stop_tx, stop_rx) = watch::channel(false);
-    let signal_state = state.clone();
+    let stop_tx = Arc::new(stop_tx);
+    // Stops everything: on the caller's signal, and when either transport ends on its own (an
+    // error), so the other one drains instead of serving half a server.
+    let stop_all = {
+        let (state, tx) = (state.clone(), stop_tx.clone());
+        move || {
+            state.set_ready(false);
+            let _ = tx.send(true);
+        }
+    };
+    let on_signal = stop_all.clone();
     tokio::spawn(async move {
         shutdown.await;
-        signal_state.set_ready(false);
-        let _ = stop_tx.send(true);
+        on_signal();
     });
     let stopped = |mut rx: watch::Receiver<bool>| async move {
         let _ = rx.wait_for(|s| *s).await;
@@ -106,18 +115,25 @@ pub async fn serve(
 
     let (annotation, admin) = crate::grpc::services(service.clone());
     let incoming = tokio_stream::wrappers::TcpListenerStream::new(grpc);
-    let grpc_task = tokio::spawn(
-        tonic::transport::Server::builder()
-            .add_service(annotation)
-            .add_service(admin)
-            .serve_with_incoming_shutdown(incoming, stopped(stop_rx.clone())),
-    );
-    let router = crate::http::router(state);
-    let http_task = tokio::spawn(
-        axum::serve(http, router)
-            .with_graceful_shutdown(stopped(stop_rx.clone()))
-            .into_future(),
-    );
+    let grpc_server = tonic::transport::Server::builder()
+        .add_service(annotation)
+        .add_service(admin)
+        .serve_with_incoming_shutdown(incoming, stopped(stop_rx.clone()));
+    let on_end = stop_all.clone();
+    let grpc_task = tokio::spawn(async move {
+        let r = grpc_server.await;
+        on_end();
+        r
+    });
+    let http_server = axum::serve(http, crate::http::router(state))
+        .with_graceful_shutdown(stopped(stop_rx.clone()))
+        .into_future();
+    let on_end = stop_all;
+    let http_task = tokio::spawn(async move {
+        let r = http_server.await;
+        on_end();
+        r
+    });
 
     stopped(stop_rx).await;
     let drained = tokio::time::timeout(DRAIN_TIMEOUT, async {
