@@ -2,6 +2,8 @@
 //! group commit): annotations per second and latency percentiles over gRPC and HTTP/JSON for
 //! single-state unary requests at 1, 16 and 64 concurrent clients, batches of 256, and the gRPC
 //! bidirectional stream, next to the in-process expert's labels per second (`Expert::act_batch`).
+//! The `in-process` rows call `Service::annotate` directly (service and ledger, no transport), which
+//! separates transport cost from ledger cost.
 //!
 //! A real `LocalServer` on 127.0.0.1 with a temporary data directory (`STAGGER_BENCH_DIR`, default
 //! the system temp dir) and the real cartpole expert; clients run in the same process and share the
@@ -68,6 +70,8 @@ enum Transport {
     GrpcUnary,
     GrpcStream,
     Http,
+    /// `Service::annotate` called directly: the service and the ledger without a transport.
+    InProcess,
 }
 
 impl Transport {
@@ -76,6 +80,7 @@ impl Transport {
             Transport::GrpcUnary => "gRPC unary",
             Transport::GrpcStream => "gRPC stream",
             Transport::Http => "HTTP/JSON",
+            Transport::InProcess => "in-process",
         }
     }
 }
@@ -110,6 +115,8 @@ struct Ctx {
     http: reqwest::Client,
     http_url: String,
     key: String,
+    server: Option<Arc<stagger_server::Service>>,
+    caller: Caller,
     run_id: String,
     states: Arc<Vec<Vec<f32>>>,
     /// The same states as JSON arrays, so the HTTP client does not serialize per request.
@@ -230,6 +237,27 @@ async fn client(
                 at = (at + batch) % n_states;
             }
         }
+        Transport::InProcess => {
+            let service = ctx.server.clone().context("no service")?;
+            while Instant::now() < deadline {
+                let params = stagger_server::service::AnnotateParams {
+                    run_id: ctx.run_id.clone(),
+                    idempotency_key: format!("{}-p{id}-{seq}", ctx.run_id),
+                    states: (0..batch)
+                        .map(|i| ctx.states[(at + i) % n_states].clone())
+                        .collect(),
+                };
+                let t = Instant::now();
+                let r = service.annotate(&ctx.caller, params).await?;
+                lat.push(t.elapsed().as_micros() as u32);
+                if r.actions.len() != batch {
+                    bail!("bad in-process response");
+                }
+                annotated += batch as u64;
+                seq += 1;
+                at = (at + batch) % n_states;
+            }
+        }
         Transport::Http => {
             let url = format!("{}/v1/runs/{}/annotate", ctx.http_url, ctx.run_id);
             while Instant::now() < deadline {
@@ -296,6 +324,8 @@ async fn measure(
         http: base.http.clone(),
         http_url: base.http_url.clone(),
         key: base.key.clone(),
+        server: Some(server.service().clone()),
+        caller: caller.clone(),
         run_id: run.run_id.clone(),
         states: base.states.clone(),
         states_json: base.states_json.clone(),
@@ -408,6 +438,8 @@ async fn bench(opts: Options) -> anyhow::Result<()> {
             .build()?,
         http_url: server.http_url(),
         key,
+        server: None,
+        caller: Caller::Admin,
         run_id: String::new(),
         states: Arc::new(states),
         states_json: Arc::new(states_json),
@@ -435,11 +467,14 @@ async fn bench(opts: Options) -> anyhow::Result<()> {
         (Transport::GrpcStream, 1, 1),
         (Transport::GrpcStream, 16, 1),
         (Transport::GrpcStream, 64, 1),
+        (Transport::InProcess, 1, 1),
+        (Transport::InProcess, 64, 1),
         (Transport::GrpcUnary, 1, BATCH),
-        (Transport::GrpcUnary, 4, BATCH),
+        (Transport::GrpcUnary, 16, BATCH),
         (Transport::Http, 1, BATCH),
-        (Transport::Http, 4, BATCH),
-        (Transport::GrpcStream, 4, BATCH),
+        (Transport::Http, 16, BATCH),
+        (Transport::GrpcStream, 16, BATCH),
+        (Transport::InProcess, 16, BATCH),
     ];
     println!();
     println!(
@@ -474,10 +509,10 @@ async fn bench(opts: Options) -> anyhow::Result<()> {
 
     println!();
     for (t, clients, batch, row) in &rows {
-        if *clients == 64 && *batch == 1 && *t != Transport::GrpcStream {
+        if *clients == 64 && *batch == 1 && matches!(t, Transport::GrpcUnary | Transport::Http) {
             let ok = row.rate() >= 20_000.0 && row.percentile_ms(0.99) < 10.0;
             println!(
-                "target {} unary x64: >= 20000 annot/s and p99 < 10 ms: {:.0}/s, p99 {:.2} ms -> {}",
+                "target {} x64 single-state: >= 20000 annot/s and p99 < 10 ms: {:.0}/s, p99 {:.2} ms -> {}",
                 t.name(),
                 row.rate(),
                 row.percentile_ms(0.99),
@@ -487,7 +522,7 @@ async fn bench(opts: Options) -> anyhow::Result<()> {
     }
     if let Some((t, c, _, best)) = rows
         .iter()
-        .filter(|r| r.2 == BATCH)
+        .filter(|r| r.2 == BATCH && r.0 != Transport::InProcess)
         .max_by(|a, b| a.3.rate().total_cmp(&b.3.rate()))
     {
         let ratio = best.rate() / expert_batch;
