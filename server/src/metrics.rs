@@ -100,3 +100,38 @@ pub fn record_request(transport: &'static str, method: String, code: &'static st
         metrics::counter!(ERRORS, "transport" => transport, "code" => code).increment(1);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn requests_render_as_counters_and_a_histogram() {
+        init();
+        let method = "GET /unit-test/metrics".to_owned();
+        record_request("http", method.clone(), "ok", 0.002);
+        record_request("http", method, "not_found", 0.02);
+        let text = render();
+        let line = |needle: &str| {
+            text.lines()
+                .find(|l| l.starts_with(needle))
+                .unwrap_or_else(|| panic!("no line {needle} in\n{text}"))
+                .to_owned()
+        };
+        let ok = line(
+            r#"stagger_requests_total{transport="http",method="GET /unit-test/metrics",code="ok"}"#,
+        );
+        assert!(ok.ends_with(" 1"), "{ok}");
+        let count = line(
+            r#"stagger_request_duration_seconds_count{transport="http",method="GET /unit-test/metrics"}"#,
+        );
+        assert!(count.ends_with(" 2"), "{count}");
+        // 0.002 s falls in the 0.0025 bucket, 0.02 s only from 0.025 on.
+        let b = line(
+            r#"stagger_request_duration_seconds_bucket{transport="http",method="GET /unit-test/metrics",le="0.0025"}"#,
+        );
+        assert!(b.ends_with(" 1"), "{b}");
+        assert!(text.contains("# TYPE stagger_request_duration_seconds histogram"));
+        assert!(text.contains(r#"stagger_errors_total{transport="http",code="not_found"}"#));
+    }
+}
