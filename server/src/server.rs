@@ -114,7 +114,9 @@ pub async fn serve(
     };
 
     let (annotation, admin) = crate::grpc::services(service.clone());
-    let incoming = tokio_stream::wrappers::TcpListenerStream::new(grpc);
+    // Without TCP_NODELAY, Nagle's algorithm holds back the tail of larger responses until the
+    // peer's delayed ACK (about 40 ms per unary batch of 256 labels, measured by the throughput bench).
+    let incoming = tonic::transport::server::TcpIncoming::from(grpc).with_nodelay(Some(true));
     let grpc_server = tonic::transport::Server::builder()
         .add_service(annotation)
         .add_service(admin)
@@ -124,6 +126,11 @@ pub async fn serve(
         let r = grpc_server.await;
         on_end();
         r
+    });
+    let http = axum::serve::ListenerExt::tap_io(http, |tcp| {
+        if let Err(e) = tcp.set_nodelay(true) {
+            tracing::warn!(error = %e, "could not set TCP_NODELAY on an HTTP connection");
+        }
     });
     let http_server = axum::serve(http, crate::http::router(state))
         .with_graceful_shutdown(stopped(stop_rx.clone()))
