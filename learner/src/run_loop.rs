@@ -90,7 +90,10 @@ impl std::fmt::Display for StopReason {
         match self {
             StopReason::BudgetSpent => f.write_str("the budget cannot pay for another request"),
             StopReason::BudgetExhausted { message } => {
-                write!(f, "the server refused a request for lack of budget ({message})")
+                write!(
+                    f,
+                    "the server refused a request for lack of budget ({message})"
+                )
             }
             StopReason::Finished => f.write_str("the algorithm finished"),
         }
