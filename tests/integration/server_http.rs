@@ -412,7 +412,9 @@ async fn every_error_has_its_status_and_json_body_and_charges_nothing() {
         400,
         "malformed_request",
     );
-    // Beyond f32: becomes infinite, refused by the space check.
+    // Beyond f32 but within f64: serde_json either refuses it while parsing ("number out of range",
+    // with its `float_roundtrip` feature, which `cargo test --workspace` unifies in) or rounds it to
+    // infinity, which the space check refuses. Both are a 400 naming the problem, and neither charges.
     let inf = h
         .post_raw(
             &path,
@@ -420,13 +422,17 @@ async fn every_error_has_its_status_and_json_body_and_charges_nothing() {
             r#"{"idempotency_key":"k","states":[[0.0,1e39,0.0,0.0]]}"#.into(),
         )
         .await;
-    assert_error(&inf, 400, "invalid_argument");
-    assert!(
-        inf.1["error"]["message"]
-            .as_str()
-            .unwrap()
-            .contains("not finite")
-    );
+    let message = inf.1["error"]["message"].as_str().unwrap_or_default();
+    match inf.1["error"]["code"].as_str() {
+        Some("malformed_request") => {
+            assert_error(&inf, 400, "malformed_request");
+            assert!(message.contains("out of range"), "{}", inf.1);
+        }
+        _ => {
+            assert_error(&inf, 400, "invalid_argument");
+            assert!(message.contains("not finite"), "{}", inf.1);
+        }
+    }
     // Wrong length and out of bounds: the space check.
     let short = h
         .post(
