@@ -14,6 +14,13 @@
 //! half a millisecond for the waiters the previous commit just answered, to keep groups full.
 //!
 //! Reads use a small pool of separate connections (WAL readers never block the writer).
+//!
+//! Checkpoints: the writer's connection has `wal_autocheckpoint` off, so no commit ever pays for
+//! copying the WAL back into the database file; a separate checkpoint thread with its own
+//! connection runs PASSIVE checkpoints (which never block the writer) at most every
+//! [`CHECKPOINT_EVERY`] while commits happen, and the writer restarts the WAL from its beginning
+//! once a checkpoint has caught up. A checkpoint only moves already-durable WAL frames, so it has
+//! no bearing on rule 1.
 
 use std::path::Path;
 use std::sync::mpsc;
@@ -324,7 +331,50 @@ fn exec_cached(conn: &Connection, sql: &str) -> rusqlite::Result<()> {
     conn.prepare_cached(sql)?.execute([]).map(|_| ())
 }
 
-fn writer_loop(conn: Connection, rx: mpsc::Receiver<Msg>, max_group: usize) {
+/// Shortest pause between two checkpoints while commits keep coming.
+const CHECKPOINT_EVERY: std::time::Duration = std::time::Duration::from_millis(50);
+
+/// Runs PASSIVE checkpoints after commits (each `()` says "something was committed"), at most one
+/// per [`CHECKPOINT_EVERY`]; ends when the writer drops its sender.
+fn checkpoint_loop(conn: Connection, rx: mpsc::Receiver<()>) {
+    while rx.recv().is_ok() {
+        if let Err(e) = conn.query_row("PRAGMA wal_checkpoint(PASSIVE)", [], |_| Ok(())) {
+            tracing::warn!(error = %e, "ledger checkpoint failed");
+        }
+        let until = std::time::Instant::now() + CHECKPOINT_EVERY;
+        loop {
+            let now = std::time::Instant::now();
+            if now >= until {
+                break;
+            }
+            match rx.recv_timeout(until - now) {
+                Ok(()) => {}
+                Err(mpsc::RecvTimeoutError::Timeout) => break,
+                Err(mpsc::RecvTimeoutError::Disconnected) => return,
+            }
+        }
+    }
+}
+
+fn writer_loop(
+    conn: Connection,
+    rx: mpsc::Receiver<Msg>,
+    max_group: usize,
+    checkpoint: (mpsc::SyncSender<()>, JoinHandle<()>),
+) {
+    let (checkpoint_tx, checkpoint_thread) = checkpoint;
+    writer_groups(&conn, &rx, max_group, &checkpoint_tx);
+    // Dropping the sender ends the checkpoint thread.
+    drop(checkpoint_tx);
+    let _ = checkpoint_thread.join();
+}
+
+fn writer_groups(
+    conn: &Connection,
+    rx: &mpsc::Receiver<Msg>,
+    max_group: usize,
+    checkpoint: &mpsc::SyncSender<()>,
+) {
     let mut last_group = 1;
     while let Ok(first) = rx.recv() {
         let mut batch = vec![first];
@@ -350,7 +400,7 @@ fn writer_loop(conn: Connection, rx: mpsc::Receiver<Msg>, max_group: usize) {
         last_group = batch.len();
         let mut finishes: Vec<Finish> = Vec::with_capacity(batch.len());
         let mut stop = None;
-        let begin = exec_cached(&conn, "BEGIN IMMEDIATE").map_err(storage);
+        let begin = exec_cached(conn, "BEGIN IMMEDIATE").map_err(storage);
         for m in batch {
             match m {
                 Msg::Stop(ack) => stop = Some(ack),
@@ -360,13 +410,13 @@ fn writer_loop(conn: Connection, rx: mpsc::Receiver<Msg>, max_group: usize) {
                         // unavailable and nothing was written.
                         continue;
                     }
-                    let sp = exec_cached(&conn, "SAVEPOINT job");
-                    let (ok, finish) = job(&conn);
+                    let sp = exec_cached(conn, "SAVEPOINT job");
+                    let (ok, finish) = job(conn);
                     let end = if ok {
-                        exec_cached(&conn, "RELEASE job")
+                        exec_cached(conn, "RELEASE job")
                     } else {
-                        exec_cached(&conn, "ROLLBACK TO job")
-                            .and_then(|_| exec_cached(&conn, "RELEASE job"))
+                        exec_cached(conn, "ROLLBACK TO job")
+                            .and_then(|_| exec_cached(conn, "RELEASE job"))
                     };
                     if let Err(e) = sp.and(end) {
                         tracing::error!(error = %e, "ledger savepoint failed");
@@ -376,7 +426,7 @@ fn writer_loop(conn: Connection, rx: mpsc::Receiver<Msg>, max_group: usize) {
             }
         }
         let commit_err = match begin {
-            Ok(()) => exec_cached(&conn, "COMMIT").err().map(|e| {
+            Ok(()) => exec_cached(conn, "COMMIT").err().map(|e| {
                 tracing::error!(error = %e, "ledger commit failed");
                 let _ = conn.execute_batch("ROLLBACK");
                 storage(e)
@@ -385,6 +435,10 @@ fn writer_loop(conn: Connection, rx: mpsc::Receiver<Msg>, max_group: usize) {
         };
         for f in finishes {
             f(commit_err.as_ref());
+        }
+        if commit_err.is_none() {
+            // Full means a checkpoint is already due; one pending signal is enough.
+            let _ = checkpoint.try_send(());
         }
         if let Some(ack) = stop {
             let _ = ack.send(());
@@ -407,11 +461,21 @@ impl SqliteLedger {
         conn.execute_batch(SCHEMA).map_err(storage)?;
         conn.pragma_update(None, "user_version", 1)
             .map_err(storage)?;
+        conn.pragma_update(None, "wal_autocheckpoint", 0)
+            .map_err(storage)?;
+        let checkpoint_conn = open_connection(path).map_err(storage)?;
+        let (checkpoint_tx, checkpoint_rx) = mpsc::sync_channel(1);
+        let checkpoint_thread = std::thread::Builder::new()
+            .name("stagger-ledger-checkpoint".into())
+            .spawn(move || checkpoint_loop(checkpoint_conn, checkpoint_rx))
+            .map_err(|e| {
+                LedgerError::Storage(format!("cannot start the checkpoint thread: {e}"))
+            })?;
         let (tx, rx) = mpsc::channel();
         let max_group = max_group.max(1);
         let writer = std::thread::Builder::new()
             .name("stagger-ledger-writer".into())
-            .spawn(move || writer_loop(conn, rx, max_group))
+            .spawn(move || writer_loop(conn, rx, max_group, (checkpoint_tx, checkpoint_thread)))
             .map_err(|e| LedgerError::Storage(format!("cannot start the writer thread: {e}")))?;
         Ok(Self {
             tx,
