@@ -98,10 +98,31 @@ CREATE TABLE IF NOT EXISTS idempotency (
 /// A job of the writer: runs inside the group transaction and returns whether it succeeded and
 /// how to answer its waiter once the commit outcome is known.
 type Finish = Box<dyn FnOnce(Option<&LedgerError>) + Send>;
-type Job = Box<dyn FnOnce(&Connection) -> (bool, Finish) + Send>;
+type Job = Box<dyn FnOnce(&Connection) -> (JobEnd, Finish) + Send>;
+
+/// How a job ended, as far as the group transaction is concerned.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum JobEnd {
+    /// Its writes stand.
+    Done,
+    /// Refused before writing anything (only promised by jobs queued without a savepoint).
+    Refused,
+    /// Failed, possibly after writing part of its changes.
+    Broken,
+}
+
+/// Whether the writer wraps a job in its own savepoint.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Isolation {
+    /// In a savepoint: any failure is rolled back to it.
+    Savepoint,
+    /// No savepoint (two statements fewer per job): the job refuses only before its first write,
+    /// and a failure after it (a storage error) rolls back and fails the whole group.
+    RefusesBeforeWriting,
+}
 
 enum Msg {
-    Job(Job),
+    Job(Job, Isolation),
     Stop(oneshot::Sender<()>),
 }
 
@@ -230,7 +251,9 @@ fn get_idempotency(
     .optional()
 }
 
-/// The atomic charge: idempotency, run state, budgets, insert. Runs inside the group transaction.
+/// The atomic charge: idempotency, run state, budgets, insert. Runs inside the group transaction
+/// without a savepoint, so every refusal must come before the first write (only storage errors
+/// may follow it, and those roll back the whole group).
 fn apply_charge(conn: &Connection, c: &ChargeRequest) -> LedgerResult<ChargeOutcome> {
     if let Some(rec) = get_idempotency(conn, &c.account_id, &c.idempotency_key).map_err(storage)? {
         return if rec.payload_hash == c.payload_hash {
@@ -400,19 +423,30 @@ fn writer_groups(
         last_group = batch.len();
         let mut finishes: Vec<Finish> = Vec::with_capacity(batch.len());
         let mut stop = None;
+        let mut broken = None;
         let begin = exec_cached(conn, "BEGIN IMMEDIATE").map_err(storage);
         for m in batch {
             match m {
                 Msg::Stop(ack) => stop = Some(ack),
-                Msg::Job(job) => {
+                Msg::Job(job, isolation) => {
                     if begin.is_err() {
                         // Dropping the job drops its reply channel: the waiter sees the ledger as
                         // unavailable and nothing was written.
                         continue;
                     }
+                    if isolation == Isolation::RefusesBeforeWriting {
+                        let (end, finish) = job(conn);
+                        if end == JobEnd::Broken && broken.is_none() {
+                            broken = Some(LedgerError::Storage(
+                                "a charge failed half-way; its group was rolled back".into(),
+                            ));
+                        }
+                        finishes.push(finish);
+                        continue;
+                    }
                     let sp = exec_cached(conn, "SAVEPOINT job");
-                    let (ok, finish) = job(conn);
-                    let end = if ok {
+                    let (end, finish) = job(conn);
+                    let end = if end == JobEnd::Done {
                         exec_cached(conn, "RELEASE job")
                     } else {
                         exec_cached(conn, "ROLLBACK TO job")
@@ -425,13 +459,18 @@ fn writer_groups(
                 }
             }
         }
-        let commit_err = match begin {
-            Ok(()) => exec_cached(conn, "COMMIT").err().map(|e| {
+        let commit_err = match (begin, broken) {
+            (Ok(()), Some(e)) => {
+                tracing::error!(error = %e, "ledger group rolled back");
+                let _ = conn.execute_batch("ROLLBACK");
+                Some(e)
+            }
+            (Ok(()), None) => exec_cached(conn, "COMMIT").err().map(|e| {
                 tracing::error!(error = %e, "ledger commit failed");
                 let _ = conn.execute_batch("ROLLBACK");
                 storage(e)
             }),
-            Err(e) => Some(e),
+            (Err(e), _) => Some(e),
         };
         for f in finishes {
             f(commit_err.as_ref());
@@ -485,8 +524,22 @@ impl SqliteLedger {
         })
     }
 
-    /// Queues a write job and resolves with its result after the group's commit.
+    /// Queues a write job (in its own savepoint) and resolves with its result after the group's
+    /// commit.
     fn write<T, F>(&self, f: F) -> BoxFuture<'static, LedgerResult<T>>
+    where
+        T: Send + 'static,
+        F: FnOnce(&Connection) -> LedgerResult<T> + Send + 'static,
+    {
+        self.write_isolated(f, Isolation::Savepoint)
+    }
+
+    /// Queues a write job with the given isolation inside its group.
+    fn write_isolated<T, F>(
+        &self,
+        f: F,
+        isolation: Isolation,
+    ) -> BoxFuture<'static, LedgerResult<T>>
     where
         T: Send + 'static,
         F: FnOnce(&Connection) -> LedgerResult<T> + Send + 'static,
@@ -494,7 +547,13 @@ impl SqliteLedger {
         let (tx, rx) = oneshot::channel::<LedgerResult<T>>();
         let job: Job = Box::new(move |conn| {
             let r = f(conn);
-            let ok = r.is_ok();
+            let end = match &r {
+                Ok(_) => JobEnd::Done,
+                // Storage errors can come from any statement, including a write.
+                Err(LedgerError::Storage(_)) => JobEnd::Broken,
+                Err(_) if isolation == Isolation::Savepoint => JobEnd::Broken,
+                Err(_) => JobEnd::Refused,
+            };
             let finish: Finish = Box::new(move |commit_err| {
                 let out = match (commit_err, r) {
                     (Some(e), Ok(_)) => Err(e.clone()),
@@ -502,9 +561,9 @@ impl SqliteLedger {
                 };
                 let _ = tx.send(out);
             });
-            (ok, finish)
+            (end, finish)
         });
-        let sent = self.tx.send(Msg::Job(job));
+        let sent = self.tx.send(Msg::Job(job, isolation));
         Box::pin(async move {
             sent.map_err(|_| LedgerError::Closed)?;
             rx.await.map_err(|_| LedgerError::Closed)?
@@ -741,7 +800,11 @@ impl Ledger for SqliteLedger {
     }
 
     fn charge(&self, charge: ChargeRequest) -> BoxFuture<'_, LedgerResult<ChargeOutcome>> {
-        self.write(move |conn| apply_charge(conn, &charge))
+        // apply_charge checks everything before its first write, so it needs no savepoint.
+        self.write_isolated(
+            move |conn| apply_charge(conn, &charge),
+            Isolation::RefusesBeforeWriting,
+        )
     }
 
     fn totals(&self, scope: Scope) -> BoxFuture<'_, LedgerResult<Totals>> {
