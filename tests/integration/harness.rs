@@ -3,6 +3,7 @@
 
 use std::path::Path;
 
+use stagger_core::registry;
 use stagger_proto::v1 as pb;
 use stagger_proto::v1::admin_client::AdminClient;
 use stagger_proto::v1::annotation_client::AnnotationClient;
@@ -120,4 +121,28 @@ impl TestServer {
             .into_inner();
         (r.account.expect("account").account_id, r.api_key)
     }
+}
+
+/// `n` states visited by the real CartPole expert in seeded episodes (valid states to annotate).
+pub fn cartpole_states(n: usize, seed: u64) -> Vec<Vec<f32>> {
+    let mut env = registry::make_env("cartpole").unwrap();
+    let expert = registry::make_expert("cartpole").unwrap();
+    let mut out = Vec::with_capacity(n);
+    let mut episode = 0;
+    while out.len() < n {
+        let mut obs = env.reset(seed.wrapping_add(episode));
+        episode += 1;
+        loop {
+            out.push(obs.clone());
+            if out.len() == n {
+                break;
+            }
+            let step = env.step(&expert.act(&obs));
+            if step.done() {
+                break;
+            }
+            obs = step.obs;
+        }
+    }
+    out
 }

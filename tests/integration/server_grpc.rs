@@ -4,36 +4,12 @@
 use std::collections::HashSet;
 
 use futures::StreamExt;
+use stagger_core::Action;
 use stagger_core::registry;
-use stagger_core::{Action, Env};
 use stagger_proto::v1 as pb;
 use tonic::Code;
 
-use crate::harness::{Client, TestServer};
-
-/// `n` distinct valid cartpole states from expert rollouts (seeded).
-fn cartpole_states(n: usize, seed: u64) -> Vec<Vec<f32>> {
-    let mut env = registry::make_env("cartpole").unwrap();
-    let expert = registry::make_expert("cartpole").unwrap();
-    let mut out = Vec::with_capacity(n);
-    let mut episode = 0;
-    while out.len() < n {
-        let mut obs = env.reset(seed.wrapping_add(episode));
-        episode += 1;
-        loop {
-            out.push(obs.clone());
-            if out.len() == n {
-                break;
-            }
-            let step = env.step(&expert.act(&obs));
-            if step.done() {
-                break;
-            }
-            obs = step.obs;
-        }
-    }
-    out
-}
+use crate::harness::{Client, TestServer, cartpole_states};
 
 fn pb_states(states: &[Vec<f32>]) -> Vec<pb::State> {
     states

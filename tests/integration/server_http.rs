@@ -7,11 +7,11 @@ use std::collections::HashSet;
 use futures::StreamExt;
 use reqwest::StatusCode;
 use serde_json::{Value, json};
+use stagger_core::Action;
 use stagger_core::registry;
-use stagger_core::{Action, Env};
 use stagger_proto::v1 as pb;
 
-use crate::harness::TestServer;
+use crate::harness::{TestServer, cartpole_states};
 
 /// A JSON client of one server.
 struct Http {
@@ -127,30 +127,6 @@ fn s(v: &Value) -> String {
 fn u(v: &Value) -> u64 {
     v.as_u64()
         .unwrap_or_else(|| panic!("not an unsigned integer: {v}"))
-}
-
-/// `n` valid cartpole states from seeded expert rollouts.
-fn cartpole_states(n: usize, seed: u64) -> Vec<Vec<f32>> {
-    let mut env = registry::make_env("cartpole").unwrap();
-    let expert = registry::make_expert("cartpole").unwrap();
-    let mut out = Vec::with_capacity(n);
-    let mut episode = 0;
-    while out.len() < n {
-        let mut obs = env.reset(seed.wrapping_add(episode));
-        episode += 1;
-        loop {
-            out.push(obs.clone());
-            if out.len() == n {
-                break;
-            }
-            let step = env.step(&expert.act(&obs));
-            if step.done() {
-                break;
-            }
-            obs = step.obs;
-        }
-    }
-    out
 }
 
 fn json_action(v: &Value) -> Action {
