@@ -17,7 +17,9 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use stagger_core::{Env, registry};
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use stagger_core::{ExpertPolicy, registry, rollout};
 use stagger_proto::v1 as pb;
 use stagger_proto::v1::annotation_client::AnnotationClient;
 use stagger_server::service::{Caller, OpenRun};
@@ -126,25 +128,16 @@ struct Ctx {
 /// `n` distinct valid states from seeded expert rollouts.
 fn states(n: usize, seed: u64) -> anyhow::Result<Vec<Vec<f32>>> {
     let mut env = registry::make_env(EXPERT)?;
-    let expert = registry::make_expert(EXPERT)?;
-    let mut out = Vec::with_capacity(n);
-    let mut episode = 0;
-    while out.len() < n {
-        let mut obs = env.reset(seed.wrapping_add(episode));
-        episode += 1;
-        loop {
-            out.push(obs.clone());
-            if out.len() == n {
-                break;
-            }
-            let step = env.step(&expert.act(&obs));
-            if step.done() {
-                break;
-            }
-            obs = step.obs;
-        }
-    }
-    Ok(out)
+    let expert = ExpertPolicy(registry::make_expert(EXPERT)?);
+    // The expert is deterministic: the generator `rollout` asks for is never drawn from.
+    let mut rng = StdRng::seed_from_u64(seed);
+    Ok((0..)
+        .flat_map(|episode| {
+            rollout(env.as_mut(), &expert, seed.wrapping_add(episode), &mut rng).steps
+        })
+        .map(|step| step.obs)
+        .take(n)
+        .collect())
 }
 
 fn grpc_client(

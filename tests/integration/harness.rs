@@ -3,7 +3,9 @@
 
 use std::path::Path;
 
-use stagger_core::registry;
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use stagger_core::{ExpertPolicy, registry, rollout};
 use stagger_proto::v1 as pb;
 use stagger_proto::v1::admin_client::AdminClient;
 use stagger_proto::v1::annotation_client::AnnotationClient;
@@ -126,23 +128,14 @@ impl TestServer {
 /// `n` states visited by the real CartPole expert in seeded episodes (valid states to annotate).
 pub fn cartpole_states(n: usize, seed: u64) -> Vec<Vec<f32>> {
     let mut env = registry::make_env("cartpole").unwrap();
-    let expert = registry::make_expert("cartpole").unwrap();
-    let mut out = Vec::with_capacity(n);
-    let mut episode = 0;
-    while out.len() < n {
-        let mut obs = env.reset(seed.wrapping_add(episode));
-        episode += 1;
-        loop {
-            out.push(obs.clone());
-            if out.len() == n {
-                break;
-            }
-            let step = env.step(&expert.act(&obs));
-            if step.done() {
-                break;
-            }
-            obs = step.obs;
-        }
-    }
-    out
+    let expert = ExpertPolicy(registry::make_expert("cartpole").unwrap());
+    // The expert is deterministic: the generator `rollout` asks for is never drawn from.
+    let mut rng = StdRng::seed_from_u64(seed);
+    (0..)
+        .flat_map(|episode| {
+            rollout(env.as_mut(), &expert, seed.wrapping_add(episode), &mut rng).steps
+        })
+        .map(|step| step.obs)
+        .take(n)
+        .collect()
 }
