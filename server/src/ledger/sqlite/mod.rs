@@ -1,26 +1,33 @@
 //! The embedded SQLite ledger (WAL) with group commit.
 //!
-//! One writer thread owns the only write connection. It blocks for the first pending write, drains
-//! whatever else is queued (up to `max_group`), applies the jobs one after another inside ONE
-//! transaction (each in its own savepoint, so a failing job leaves the others intact, and budget
-//! checks see every earlier job of the group), commits, and only then answers each waiter.
+//! - `schema`: the tables, connection settings (WAL, `synchronous=FULL`), migrations.
+//! - `writer`: the one writer thread (group commit) and the checkpoint thread.
+//! - `charge`: the atomic charge the writer applies (idempotency, budgets, append).
+//! - `keys`: the writer's in-memory index of idempotency keys.
+//! - `balances`: the writer's cache of account and run budget state.
 //!
 //! Durability: `journal_mode=WAL` with `synchronous=FULL`, so every commit is fsynced before it
 //! returns. With WAL, `synchronous=NORMAL` could lose the last commits on power loss, and those
 //! commits' labels may already have been delivered, which rule 1 forbids. Group commit pays one
 //! fsync per group instead of one per charge, which is where the speed comes from: with `c`
-//! clients each waiting for its answer, throughput is at most about `c / fsync latency` charges
-//! per second (an fsync took about 3 ms on the 2-core build machine), so the writer lingers up to
-//! half a millisecond for the waiters the previous commit just answered, to keep groups full.
+//! clients each waiting for its answer, throughput is at most about `c / commit latency` charges
+//! per second, so a group's commit is kept small: a charge appends one row to `charges` (and to
+//! its two append-mostly indexes), and the group writes each touched account and run row once.
+//! No B-tree is keyed by the clients' random idempotency keys (see `keys`).
 //!
 //! Reads use a small pool of separate connections (WAL readers never block the writer).
 //!
 //! Checkpoints: the writer's connection has `wal_autocheckpoint` off, so no commit ever pays for
 //! copying the WAL back into the database file; a separate checkpoint thread with its own
-//! connection runs PASSIVE checkpoints (which never block the writer) at most every
-//! [`CHECKPOINT_EVERY`] while commits happen, and the writer restarts the WAL from its beginning
-//! once a checkpoint has caught up. A checkpoint only moves already-durable WAL frames, so it has
-//! no bearing on rule 1.
+//! connection runs PASSIVE checkpoints (which never block the writer) at most every 50 ms while
+//! commits happen. A checkpoint only moves already-durable WAL frames, so it has no bearing on
+//! rule 1.
+
+mod balances;
+mod charge;
+mod keys;
+mod schema;
+mod writer;
 
 use std::path::Path;
 use std::sync::mpsc;
@@ -36,95 +43,8 @@ use super::{
     AccountRecord, ChargeOutcome, ChargeRequest, IdempotencyRecord, Ledger, LedgerEntry,
     LedgerError, LedgerResult, NewAccount, RunRecord, Scope, SeriesBucket, Totals,
 };
-
-const SCHEMA: &str = "
-CREATE TABLE IF NOT EXISTS accounts (
-    account_id TEXT PRIMARY KEY,
-    name TEXT NOT NULL,
-    key_hash TEXT NOT NULL UNIQUE,
-    budget INTEGER NOT NULL,
-    spent INTEGER NOT NULL DEFAULT 0,
-    offline_price INTEGER,
-    interactive_price INTEGER,
-    created_at_ms INTEGER NOT NULL
-);
-CREATE TABLE IF NOT EXISTS topups (
-    account_id TEXT NOT NULL REFERENCES accounts(account_id),
-    idempotency_key TEXT NOT NULL,
-    amount INTEGER NOT NULL,
-    created_at_ms INTEGER NOT NULL,
-    PRIMARY KEY (account_id, idempotency_key)
-);
-CREATE TABLE IF NOT EXISTS runs (
-    run_id TEXT PRIMARY KEY,
-    account_id TEXT NOT NULL REFERENCES accounts(account_id),
-    expert TEXT NOT NULL,
-    environment TEXT NOT NULL,
-    offline_price INTEGER NOT NULL,
-    interactive_price INTEGER NOT NULL,
-    budget_cap INTEGER,
-    spent INTEGER NOT NULL DEFAULT 0,
-    closed INTEGER NOT NULL DEFAULT 0,
-    label TEXT NOT NULL,
-    created_at_ms INTEGER NOT NULL
-);
-CREATE INDEX IF NOT EXISTS runs_by_account ON runs(account_id, created_at_ms);
-CREATE TABLE IF NOT EXISTS charges (
-    entry_id INTEGER PRIMARY KEY AUTOINCREMENT,
-    run_id TEXT NOT NULL REFERENCES runs(run_id),
-    account_id TEXT NOT NULL REFERENCES accounts(account_id),
-    kind TEXT NOT NULL CHECK (kind IN ('offline', 'interactive')),
-    count INTEGER NOT NULL,
-    unit_price INTEGER NOT NULL,
-    amount INTEGER NOT NULL,
-    idempotency_key TEXT NOT NULL,
-    payload_hash TEXT NOT NULL,
-    created_at_ms INTEGER NOT NULL
-);
-CREATE INDEX IF NOT EXISTS charges_by_run ON charges(run_id, entry_id);
-CREATE INDEX IF NOT EXISTS charges_by_account ON charges(account_id, created_at_ms);
-CREATE TABLE IF NOT EXISTS idempotency (
-    account_id TEXT NOT NULL,
-    idempotency_key TEXT NOT NULL,
-    payload_hash TEXT NOT NULL,
-    response BLOB NOT NULL,
-    amount INTEGER NOT NULL,
-    entry_id INTEGER NOT NULL REFERENCES charges(entry_id),
-    created_at_ms INTEGER NOT NULL,
-    PRIMARY KEY (account_id, idempotency_key)
-);
-";
-
-/// A job of the writer: runs inside the group transaction and returns whether it succeeded and
-/// how to answer its waiter once the commit outcome is known.
-type Finish = Box<dyn FnOnce(Option<&LedgerError>) + Send>;
-type Job = Box<dyn FnOnce(&Connection) -> (JobEnd, Finish) + Send>;
-
-/// How a job ended, as far as the group transaction is concerned.
-#[derive(Clone, Copy, PartialEq, Eq)]
-enum JobEnd {
-    /// Its writes stand.
-    Done,
-    /// Refused before writing anything (only promised by jobs queued without a savepoint).
-    Refused,
-    /// Failed, possibly after writing part of its changes.
-    Broken,
-}
-
-/// Whether the writer wraps a job in its own savepoint.
-#[derive(Clone, Copy, PartialEq, Eq)]
-enum Isolation {
-    /// In a savepoint: any failure is rolled back to it.
-    Savepoint,
-    /// No savepoint (two statements fewer per job): the job refuses only before its first write,
-    /// and a failure after it (a storage error) rolls back and fails the whole group.
-    RefusesBeforeWriting,
-}
-
-enum Msg {
-    Job(Job, Isolation),
-    Stop(oneshot::Sender<()>),
-}
+use schema::open_connection;
+use writer::{JobKind, Msg, Writer};
 
 /// The embedded SQLite ledger.
 pub struct SqliteLedger {
@@ -148,15 +68,6 @@ fn storage(e: rusqlite::Error) -> LedgerError {
 
 fn to_i64(v: u64, what: &str) -> LedgerResult<i64> {
     i64::try_from(v).map_err(|_| LedgerError::Invalid(format!("{what} {v} exceeds i64::MAX")))
-}
-
-fn open_connection(path: &Path) -> rusqlite::Result<Connection> {
-    let conn = Connection::open(path)?;
-    conn.busy_timeout(std::time::Duration::from_secs(10))?;
-    conn.pragma_update(None, "journal_mode", "WAL")?;
-    conn.pragma_update(None, "synchronous", "FULL")?;
-    conn.pragma_update(None, "foreign_keys", "ON")?;
-    Ok(conn)
 }
 
 fn kind_from(s: &str) -> rusqlite::Result<AnnotationKind> {
@@ -232,262 +143,9 @@ fn get_run(conn: &Connection, id: &str) -> rusqlite::Result<Option<RunRecord>> {
     .optional()
 }
 
-fn get_idempotency(
-    conn: &Connection,
-    account: &str,
-    key: &str,
-) -> rusqlite::Result<Option<IdempotencyRecord>> {
-    conn.prepare_cached(
-        "SELECT payload_hash, response, amount FROM idempotency \
-         WHERE account_id = ?1 AND idempotency_key = ?2",
-    )?
-    .query_row([account, key], |r| {
-        Ok(IdempotencyRecord {
-            payload_hash: r.get(0)?,
-            response: r.get(1)?,
-            amount: r.get::<_, i64>(2)? as u64,
-        })
-    })
-    .optional()
-}
-
-/// The atomic charge: idempotency, run state, budgets, insert. Runs inside the group transaction
-/// without a savepoint, so every refusal must come before the first write (only storage errors
-/// may follow it, and those roll back the whole group).
-fn apply_charge(conn: &Connection, c: &ChargeRequest) -> LedgerResult<ChargeOutcome> {
-    if let Some(rec) = get_idempotency(conn, &c.account_id, &c.idempotency_key).map_err(storage)? {
-        return if rec.payload_hash == c.payload_hash {
-            Ok(ChargeOutcome::Replayed(rec))
-        } else {
-            Err(LedgerError::IdempotencyMismatch {
-                key: c.idempotency_key.clone(),
-            })
-        };
-    }
-    let run = get_run(conn, &c.run_id)
-        .map_err(storage)?
-        .filter(|r| r.account_id == c.account_id)
-        .ok_or_else(|| LedgerError::NotFound(format!("run {}", c.run_id)))?;
-    if run.closed {
-        return Err(LedgerError::RunClosed { run_id: run.run_id });
-    }
-    let account = get_account(conn, &c.account_id)
-        .map_err(storage)?
-        .ok_or_else(|| LedgerError::NotFound(format!("account {}", c.account_id)))?;
-    let amount = c.count.saturating_mul(c.unit_price);
-    let account_left = account.budget.saturating_sub(account.spent);
-    if amount > account_left {
-        return Err(LedgerError::BudgetExhausted {
-            scope: "account",
-            remaining: account_left,
-            requested: amount,
-        });
-    }
-    if let Some(cap) = run.budget_cap {
-        let run_left = cap.saturating_sub(run.spent);
-        if amount > run_left {
-            return Err(LedgerError::BudgetExhausted {
-                scope: "run",
-                remaining: run_left,
-                requested: amount,
-            });
-        }
-    }
-    let amount_i = to_i64(amount, "amount")?;
-    conn.prepare_cached(
-        "INSERT INTO charges (run_id, account_id, kind, count, unit_price, amount, \
-         idempotency_key, payload_hash, created_at_ms) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
-    )
-    .and_then(|mut s| {
-        s.execute(params![
-            c.run_id,
-            c.account_id,
-            c.kind.as_str(),
-            c.count as i64,
-            c.unit_price as i64,
-            amount_i,
-            c.idempotency_key,
-            c.payload_hash,
-            c.at_ms
-        ])
-    })
-    .map_err(storage)?;
-    let entry_id = conn.last_insert_rowid();
-    let exec = |sql: &str, p: &[&dyn rusqlite::ToSql]| -> LedgerResult<()> {
-        conn.prepare_cached(sql)
-            .and_then(|mut s| s.execute(p))
-            .map(|_| ())
-            .map_err(storage)
-    };
-    exec(
-        "UPDATE accounts SET spent = spent + ?1 WHERE account_id = ?2",
-        &[&amount_i, &c.account_id],
-    )?;
-    exec(
-        "UPDATE runs SET spent = spent + ?1 WHERE run_id = ?2",
-        &[&amount_i, &c.run_id],
-    )?;
-    exec(
-        "INSERT INTO idempotency (account_id, idempotency_key, payload_hash, response, amount, \
-         entry_id, created_at_ms) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
-        &[
-            &c.account_id,
-            &c.idempotency_key,
-            &c.payload_hash,
-            &c.response,
-            &amount_i,
-            &entry_id,
-            &c.at_ms,
-        ],
-    )?;
-    Ok(ChargeOutcome::Charged {
-        entry_id: entry_id as u64,
-        amount,
-    })
-}
-
-/// Longest wait for more jobs of a group (an fsync here takes a few milliseconds).
-const LINGER: std::time::Duration = std::time::Duration::from_micros(500);
-
-/// Runs a parameterless statement from the statement cache (no re-parsing per job).
-fn exec_cached(conn: &Connection, sql: &str) -> rusqlite::Result<()> {
-    conn.prepare_cached(sql)?.execute([]).map(|_| ())
-}
-
-/// Shortest pause between two checkpoints while commits keep coming.
-const CHECKPOINT_EVERY: std::time::Duration = std::time::Duration::from_millis(50);
-
-/// Runs PASSIVE checkpoints after commits (each `()` says "something was committed"), at most one
-/// per [`CHECKPOINT_EVERY`]; ends when the writer drops its sender.
-fn checkpoint_loop(conn: Connection, rx: mpsc::Receiver<()>) {
-    while rx.recv().is_ok() {
-        if let Err(e) = conn.query_row("PRAGMA wal_checkpoint(PASSIVE)", [], |_| Ok(())) {
-            tracing::warn!(error = %e, "ledger checkpoint failed");
-        }
-        let until = std::time::Instant::now() + CHECKPOINT_EVERY;
-        loop {
-            let now = std::time::Instant::now();
-            if now >= until {
-                break;
-            }
-            match rx.recv_timeout(until - now) {
-                Ok(()) => {}
-                Err(mpsc::RecvTimeoutError::Timeout) => break,
-                Err(mpsc::RecvTimeoutError::Disconnected) => return,
-            }
-        }
-    }
-}
-
-fn writer_loop(
-    conn: Connection,
-    rx: mpsc::Receiver<Msg>,
-    max_group: usize,
-    checkpoint: (mpsc::SyncSender<()>, JoinHandle<()>),
-) {
-    let (checkpoint_tx, checkpoint_thread) = checkpoint;
-    writer_groups(&conn, &rx, max_group, &checkpoint_tx);
-    // Dropping the sender ends the checkpoint thread.
-    drop(checkpoint_tx);
-    let _ = checkpoint_thread.join();
-}
-
-fn writer_groups(
-    conn: &Connection,
-    rx: &mpsc::Receiver<Msg>,
-    max_group: usize,
-    checkpoint: &mpsc::SyncSender<()>,
-) {
-    let mut last_group = 1;
-    while let Ok(first) = rx.recv() {
-        let mut batch = vec![first];
-        while batch.len() < max_group {
-            match rx.try_recv() {
-                Ok(m) => batch.push(m),
-                Err(_) => break,
-            }
-        }
-        // Waiters answered by the previous commit are usually about to send again; lingering a
-        // fraction of an fsync for them merges alternating half-groups into one commit.
-        let deadline = std::time::Instant::now() + LINGER;
-        while batch.len() < last_group.min(max_group) {
-            let now = std::time::Instant::now();
-            if now >= deadline {
-                break;
-            }
-            match rx.recv_timeout(deadline - now) {
-                Ok(m) => batch.push(m),
-                Err(_) => break,
-            }
-        }
-        last_group = batch.len();
-        let mut finishes: Vec<Finish> = Vec::with_capacity(batch.len());
-        let mut stop = None;
-        let mut broken = None;
-        let begin = exec_cached(conn, "BEGIN IMMEDIATE").map_err(storage);
-        for m in batch {
-            match m {
-                Msg::Stop(ack) => stop = Some(ack),
-                Msg::Job(job, isolation) => {
-                    if begin.is_err() {
-                        // Dropping the job drops its reply channel: the waiter sees the ledger as
-                        // unavailable and nothing was written.
-                        continue;
-                    }
-                    if isolation == Isolation::RefusesBeforeWriting {
-                        let (end, finish) = job(conn);
-                        if end == JobEnd::Broken && broken.is_none() {
-                            broken = Some(LedgerError::Storage(
-                                "a charge failed half-way; its group was rolled back".into(),
-                            ));
-                        }
-                        finishes.push(finish);
-                        continue;
-                    }
-                    let sp = exec_cached(conn, "SAVEPOINT job");
-                    let (end, finish) = job(conn);
-                    let end = if end == JobEnd::Done {
-                        exec_cached(conn, "RELEASE job")
-                    } else {
-                        exec_cached(conn, "ROLLBACK TO job")
-                            .and_then(|_| exec_cached(conn, "RELEASE job"))
-                    };
-                    if let Err(e) = sp.and(end) {
-                        tracing::error!(error = %e, "ledger savepoint failed");
-                    }
-                    finishes.push(finish);
-                }
-            }
-        }
-        let commit_err = match (begin, broken) {
-            (Ok(()), Some(e)) => {
-                tracing::error!(error = %e, "ledger group rolled back");
-                let _ = conn.execute_batch("ROLLBACK");
-                Some(e)
-            }
-            (Ok(()), None) => exec_cached(conn, "COMMIT").err().map(|e| {
-                tracing::error!(error = %e, "ledger commit failed");
-                let _ = conn.execute_batch("ROLLBACK");
-                storage(e)
-            }),
-            (Err(e), _) => Some(e),
-        };
-        for f in finishes {
-            f(commit_err.as_ref());
-        }
-        if commit_err.is_none() {
-            // Full means a checkpoint is already due; one pending signal is enough.
-            let _ = checkpoint.try_send(());
-        }
-        if let Some(ack) = stop {
-            let _ = ack.send(());
-            return;
-        }
-    }
-}
-
 impl SqliteLedger {
-    /// Opens (creating if needed) the ledger at `path`; `max_group` bounds a group commit.
+    /// Opens (creating or migrating if needed) the ledger at `path`; `max_group` bounds a group
+    /// commit.
     pub fn open(path: &Path, max_group: usize) -> LedgerResult<Self> {
         if let Some(dir) = path.parent()
             && !dir.as_os_str().is_empty()
@@ -497,24 +155,47 @@ impl SqliteLedger {
             })?;
         }
         let conn = open_connection(path).map_err(storage)?;
-        conn.execute_batch(SCHEMA).map_err(storage)?;
-        conn.pragma_update(None, "user_version", 1)
-            .map_err(storage)?;
+        match schema::prepare(&conn) {
+            Ok(found) if found != schema::VERSION && found != 0 => tracing::info!(
+                path = %path.display(),
+                from = found,
+                to = schema::VERSION,
+                "ledger migrated"
+            ),
+            Ok(_) => {}
+            Err(schema::PrepareError::Sql(e)) => return Err(storage(e)),
+            Err(schema::PrepareError::Newer(v)) => {
+                return Err(LedgerError::Storage(format!(
+                    "{} has ledger version {v}, newer than this server's {}; use a newer server",
+                    path.display(),
+                    schema::VERSION
+                )));
+            }
+        }
         conn.pragma_update(None, "wal_autocheckpoint", 0)
             .map_err(storage)?;
+        let keys = keys::KeyIndex::load(&conn).map_err(storage)?;
         let checkpoint_conn = open_connection(path).map_err(storage)?;
         let (checkpoint_tx, checkpoint_rx) = mpsc::sync_channel(1);
         let checkpoint_thread = std::thread::Builder::new()
             .name("stagger-ledger-checkpoint".into())
-            .spawn(move || checkpoint_loop(checkpoint_conn, checkpoint_rx))
+            .spawn(move || writer::checkpoint_loop(checkpoint_conn, checkpoint_rx))
             .map_err(|e| {
                 LedgerError::Storage(format!("cannot start the checkpoint thread: {e}"))
             })?;
         let (tx, rx) = mpsc::channel();
         let max_group = max_group.max(1);
+        let state = Writer {
+            conn,
+            keys,
+            balances: Default::default(),
+            added: Vec::new(),
+        };
         let writer = std::thread::Builder::new()
             .name("stagger-ledger-writer".into())
-            .spawn(move || writer_loop(conn, rx, max_group, (checkpoint_tx, checkpoint_thread)))
+            .spawn(move || {
+                writer::writer_loop(state, rx, max_group, (checkpoint_tx, checkpoint_thread))
+            })
             .map_err(|e| LedgerError::Storage(format!("cannot start the writer thread: {e}")))?;
         Ok(Self {
             tx,
@@ -524,46 +205,24 @@ impl SqliteLedger {
         })
     }
 
-    /// Queues a write job (in its own savepoint) and resolves with its result after the group's
+    /// Queues plain SQL (in its own savepoint) and resolves with its result after the group's
     /// commit.
     fn write<T, F>(&self, f: F) -> BoxFuture<'static, LedgerResult<T>>
     where
         T: Send + 'static,
         F: FnOnce(&Connection) -> LedgerResult<T> + Send + 'static,
     {
-        self.write_isolated(f, Isolation::Savepoint)
+        self.queue(move |w: &mut Writer| f(&w.conn), JobKind::Plain)
     }
 
-    /// Queues a write job with the given isolation inside its group.
-    fn write_isolated<T, F>(
-        &self,
-        f: F,
-        isolation: Isolation,
-    ) -> BoxFuture<'static, LedgerResult<T>>
+    /// Queues a job of the given kind.
+    fn queue<T, F>(&self, f: F, kind: JobKind) -> BoxFuture<'static, LedgerResult<T>>
     where
         T: Send + 'static,
-        F: FnOnce(&Connection) -> LedgerResult<T> + Send + 'static,
+        F: FnOnce(&mut Writer) -> LedgerResult<T> + Send + 'static,
     {
-        let (tx, rx) = oneshot::channel::<LedgerResult<T>>();
-        let job: Job = Box::new(move |conn| {
-            let r = f(conn);
-            let end = match &r {
-                Ok(_) => JobEnd::Done,
-                // Storage errors can come from any statement, including a write.
-                Err(LedgerError::Storage(_)) => JobEnd::Broken,
-                Err(_) if isolation == Isolation::Savepoint => JobEnd::Broken,
-                Err(_) => JobEnd::Refused,
-            };
-            let finish: Finish = Box::new(move |commit_err| {
-                let out = match (commit_err, r) {
-                    (Some(e), Ok(_)) => Err(e.clone()),
-                    (_, r) => r,
-                };
-                let _ = tx.send(out);
-            });
-            (end, finish)
-        });
-        let sent = self.tx.send(Msg::Job(job, isolation));
+        let (msg, rx) = writer::job(f, kind);
+        let sent = self.tx.send(msg);
         Box::pin(async move {
             sent.map_err(|_| LedgerError::Closed)?;
             rx.await.map_err(|_| LedgerError::Closed)?
@@ -795,15 +454,22 @@ impl Ledger for SqliteLedger {
         account_id: &str,
         key: &str,
     ) -> BoxFuture<'_, LedgerResult<Option<IdempotencyRecord>>> {
+        // Served by the writer: only it has the key index.
         let (a, k) = (account_id.to_owned(), key.to_owned());
-        self.read(move |conn| get_idempotency(conn, &a, &k))
+        self.queue(
+            move |w: &mut Writer| {
+                let fp = w.keys.fingerprint(&a, &k);
+                charge::find_key(w, fp, &a, &k)
+            },
+            JobKind::Charge,
+        )
     }
 
     fn charge(&self, charge: ChargeRequest) -> BoxFuture<'_, LedgerResult<ChargeOutcome>> {
-        // apply_charge checks everything before its first write, so it needs no savepoint.
-        self.write_isolated(
-            move |conn| apply_charge(conn, &charge),
-            Isolation::RefusesBeforeWriting,
+        // A charge refuses only before its first write, so it needs no savepoint.
+        self.queue(
+            move |w: &mut Writer| charge::apply(w, &charge),
+            JobKind::Charge,
         )
     }
 
@@ -1111,5 +777,167 @@ mod tests {
         );
         assert_eq!(l.runs_of("a").await.unwrap().len(), 1);
         assert_eq!(l.list_accounts().await.unwrap().len(), 1);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn top_ups_and_closing_between_charges_keep_cached_balances_exact() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("l.sqlite");
+        let l = Arc::new(SqliteLedger::open(&path, 32).unwrap());
+        l.create_account(account("a", 100)).await.unwrap();
+        l.open_run(run("r", "a", None)).await.unwrap();
+        l.open_run(run("s", "a", Some(40))).await.unwrap();
+        // Charges on two runs race with a top-up and with closing run "r".
+        let mut tasks = Vec::new();
+        for i in 0..120 {
+            let l = l.clone();
+            tasks.push(tokio::spawn(async move {
+                match i {
+                    30 => l.top_up("a", 50, "t1", 1).await.map(|_| 0),
+                    60 => l.close_run("r").await.map(|_| 0),
+                    _ => {
+                        let r = if i % 2 == 0 { "r" } else { "s" };
+                        match l.charge(charge(r, "a", &format!("k{i}"), 1, i)).await {
+                            Ok(ChargeOutcome::Charged { amount, .. }) => Ok(amount),
+                            Ok(other) => panic!("unexpected {other:?}"),
+                            Err(
+                                LedgerError::BudgetExhausted { .. } | LedgerError::RunClosed { .. },
+                            ) => Ok(0),
+                            Err(e) => Err(e),
+                        }
+                    }
+                }
+            }));
+        }
+        let mut granted = 0;
+        for t in tasks {
+            granted += t.await.unwrap().unwrap();
+        }
+        let acc = l.account("a").await.unwrap().unwrap();
+        assert_eq!(acc.budget, 150);
+        assert_eq!(acc.spent, granted);
+        let totals = l.totals(Scope::Account("a".into())).await.unwrap();
+        assert_eq!(totals.spent(), granted);
+        for r in ["r", "s"] {
+            let rec = l.run(r).await.unwrap().unwrap();
+            let t = l.totals(Scope::Run(r.into())).await.unwrap();
+            assert_eq!(rec.spent, t.spent(), "run {r}");
+        }
+        assert!(l.run("s").await.unwrap().unwrap().spent <= 40);
+        assert!(l.run("r").await.unwrap().unwrap().closed);
+        // The same numbers after reopening (the cache was never the only copy).
+        l.shutdown().await;
+        drop(l);
+        let l = SqliteLedger::open(&path, 32).unwrap();
+        assert_eq!(l.account("a").await.unwrap().unwrap().spent, granted);
+        let s_spent = l.run("s").await.unwrap().unwrap().spent;
+        let fresh = l.charge(charge("s", "a", "fresh", 1, 500)).await;
+        if s_spent + 2 <= 40 && granted + 2 <= 150 {
+            assert!(matches!(
+                fresh,
+                Ok(ChargeOutcome::Charged { amount: 2, .. })
+            ));
+        } else {
+            assert!(matches!(fresh, Err(LedgerError::BudgetExhausted { .. })));
+        }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_failed_group_leaves_no_charge_no_key_and_no_spending() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("l.sqlite");
+        let l = Arc::new(SqliteLedger::open(&path, 64).unwrap());
+        l.create_account(account("a", 1_000)).await.unwrap();
+        l.open_run(run("r", "a", None)).await.unwrap();
+        // A storage failure on one insert (a trigger stands in for a full disk).
+        open_connection(&path)
+            .unwrap()
+            .execute_batch(
+                "CREATE TRIGGER boom BEFORE INSERT ON charges WHEN NEW.idempotency_key = 'boom' \
+                 BEGIN SELECT RAISE(ABORT, 'disk full'); END;",
+            )
+            .unwrap();
+        let mut tasks = Vec::new();
+        for i in 0..40 {
+            let l = l.clone();
+            let key = if i == 20 {
+                "boom".to_owned()
+            } else {
+                format!("k{i}")
+            };
+            tasks.push(tokio::spawn(async move {
+                (key.clone(), l.charge(charge("r", "a", &key, 1, i)).await)
+            }));
+        }
+        let mut granted = 0;
+        let mut failed = Vec::new();
+        for t in tasks {
+            match t.await.unwrap() {
+                (_, Ok(ChargeOutcome::Charged { amount, .. })) => granted += amount,
+                (key, Err(LedgerError::Storage(_))) => failed.push(key),
+                other => panic!("unexpected {other:?}"),
+            }
+        }
+        assert!(failed.contains(&"boom".to_owned()));
+        let t = l.totals(Scope::Run("r".into())).await.unwrap();
+        assert_eq!(t.spent(), granted);
+        assert_eq!(l.account("a").await.unwrap().unwrap().spent, granted);
+        for key in &failed {
+            assert!(l.idempotency("a", key).await.unwrap().is_none(), "{key}");
+        }
+        // The failed keys are free: retried without the fault they charge (not replay), once.
+        open_connection(&path)
+            .unwrap()
+            .execute_batch("DROP TRIGGER boom")
+            .unwrap();
+        for key in &failed {
+            let i = key.trim_start_matches('k').parse().unwrap_or(20);
+            assert!(matches!(
+                l.charge(charge("r", "a", key, 1, i)).await.unwrap(),
+                ChargeOutcome::Charged { amount: 2, .. }
+            ));
+            granted += 2;
+        }
+        assert_eq!(l.account("a").await.unwrap().unwrap().spent, granted);
+        assert_eq!(granted, 80);
+        assert_eq!(
+            l.totals(Scope::Account("a".into())).await.unwrap().spent(),
+            80
+        );
+    }
+
+    #[tokio::test]
+    async fn a_version_1_ledger_opens_migrated_and_replays_its_old_keys() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("v1.sqlite");
+        open_connection(&path)
+            .unwrap()
+            .execute_batch(schema::tests::V1)
+            .unwrap();
+        let l = SqliteLedger::open(&path, 8).unwrap();
+        let old = ChargeRequest {
+            payload_hash: "h1".into(),
+            unit_price: 1,
+            ..charge("r", "a", "k1", 1, 10)
+        };
+        match l.charge(old.clone()).await.unwrap() {
+            ChargeOutcome::Replayed(rec) => assert_eq!((rec.response, rec.amount), (vec![1, 2], 1)),
+            other => panic!("expected a replay, got {other:?}"),
+        }
+        assert!(matches!(
+            l.charge(ChargeRequest {
+                payload_hash: "other".into(),
+                ..old
+            })
+            .await,
+            Err(LedgerError::IdempotencyMismatch { .. })
+        ));
+        // New charges continue after the old entry ids; 3 of 10 credits were spent before.
+        match l.charge(charge("r", "a", "k3", 2, 11)).await.unwrap() {
+            ChargeOutcome::Charged { entry_id, amount } => assert_eq!((entry_id, amount), (3, 4)),
+            other => panic!("expected a charge, got {other:?}"),
+        }
+        assert_eq!(l.account("a").await.unwrap().unwrap().spent, 7);
+        assert_eq!(l.totals(Scope::Run("r".into())).await.unwrap().spent(), 7);
     }
 }
