@@ -28,6 +28,10 @@ use tokio_stream::StreamExt;
 use tonic::metadata::{Ascii, MetadataValue};
 use tonic::transport::Channel;
 
+/// The allocator the `stagger-server` binary uses.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 const EXPERT: &str = "cartpole";
 const BATCH: usize = 256;
 

@@ -6,6 +6,12 @@ use clap::Parser;
 use stagger_server::{Catalog, CliArgs, ServerConfig, auth::AdminKeySource};
 use tracing_subscriber::EnvFilter;
 
+/// mimalloc instead of the system allocator: request handling allocates many small buffers
+/// (HTTP/2 frames, headers, protobuf messages); the throughput bench measured 15-50 % more
+/// single-state requests per second with it, back to back with the system allocator.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// The annotation server: expert policies behind a metered gRPC and HTTP/JSON API.
 #[derive(Debug, Parser)]
 #[command(version, about)]
