@@ -641,3 +641,67 @@ async fn graceful_shutdown_finishes_in_flight_requests_and_keeps_their_charges()
     let mut c = t.client(Some(&key)).await;
     assert_eq!(usage(&mut c, &run.run_id).await.offline_count, n);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_key_in_flight_is_aborted_and_the_first_request_is_charged_once() {
+    let t = TestServer::start().await;
+    let (_, key) = t.account("jay", 1_000_000).await;
+    let mut c = t.client(Some(&key)).await;
+    let run = open(&mut c, "cartpole", None).await;
+    let run_id = run.run_id.clone();
+    // A long demonstration holds its key while the server rolls the expert out.
+    let mut first_client = c.clone();
+    let first = tokio::spawn(async move {
+        demonstrate(
+            &mut first_client,
+            &run_id,
+            "k",
+            200,
+            5,
+            pb::DemonstrationMode::Full,
+        )
+        .await
+    });
+    let service = t.server().service().clone();
+    while service.in_flight_requests() == 0 && !first.is_finished() {
+        tokio::task::yield_now().await;
+    }
+    assert!(!first.is_finished(), "the demonstration ended too soon");
+    // The same request again, and an annotation under the same key: both ABORTED, nothing charged.
+    let again = demonstrate(
+        &mut c,
+        &run.run_id,
+        "k",
+        200,
+        5,
+        pb::DemonstrationMode::Full,
+    )
+    .await
+    .unwrap_err();
+    assert_eq!(again.code(), Code::Aborted, "{again:?}");
+    let states = cartpole_states(2, 1);
+    let other = annotate(&mut c, &run.run_id, "k", &states)
+        .await
+        .unwrap_err();
+    assert_eq!(other.code(), Code::Aborted, "{other:?}");
+    let demo = first.await.unwrap().expect("the first request completes");
+    let n = delivered(&demo);
+    // Afterwards the key replays (same payload) or is refused (another payload), charging nothing.
+    let replay = demonstrate(
+        &mut c,
+        &run.run_id,
+        "k",
+        200,
+        5,
+        pb::DemonstrationMode::Full,
+    )
+    .await
+    .expect("replay");
+    assert_eq!(delivered(&replay), n);
+    let mismatch = annotate(&mut c, &run.run_id, "k", &states)
+        .await
+        .unwrap_err();
+    assert_eq!(mismatch.code(), Code::FailedPrecondition, "{mismatch:?}");
+    let u = usage(&mut c, &run.run_id).await;
+    assert_eq!((u.offline_count, u.interactive_count, u.spent), (n, 0, n));
+}

@@ -5,8 +5,9 @@
 //! them without a B-tree on random client keys, and is rebuilt from `charges` when the ledger opens.
 //! A fingerprint is a keyed SipHash (random per process, so clients cannot aim collisions); a hit
 //! is always confirmed against the stored row, so a collision costs one extra row read and never
-//! a wrong answer. Memory: one `u64 -> i64` slot per charge, about 32 bytes with the table's spare
-//! capacity (32 MB per million charges).
+//! a wrong answer. Memory: one `u64 -> i64` slot per charge, 24-40 bytes with the table's spare
+//! capacity (`cargo bench -p stagger-server --bench ledger_open`: 38 MB and 0.6 s to open a ledger
+//! of a million charges).
 
 use std::collections::HashMap;
 use std::hash::{BuildHasher, RandomState};
