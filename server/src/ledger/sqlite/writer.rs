@@ -171,13 +171,13 @@ fn run_job(w: &mut Writer, job: Job, kind: JobKind, finishes: &mut Vec<Finish>) 
             (end == JobEnd::Broken).then(|| "a charge failed half-way".to_owned())
         }
         JobKind::Plain => {
-            // Plain SQL must see (and must not be overwritten by) the cached spending.
-            if let Err(e) = w.balances.flush(&w.conn) {
-                // Without a successful flush the job cannot run consistently; drop it so its
-                // waiter sees an error, and fail the group.
-                drop(job);
-                return Some(format!("writing balances: {e}"));
-            }
+            // Plain SQL must see (and must not be overwritten by) the cached spending. If that
+            // write fails the group is rolled back; the job still runs, so that its waiter gets
+            // the group's error.
+            let flushed = w
+                .balances
+                .flush(&w.conn)
+                .map_err(|e| format!("writing balances: {e}"));
             let sp = exec_cached(&w.conn, "SAVEPOINT job");
             let (end, finish) = job(w);
             let end = if end == JobEnd::Done {
@@ -188,9 +188,11 @@ fn run_job(w: &mut Writer, job: Job, kind: JobKind, finishes: &mut Vec<Finish>) 
             };
             w.balances.clear();
             finishes.push(finish);
-            sp.and(end)
-                .err()
-                .map(|e| format!("ledger savepoint failed: {e}"))
+            flushed.err().or_else(|| {
+                sp.and(end)
+                    .err()
+                    .map(|e| format!("ledger savepoint failed: {e}"))
+            })
         }
     }
 }
