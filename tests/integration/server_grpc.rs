@@ -642,6 +642,11 @@ async fn graceful_shutdown_finishes_in_flight_requests_and_keeps_their_charges()
     assert_eq!(usage(&mut c, &run.run_id).await.offline_count, n);
 }
 
+/// 200 full cartpole episodes under key "k": long enough to be caught in flight.
+async fn long_demo(c: &mut Client, run: &str) -> Result<Vec<pb::Trajectory>, tonic::Status> {
+    demonstrate(c, run, "k", 200, 5, pb::DemonstrationMode::Full).await
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_key_in_flight_is_aborted_and_the_first_request_is_charged_once() {
     let t = TestServer::start().await;
@@ -651,33 +656,14 @@ async fn a_key_in_flight_is_aborted_and_the_first_request_is_charged_once() {
     let run_id = run.run_id.clone();
     // A long demonstration holds its key while the server rolls the expert out.
     let mut first_client = c.clone();
-    let first = tokio::spawn(async move {
-        demonstrate(
-            &mut first_client,
-            &run_id,
-            "k",
-            200,
-            5,
-            pb::DemonstrationMode::Full,
-        )
-        .await
-    });
+    let first = tokio::spawn(async move { long_demo(&mut first_client, &run_id).await });
     let service = t.server().service().clone();
     while service.in_flight_requests() == 0 && !first.is_finished() {
         tokio::task::yield_now().await;
     }
     assert!(!first.is_finished(), "the demonstration ended too soon");
     // The same request again, and an annotation under the same key: both ABORTED, nothing charged.
-    let again = demonstrate(
-        &mut c,
-        &run.run_id,
-        "k",
-        200,
-        5,
-        pb::DemonstrationMode::Full,
-    )
-    .await
-    .unwrap_err();
+    let again = long_demo(&mut c, &run.run_id).await.unwrap_err();
     assert_eq!(again.code(), Code::Aborted, "{again:?}");
     let states = cartpole_states(2, 1);
     let other = annotate(&mut c, &run.run_id, "k", &states)
@@ -687,16 +673,7 @@ async fn a_key_in_flight_is_aborted_and_the_first_request_is_charged_once() {
     let demo = first.await.unwrap().expect("the first request completes");
     let n = delivered(&demo);
     // Afterwards the key replays (same payload) or is refused (another payload), charging nothing.
-    let replay = demonstrate(
-        &mut c,
-        &run.run_id,
-        "k",
-        200,
-        5,
-        pb::DemonstrationMode::Full,
-    )
-    .await
-    .expect("replay");
+    let replay = long_demo(&mut c, &run.run_id).await.expect("replay");
     assert_eq!(delivered(&replay), n);
     let mismatch = annotate(&mut c, &run.run_id, "k", &states)
         .await

@@ -592,34 +592,42 @@ async fn a_key_in_flight_is_refused_with_409_and_charged_once() {
     let run = h.open(&key, "cartpole", None).await;
     let path = format!("/v1/runs/{run}/demonstrate");
     // A long demonstration holds its key while it rolls out; the same request sent meanwhile is
-    // either refused as in flight (409) or, if it arrives after the commit, replayed (200).
+    // refused as in flight (409); once the first has committed, it replays (200) without charge.
     let body = json!({"idempotency_key": "slow", "episodes": 200, "seed": 9});
-    let mut saw_conflict = false;
-    let (a, b) = tokio::join!(h.post(&path, Some(&key), &body), async {
-        tokio::task::yield_now().await;
-        h.post(&path, Some(&key), &body).await
-    });
-    let mut charged = 0;
-    for r in [&a, &b] {
-        match r.0.as_u16() {
-            200 => {
-                if r.1["replayed"] == false {
-                    charged += u(&r.1["charged"]);
-                }
+    let service = t.server().service().clone();
+    let first_done = std::sync::atomic::AtomicBool::new(false);
+    let (first, second) = tokio::join!(
+        async {
+            let r = h.post(&path, Some(&key), &body).await;
+            first_done.store(true, std::sync::atomic::Ordering::SeqCst);
+            r
+        },
+        async {
+            while service.in_flight_requests() == 0
+                && !first_done.load(std::sync::atomic::Ordering::SeqCst)
+            {
+                tokio::task::yield_now().await;
             }
-            409 => {
-                assert_error(r, 409, "in_flight");
-                saw_conflict = true;
-            }
-            other => panic!("unexpected status {other}: {}", r.1),
+            assert!(
+                !first_done.load(std::sync::atomic::Ordering::SeqCst),
+                "the demonstration ended too soon"
+            );
+            h.post(&path, Some(&key), &body).await
         }
-    }
-    let spent = u(&h.usage(&key, &run).await["spent"]);
-    assert!(charged > 0, "one of the two was charged");
-    assert_eq!(spent, charged, "charged exactly once");
-    if !saw_conflict {
-        eprintln!("note: the second request arrived after the first committed (replayed)");
-    }
+    );
+    assert_error(&second, 409, "in_flight");
+    assert_eq!(first.0.as_u16(), 200, "{}", first.1);
+    assert_eq!(first.1["replayed"], false);
+    let charged = u(&first.1["charged"]);
+    assert!(charged > 0);
+    let (status, replay) = h.post(&path, Some(&key), &body).await;
+    assert_eq!(status.as_u16(), 200, "{replay}");
+    assert_eq!(replay["replayed"], true);
+    assert_eq!(
+        u(&h.usage(&key, &run).await["spent"]),
+        charged,
+        "charged exactly once"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
