@@ -30,7 +30,7 @@ pub enum ServerError {
     #[error(transparent)]
     Catalog(#[from] CatalogError),
     /// The ledger could not be opened.
-    #[error("ledger: {0}")]
+    #[error(transparent)]
     Ledger(#[from] LedgerError),
     /// A service call failed.
     #[error(transparent)]

@@ -143,6 +143,34 @@ fn get_run(conn: &Connection, id: &str) -> rusqlite::Result<Option<RunRecord>> {
     .optional()
 }
 
+/// Takes the exclusive lock of the ledger at `path` (an advisory lock on `<path>.lock`): the
+/// writer's key index and cached balances are only exact while it is the ledger's only writer, so a
+/// second server process on the same data directory is refused instead of double-charging. The
+/// operating system drops the lock when the process ends, however it ends.
+fn lock(path: &Path) -> LedgerResult<std::fs::File> {
+    let mut name = path.as_os_str().to_owned();
+    name.push(".lock");
+    let lock_path = std::path::PathBuf::from(name);
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&lock_path)
+        .map_err(|e| LedgerError::Storage(format!("cannot open {}: {e}", lock_path.display())))?;
+    match file.try_lock() {
+        Ok(()) => Ok(file),
+        Err(std::fs::TryLockError::WouldBlock) => Err(LedgerError::Storage(format!(
+            "the ledger {} is in use by another server (it holds {}); one server per data directory",
+            path.display(),
+            lock_path.display()
+        ))),
+        Err(std::fs::TryLockError::Error(e)) => Err(LedgerError::Storage(format!(
+            "cannot lock {}: {e}",
+            lock_path.display()
+        ))),
+    }
+}
+
 impl SqliteLedger {
     /// Opens (creating or migrating if needed) the ledger at `path`; `max_group` bounds a group
     /// commit.
@@ -154,6 +182,7 @@ impl SqliteLedger {
                 LedgerError::Storage(format!("cannot create {}: {e}", dir.display()))
             })?;
         }
+        let lock = lock(path)?;
         let conn = open_connection(path).map_err(storage)?;
         match schema::prepare(&conn) {
             Ok(found) if found != schema::VERSION && found != 0 => tracing::info!(
@@ -190,6 +219,7 @@ impl SqliteLedger {
             keys,
             balances: Default::default(),
             added: Vec::new(),
+            _lock: lock,
         };
         let writer = std::thread::Builder::new()
             .name("stagger-ledger-writer".into())
@@ -939,5 +969,22 @@ mod tests {
         }
         assert_eq!(l.account("a").await.unwrap().unwrap().spent, 7);
         assert_eq!(l.totals(Scope::Run("r".into())).await.unwrap().spent(), 7);
+    }
+
+    #[tokio::test]
+    async fn a_second_writer_on_the_same_ledger_is_refused_until_the_first_shuts_down() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("l.sqlite");
+        let first = SqliteLedger::open(&path, 8).unwrap();
+        first.create_account(account("a", 10)).await.unwrap();
+        match SqliteLedger::open(&path, 8) {
+            Err(LedgerError::Storage(msg)) => assert!(msg.contains("in use"), "{msg}"),
+            other => panic!("expected the ledger to be in use, got {other:?}"),
+        }
+        // Reads of the first keep working; after its shutdown the file is free.
+        first.shutdown().await;
+        assert_eq!(first.account("a").await.unwrap().unwrap().budget, 10);
+        let second = SqliteLedger::open(&path, 8).unwrap();
+        assert_eq!(second.account("a").await.unwrap().unwrap().budget, 10);
     }
 }

@@ -34,6 +34,8 @@ pub(super) struct Writer {
     pub balances: Balances,
     /// Key-index entries added by the open group (undone if it rolls back).
     pub added: Vec<(u64, i64)>,
+    /// The exclusive lock on the ledger (see `SqliteLedger::open`), released when the writer ends.
+    pub _lock: std::fs::File,
 }
 
 /// Answers a job's waiter once the commit outcome is known.
