@@ -146,11 +146,11 @@ pub fn compare(
     report::write_curve_csv(&csv, &curve).map_err(|e| err(&csv, e))?;
     let jsonl = out.join(files::CURVE_JSONL);
     report::write_curve_jsonl(&jsonl, &curve).map_err(|e| err(&jsonl, e))?;
-    let rows =
-        report::summarize_curves(&curve, &BandOptions::default()).map_err(|e| err(&csv, e))?;
-    let table = report::summary_table(&rows);
     let expert_return =
         (!expert.is_empty()).then(|| expert.iter().sum::<f64>() / expert.len() as f64);
+    let rows = report::summarize_curves(&curve, &BandOptions::default(), expert_return)
+        .map_err(|e| err(&csv, e))?;
+    let table = report::summary_table(&rows);
     let plot = out.join(files::PLOT);
     let title = format!(
         "{} on {}, {} seed(s), budget {}",

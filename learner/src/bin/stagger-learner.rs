@@ -262,7 +262,7 @@ fn run(args: RunArgs) -> Result<()> {
     bar.finish(&format!("return {:.1}", result.final_eval.mean));
     outputs::write_run(&out, &result, &where_)?;
     result.check_usage()?;
-    let rows = summarize_curves(&result.curve, &BandOptions::default())?;
+    let rows = summarize_curves(&result.curve, &BandOptions::default(), result.expert_return)?;
     println!("{}", summary_table(&rows));
     println!(
         "stopped: {}; spent {} credits ({} offline, {} interactive), equal to the server's ledger",

@@ -25,4 +25,6 @@ pub use curve::CurvePoint;
 pub use error::ReportError;
 pub use jsonl::{read_curve_jsonl, write_curve_jsonl};
 pub use plot::{PlotOptions, X_LABEL, Y_LABEL, plot_curves, plot_curves_with};
-pub use summary::{SummaryRow, summarize_curves, summary_table};
+pub use summary::{
+    EXPERT_TOLERANCE, SummaryRow, ToExpert, expert_threshold, summarize_curves, summary_table,
+};

@@ -1,4 +1,5 @@
-//! The end-of-run table: one row per algorithm with its final return, band and spending.
+//! The end-of-run table: one row per algorithm with its final return, band and spending, and, when
+//! the expert's return is known, how many credits its seeds spent to come within 5 % of it.
 
 use serde::{Deserialize, Serialize};
 
@@ -26,21 +27,64 @@ pub struct SummaryRow {
     pub interactive: u64,
     /// Final return per 1000 credits spent (NaN when nothing was spent).
     pub return_per_kcredit: f64,
+    /// How the seeds did against the expert's return, when it is known.
+    pub to_expert: Option<ToExpert>,
+}
+
+/// How soon an algorithm's seeds came close to the expert: the credits spent at the first
+/// evaluation whose mean return reached [`expert_threshold`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ToExpert {
+    /// The return a seed had to reach.
+    pub threshold: f64,
+    /// Seeds that reached it.
+    pub reached: usize,
+    /// Mean over those seeds of the credits spent when they first reached it (None if none did).
+    pub mean_cost: Option<f64>,
+}
+
+/// How close to the expert's return a run must come to count as reaching it, as a fraction of
+/// the return's magnitude (so that negative returns work too).
+pub const EXPERT_TOLERANCE: f64 = 0.05;
+
+/// The return a run must reach to count as reaching an expert whose return is `expert_return`.
+pub fn expert_threshold(expert_return: f64) -> f64 {
+    expert_return - EXPERT_TOLERANCE * expert_return.abs()
 }
 
 /// Summarises curves: each seed's final point (its highest cost) is its result, aggregated per algorithm
 /// (in order of first appearance); the band is the bootstrap of [`BandOptions`], or the run's own
-/// `eval_lo`/`eval_hi` with one seed.
+/// `eval_lo`/`eval_hi` with one seed. With the expert's return, each row also says how many
+/// credits its seeds spent to reach [`expert_threshold`].
 pub fn summarize_curves(
     points: &[CurvePoint],
     options: &BandOptions,
+    expert_return: Option<f64>,
 ) -> Result<Vec<SummaryRow>, ReportError> {
     options.validate()?;
     super::curve::validate_all(points)?;
+    if let Some(e) = expert_return.filter(|e| !e.is_finite()) {
+        return Err(ReportError::Invalid(format!(
+            "the expert's return must be finite, got {e}"
+        )));
+    }
     Ok(group_runs(points)
         .into_iter()
-        .map(|AlgoRuns { algo, runs }| {
-            let runs: Vec<&CurvePoint> = runs
+        .map(|AlgoRuns { algo, runs: all }| {
+            let to_expert = expert_return.map(|e| {
+                let threshold = expert_threshold(e);
+                let costs: Vec<f64> = all
+                    .iter()
+                    .filter_map(|r| r.points.iter().find(|p| p.eval_mean >= threshold))
+                    .map(|p| p.cost as f64)
+                    .collect();
+                ToExpert {
+                    threshold,
+                    reached: costs.len(),
+                    mean_cost: (!costs.is_empty()).then(|| mean(&costs)),
+                }
+            });
+            let runs: Vec<&CurvePoint> = all
                 .iter()
                 .map(|r| *r.points.last().expect("a run has points"))
                 .collect();
@@ -68,6 +112,7 @@ pub fn summarize_curves(
                 } else {
                     f64::NAN
                 },
+                to_expert,
             }
         })
         .collect())
@@ -76,8 +121,10 @@ pub fn summarize_curves(
 /// Formats rows as an aligned text table for the terminal: a header, a rule, one line per row.
 ///
 /// Names are left-aligned and numbers right-aligned, columns two spaces apart; non-finite numbers show as `n/a`.
+/// The last column, `to expert`, is the mean credits to reach the expert with the seeds that did
+/// (`1234 (3/5)`), `never (0/5)`, or `n/a` without an expert return.
 pub fn summary_table(rows: &[SummaryRow]) -> String {
-    const HEADER: [&str; 8] = [
+    const HEADER: [&str; 9] = [
         "algo",
         "seeds",
         "final return",
@@ -86,6 +133,7 @@ pub fn summary_table(rows: &[SummaryRow]) -> String {
         "offline",
         "interactive",
         "return/kcredit",
+        "to expert",
     ];
     let num = |x: f64| {
         if x.is_finite() {
@@ -94,7 +142,16 @@ pub fn summary_table(rows: &[SummaryRow]) -> String {
             "n/a".to_string()
         }
     };
-    let cells: Vec<[String; 8]> = rows
+    let to_expert = |r: &SummaryRow| match &r.to_expert {
+        None => "n/a".to_string(),
+        Some(ToExpert {
+            mean_cost: Some(c),
+            reached,
+            ..
+        }) => format!("{c:.0} ({reached}/{})", r.seeds),
+        Some(ToExpert { reached, .. }) => format!("never ({reached}/{})", r.seeds),
+    };
+    let cells: Vec<[String; 9]> = rows
         .iter()
         .map(|r| {
             [
@@ -106,6 +163,7 @@ pub fn summary_table(rows: &[SummaryRow]) -> String {
                 r.offline.to_string(),
                 r.interactive.to_string(),
                 num(r.return_per_kcredit),
+                to_expert(r),
             ]
         })
         .collect();
@@ -115,7 +173,7 @@ pub fn summary_table(rows: &[SummaryRow]) -> String {
             *w = (*w).max(cell.chars().count());
         }
     }
-    let line = |row: [&str; 8]| {
+    let line = |row: [&str; 9]| {
         let mut out = String::new();
         for (k, (cell, w)) in row.iter().zip(widths).enumerate() {
             if k > 0 {
@@ -160,6 +218,7 @@ mod tests {
             offline: cost / 2,
             interactive: cost - cost / 2,
             return_per_kcredit: final_mean * 1000.0 / cost as f64,
+            to_expert: None,
         }
     }
 
@@ -205,7 +264,10 @@ mod tests {
     fn non_finite_numbers_show_as_na() {
         let mut r = row("bc", 1, 0.0, 0);
         r.return_per_kcredit = f64::NAN;
-        assert!(summary_table(&[r]).lines().nth(2).unwrap().ends_with("n/a"));
+        let table = summary_table(&[r]);
+        let cells: Vec<&str> = table.lines().nth(2).unwrap().split_whitespace().collect();
+        // return/kcredit is NaN; without an expert return, "to expert" is n/a too.
+        assert_eq!(cells[cells.len() - 2..], ["n/a", "n/a"], "{table}");
     }
 
     #[test]
@@ -218,8 +280,9 @@ mod tests {
             point("stagger", 2, 100, 50.0),
             point("bc", 9, 200, 80.0),
         ];
-        let rows = summarize_curves(&points, &BandOptions::default()).unwrap();
+        let rows = summarize_curves(&points, &BandOptions::default(), None).unwrap();
         assert_eq!(rows.len(), 2);
+        assert!(rows.iter().all(|r| r.to_expert.is_none()));
         let s = &rows[0];
         assert_eq!(
             (s.algo.as_str(), s.seeds, s.final_mean, s.cost),
@@ -234,5 +297,48 @@ mod tests {
         let b = &rows[1];
         assert_eq!((b.seeds, b.final_lo, b.final_hi), (1, 75.0, 85.0));
         assert_eq!(b.return_per_kcredit, 400.0);
+    }
+
+    #[test]
+    fn credits_to_the_expert_count_each_seeds_first_point_near_it() {
+        // Expert return 500: a seed reaches it at 475 or more.
+        let points = [
+            point("stagger", 1, 0, 0.0),
+            point("stagger", 1, 100, 480.0),
+            point("stagger", 1, 200, 400.0),
+            point("stagger", 1, 300, 500.0),
+            point("stagger", 2, 0, 0.0),
+            point("stagger", 2, 300, 475.0),
+            point("bc", 1, 500, 474.9),
+            point("bc", 2, 500, 100.0),
+        ];
+        let rows = summarize_curves(&points, &BandOptions::default(), Some(500.0)).unwrap();
+        let s = rows[0].to_expert.as_ref().unwrap();
+        // Seed 1 first reached it at 100 credits (dipping later does not matter), seed 2 at 300.
+        assert_eq!(
+            (s.threshold, s.reached, s.mean_cost),
+            (475.0, 2, Some(200.0))
+        );
+        let b = rows[1].to_expert.as_ref().unwrap();
+        assert_eq!((b.reached, b.mean_cost), (0, None));
+        let table = summary_table(&rows);
+        assert!(
+            table.lines().next().unwrap().ends_with("to expert"),
+            "{table}"
+        );
+        assert!(
+            table.lines().nth(2).unwrap().ends_with("200 (2/2)"),
+            "{table}"
+        );
+        assert!(
+            table.lines().nth(3).unwrap().ends_with("never (0/2)"),
+            "{table}"
+        );
+        // Negative returns: within 5 % of the magnitude, so -84 reaches an expert at -80.
+        assert_eq!(expert_threshold(-80.0), -84.0);
+        let neg = [point("dagger", 1, 10, -90.0), point("dagger", 1, 20, -84.0)];
+        let r = summarize_curves(&neg, &BandOptions::default(), Some(-80.0)).unwrap();
+        assert_eq!(r[0].to_expert.as_ref().unwrap().mean_cost, Some(20.0));
+        assert!(summarize_curves(&neg, &BandOptions::default(), Some(f64::NAN)).is_err());
     }
 }
