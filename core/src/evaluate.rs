@@ -7,8 +7,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::dataset::Dataset;
 use crate::env::Env;
+use crate::expert::Expert;
 use crate::policy::Policy;
-use crate::rollout::rollout;
+use crate::rollout::{ExpertPolicy, rollout};
 use crate::space::Action;
 
 /// Bootstrap resamples used by [`evaluate`].
@@ -51,6 +52,24 @@ pub struct EvalStats {
     pub returns: Vec<f64>,
     /// Length of each episode, in order.
     pub lengths: Vec<usize>,
+}
+
+/// Episodes of [`expert_reference`].
+pub const REFERENCE_EPISODES: usize = 20;
+/// Seed of [`expert_reference`].
+pub const REFERENCE_SEED: u64 = 0;
+
+/// The expert's reference return in `env`: [`evaluate`] of the expert over
+/// [`REFERENCE_EPISODES`] episodes seeded with [`REFERENCE_SEED`]. The annotation server
+/// publishes its mean with each expert, so that a learner that bought no demonstrations still
+/// knows what the expert achieves.
+pub fn expert_reference(env: &mut dyn Env, expert: &dyn Expert) -> Result<EvalStats, EvalError> {
+    evaluate(
+        env,
+        &ExpertPolicy(expert),
+        REFERENCE_EPISODES,
+        REFERENCE_SEED,
+    )
 }
 
 /// The reset seed of episode `i` of an evaluation seeded with `seed` (a SplitMix64 mix, so nearby

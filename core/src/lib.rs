@@ -37,7 +37,8 @@ pub use dataset::{AnnotationKind, Dataset, DatasetError, LabeledState};
 pub use env::{Env, Step};
 pub use envs::{EnvError, PhysicalState};
 pub use evaluate::{
-    EvalError, EvalStats, bootstrap_interval, episode_seed, evaluate, squared_error, zero_one_loss,
+    EvalError, EvalStats, bootstrap_interval, episode_seed, evaluate, expert_reference,
+    squared_error, zero_one_loss,
 };
 pub use expert::Expert;
 pub use linear::LinearConfig;

@@ -37,7 +37,7 @@ pub struct Prices {
 }
 
 /// An opened run.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunInfo {
     /// Identifier the seller gave the run.
     pub run_id: String,
@@ -45,6 +45,9 @@ pub struct RunInfo {
     pub prices: Prices,
     /// Spending cap of the run, if any.
     pub budget_cap: Option<u64>,
+    /// The expert's reference return as the seller publishes it (its mean return over 20 seeded
+    /// episodes in the seller's environment), if known.
+    pub reference_return: Option<f64>,
 }
 
 /// One step of an expert demonstration.

@@ -73,8 +73,10 @@ pub struct RunResult {
     pub server_usage: Usage,
     /// Evaluation of the returned policy.
     pub final_eval: EvalSummary,
-    /// Mean return of the expert demonstrations the run bought (the plots' reference line; `None`
-    /// when it bought none: the learner never calls the expert except through the annotator).
+    /// The expert's return (the plots' reference line and the summary's "to expert" target): the
+    /// reference return the server publishes with the expert, or else the mean return of the
+    /// demonstrations the run bought; `None` when neither is known (the learner never calls the
+    /// expert except through the annotator).
     pub expert_return: Option<f64>,
     /// Why the run stopped.
     pub stop: StopReason,
@@ -182,6 +184,7 @@ pub fn execute(
     })?;
     let run_id = run.run_id.clone();
     let prices = run.prices;
+    let reference_return = run.reference_return;
     let result = run_session(
         config,
         annotator,
@@ -228,7 +231,7 @@ pub fn execute(
         tally: outcome.tally,
         server_usage,
         final_eval: outcome.final_eval,
-        expert_return: mean(&outcome.demo_returns),
+        expert_return: reference_return.or_else(|| mean(&outcome.demo_returns)),
         stop: outcome.stop,
         model: outcome.model,
         dataset_size: outcome.data.len(),

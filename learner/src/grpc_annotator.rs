@@ -297,10 +297,25 @@ impl Annotator for GrpcAnnotator {
                 async move { c.open_run(req).await }
             })?
             .into_inner();
+        // The catalogue says what the expert achieves (free: nothing is charged for it).
+        let client = self.client.clone();
+        let catalog = self
+            .call(move || {
+                let mut c = client.clone();
+                async move { c.list_catalog(v1::ListCatalogRequest {}).await }
+            })?
+            .into_inner();
+        let reference_return = catalog
+            .experts
+            .iter()
+            .find(|e| e.name == spec.expert)
+            .and_then(|e| e.reference_return)
+            .filter(|r| r.is_finite());
         let info = RunInfo {
             run_id: run.run_id,
             prices: convert::prices_from_proto(run.prices)?,
             budget_cap: run.budget_cap,
+            reference_return,
         };
         self.run = Some(info.clone());
         self.counter = 0;

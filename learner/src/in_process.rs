@@ -23,6 +23,8 @@ pub struct InProcessAnnotator {
     run: Option<RunInfo>,
     runs_opened: u64,
     requests: u64,
+    /// The expert's reference return, computed at the first run.
+    reference: Option<Option<f64>>,
 }
 
 impl InProcessAnnotator {
@@ -37,6 +39,7 @@ impl InProcessAnnotator {
             run: None,
             runs_opened: 0,
             requests: 0,
+            reference: None,
         }
     }
 
@@ -97,10 +100,17 @@ impl InProcessAnnotator {
 impl Annotator for InProcessAnnotator {
     fn open_run(&mut self, spec: &RunSpec) -> Result<RunInfo, AnnotatorError> {
         self.runs_opened += 1;
+        // As the server publishes it: the expert's mean return over its reference episodes.
+        let reference_return = *self.reference.get_or_insert_with(|| {
+            stagger_core::expert_reference(self.env.as_mut(), self.expert.as_ref())
+                .ok()
+                .map(|s| s.mean)
+        });
         let info = RunInfo {
             run_id: format!("in-process-{}", self.runs_opened),
             prices: self.prices,
             budget_cap: spec.budget_cap,
+            reference_return,
         };
         self.run = Some(info.clone());
         self.usage = Usage::default();

@@ -3,7 +3,7 @@
 
 use std::collections::BTreeMap;
 use std::fmt;
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use stagger_core::{Env, Expert, Space};
 
@@ -38,6 +38,47 @@ pub struct ExpertSpec {
     pub description: String,
     /// The expert.
     pub expert: Arc<dyn Expert>,
+    /// Its reference return, once computed (shared by clones).
+    reference: Arc<OnceLock<Option<f64>>>,
+}
+
+impl ExpertSpec {
+    /// An expert acting in `environment` (if the server has it).
+    pub fn new(
+        name: impl Into<String>,
+        environment: Option<String>,
+        description: impl Into<String>,
+        expert: Arc<dyn Expert>,
+    ) -> Self {
+        Self {
+            name: name.into(),
+            environment,
+            description: description.into(),
+            expert,
+            reference: Arc::default(),
+        }
+    }
+
+    /// The expert's reference return in `env` ([`stagger_core::expert_reference`]: its mean
+    /// return over 20 seeded episodes), computed on the first call (a rollout: call it off the
+    /// async runtime) and kept. None if the environment cannot be made or the rollout fails.
+    pub fn reference_return(&self, env: &EnvSpec) -> Option<f64> {
+        *self.reference.get_or_init(|| {
+            let mut env = (env.factory)().ok()?;
+            match stagger_core::expert_reference(env.as_mut(), self.expert.as_ref()) {
+                Ok(stats) => Some(stats.mean),
+                Err(e) => {
+                    tracing::warn!(expert = %self.name, error = %e, "no reference return");
+                    None
+                }
+            }
+        })
+    }
+
+    /// The reference return if it was computed already (`None` if not yet).
+    pub fn computed_reference_return(&self) -> Option<Option<f64>> {
+        self.reference.get().copied()
+    }
 }
 
 impl fmt::Debug for EnvSpec {
@@ -178,12 +219,12 @@ impl Catalog {
                 name: e.name.to_owned(),
                 message: err.to_string(),
             })?;
-            catalog = catalog.with_expert(ExpertSpec {
-                name: e.name.to_owned(),
-                environment: e.environment.map(str::to_owned),
-                description: e.description,
+            catalog = catalog.with_expert(ExpertSpec::new(
+                e.name,
+                e.environment.map(str::to_owned),
+                e.description,
                 expert,
-            });
+            ));
         }
         Ok(catalog)
     }

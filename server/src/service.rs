@@ -221,8 +221,29 @@ impl Service {
 
     // ---------------------------------------------------------------- catalogue
 
-    /// The experts and environments, with default prices.
-    pub fn catalog(&self) -> CatalogView {
+    /// The experts and environments, with default prices and each expert's reference return
+    /// (computed by rolling it out on the first call, in the blocking pool).
+    pub async fn catalog(&self) -> CatalogView {
+        let pending: Vec<_> = self
+            .catalog
+            .experts()
+            .filter(|e| e.computed_reference_return().is_none())
+            .filter_map(|e| {
+                let env = self.catalog.env(e.environment.as_deref()?)?;
+                Some((e.clone(), env.clone()))
+            })
+            .collect();
+        if !pending.is_empty() {
+            let computed = tokio::task::spawn_blocking(move || {
+                for (e, env) in &pending {
+                    e.reference_return(env);
+                }
+            })
+            .await;
+            if let Err(e) = computed {
+                tracing::warn!(error = %e, "computing reference returns failed");
+            }
+        }
         let prices = &self.config.prices;
         CatalogView {
             experts: self
@@ -240,6 +261,7 @@ impl Service {
                             offline,
                             interactive,
                         },
+                        reference_return: e.computed_reference_return().flatten(),
                     }
                 })
                 .collect(),

@@ -59,6 +59,9 @@ async fn stagger_reaches_the_expert_return_on_cartpole_within_a_small_budget() {
     assert_eq!(r.tally.interactive, 150);
     assert_eq!(r.tally.offline, 0);
     assert_eq!(r.stop, StopReason::BudgetSpent);
+    // No demonstrations bought, yet the expert's return is known: the catalogue publishes it,
+    // and the "to expert" summary uses it.
+    assert_eq!(r.expert_return, Some(500.0));
     let u = server_usage(&ts, &key, &r.run_id).await;
     assert_eq!(
         (u.spent, u.interactive_count, u.offline_count),

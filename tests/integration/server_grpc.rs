@@ -108,6 +108,21 @@ async fn charges_equal_states_served_by_kind_and_price() {
     let p = cp.default_prices.unwrap();
     assert_eq!((p.offline, p.interactive), (1, 2));
     assert!(catalog.environments.iter().any(|e| e.name == "cartpole"));
+    // Each expert with an environment comes with its reference return, computed as core computes
+    // it (the real CartPole expert scores 500 on every episode); experts without one have none.
+    for e in &catalog.experts {
+        let expected = (!e.environment.is_empty()).then(|| {
+            let mut env = registry::make_env(&e.environment).unwrap();
+            let expert = registry::make_expert(&e.name).unwrap();
+            stagger_core::expert_reference(env.as_mut(), expert.as_ref())
+                .unwrap()
+                .mean
+        });
+        assert_eq!(e.reference_return, expected, "{}", e.name);
+    }
+    assert_eq!(cp.reference_return, Some(500.0));
+    let ll = catalog.experts.iter().find(|e| e.name == "lunar-lander");
+    assert_eq!(ll.map(|e| e.reference_return), Some(None));
 
     let run = open(&mut c, "cartpole", None).await;
     assert_eq!(run.environment, "cartpole");

@@ -173,6 +173,7 @@ async fn http_serves_the_same_operations_and_charges_as_grpc() {
         cp["default_prices"],
         json!({"offline": 1, "interactive": 2})
     );
+    assert_eq!(cp["reference_return"], json!(500.0));
     assert_eq!(cp["observation_space"]["type"], "box");
     // JSON has no infinity; cartpole's bounds are finite (f32::MAX), so all are numbers.
     assert_eq!(cp["observation_space"]["low"].as_array().unwrap().len(), 4);

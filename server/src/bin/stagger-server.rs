@@ -52,6 +52,7 @@ async fn main() -> anyhow::Result<()> {
     let experts: Vec<String> = prepared
         .service
         .catalog()
+        .await
         .experts
         .into_iter()
         .map(|e| e.name)

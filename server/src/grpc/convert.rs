@@ -48,6 +48,7 @@ pub fn catalog(c: CatalogView) -> pb::Catalog {
                 observation_space: Some(space(&e.observation_space)),
                 action_space: Some(space(&e.action_space)),
                 default_prices: Some(prices(e.default_prices)),
+                reference_return: e.reference_return,
             })
             .collect(),
         environments: c

@@ -97,7 +97,7 @@ impl Annotation for AnnotationGrpc {
         let start = Instant::now();
         let r = async {
             caller(&self.service, &req).await?;
-            Ok(convert::catalog(self.service.catalog()))
+            Ok(convert::catalog(self.service.catalog().await))
         }
         .await;
         finish("ListCatalog", start, r).map(Response::new)

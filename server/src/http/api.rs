@@ -25,7 +25,7 @@ pub type ApiResult<T> = Result<Json<T>, ApiError>;
     ),
     security(("bearer" = [])))]
 pub async fn catalog(State(s): State<AppState>, Auth(_caller): Auth) -> ApiResult<CatalogJson> {
-    Ok(Json(s.service.catalog().into()))
+    Ok(Json(s.service.catalog().await.into()))
 }
 
 /// Opens a run of the calling account; its prices are fixed now.

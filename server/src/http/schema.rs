@@ -148,6 +148,9 @@ pub struct ExpertJson {
     pub action_space: SpaceJson,
     /// Prices before per-account overrides.
     pub default_prices: PricesJson,
+    /// The expert's mean return over 20 seeded episodes in the server's environment; absent
+    /// without an environment.
+    pub reference_return: Option<f64>,
 }
 
 /// One environment of the catalogue.
@@ -191,6 +194,7 @@ impl From<CatalogView> for CatalogJson {
                         observation_space,
                         action_space,
                         default_prices,
+                        reference_return,
                     } = e;
                     ExpertJson {
                         name,
@@ -199,6 +203,7 @@ impl From<CatalogView> for CatalogJson {
                         observation_space: observation_space.into(),
                         action_space: action_space.into(),
                         default_prices: default_prices.into(),
+                        reference_return,
                     }
                 })
                 .collect(),

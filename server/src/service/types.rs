@@ -39,6 +39,9 @@ pub struct ExpertInfo {
     pub action_space: Space,
     /// Prices before per-account overrides.
     pub default_prices: Prices,
+    /// The expert's mean return over 20 seeded episodes in the server's environment
+    /// (`stagger_core::expert_reference`); None without an environment.
+    pub reference_return: Option<f64>,
 }
 
 /// One environment of the catalogue.
