@@ -40,70 +40,58 @@ pub(super) struct Balances {
 }
 
 impl Balances {
-    /// Loads `run_id` (if it exists) into the cache.
-    pub(super) fn load_run(&mut self, conn: &Connection, run_id: &str) -> rusqlite::Result<bool> {
-        if self.runs.contains_key(run_id) {
-            return Ok(true);
-        }
-        let row = conn
-            .prepare_cached(
-                "SELECT account_id, closed, budget_cap, spent FROM runs WHERE run_id = ?1",
-            )?
-            .query_row([run_id], |r| {
-                Ok(RunBalance {
-                    account_id: r.get(0)?,
-                    closed: r.get::<_, i64>(1)? != 0,
-                    cap: r.get::<_, Option<i64>>(2)?.map(|v| v as u64),
-                    spent: r.get::<_, i64>(3)? as u64,
-                    dirty: false,
+    /// The run `run_id` (None if it does not exist), loaded into the cache on first use.
+    pub(super) fn load_run(
+        &mut self,
+        conn: &Connection,
+        run_id: &str,
+    ) -> rusqlite::Result<Option<&RunBalance>> {
+        if !self.runs.contains_key(run_id) {
+            let row = conn
+                .prepare_cached(
+                    "SELECT account_id, closed, budget_cap, spent FROM runs WHERE run_id = ?1",
+                )?
+                .query_row([run_id], |r| {
+                    Ok(RunBalance {
+                        account_id: r.get(0)?,
+                        closed: r.get::<_, i64>(1)? != 0,
+                        cap: r.get::<_, Option<i64>>(2)?.map(|v| v as u64),
+                        spent: r.get::<_, i64>(3)? as u64,
+                        dirty: false,
+                    })
                 })
-            })
-            .optional()?;
-        Ok(match row {
-            Some(r) => {
-                self.runs.insert(run_id.to_owned(), r);
-                true
-            }
-            None => false,
-        })
+                .optional()?;
+            match row {
+                Some(r) => self.runs.insert(run_id.to_owned(), r),
+                None => return Ok(None),
+            };
+        }
+        Ok(self.runs.get(run_id))
     }
 
-    /// Loads `account_id` (if it exists) into the cache.
+    /// The account `account_id` (None if it does not exist), loaded into the cache on first use.
     pub(super) fn load_account(
         &mut self,
         conn: &Connection,
         account_id: &str,
-    ) -> rusqlite::Result<bool> {
-        if self.accounts.contains_key(account_id) {
-            return Ok(true);
-        }
-        let row = conn
-            .prepare_cached("SELECT budget, spent FROM accounts WHERE account_id = ?1")?
-            .query_row([account_id], |r| {
-                Ok(AccountBalance {
-                    budget: r.get::<_, i64>(0)? as u64,
-                    spent: r.get::<_, i64>(1)? as u64,
-                    dirty: false,
+    ) -> rusqlite::Result<Option<&AccountBalance>> {
+        if !self.accounts.contains_key(account_id) {
+            let row = conn
+                .prepare_cached("SELECT budget, spent FROM accounts WHERE account_id = ?1")?
+                .query_row([account_id], |r| {
+                    Ok(AccountBalance {
+                        budget: r.get::<_, i64>(0)? as u64,
+                        spent: r.get::<_, i64>(1)? as u64,
+                        dirty: false,
+                    })
                 })
-            })
-            .optional()?;
-        Ok(match row {
-            Some(a) => {
-                self.accounts.insert(account_id.to_owned(), a);
-                true
-            }
-            None => false,
-        })
-    }
-
-    /// A loaded run.
-    pub(super) fn run(&self, run_id: &str) -> Option<&RunBalance> {
-        self.runs.get(run_id)
-    }
-
-    /// A loaded account.
-    pub(super) fn account(&self, account_id: &str) -> Option<&AccountBalance> {
-        self.accounts.get(account_id)
+                .optional()?;
+            match row {
+                Some(a) => self.accounts.insert(account_id.to_owned(), a),
+                None => return Ok(None),
+            };
+        }
+        Ok(self.accounts.get(account_id))
     }
 
     /// Adds `amount` to the spending of a loaded run and its loaded account.

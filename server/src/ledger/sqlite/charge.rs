@@ -63,30 +63,22 @@ pub(super) fn apply(w: &mut Writer, c: &ChargeRequest) -> LedgerResult<ChargeOut
             })
         };
     }
-    let not_found = || LedgerError::NotFound(format!("run {}", c.run_id));
-    if !w.balances.load_run(&w.conn, &c.run_id).map_err(storage)? {
-        return Err(not_found());
-    }
-    let run = w.balances.run(&c.run_id).ok_or_else(not_found)?;
-    if run.account_id != c.account_id {
-        return Err(not_found());
-    }
+    let run = w
+        .balances
+        .load_run(&w.conn, &c.run_id)
+        .map_err(storage)?
+        .filter(|r| r.account_id == c.account_id)
+        .ok_or_else(|| LedgerError::NotFound(format!("run {}", c.run_id)))?;
     if run.closed {
         return Err(LedgerError::RunClosed {
             run_id: c.run_id.clone(),
         });
     }
     let run_left = run.cap.map(|cap| cap.saturating_sub(run.spent));
-    if !w
+    let account = w
         .balances
         .load_account(&w.conn, &c.account_id)
         .map_err(storage)?
-    {
-        return Err(LedgerError::NotFound(format!("account {}", c.account_id)));
-    }
-    let account = w
-        .balances
-        .account(&c.account_id)
         .ok_or_else(|| LedgerError::NotFound(format!("account {}", c.account_id)))?;
     let amount = c.count.saturating_mul(c.unit_price);
     let account_left = account.budget.saturating_sub(account.spent);
