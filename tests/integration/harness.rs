@@ -69,6 +69,19 @@ impl TestServer {
         self.server.as_ref().expect("server is running")
     }
 
+    /// Waits until the server has a request in flight; false if `finished()` says the request
+    /// ended before it could be seen in flight.
+    pub async fn caught_in_flight(&self, finished: impl Fn() -> bool) -> bool {
+        let service = self.server().service();
+        while service.in_flight_requests() == 0 {
+            if finished() {
+                return false;
+            }
+            tokio::task::yield_now().await;
+        }
+        true
+    }
+
     /// The data directory.
     #[allow(dead_code)] // for tests that inspect the ledger file
     pub fn data_dir(&self) -> &Path {

@@ -639,10 +639,7 @@ async fn graceful_shutdown_finishes_in_flight_requests_and_keeps_their_charges()
     let request = tokio::spawn(async move {
         demonstrate(&mut c, &run_id, "long", 200, 9, pb::DemonstrationMode::Full).await
     });
-    let service = t.server().service().clone();
-    while service.in_flight_requests() == 0 && !request.is_finished() {
-        tokio::task::yield_now().await;
-    }
+    t.caught_in_flight(|| request.is_finished()).await;
     let server = t.server.take().unwrap();
     server.shutdown().await;
     let demo = request
@@ -672,11 +669,10 @@ async fn a_key_in_flight_is_aborted_and_the_first_request_is_charged_once() {
     // A long demonstration holds its key while the server rolls the expert out.
     let mut first_client = c.clone();
     let first = tokio::spawn(async move { long_demo(&mut first_client, &run_id).await });
-    let service = t.server().service().clone();
-    while service.in_flight_requests() == 0 && !first.is_finished() {
-        tokio::task::yield_now().await;
-    }
-    assert!(!first.is_finished(), "the demonstration ended too soon");
+    assert!(
+        t.caught_in_flight(|| first.is_finished()).await,
+        "the demonstration ended too soon"
+    );
     // The same request again, and an annotation under the same key: both ABORTED, nothing charged.
     let again = long_demo(&mut c, &run.run_id).await.unwrap_err();
     assert_eq!(again.code(), Code::Aborted, "{again:?}");

@@ -595,7 +595,6 @@ async fn a_key_in_flight_is_refused_with_409_and_charged_once() {
     // A long demonstration holds its key while it rolls out; the same request sent meanwhile is
     // refused as in flight (409); once the first has committed, it replays (200) without charge.
     let body = json!({"idempotency_key": "slow", "episodes": 200, "seed": 9});
-    let service = t.server().service().clone();
     let first_done = std::sync::atomic::AtomicBool::new(false);
     let (first, second) = tokio::join!(
         async {
@@ -604,13 +603,9 @@ async fn a_key_in_flight_is_refused_with_409_and_charged_once() {
             r
         },
         async {
-            while service.in_flight_requests() == 0
-                && !first_done.load(std::sync::atomic::Ordering::SeqCst)
-            {
-                tokio::task::yield_now().await;
-            }
             assert!(
-                !first_done.load(std::sync::atomic::Ordering::SeqCst),
+                t.caught_in_flight(|| first_done.load(std::sync::atomic::Ordering::SeqCst))
+                    .await,
                 "the demonstration ended too soon"
             );
             h.post(&path, Some(&key), &body).await
