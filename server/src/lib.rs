@@ -11,6 +11,7 @@
 //! - [`grpc`]: the tonic services (`Annotation`, `Admin`), conversions, the status mapping.
 //! - [`http`]: the axum router: JSON API, dashboards, `/metrics`, `/openapi.json`.
 //! - [`metrics`]: the process-wide Prometheus recorder and the metric names.
+//! - `lingering`: accepted gRPC connections that close without a TCP reset.
 //! - `server`: [`run`] and [`LocalServer`].
 
 pub mod auth;
@@ -20,6 +21,7 @@ mod error;
 pub mod grpc;
 pub mod http;
 pub mod ledger;
+mod lingering;
 pub mod metrics;
 mod server;
 pub mod service;

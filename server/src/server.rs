@@ -116,7 +116,19 @@ pub async fn serve(
     let (annotation, admin) = crate::grpc::services(service.clone());
     // Without TCP_NODELAY, Nagle's algorithm holds back the tail of larger responses until the
     // peer's delayed ACK (about 40 ms per unary batch of 256 labels, measured by the throughput bench).
-    let incoming = tonic::transport::server::TcpIncoming::from(grpc).with_nodelay(Some(true));
+    // Connections close through `LingeringTcp`, so the end of a stream sent during a graceful
+    // shutdown is not lost to a TCP reset.
+    let incoming = tokio_stream::StreamExt::map(
+        tokio_stream::wrappers::TcpListenerStream::new(grpc),
+        |accepted| {
+            accepted.map(|tcp| {
+                if let Err(e) = tcp.set_nodelay(true) {
+                    tracing::warn!(error = %e, "could not set TCP_NODELAY on a gRPC connection");
+                }
+                crate::lingering::LingeringTcp::new(tcp)
+            })
+        },
+    );
     let grpc_server = tonic::transport::Server::builder()
         .add_service(annotation)
         .add_service(admin)
