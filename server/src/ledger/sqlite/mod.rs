@@ -30,11 +30,12 @@ mod schema;
 mod writer;
 
 use std::path::Path;
+use std::sync::Arc;
 use std::sync::mpsc;
-use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 
 use futures::future::BoxFuture;
+use parking_lot::Mutex;
 use rusqlite::{Connection, OptionalExtension, params};
 use stagger_core::AnnotationKind;
 use tokio::sync::oneshot;
@@ -269,13 +270,13 @@ impl SqliteLedger {
         let path = self.path.clone();
         Box::pin(async move {
             tokio::task::spawn_blocking(move || {
-                let conn = pool.lock().unwrap_or_else(|p| p.into_inner()).pop();
+                let conn = pool.lock().pop();
                 let conn = match conn {
                     Some(c) => c,
                     None => open_connection(&path).map_err(storage)?,
                 };
                 let out = f(&conn).map_err(storage);
-                pool.lock().unwrap_or_else(|p| p.into_inner()).push(conn);
+                pool.lock().push(conn);
                 out
             })
             .await
@@ -597,7 +598,7 @@ impl Ledger for SqliteLedger {
     fn shutdown(&self) -> BoxFuture<'_, ()> {
         let (ack, done) = oneshot::channel();
         let sent = self.tx.send(Msg::Stop(ack)).is_ok();
-        let handle = self.writer.lock().unwrap_or_else(|p| p.into_inner()).take();
+        let handle = self.writer.lock().take();
         Box::pin(async move {
             if sent {
                 let _ = done.await;
@@ -614,7 +615,7 @@ impl Drop for SqliteLedger {
         // Let the writer finish what is queued and release the database file.
         let (ack, _done) = oneshot::channel();
         let _ = self.tx.send(Msg::Stop(ack));
-        if let Some(h) = self.writer.lock().unwrap_or_else(|p| p.into_inner()).take() {
+        if let Some(h) = self.writer.lock().take() {
             let _ = h.join();
         }
     }

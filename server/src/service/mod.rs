@@ -1,0 +1,113 @@
+//! The transport-free annotation service: authenticate -> validate -> charge -> label.
+//!
+//! The gRPC and HTTP adapters both call [`Service`]; they only convert types and map
+//! [`ServiceError`](crate::error::ServiceError) categories to codes. Every charging operation
+//! follows the same order: validate the whole request (nothing is charged for bad input), take the
+//! in-flight slot of its idempotency key, compute the labels, then charge the whole request in one
+//! ledger charge, which resolves only after the commit; a key used before with the same payload
+//! replays the first answer instead, and one used with another payload is refused (one protocol
+//! for all of it, in `idempotency`). Only then do the labels leave.
+//!
+//! One file per operation group, each its own `impl Service` block:
+//! - `access`: authentication, the API key cache and the caller checks (`require_*`).
+//! - `catalog`: the catalogue view and the lookup of a run's served expert and environment.
+//! - `runs`: the run cache, opening, reading and closing runs, usage.
+//! - `charging`: the charging operations, annotate and demonstrate.
+//! - `idempotency`: the in-flight guard, the one idempotency protocol of every charge, payload hashes.
+//! - `admin`: accounts and top-ups.
+//! - `dashboard`: the read queries of the dashboard endpoints.
+//! - `validate`: input checks shared by the operations, new ids and the clock.
+//! - `demo`: seeded expert rollouts; [`types`]: the plain serde types.
+
+mod access;
+mod admin;
+mod catalog;
+mod charging;
+mod dashboard;
+mod demo;
+mod idempotency;
+mod runs;
+pub mod types;
+mod validate;
+
+#[cfg(test)]
+mod tests;
+
+use std::collections::{HashMap, HashSet};
+use std::sync::Arc;
+
+// parking_lot locks do not poison: a panic while holding one of these short critical sections
+// (plain map inserts and lookups) cannot leave a map half-updated, so there is nothing to recover.
+use parking_lot::{Mutex, RwLock};
+
+use crate::auth;
+use crate::catalog::Catalog;
+use crate::config::ServerConfig;
+use crate::ledger::{Ledger, RunRecord};
+
+pub use demo::episode_seed;
+pub use types::*;
+pub use validate::now_ms;
+
+/// The annotation service. Cheap to share behind an `Arc`.
+pub struct Service {
+    config: Arc<ServerConfig>,
+    catalog: Catalog,
+    ledger: Arc<dyn Ledger>,
+    admin_key_hash: String,
+    /// API key hash -> account id; keys never change, so a hit is always right.
+    keys: RwLock<HashMap<String, String>>,
+    /// Immutable part of runs (owner, expert, prices, cap) and the closed flag, which only goes
+    /// from false to true; the ledger checks `closed` again inside the charge transaction.
+    runs: RwLock<HashMap<String, RunRecord>>,
+    /// (account, idempotency key) of requests being processed.
+    in_flight: Mutex<HashSet<(String, String)>>,
+}
+
+impl std::fmt::Debug for Service {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Service")
+            .field("catalog", &self.catalog)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Service {
+    /// A service over a catalogue and a ledger; `admin_key` is the plain admin key.
+    pub fn new(
+        config: ServerConfig,
+        catalog: Catalog,
+        ledger: Arc<dyn Ledger>,
+        admin_key: &str,
+    ) -> Self {
+        Self {
+            config: Arc::new(config),
+            catalog,
+            ledger,
+            admin_key_hash: auth::hash_key(admin_key),
+            keys: RwLock::new(HashMap::new()),
+            runs: RwLock::new(HashMap::new()),
+            in_flight: Mutex::new(HashSet::new()),
+        }
+    }
+
+    /// The configuration the service runs with.
+    pub fn config(&self) -> &Arc<ServerConfig> {
+        &self.config
+    }
+
+    /// The catalogue.
+    pub fn catalog_ref(&self) -> &Catalog {
+        &self.catalog
+    }
+
+    /// The ledger (for shutdown and for tests that inspect it).
+    pub fn ledger(&self) -> &Arc<dyn Ledger> {
+        &self.ledger
+    }
+
+    /// Number of charging requests being processed now (for shutdown and tests).
+    pub fn in_flight_requests(&self) -> usize {
+        self.in_flight.lock().len()
+    }
+}

@@ -1,0 +1,190 @@
+//! Fixtures shared by the service's unit tests, and the tests that span several operation groups.
+
+use std::sync::Arc;
+
+use super::*;
+use crate::catalog::Catalog;
+use crate::config::ServerConfig;
+use crate::error::ServiceError;
+use crate::ledger::SqliteLedger;
+
+pub(super) async fn service(dir: &std::path::Path) -> Service {
+    let config = ServerConfig::with_data_dir(dir);
+    let catalog = Catalog::builtin(Some(&["cartpole".to_string()])).unwrap();
+    let ledger = Arc::new(SqliteLedger::open(&config.ledger_path(), 64).unwrap());
+    Service::new(config, catalog, ledger, "admin-key-for-tests")
+}
+
+pub(super) async fn account(s: &Service, name: &str, budget: u64) -> (Caller, String) {
+    let created = s
+        .create_account(
+            &Caller::Admin,
+            NewAccountParams {
+                name: name.into(),
+                budget,
+                ..Default::default()
+            },
+        )
+        .await
+        .unwrap();
+    let caller = s
+        .authenticate(Some(&format!("Bearer {}", created.api_key)))
+        .await
+        .unwrap();
+    (caller, created.account.account_id)
+}
+
+pub(super) fn params(run_id: &str, key: &str, n: usize) -> AnnotateParams {
+    AnnotateParams {
+        run_id: run_id.into(),
+        idempotency_key: key.into(),
+        states: vec![vec![0.01, 0.0, 0.02, 0.0]; n],
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dashboard_queries_come_from_the_ledger_and_respect_ownership() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = service(dir.path()).await;
+    let (alice, alice_id) = account(&s, "alice", 1_000).await;
+    let (bob, bob_id) = account(&s, "bob", 1_000).await;
+    let run = s
+        .open_run(
+            &alice,
+            OpenRun {
+                expert: "cartpole".into(),
+                label: "dash".into(),
+                ..Default::default()
+            },
+        )
+        .await
+        .unwrap();
+    for i in 0..5 {
+        s.annotate(&alice, params(&run.run_id, &format!("k{i}"), i + 1))
+            .await
+            .unwrap();
+    }
+    let demo = s
+        .demonstrate(
+            &alice,
+            DemonstrateParams {
+                run_id: run.run_id.clone(),
+                idempotency_key: "d".into(),
+                episodes: 3,
+                seed: 5,
+                mode: DemoMode::OneStatePerEpisode,
+            },
+        )
+        .await
+        .unwrap();
+    assert_eq!(demo.charged, 3);
+
+    let sum = s.account_summary(&alice, &alice_id).await.unwrap();
+    assert_eq!(sum.usage.interactive_count, 15);
+    assert_eq!(sum.usage.offline_count, 3);
+    assert_eq!(sum.usage.spent, 18);
+    assert_eq!(sum.usage.remaining, 982);
+    assert_eq!((sum.run_count, sum.open_runs), (1, 1));
+    assert_eq!(sum.account.spent, 18);
+
+    let runs = s.list_runs(&Caller::Admin, &alice_id).await.unwrap();
+    assert_eq!(runs.len(), 1);
+    assert_eq!(runs[0].usage.spent, 18);
+    assert_eq!(runs[0].label, "dash");
+    let summary = s.run_summary(&alice, &run.run_id).await.unwrap();
+    assert_eq!(
+        (summary.expert.as_str(), summary.environment.as_str()),
+        ("cartpole", "cartpole")
+    );
+
+    let series = s
+        .spending_series(
+            &alice,
+            SeriesQuery {
+                bucket_ms: Some(3_600_000),
+                ..Default::default()
+            },
+        )
+        .await
+        .unwrap();
+    let total: u64 = series.buckets.iter().map(|b| b.spent).sum();
+    assert_eq!(total, 18);
+    assert_eq!(series.buckets.last().unwrap().cumulative, 18);
+
+    let mut after = None;
+    let mut seen = 0;
+    loop {
+        let page = s
+            .ledger_entries(
+                &alice,
+                &run.run_id,
+                PageQuery {
+                    after,
+                    limit: Some(4),
+                },
+            )
+            .await
+            .unwrap();
+        assert!(page.entries.len() <= 4);
+        seen += page.entries.len();
+        match page.next_after {
+            Some(a) => after = Some(a),
+            None => break,
+        }
+    }
+    assert_eq!(seen, 6);
+
+    // Bob sees none of it; the admin sees all of it.
+    for e in [
+        s.account_summary(&bob, &alice_id).await.err(),
+        s.run_summary(&bob, &run.run_id).await.err(),
+        s.ledger_entries(&bob, &run.run_id, PageQuery::default())
+            .await
+            .err(),
+        s.spending_series(
+            &bob,
+            SeriesQuery {
+                run_id: Some(run.run_id.clone()),
+                ..Default::default()
+            },
+        )
+        .await
+        .err(),
+    ] {
+        assert!(
+            matches!(e, Some(ServiceError::PermissionDenied(_))),
+            "{e:?}"
+        );
+    }
+    assert_eq!(
+        s.account_summary(&bob, &bob_id).await.unwrap().usage.spent,
+        0
+    );
+    assert!(s.account_summary(&Caller::Admin, &alice_id).await.is_ok());
+    assert!(matches!(
+        s.spending_series(&Caller::Admin, SeriesQuery::default())
+            .await,
+        Err(ServiceError::InvalidArgument(_))
+    ));
+    assert!(matches!(
+        s.ledger_entries(
+            &alice,
+            &run.run_id,
+            PageQuery {
+                after: None,
+                limit: Some(0)
+            }
+        )
+        .await,
+        Err(ServiceError::InvalidArgument(_))
+    ));
+    assert!(matches!(
+        s.top_up(&alice, &alice_id, 5, "t").await,
+        Err(ServiceError::PermissionDenied(_))
+    ));
+    assert!(matches!(
+        s.annotate(&Caller::Admin, params(&run.run_id, "x", 1))
+            .await,
+        Err(ServiceError::PermissionDenied(_))
+    ));
+}
