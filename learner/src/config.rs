@@ -58,6 +58,17 @@ impl Algo {
     }
 }
 
+// By hand rather than derived, so `name` stays the one spelling of each algorithm.
+impl clap::ValueEnum for Algo {
+    fn value_variants<'a>() -> &'a [Self] {
+        &Self::ALL
+    }
+
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        Some(clap::builder::PossibleValue::new(self.name()))
+    }
+}
+
 impl std::fmt::Display for Algo {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.name())
@@ -101,6 +112,26 @@ pub enum FullFit {
     /// these add up to at most twice the last one: the total stays linear in the annotations, and
     /// the input normaliser (set at a full fit) keeps up with the data.
     Doubling,
+}
+
+impl std::str::FromStr for FullFit {
+    type Err = LearnerError;
+
+    /// Parses `doubling`, `never` or a number of annotations (the `--full-fit` flag).
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "doubling" => Ok(FullFit::Doubling),
+            "never" => Ok(FullFit::Never),
+            n => n
+                .parse()
+                .map(|annotations| FullFit::Every { annotations })
+                .map_err(|_| {
+                    LearnerError::Config(format!(
+                        "{n:?}: use doubling, never or a number of annotations"
+                    ))
+                }),
+        }
+    }
 }
 
 /// How the policy is updated as labels arrive.
@@ -188,13 +219,23 @@ impl BetaSchedule {
     }
 }
 
-/// Which DAgger policy is returned.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+impl std::str::FromStr for BetaSchedule {
+    type Err = LearnerError;
+
+    /// Same as [`BetaSchedule::parse`].
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::parse(s)
+    }
+}
+
+/// Which DAgger policy is returned (`--dagger-select last|best`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum Selection {
     /// The policy after the last round.
     Last,
     /// The round's policy with the best return on held-out validation rollouts.
+    #[value(name = "best")]
     BestOnValidation,
 }
 
@@ -312,7 +353,7 @@ impl RunConfig {
             return bad("refit_every must be at least 1");
         }
         if self.refit.full_fit == (FullFit::Every { annotations: 0 }) {
-            return bad("--full-fit-every must be at least 1");
+            return bad("--full-fit must be at least 1 annotation");
         }
         if self.max_batch == 0 || self.bc_episodes_per_request == 0 {
             return bad("batch sizes must be at least 1");
@@ -340,6 +381,28 @@ mod tests {
         assert!(
             err.contains("dager") && err.contains("warm-stagger") && err.contains("bc-sampled")
         );
+    }
+
+    #[test]
+    fn flag_values_parse_with_their_documented_spellings() {
+        use clap::ValueEnum;
+        for a in Algo::ALL {
+            assert_eq!(Algo::from_str(a.name(), false).unwrap(), a);
+        }
+        assert_eq!(
+            Selection::from_str("best", false).unwrap(),
+            Selection::BestOnValidation
+        );
+        assert_eq!(Selection::from_str("last", false).unwrap(), Selection::Last);
+        assert!(Selection::from_str("best-on-validation", false).is_err());
+        assert_eq!("doubling".parse::<FullFit>().unwrap(), FullFit::Doubling);
+        assert_eq!("never".parse::<FullFit>().unwrap(), FullFit::Never);
+        assert_eq!(
+            "40".parse::<FullFit>().unwrap(),
+            FullFit::Every { annotations: 40 }
+        );
+        let e = "often".parse::<FullFit>().unwrap_err().to_string();
+        assert!(e.contains("often") && e.contains("doubling"), "{e}");
     }
 
     #[test]

@@ -5,16 +5,11 @@
 //! server replays instead of charging twice.
 
 use std::future::Future;
-use std::pin::Pin;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicU32, Ordering};
-use std::task::{Context, Poll};
 use std::time::Duration;
 
 use futures::StreamExt;
 use stagger_proto::v1;
 use stagger_proto::v1::annotation_client::AnnotationClient;
-use tonic::codegen::http;
 use tonic::metadata::MetadataValue;
 use tonic::service::Interceptor;
 use tonic::service::interceptor::InterceptedService;
@@ -71,44 +66,77 @@ impl Interceptor for BearerAuth {
     }
 }
 
-/// The channel, able to lose responses on purpose: after the server has answered (so any charge is
-/// committed), the answer is replaced by UNAVAILABLE, as a dropped connection would do. Used to test
-/// that retries reuse the idempotency key and never pay twice; inactive unless asked for.
-#[derive(Clone)]
-struct LossyChannel {
-    inner: Channel,
-    lose: Arc<AtomicU32>,
-}
+/// The fault-injection hook, compiled only with the `fault-injection` feature (the workspace tests
+/// enable it), so production calls go straight to tonic's channel.
+#[cfg(feature = "fault-injection")]
+mod lossy {
+    use std::future::Future;
+    use std::pin::Pin;
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicU32, Ordering};
+    use std::task::{Context, Poll};
 
-impl tonic::codegen::Service<http::Request<tonic::body::Body>> for LossyChannel {
-    type Response = http::Response<tonic::body::Body>;
-    type Error = tonic::transport::Error;
-    type Future = Pin<Box<dyn Future<Output = Result<Self::Response, Self::Error>> + Send>>;
+    use tonic::Status;
+    use tonic::codegen::http;
 
-    fn poll_ready(&mut self, cx: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
-        tonic::codegen::Service::poll_ready(&mut self.inner, cx)
+    use super::Channel;
+
+    /// The channel, able to lose responses on purpose: after the server has answered (so any charge
+    /// is committed), the answer is replaced by UNAVAILABLE, as a dropped connection would do. Used
+    /// to test that retries reuse the idempotency key and never pay twice; inactive unless asked for.
+    #[derive(Clone)]
+    pub(super) struct LossyChannel {
+        inner: Channel,
+        lose: Arc<AtomicU32>,
     }
 
-    fn call(&mut self, req: http::Request<tonic::body::Body>) -> Self::Future {
-        let fut = tonic::codegen::Service::call(&mut self.inner, req);
-        let lose = self.lose.clone();
-        Box::pin(async move {
-            let resp = fut.await?;
-            let lost = lose
-                .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| n.checked_sub(1))
-                .is_ok();
-            if lost {
-                // Response headers come only after the handler returned, so any charge is
-                // committed by now; dropping the answer is what a broken connection does.
-                drop(resp);
-                return Ok(Status::unavailable("response lost (injected)").into_http());
-            }
-            Ok(resp)
-        })
+    impl LossyChannel {
+        /// Wraps `inner`; the counter is the number of answers still to lose.
+        pub(super) fn new(inner: Channel) -> (Self, Arc<AtomicU32>) {
+            let lose = Arc::new(AtomicU32::new(0));
+            let channel = Self {
+                inner,
+                lose: lose.clone(),
+            };
+            (channel, lose)
+        }
+    }
+
+    impl tonic::codegen::Service<http::Request<tonic::body::Body>> for LossyChannel {
+        type Response = http::Response<tonic::body::Body>;
+        type Error = tonic::transport::Error;
+        type Future = Pin<Box<dyn Future<Output = Result<Self::Response, Self::Error>> + Send>>;
+
+        fn poll_ready(&mut self, cx: &mut Context<'_>) -> Poll<Result<(), Self::Error>> {
+            tonic::codegen::Service::poll_ready(&mut self.inner, cx)
+        }
+
+        fn call(&mut self, req: http::Request<tonic::body::Body>) -> Self::Future {
+            let fut = tonic::codegen::Service::call(&mut self.inner, req);
+            let lose = self.lose.clone();
+            Box::pin(async move {
+                let resp = fut.await?;
+                let lost = lose
+                    .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| n.checked_sub(1))
+                    .is_ok();
+                if lost {
+                    // Response headers come only after the handler returned, so any charge is
+                    // committed by now; dropping the answer is what a broken connection does.
+                    drop(resp);
+                    return Ok(Status::unavailable("response lost (injected)").into_http());
+                }
+                Ok(resp)
+            })
+        }
     }
 }
 
-type Client = AnnotationClient<InterceptedService<LossyChannel, BearerAuth>>;
+#[cfg(not(feature = "fault-injection"))]
+type Transport = Channel;
+#[cfg(feature = "fault-injection")]
+type Transport = lossy::LossyChannel;
+
+type Client = AnnotationClient<InterceptedService<Transport, BearerAuth>>;
 
 /// A learner's connection to the annotation server. Blocking: it drives its own small runtime, so
 /// call it from a plain thread (not from inside an async task).
@@ -119,7 +147,9 @@ pub struct GrpcAnnotator {
     run: Option<RunInfo>,
     counter: u64,
     retries: u64,
-    lose: Arc<AtomicU32>,
+    /// Answers still to lose (see [`GrpcAnnotator::lose_next_responses`]).
+    #[cfg(feature = "fault-injection")]
+    lose: std::sync::Arc<std::sync::atomic::AtomicU32>,
 }
 
 fn is_transient(code: Code) -> bool {
@@ -163,11 +193,8 @@ impl GrpcAnnotator {
         let channel = rt
             .block_on(endpoint.connect())
             .map_err(|e| unreachable(format!("{e} ({})", source_chain(&e))))?;
-        let lose = Arc::new(AtomicU32::new(0));
-        let channel = LossyChannel {
-            inner: channel,
-            lose: lose.clone(),
-        };
+        #[cfg(feature = "fault-injection")]
+        let (channel, lose) = lossy::LossyChannel::new(channel);
         let client = AnnotationClient::with_interceptor(channel, BearerAuth(token))
             .max_decoding_message_size(256 << 20)
             .max_encoding_message_size(256 << 20);
@@ -178,6 +205,7 @@ impl GrpcAnnotator {
             run: None,
             counter: 0,
             retries: 0,
+            #[cfg(feature = "fault-injection")]
             lose,
         };
         // One cheap authenticated call, so a wrong key fails here and not in the middle of a run.
@@ -202,9 +230,10 @@ impl GrpcAnnotator {
 
     /// Test hook: the next `n` answers of the server are thrown away after they arrived (any charge
     /// is committed) and reported as UNAVAILABLE, as a broken connection would. The retries that
-    /// follow must replay, not pay again.
+    /// follow must replay, not pay again. Only with the `fault-injection` feature.
+    #[cfg(feature = "fault-injection")]
     pub fn lose_next_responses(&self, n: u32) {
-        self.lose.store(n, Ordering::SeqCst);
+        self.lose.store(n, std::sync::atomic::Ordering::SeqCst);
     }
 
     /// Transient-error retries performed so far.

@@ -3,9 +3,11 @@
 //!
 //! - [`annotator`]: the [`Annotator`] interface (open run, demonstrate, annotate, usage).
 //! - [`grpc_annotator`]: [`GrpcAnnotator`], the gRPC client (auth, timeouts, retries that reuse the
-//!   idempotency key, typed budget exhaustion).
+//!   idempotency key, typed budget exhaustion); feature `fault-injection` adds a hook that loses
+//!   answers, for tests.
 //! - [`in_process`]: [`InProcessAnnotator`], a core expert with the server's accounting, for tests.
-//! - [`embedded`]: the embedded annotation server (loopback, temporary ledger, an account).
+//! - `embedded`: the embedded annotation server (loopback, temporary ledger, an account); feature
+//!   `embedded`, on by default, the only part that depends on the server crate.
 //! - [`convert`]: wire messages to and from core types.
 //! - [`config`]: [`RunConfig`], algorithm names and per-algorithm settings, validated.
 //! - [`run_loop`]: [`Session`], the loop every algorithm shares (budget, aggregate, refits, evaluation,
@@ -25,6 +27,7 @@ pub mod annotator;
 pub mod compare;
 pub mod config;
 pub mod convert;
+#[cfg(feature = "embedded")]
 pub mod embedded;
 pub mod error;
 pub mod evaluation;

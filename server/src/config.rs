@@ -237,7 +237,11 @@ pub struct CliArgs {
     #[arg(long)]
     pub max_demo_episodes: Option<u32>,
     /// Experts to serve (comma-separated); default all built-in experts.
-    #[arg(long, value_delimiter = ',')]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_parser = clap::builder::PossibleValuesParser::new(stagger_core::registry::expert_names())
+    )]
     pub experts: Option<Vec<String>>,
 }
 
@@ -481,6 +485,32 @@ mod tests {
         assert_eq!(c.prices.for_expert("cartpole"), (1, 2));
         assert_eq!(c.prices.for_expert("pendulum"), (1, 3));
         assert_eq!(c, c.clone().validate().unwrap());
+    }
+
+    #[derive(clap::Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: CliArgs,
+    }
+
+    #[test]
+    fn an_unknown_expert_flag_is_refused_with_the_known_ones() {
+        use clap::Parser;
+        let e = match Cli::try_parse_from(["stagger-server", "--experts", "cartpole,nope"]) {
+            Ok(_) => panic!("an unknown expert was accepted"),
+            Err(e) => e,
+        };
+        assert_eq!(e.kind(), clap::error::ErrorKind::InvalidValue, "{e}");
+        let e = e.to_string();
+        assert!(
+            e.contains("nope") && e.contains("acrobot") && e.contains("hybrid-toy"),
+            "{e}"
+        );
+        let cli = Cli::try_parse_from(["stagger-server", "--experts", "cartpole,xor"]).unwrap();
+        assert_eq!(
+            cli.args.experts,
+            Some(vec!["cartpole".to_string(), "xor".to_string()])
+        );
     }
 
     #[test]

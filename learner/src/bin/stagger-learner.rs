@@ -3,10 +3,12 @@
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result, bail};
+use anyhow::Result;
+use clap::builder::{PossibleValuesParser, TypedValueParser};
 use clap::{Args, Parser, Subcommand};
 use indicatif::MultiProgress;
-use stagger_core::LossKind;
+use stagger_core::registry::ENVIRONMENTS;
+use stagger_core::{LossKind, PolicyClass};
 use stagger_learner::compare::{CompareConfig, compare};
 use stagger_learner::embedded::{EmbeddedConfig, EmbeddedServer};
 use stagger_learner::experiment::{self, env_entry};
@@ -39,9 +41,9 @@ enum Command {
 
 #[derive(Args)]
 struct RunArgs {
-    /// Algorithm: bc, bc-sampled, logloss-bc, dagger, stagger, warm-stagger.
-    #[arg(long, default_value = "stagger")]
-    algo: String,
+    /// Algorithm.
+    #[arg(long, value_enum, default_value = "stagger")]
+    algo: Algo,
     /// Seed of everything the learner draws.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -55,8 +57,13 @@ struct RunArgs {
 #[derive(Args)]
 struct CompareArgs {
     /// Comma-separated algorithms.
-    #[arg(long, default_value = "bc,stagger,warm-stagger", value_delimiter = ',')]
-    algos: Vec<String>,
+    #[arg(
+        long,
+        value_enum,
+        default_value = "bc,stagger,warm-stagger",
+        value_delimiter = ','
+    )]
+    algos: Vec<Algo>,
     /// Number of seeds per algorithm.
     #[arg(long, default_value_t = 3)]
     seeds: u64,
@@ -75,11 +82,11 @@ struct CompareArgs {
 
 #[derive(Args, Clone)]
 struct Common {
-    /// Environment (and expert): xor, hybrid-toy, cartpole, acrobot, mountain-car-continuous, pendulum.
-    #[arg(long, default_value = "cartpole")]
+    /// Environment (and expert).
+    #[arg(long, default_value = "cartpole", value_parser = PossibleValuesParser::new(ENVIRONMENTS))]
     env: String,
-    /// Policy class: tabular, linear, mlp (default: tabular for discrete states, mlp otherwise).
-    #[arg(long)]
+    /// Policy class (default: tabular for discrete states, mlp otherwise).
+    #[arg(long, value_parser = PossibleValuesParser::new(PolicyClass::NAMES))]
     policy: Option<String>,
     /// Annotation server address; without it an embedded server runs on loopback.
     #[arg(long, env = "STAGGER_SERVER", requires = "api_key")]
@@ -104,22 +111,25 @@ struct Common {
     offline_fraction: u32,
     /// DAgger's beta schedule: first, exp:P or linear:R.
     #[arg(long, default_value = "first")]
-    dagger_schedule: String,
+    dagger_schedule: BetaSchedule,
     /// DAgger's offline expert trajectories in round 0.
     #[arg(long, default_value_t = 1)]
     dagger_initial_demos: u32,
-    /// DAgger's returned policy: last or best (on validation rollouts).
-    #[arg(long, default_value = "last")]
-    dagger_select: String,
-    /// Training loss: log or squared (logloss-bc always uses log).
-    #[arg(long)]
-    loss: Option<String>,
+    /// DAgger's returned policy.
+    #[arg(long, value_enum, default_value = "last")]
+    dagger_select: Selection,
+    /// Training loss (logloss-bc always uses log).
+    #[arg(
+        long,
+        value_parser = PossibleValuesParser::new(LossKind::NAMES).try_map(|s| LossKind::parse(&s))
+    )]
+    loss: Option<LossKind>,
     /// Gradient steps of one warm refit.
     #[arg(long)]
     refit_steps: Option<usize>,
     /// From-scratch refits: doubling, never, or a number of annotations.
     #[arg(long, default_value = "doubling")]
-    full_fit: String,
+    full_fit: FullFit,
     /// Embedded server: ledger data directory (default a temporary one).
     #[arg(long)]
     data_dir: Option<PathBuf>,
@@ -147,24 +157,12 @@ impl Common {
                 k: self.offline_fraction,
             },
         };
-        c.dagger.schedule = BetaSchedule::parse(&self.dagger_schedule)?;
+        c.dagger.schedule = self.dagger_schedule;
         c.dagger.initial_demos = self.dagger_initial_demos;
-        c.dagger.selection = match self.dagger_select.as_str() {
-            "last" => Selection::Last,
-            "best" => Selection::BestOnValidation,
-            other => bail!("unknown --dagger-select {other:?}; valid: last, best"),
-        };
-        c.loss = self.loss.as_deref().map(LossKind::parse).transpose()?;
+        c.dagger.selection = self.dagger_select;
+        c.loss = self.loss;
         c.refit_steps = self.refit_steps;
-        c.refit.full_fit = match self.full_fit.as_str() {
-            "doubling" => FullFit::Doubling,
-            "never" => FullFit::Never,
-            n => FullFit::Every {
-                annotations: n.parse().with_context(|| {
-                    format!("--full-fit {n:?}: use doubling, never or a number of annotations")
-                })?,
-            },
-        };
+        c.refit.full_fit = self.full_fit;
         experiment::check(&c)?;
         Ok(c)
     }
@@ -245,7 +243,7 @@ fn main() -> Result<()> {
 }
 
 fn run(args: RunArgs) -> Result<()> {
-    let algo = Algo::parse(&args.algo)?;
+    let algo = args.algo;
     let config = args.common.config(algo, args.seed)?;
     let out = args.out.unwrap_or_else(|| {
         PathBuf::from(format!("runs/run-{}-{}-s{}", algo, config.env, args.seed))
@@ -278,11 +276,7 @@ fn run(args: RunArgs) -> Result<()> {
 }
 
 fn run_compare(args: CompareArgs) -> Result<()> {
-    let algos = args
-        .algos
-        .iter()
-        .map(|a| Algo::parse(a.trim()))
-        .collect::<Result<Vec<_>, _>>()?;
+    let algos = args.algos;
     let base = args.common.config(algos[0], args.first_seed)?;
     let config = CompareConfig {
         algos: algos.clone(),
@@ -298,7 +292,11 @@ fn run_compare(args: CompareArgs) -> Result<()> {
     let where_ = endpoint.label.clone();
     eprintln!(
         "comparing {} on {} over {} seed(s), budget {} each, labels from {where_}",
-        args.algos.join(", "),
+        algos
+            .iter()
+            .map(|a| a.name())
+            .collect::<Vec<_>>()
+            .join(", "),
         config.base.env,
         args.seeds,
         config.base.budget
@@ -346,5 +344,121 @@ fn single_threaded_matmul_by_default() {
         // SAFETY: called first thing in `main`, before any other thread exists, so nothing can read
         // the environment concurrently.
         unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::{CommandFactory, Parser};
+
+    use super::*;
+
+    fn refused(args: &[&str]) -> String {
+        match Cli::try_parse_from(args) {
+            Ok(_) => panic!("{args:?} was accepted"),
+            Err(e) => {
+                use clap::error::ErrorKind;
+                // InvalidValue: not among the listed values; ValueValidation: refused by `FromStr`.
+                assert!(
+                    matches!(
+                        e.kind(),
+                        ErrorKind::InvalidValue | ErrorKind::ValueValidation
+                    ),
+                    "{e}"
+                );
+                e.to_string()
+            }
+        }
+    }
+
+    fn run_args(args: &[&str]) -> RunArgs {
+        let argv = ["stagger-learner", "run"].iter().chain(args);
+        match Cli::try_parse_from(argv).unwrap().command {
+            Some(Command::Run(a)) => a,
+            _ => panic!("not a run"),
+        }
+    }
+
+    #[test]
+    fn the_command_line_is_consistent() {
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn a_wrong_value_is_refused_with_the_valid_ones() {
+        let e = refused(&["stagger-learner", "run", "--algo", "nope"]);
+        assert!(e.contains("nope"), "{e}");
+        for a in Algo::ALL {
+            assert!(e.contains(a.name()), "{e}");
+        }
+        let e = refused(&["stagger-learner", "compare", "--algos", "bc,dager"]);
+        assert!(e.contains("dager") && e.contains("warm-stagger"), "{e}");
+        let e = refused(&["stagger-learner", "run", "--dagger-select", "worst"]);
+        assert!(
+            e.contains("worst") && e.contains("last") && e.contains("best"),
+            "{e}"
+        );
+        let e = refused(&["stagger-learner", "run", "--env", "cartpol"]);
+        assert!(e.contains("hybrid-toy") && e.contains("pendulum"), "{e}");
+        let e = refused(&["stagger-learner", "run", "--policy", "forest"]);
+        assert!(e.contains("tabular") && e.contains("mlp"), "{e}");
+        let e = refused(&["stagger-learner", "run", "--loss", "hinge"]);
+        assert!(e.contains("log") && e.contains("squared"), "{e}");
+        let e = refused(&["stagger-learner", "run", "--full-fit", "often"]);
+        assert!(e.contains("doubling") && e.contains("never"), "{e}");
+        let e = refused(&["stagger-learner", "run", "--dagger-schedule", "cosine"]);
+        assert!(e.contains("exp:P") && e.contains("linear:R"), "{e}");
+    }
+
+    #[test]
+    fn right_values_parse_to_the_typed_settings() {
+        let a = run_args(&[]);
+        assert_eq!(a.algo, Algo::Stagger);
+        assert_eq!(a.common.env, "cartpole");
+        assert_eq!(a.common.dagger_select, Selection::Last);
+        assert_eq!(a.common.dagger_schedule, BetaSchedule::FirstRound);
+        assert_eq!(a.common.full_fit, FullFit::Doubling);
+        assert_eq!(a.common.loss, None);
+        let a = run_args(&[
+            "--algo",
+            "warm-stagger",
+            "--env",
+            "hybrid-toy",
+            "--policy",
+            "linear",
+            "--dagger-select",
+            "best",
+            "--dagger-schedule",
+            "exp:0.5",
+            "--loss",
+            "squared",
+            "--full-fit",
+            "40",
+        ]);
+        assert_eq!(a.algo, Algo::WarmStagger);
+        assert_eq!(a.common.env, "hybrid-toy");
+        assert_eq!(a.common.policy.as_deref(), Some("linear"));
+        assert_eq!(a.common.dagger_select, Selection::BestOnValidation);
+        assert_eq!(
+            a.common.dagger_schedule,
+            BetaSchedule::Exponential { p: 0.5 }
+        );
+        assert_eq!(a.common.loss, Some(LossKind::Squared));
+        assert_eq!(a.common.full_fit, FullFit::Every { annotations: 40 });
+        let cli =
+            Cli::try_parse_from(["stagger-learner", "compare", "--algos", "dagger,bc-sampled"]);
+        match cli.unwrap().command {
+            Some(Command::Compare(c)) => assert_eq!(c.algos, vec![Algo::Dagger, Algo::BcSampled]),
+            _ => panic!("not a compare"),
+        }
+        match Cli::try_parse_from(["stagger-learner", "compare"])
+            .unwrap()
+            .command
+        {
+            Some(Command::Compare(c)) => {
+                assert_eq!(c.algos, vec![Algo::Bc, Algo::Stagger, Algo::WarmStagger])
+            }
+            _ => panic!("not a compare"),
+        }
     }
 }
