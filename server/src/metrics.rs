@@ -3,7 +3,8 @@
 //!
 //! Names (labels):
 //! - `stagger_requests_total` (`transport`, `method`, `code`): requests by outcome (`ok` or an
-//!   [`crate::ErrorCategory`] name).
+//!   [`crate::ErrorCategory`] name; for failures that are no service error, gRPC uses the gRPC
+//!   code's snake_case name, e.g. `cancelled` for a call the client abandoned).
 //! - `stagger_errors_total` (`transport`, `code`): failed requests by error code.
 //! - `stagger_request_duration_seconds` (`transport`, `method`): latency histogram.
 //! - `stagger_annotations_total` (`kind`): states charged, by `offline` / `interactive`.

@@ -130,6 +130,7 @@ pub async fn serve(
         },
     );
     let grpc_server = tonic::transport::Server::builder()
+        .layer(crate::grpc::layers(service.clone()))
         .add_service(annotation)
         .add_service(admin)
         .serve_with_incoming_shutdown(incoming, stopped(stop_rx.clone()));

@@ -152,3 +152,86 @@ pub fn cartpole_states(n: usize, seed: u64) -> Vec<Vec<f32>> {
         .take(n)
         .collect()
 }
+
+/// The environment variable that tells a test it runs in the child process [`rerun_alone`] started.
+const ALONE: &str = "STAGGER_TEST_ALONE";
+
+/// Runs the test named `test` (its path in this binary) again in a child process of its own, with
+/// one test thread, so that no other test shares the process-wide metrics recorder with it. Returns
+/// true in the parent, after the child passed (panics with its output otherwise), and false in the
+/// child, which then does the work.
+pub fn rerun_alone(test: &str) -> bool {
+    if std::env::var(ALONE).as_deref() == Ok(test) {
+        return false;
+    }
+    let exe = std::env::current_exe().expect("the test binary");
+    let out = std::process::Command::new(exe)
+        .args([test, "--exact", "--nocapture", "--test-threads", "1"])
+        .env(ALONE, test)
+        .output()
+        .expect("the test binary runs");
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(
+        out.status.success(),
+        "{test} failed in its own process\n{stdout}\n{stderr}"
+    );
+    // A filter that matched nothing passes too: make sure the test did run.
+    assert!(stdout.contains("1 passed"), "{test} did not run\n{stdout}");
+    true
+}
+
+/// One sample of a Prometheus text exposition: name, labels, value.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sample {
+    /// Metric name (with `_count`, `_bucket`, ... suffixes).
+    pub name: String,
+    /// Label names and values.
+    pub labels: std::collections::BTreeMap<String, String>,
+    /// The value.
+    pub value: f64,
+}
+
+/// The samples of a Prometheus text exposition (label values may contain braces and spaces).
+pub fn samples(text: &str) -> Vec<Sample> {
+    text.lines()
+        .filter(|l| !l.is_empty() && !l.starts_with('#'))
+        .map(|line| {
+            let name_end = line.find(['{', ' ']).expect("a name");
+            let name = line[..name_end].to_owned();
+            let mut labels = std::collections::BTreeMap::new();
+            let mut rest = &line[name_end..];
+            if let Some(inner) = rest.strip_prefix('{') {
+                rest = inner;
+                while let Some((key, after)) = rest.split_once("=\"") {
+                    let key = key.trim_start_matches(',');
+                    let end = after.find('"').expect("a closed label value");
+                    labels.insert(key.to_owned(), after[..end].to_owned());
+                    rest = &after[end + 1..];
+                    if let Some(r) = rest.strip_prefix('}') {
+                        rest = r;
+                        break;
+                    }
+                }
+            }
+            let value = rest.trim().parse().expect("a numeric value");
+            Sample {
+                name,
+                labels,
+                value,
+            }
+        })
+        .collect()
+}
+
+/// `GET /metrics` of the server.
+pub async fn scrape(server: &LocalServer) -> String {
+    reqwest::get(format!("{}/metrics", server.http_url()))
+        .await
+        .expect("GET /metrics")
+        .text()
+        .await
+        .expect("metrics text")
+}

@@ -1,7 +1,8 @@
 //! The annotation server over real gRPC on loopback, with the real built-in experts and a real
-//! SQLite ledger: charges, budgets, idempotency, bad input, auth, restart, concurrency, streams.
+//! SQLite ledger: charges, budgets, idempotency, bad input, auth, restart, concurrency, streams,
+//! authentication before decoding, request metrics.
 
-use std::collections::HashSet;
+use std::collections::{BTreeMap, HashSet};
 
 use futures::StreamExt;
 use stagger_core::Action;
@@ -9,7 +10,7 @@ use stagger_core::registry;
 use stagger_proto::v1 as pb;
 use tonic::Code;
 
-use crate::harness::{Client, TestServer, cartpole_states};
+use crate::harness::{Client, Sample, TestServer, cartpole_states, samples, scrape};
 
 fn pb_states(states: &[Vec<f32>]) -> Vec<pb::State> {
     states
@@ -692,4 +693,218 @@ async fn a_key_in_flight_is_aborted_and_the_first_request_is_charged_once() {
     assert_eq!(mismatch.code(), Code::FailedPrecondition, "{mismatch:?}");
     let u = usage(&mut c, &run.run_id).await;
     assert_eq!((u.offline_count, u.interactive_count, u.spent), (n, 0, n));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn unauthenticated_calls_are_refused_before_the_message_is_decoded() {
+    let t = TestServer::start_with(|c| c.limits.max_message_bytes = 64 << 10).await;
+    // Far larger than the limit: decoding it would answer OUT_OF_RANGE.
+    let huge = pb::AnnotateRequest {
+        run_id: "run_x".into(),
+        idempotency_key: "k".into(),
+        states: vec![pb::State {
+            values: vec![0.5; 1 << 20],
+        }],
+    };
+    for key in [None, Some("stg_wrong")] {
+        let mut c = t.client(key).await;
+        let started = std::time::Instant::now();
+        let e = c.annotate(huge.clone()).await.unwrap_err();
+        assert_eq!(e.code(), Code::Unauthenticated, "{key:?}: {e:?}");
+        assert!(
+            started.elapsed() < std::time::Duration::from_secs(10),
+            "{:?}",
+            started.elapsed()
+        );
+    }
+    // With a valid key the same message reaches the decoder, which refuses it for its size.
+    let (_, key) = t.account("big", 100).await;
+    let e = t.client(Some(&key)).await.annotate(huge).await.unwrap_err();
+    assert!(
+        matches!(e.code(), Code::OutOfRange | Code::ResourceExhausted),
+        "{e:?}"
+    );
+}
+
+/// The change of every gRPC request counter and latency count between two scrapes, keyed by
+/// (metric, method, code); the latency count has an empty code.
+fn grpc_moves(before: &str, after: &str) -> BTreeMap<(String, String, String), f64> {
+    let key = |s: &Sample| {
+        let label = |k: &str| s.labels.get(k).cloned().unwrap_or_default();
+        (s.name.clone(), label("method"), label("code"))
+    };
+    let grpc = |text: &str| {
+        samples(text)
+            .into_iter()
+            .filter(|s| s.labels.get("transport").map(String::as_str) == Some("grpc"))
+            .filter(|s| {
+                [
+                    "stagger_requests_total",
+                    "stagger_request_duration_seconds_count",
+                    "stagger_errors_total",
+                ]
+                .contains(&s.name.as_str())
+            })
+            .map(|s| (key(&s), s.value))
+            .collect::<BTreeMap<_, _>>()
+    };
+    let (before, mut moves) = (grpc(before), grpc(after));
+    for (k, v) in &before {
+        *moves.entry(k.clone()).or_default() -= v;
+    }
+    moves.retain(|_, v| *v != 0.0);
+    moves
+}
+
+#[test]
+fn every_grpc_call_counts_once_in_requests_and_latency() {
+    // The recorder is process-wide and other tests call the same methods concurrently: exact
+    // counts need a process where this test is alone.
+    let name = concat!(
+        module_path!(),
+        "::every_grpc_call_counts_once_in_requests_and_latency"
+    );
+    let name = name.split_once("::").map_or(name, |(_, test)| test);
+    if crate::harness::rerun_alone(name) {
+        return;
+    }
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap()
+        .block_on(count_every_grpc_call());
+}
+
+async fn count_every_grpc_call() {
+    let t = TestServer::start().await;
+    let mut admin = t.admin().await;
+    let before = scrape(t.server()).await;
+
+    let created = admin
+        .create_account(pb::CreateAccountRequest {
+            name: "metered".into(),
+            budget: 1_000_000,
+            offline_price: None,
+            interactive_price: None,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let account_id = created.account.unwrap().account_id;
+    admin
+        .top_up(pb::TopUpRequest {
+            account_id,
+            amount: 10,
+            idempotency_key: "t1".into(),
+        })
+        .await
+        .unwrap();
+    admin
+        .list_accounts(pb::ListAccountsRequest {})
+        .await
+        .unwrap();
+
+    let mut c = t.client(Some(&created.api_key)).await;
+    c.list_catalog(pb::ListCatalogRequest {}).await.unwrap();
+    let run = open(&mut c, "cartpole", None).await;
+    c.get_run(pb::GetRunRequest {
+        run_id: run.run_id.clone(),
+    })
+    .await
+    .unwrap();
+    let states = cartpole_states(9, 41);
+    annotate(&mut c, &run.run_id, "a1", &states[..2])
+        .await
+        .unwrap();
+    let mut bad = states[..2].to_vec();
+    bad[1] = vec![f32::NAN; 4];
+    let e = annotate(&mut c, &run.run_id, "a2", &bad).await.unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument);
+    // A stream of several trajectories is one call.
+    let demo = demonstrate(&mut c, &run.run_id, "d1", 3, 1, pb::DemonstrationMode::Full)
+        .await
+        .unwrap();
+    assert_eq!(demo.len(), 3);
+    // An unknown mode fails in the conversion, before the service is called.
+    let bad_mode = pb::DemonstrateRequest {
+        run_id: run.run_id.clone(),
+        idempotency_key: "d2".into(),
+        episodes: 1,
+        seed: 0,
+        mode: 99,
+    };
+    let e = match c.demonstrate(bad_mode).await {
+        Err(e) => e,
+        Ok(r) => r.into_inner().next().await.expect("a status").unwrap_err(),
+    };
+    assert_eq!(e.code(), Code::InvalidArgument);
+    let requests: Vec<pb::AnnotateRequest> = (0..3)
+        .map(|i| pb::AnnotateRequest {
+            run_id: run.run_id.clone(),
+            idempotency_key: format!("s{i}"),
+            states: pb_states(&states[2 + i * 2..4 + i * 2]),
+        })
+        .collect();
+    let mut out = c
+        .annotate_stream(tokio_stream::iter(requests))
+        .await
+        .unwrap()
+        .into_inner();
+    let mut answers = 0;
+    while let Some(r) = out.next().await {
+        r.unwrap();
+        answers += 1;
+    }
+    assert_eq!(answers, 3);
+    usage(&mut c, &run.run_id).await;
+    c.close_run(pb::CloseRunRequest {
+        run_id: run.run_id.clone(),
+    })
+    .await
+    .unwrap();
+    let e = annotate(&mut c, &run.run_id, "a3", &states[8..])
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::FailedPrecondition);
+    let e = t
+        .client(None)
+        .await
+        .list_catalog(pb::ListCatalogRequest {})
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::Unauthenticated);
+
+    let after = scrape(t.server()).await;
+    let mut want = BTreeMap::new();
+    let calls = [
+        ("CreateAccount", "ok"),
+        ("TopUp", "ok"),
+        ("ListAccounts", "ok"),
+        ("ListCatalog", "ok"),
+        ("OpenRun", "ok"),
+        ("GetRun", "ok"),
+        ("Annotate", "ok"),
+        ("Annotate", "invalid_argument"),
+        ("Demonstrate", "ok"),
+        ("Demonstrate", "invalid_argument"),
+        ("AnnotateStream", "ok"),
+        ("GetUsage", "ok"),
+        ("CloseRun", "ok"),
+        ("Annotate", "run_closed"),
+        ("ListCatalog", "unauthenticated"),
+    ];
+    for (method, code) in calls {
+        let mut add = |name: &str, method: &str, code: &str| {
+            *want
+                .entry((name.to_owned(), method.to_owned(), code.to_owned()))
+                .or_insert(0.0) += 1.0;
+        };
+        add("stagger_requests_total", method, code);
+        add("stagger_request_duration_seconds_count", method, "");
+        if code != "ok" {
+            add("stagger_errors_total", "", code);
+        }
+    }
+    assert_eq!(grpc_moves(&before, &after), want);
 }

@@ -1,14 +1,19 @@
 //! The gRPC adapter: tonic services `Annotation` and `Admin`, thin over [`Service`].
 //!
-//! Each handler authenticates the `authorization` metadata, converts the message (`convert`),
-//! calls the service and maps errors in one place (`status`).
+//! Cross-cutting work runs in tower layers in front of the services ([`layers`]): the metrics of
+//! every call (`metrics_layer`) and authentication from the request head (`auth_layer`), which
+//! refuses before the body is decoded and hands the [`Caller`] to the handlers in the request
+//! extensions. Handlers convert the message (`convert`), call the service and convert back;
+//! errors map to statuses in one place (`status`), which puts the error category in the
+//! `x-stagger-error` metadata, a stable machine-readable code like HTTP's `error.code`.
 
+mod auth_layer;
 mod convert;
+mod metrics_layer;
 mod status;
 
 use std::pin::Pin;
 use std::sync::Arc;
-use std::time::Instant;
 
 use futures::Stream;
 use stagger_proto::v1 as pb;
@@ -16,7 +21,11 @@ use stagger_proto::v1::admin_server::{Admin, AdminServer};
 use stagger_proto::v1::annotation_server::{Annotation, AnnotationServer};
 use tokio_stream::StreamExt;
 use tonic::{Request, Response, Status, Streaming};
+use tower::ServiceBuilder;
+use tower::layer::util::{Identity, Stack};
 
+pub use auth_layer::AuthLayer;
+pub use metrics_layer::MetricsLayer;
 pub use status::{code, to_status};
 
 use crate::error::ServiceError;
@@ -37,7 +46,7 @@ pub struct AdminGrpc {
     service: Arc<Service>,
 }
 
-/// Both tonic services, with the configured message size limits.
+/// Both tonic services, with the configured message size limits; serve them behind [`layers`].
 pub fn services(
     service: Arc<Service>,
 ) -> (AnnotationServer<AnnotationGrpc>, AdminServer<AdminGrpc>) {
@@ -54,38 +63,26 @@ pub fn services(
     )
 }
 
-async fn caller<T>(service: &Service, req: &Request<T>) -> Result<Caller, ServiceError> {
-    let header = match req.metadata().get("authorization") {
-        Some(v) => Some(v.to_str().map_err(|_| {
-            ServiceError::Unauthenticated("authorization metadata is not ASCII".into())
-        })?),
-        None => None,
-    };
-    service.authenticate(header).await
+/// The layers in front of [`services`], outermost first: metrics (so refused calls count too),
+/// then authentication.
+pub type Layers = ServiceBuilder<Stack<AuthLayer, Stack<MetricsLayer, Identity>>>;
+
+/// The layers of [`Layers`] for `service`.
+pub fn layers(service: Arc<Service>) -> Layers {
+    ServiceBuilder::new()
+        .layer(MetricsLayer)
+        .layer(AuthLayer::new(service))
 }
 
-/// Records the request metrics and maps the error.
-fn finish<T>(
-    method: &'static str,
-    start: Instant,
-    r: Result<T, ServiceError>,
-) -> Result<T, Status> {
-    let code = match &r {
-        Ok(_) => "ok",
-        Err(e) => e.category().as_str(),
-    };
-    metrics::counter!("stagger_requests_total", "transport" => "grpc", "method" => method, "code" => code)
-        .increment(1);
-    metrics::histogram!("stagger_request_duration_seconds", "transport" => "grpc", "method" => method)
-        .record(start.elapsed().as_secs_f64());
-    r.map_err(|e| {
-        metrics::counter!("stagger_errors_total", "transport" => "grpc", "code" => code)
-            .increment(1);
-        if e.category() == crate::ErrorCategory::Internal {
-            tracing::error!(method, error = %e, "internal error");
-        }
-        to_status(&e)
-    })
+/// The caller the authentication layer put in the extensions, and the message.
+fn authenticated<T>(req: Request<T>) -> Result<(Caller, T), Status> {
+    let (_, mut extensions, message) = req.into_parts();
+    match extensions.remove::<Caller>() {
+        Some(c) => Ok((c, message)),
+        None => Err(to_status(&ServiceError::Internal(
+            "no authenticated caller: the gRPC services are served without their layers".into(),
+        ))),
+    }
 }
 
 #[tonic::async_trait]
@@ -94,57 +91,34 @@ impl Annotation for AnnotationGrpc {
         &self,
         req: Request<pb::ListCatalogRequest>,
     ) -> Result<Response<pb::Catalog>, Status> {
-        let start = Instant::now();
-        let r = async {
-            caller(&self.service, &req).await?;
-            Ok(convert::catalog(self.service.catalog().await))
-        }
-        .await;
-        finish("ListCatalog", start, r).map(Response::new)
+        authenticated(req)?;
+        Ok(Response::new(convert::catalog(
+            self.service.catalog().await,
+        )))
     }
 
     async fn open_run(
         &self,
         req: Request<pb::OpenRunRequest>,
     ) -> Result<Response<pb::Run>, Status> {
-        let start = Instant::now();
-        let r = async {
-            let c = caller(&self.service, &req).await?;
-            let run = self
-                .service
-                .open_run(&c, convert::open_run(req.into_inner()))
-                .await?;
-            Ok(convert::run(run))
-        }
-        .await;
-        finish("OpenRun", start, r).map(Response::new)
+        let (c, m) = authenticated(req)?;
+        let run = self.service.open_run(&c, convert::open_run(m)).await?;
+        Ok(Response::new(convert::run(run)))
     }
 
     async fn get_run(&self, req: Request<pb::GetRunRequest>) -> Result<Response<pb::Run>, Status> {
-        let start = Instant::now();
-        let r = async {
-            let c = caller(&self.service, &req).await?;
-            Ok(convert::run(
-                self.service.get_run(&c, &req.get_ref().run_id).await?,
-            ))
-        }
-        .await;
-        finish("GetRun", start, r).map(Response::new)
+        let (c, m) = authenticated(req)?;
+        let run = self.service.get_run(&c, &m.run_id).await?;
+        Ok(Response::new(convert::run(run)))
     }
 
     async fn close_run(
         &self,
         req: Request<pb::CloseRunRequest>,
     ) -> Result<Response<pb::Run>, Status> {
-        let start = Instant::now();
-        let r = async {
-            let c = caller(&self.service, &req).await?;
-            Ok(convert::run(
-                self.service.close_run(&c, &req.get_ref().run_id).await?,
-            ))
-        }
-        .await;
-        finish("CloseRun", start, r).map(Response::new)
+        let (c, m) = authenticated(req)?;
+        let run = self.service.close_run(&c, &m.run_id).await?;
+        Ok(Response::new(convert::run(run)))
     }
 
     type DemonstrateStream = BoxStream<pb::Trajectory>;
@@ -153,15 +127,10 @@ impl Annotation for AnnotationGrpc {
         &self,
         req: Request<pb::DemonstrateRequest>,
     ) -> Result<Response<Self::DemonstrateStream>, Status> {
-        let start = Instant::now();
-        let c = finish("Demonstrate", start, caller(&self.service, &req).await)?;
-        let params = convert::demonstrate(req.into_inner())?;
+        let (c, m) = authenticated(req)?;
+        let params = convert::demonstrate(m)?;
         // The whole request is charged and committed before the first trajectory is sent.
-        let demo = finish(
-            "Demonstrate",
-            start,
-            self.service.demonstrate(&c, params).await,
-        )?;
+        let demo = self.service.demonstrate(&c, params).await?;
         let stream = tokio_stream::iter(
             demo.trajectories
                 .into_iter()
@@ -174,17 +143,9 @@ impl Annotation for AnnotationGrpc {
         &self,
         req: Request<pb::AnnotateRequest>,
     ) -> Result<Response<pb::AnnotateResponse>, Status> {
-        let start = Instant::now();
-        let r = async {
-            let c = caller(&self.service, &req).await?;
-            let a = self
-                .service
-                .annotate(&c, convert::annotate(req.into_inner()))
-                .await?;
-            Ok(convert::annotation(a))
-        }
-        .await;
-        finish("Annotate", start, r).map(Response::new)
+        let (c, m) = authenticated(req)?;
+        let a = self.service.annotate(&c, convert::annotate(m)).await?;
+        Ok(Response::new(convert::annotation(a)))
     }
 
     type AnnotateStreamStream = BoxStream<pb::AnnotateResponse>;
@@ -193,21 +154,17 @@ impl Annotation for AnnotationGrpc {
         &self,
         req: Request<Streaming<pb::AnnotateRequest>>,
     ) -> Result<Response<Self::AnnotateStreamStream>, Status> {
-        let start = Instant::now();
-        let c = finish("AnnotateStream", start, caller(&self.service, &req).await)?;
-        let mut inbound = req.into_inner();
+        let (c, mut inbound) = authenticated(req)?;
         let service = self.service.clone();
         let (tx, rx) = tokio::sync::mpsc::channel(16);
         tokio::spawn(async move {
             while let Some(msg) = inbound.next().await {
-                let start = Instant::now();
                 let out = match msg {
-                    Ok(m) => finish(
-                        "AnnotateStream",
-                        start,
-                        service.annotate(&c, convert::annotate(m)).await,
-                    )
-                    .map(convert::annotation),
+                    Ok(m) => service
+                        .annotate(&c, convert::annotate(m))
+                        .await
+                        .map(convert::annotation)
+                        .map_err(Status::from),
                     // The client went away or sent garbage: nothing to answer.
                     Err(_) => break,
                 };
@@ -226,18 +183,10 @@ impl Annotation for AnnotationGrpc {
         &self,
         req: Request<pb::GetUsageRequest>,
     ) -> Result<Response<pb::Usage>, Status> {
-        let start = Instant::now();
-        let r = async {
-            let c = caller(&self.service, &req).await?;
-            let run_id = req.get_ref().run_id.as_str();
-            Ok(convert::usage(
-                self.service
-                    .usage(&c, Some(run_id).filter(|s| !s.is_empty()))
-                    .await?,
-            ))
-        }
-        .await;
-        finish("GetUsage", start, r).map(Response::new)
+        let (c, m) = authenticated(req)?;
+        let run_id = Some(m.run_id.as_str()).filter(|s| !s.is_empty());
+        let usage = self.service.usage(&c, run_id).await?;
+        Ok(Response::new(convert::usage(usage)))
     }
 }
 
@@ -247,67 +196,40 @@ impl Admin for AdminGrpc {
         &self,
         req: Request<pb::CreateAccountRequest>,
     ) -> Result<Response<pb::CreateAccountResponse>, Status> {
-        let start = Instant::now();
-        let r = async {
-            let c = caller(&self.service, &req).await?;
-            let m = req.into_inner();
-            let created = self
-                .service
-                .create_account(
-                    &c,
-                    crate::service::NewAccountParams {
-                        name: m.name,
-                        budget: m.budget,
-                        offline_price: m.offline_price,
-                        interactive_price: m.interactive_price,
-                    },
-                )
-                .await?;
-            Ok(pb::CreateAccountResponse {
-                account: Some(convert::account(created.account)),
-                api_key: created.api_key,
-            })
-        }
-        .await;
-        finish("CreateAccount", start, r).map(Response::new)
+        let (c, m) = authenticated(req)?;
+        let params = crate::service::NewAccountParams {
+            name: m.name,
+            budget: m.budget,
+            offline_price: m.offline_price,
+            interactive_price: m.interactive_price,
+        };
+        let created = self.service.create_account(&c, params).await?;
+        Ok(Response::new(pb::CreateAccountResponse {
+            account: Some(convert::account(created.account)),
+            api_key: created.api_key,
+        }))
     }
 
     async fn top_up(
         &self,
         req: Request<pb::TopUpRequest>,
     ) -> Result<Response<pb::Account>, Status> {
-        let start = Instant::now();
-        let r = async {
-            let c = caller(&self.service, &req).await?;
-            let m = req.get_ref();
-            Ok(convert::account(
-                self.service
-                    .top_up(&c, &m.account_id, m.amount, &m.idempotency_key)
-                    .await?,
-            ))
-        }
-        .await;
-        finish("TopUp", start, r).map(Response::new)
+        let (c, m) = authenticated(req)?;
+        let account = self
+            .service
+            .top_up(&c, &m.account_id, m.amount, &m.idempotency_key)
+            .await?;
+        Ok(Response::new(convert::account(account)))
     }
 
     async fn list_accounts(
         &self,
         req: Request<pb::ListAccountsRequest>,
     ) -> Result<Response<pb::ListAccountsResponse>, Status> {
-        let start = Instant::now();
-        let r = async {
-            let c = caller(&self.service, &req).await?;
-            Ok(pb::ListAccountsResponse {
-                accounts: self
-                    .service
-                    .list_accounts(&c)
-                    .await?
-                    .into_iter()
-                    .map(convert::account)
-                    .collect(),
-            })
-        }
-        .await;
-        finish("ListAccounts", start, r).map(Response::new)
+        let (c, _) = authenticated(req)?;
+        let accounts = self.service.list_accounts(&c).await?;
+        Ok(Response::new(pb::ListAccountsResponse {
+            accounts: accounts.into_iter().map(convert::account).collect(),
+        }))
     }
 }
