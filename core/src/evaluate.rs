@@ -10,6 +10,7 @@ use crate::env::Env;
 use crate::expert::Expert;
 use crate::policy::Policy;
 use crate::rollout::{ExpertPolicy, rollout};
+use crate::seed::{eval_episode_seed, eval_policy_seed};
 use crate::space::Action;
 
 /// Bootstrap resamples used by [`evaluate`].
@@ -72,19 +73,9 @@ pub fn expert_reference(env: &mut dyn Env, expert: &dyn Expert) -> Result<EvalSt
     )
 }
 
-/// The reset seed of episode `i` of an evaluation seeded with `seed` (a SplitMix64 mix, so nearby
-/// seeds give unrelated episodes).
-pub fn episode_seed(seed: u64, i: u64) -> u64 {
-    let mut z = seed
-        .wrapping_mul(0x9e37_79b9_7f4a_7c15)
-        .wrapping_add(i.wrapping_add(1).wrapping_mul(0xbf58_476d_1ce4_e5b9));
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
-}
-
-/// Returns of `policy` over `episodes` episodes: episode `i` resets with [`episode_seed`]`(seed, i)`
-/// and the policy randomises with a generator derived from the same seed, so one seed gives one result.
+/// Returns of `policy` over `episodes` episodes: episode `i` resets with
+/// [`eval_episode_seed`]`(seed, i)` and the policy randomises with a generator derived from the same
+/// seed, so one seed gives one result.
 pub fn evaluate(
     env: &mut dyn Env,
     policy: &dyn Policy,
@@ -97,8 +88,8 @@ pub fn evaluate(
     let mut returns = Vec::with_capacity(episodes);
     let mut lengths = Vec::with_capacity(episodes);
     for i in 0..episodes as u64 {
-        let s = episode_seed(seed, i);
-        let mut rng = ChaCha8Rng::seed_from_u64(s ^ 0x0005_eed0_fac7);
+        let s = eval_episode_seed(seed, i);
+        let mut rng = ChaCha8Rng::seed_from_u64(eval_policy_seed(s));
         let t = rollout(env, policy, s, &mut rng);
         returns.push(t.total_return());
         lengths.push(t.len());
@@ -245,11 +236,7 @@ mod tests {
     }
 
     #[test]
-    fn episode_seeds_differ() {
-        let seeds: std::collections::HashSet<u64> = (0..3)
-            .flat_map(|s| (0..100).map(move |i| episode_seed(s, i)))
-            .collect();
-        assert_eq!(seeds.len(), 300);
+    fn mean_std_is_the_population_one() {
         assert_eq!(mean_std(&[1.0, 3.0]), (2.0, 1.0));
     }
 }

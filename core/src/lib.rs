@@ -14,6 +14,7 @@
 //! - [`time_limit`]: the [`TimeLimit`] wrapper; [`determinism`]: the shared determinism check.
 //! - [`sb2`]: trained MLP experts in the `sb2-mlp-actor/v1` safetensors format ([`MlpExpert`]).
 //! - [`registry`]: the built-in environments and experts by name.
+//! - [`seed`]: SplitMix64 seed derivation (evaluation episodes, demonstrations, learner streams).
 
 pub mod dataset;
 pub mod determinism;
@@ -28,6 +29,7 @@ pub mod policy_class;
 pub mod registry;
 pub mod rollout;
 pub mod sb2;
+pub mod seed;
 pub mod space;
 pub mod tabular;
 pub mod time_limit;
@@ -37,8 +39,8 @@ pub use dataset::{AnnotationKind, Dataset, DatasetError, LabeledState};
 pub use env::{Env, Step};
 pub use envs::{EnvError, PhysicalState};
 pub use evaluate::{
-    EvalError, EvalStats, bootstrap_interval, episode_seed, evaluate, expert_reference,
-    squared_error, zero_one_loss,
+    EvalError, EvalStats, bootstrap_interval, evaluate, expert_reference, squared_error,
+    zero_one_loss,
 };
 pub use expert::Expert;
 pub use linear::LinearConfig;
@@ -48,6 +50,7 @@ pub use policy_class::{PolicyClass, UnknownPolicyClass};
 pub use registry::{EnvEntry, ExpertEntry, RegistryError, make_env, make_expert};
 pub use rollout::{ExpertPolicy, RolloutOptions, rollout, rollout_with};
 pub use sb2::{MlpExpert, Sb2Error};
+pub use seed::{demo_episode_seed, derive_seed, eval_episode_seed};
 pub use space::{Action, Space, SpaceError};
 pub use tabular::{TabularConfig, TabularModel};
 pub use time_limit::TimeLimit;

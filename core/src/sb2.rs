@@ -1,18 +1,19 @@
 //! Trained MLP experts in the `sb2-mlp-actor/v1` safetensors format (actor networks exported from
 //! rl-baselines-zoo), with their observation normalisation and deterministic heads.
 //!
-//! The forward pass keeps every weight matrix row-major `[out, in]` in `f32`, as stored, so one layer
-//! over a batch is a sequence of contiguous dot products; scratch buffers are thread-local so that
-//! labelling does not allocate once warmed up.
+//! The file is read straight into the plain-Rust network the trained policies also run on
+//! ([`crate::mlp`]'s inference network, in the file's `[out, in]` layout).
 
-use std::cell::RefCell;
 use std::collections::HashMap;
 use std::path::Path;
 
 use safetensors::{Dtype, SafeTensors};
 
 use crate::expert::Expert;
+use crate::mlp::network::{Dense, Network, ObsNorm};
 use crate::space::{Action, Space};
+
+pub use crate::mlp::network::fast_tanh;
 
 /// The format string this loader accepts.
 pub const FORMAT: &str = "sb2-mlp-actor/v1";
@@ -66,30 +67,11 @@ pub enum Head {
     Gaussian,
 }
 
-/// Observation normalisation of VecNormalize: `clamp((o - mean) / sqrt(var + eps), -clip, clip)`.
-#[derive(Debug, Clone)]
-struct ObsNorm {
-    mean: Vec<f32>,
-    /// `sqrt(var + eps)`: dividing by it (rather than multiplying by an inverse) keeps numpy's rounding.
-    std: Vec<f32>,
-    clip: f32,
-}
-
-/// One dense layer, weights row-major `[out, in]`.
-#[derive(Debug, Clone)]
-struct Dense {
-    weight: Vec<f32>,
-    bias: Vec<f32>,
-    input: usize,
-    output: usize,
-}
-
 /// A trained MLP actor loaded from an `sb2-mlp-actor/v1` file.
 #[derive(Debug, Clone)]
 pub struct MlpExpert {
-    layers: Vec<Dense>,
+    net: Network,
     head: Head,
-    norm: Option<ObsNorm>,
     log_std: Option<Vec<f32>>,
     action_low: Vec<f32>,
     action_high: Vec<f32>,
@@ -97,11 +79,6 @@ pub struct MlpExpert {
     observation_space: Space,
     action_space: Space,
     metadata: HashMap<String, String>,
-}
-
-thread_local! {
-    /// Two ping-pong activation buffers reused across calls on this thread.
-    static SCRATCH: RefCell<(Vec<f32>, Vec<f32>)> = const { RefCell::new((Vec::new(), Vec::new())) };
 }
 
 fn meta<'a>(m: &'a HashMap<String, String>, key: &'static str) -> Result<&'a str, Sb2Error> {
@@ -244,12 +221,7 @@ impl MlpExpert {
             let (input, output) = (sizes[i], sizes[i + 1]);
             let weight = tensor(&st, &format!("layers.{i}.weight"), &[output, input])?;
             let bias = tensor(&st, &format!("layers.{i}.bias"), &[output])?;
-            layers.push(Dense {
-                weight,
-                bias,
-                input,
-                output,
-            });
+            layers.push(Dense::new(weight, bias, input));
         }
 
         let norm = if parse_bool(&m, "obs_norm")? {
@@ -263,9 +235,7 @@ impl MlpExpert {
                     reason: "var + epsilon must be positive".into(),
                 });
             }
-            // Epsilon goes inside the square root: some variances are ~5e-11.
-            let std = var.iter().map(|v| (v + eps).sqrt()).collect();
-            Some(ObsNorm { mean, std, clip })
+            Some(ObsNorm::new(mean, var, eps, clip))
         } else {
             None
         };
@@ -351,9 +321,8 @@ impl MlpExpert {
         };
 
         Ok(Self {
-            layers,
+            net: Network::new(layers, norm),
             head,
-            norm,
             log_std,
             action_low,
             action_high,
@@ -371,12 +340,12 @@ impl MlpExpert {
 
     /// Input size (time feature included).
     pub fn obs_dim(&self) -> usize {
-        self.layers[0].input
+        self.net.input()
     }
 
     /// Output size (number of logits or action dimension).
     pub fn act_dim(&self) -> usize {
-        self.layers[self.layers.len() - 1].output
+        self.net.output()
     }
 
     /// The Gaussian head's state-independent log standard deviation (`None` for categorical heads).
@@ -396,9 +365,7 @@ impl MlpExpert {
 
     /// Network output (logits or Gaussian mean) on one input.
     pub fn forward(&self, obs: &[f32]) -> Vec<f32> {
-        let mut out = vec![0.0; self.act_dim()];
-        self.forward_batch_into(obs, 1, &mut out);
-        out
+        self.net.forward(obs)
     }
 
     /// Network outputs on a batch of `batch` inputs stored row-major in `inputs`
@@ -406,33 +373,7 @@ impl MlpExpert {
     ///
     /// Panics if the slice lengths do not match (a programming error: states are checked first).
     pub fn forward_batch_into(&self, inputs: &[f32], batch: usize, out: &mut [f32]) {
-        let obs_dim = self.obs_dim();
-        assert_eq!(inputs.len(), batch * obs_dim, "input length");
-        assert_eq!(out.len(), batch * self.act_dim(), "output length");
-        SCRATCH.with(|cell| {
-            let mut guard = cell.borrow_mut();
-            let (a, b) = &mut *guard;
-            a.clear();
-            a.extend_from_slice(inputs);
-            if let Some(norm) = &self.norm {
-                for row in a.chunks_exact_mut(obs_dim) {
-                    for ((x, m), s) in row.iter_mut().zip(&norm.mean).zip(&norm.std) {
-                        *x = ((*x - m) / s).clamp(-norm.clip, norm.clip);
-                    }
-                }
-            }
-            let last = self.layers.len() - 1;
-            for (i, layer) in self.layers.iter().enumerate() {
-                if i == last {
-                    layer.apply(a, batch, out, false);
-                } else {
-                    b.clear();
-                    b.resize(batch * layer.output, 0.0);
-                    layer.apply(a, batch, b, true);
-                    std::mem::swap(a, b);
-                }
-            }
-        });
+        self.net.forward_batch_into(inputs, batch, out);
     }
 
     /// The deterministic action for one network output.
@@ -465,123 +406,6 @@ impl MlpExpert {
             .map(|y| self.action_of(y))
             .collect()
     }
-}
-
-impl Dense {
-    /// `out[b, o] = act(W[o, :] . x[b, :] + bias[o])` for every row `b` of the batch.
-    fn apply(&self, x: &[f32], batch: usize, out: &mut [f32], tanh: bool) {
-        let (n_in, n_out) = (self.input, self.output);
-        let mut bi = 0;
-        // Four batch rows at a time: each weight row is loaded once for four dot products.
-        while bi + 4 <= batch {
-            let rows: [&[f32]; 4] = std::array::from_fn(|k| &x[(bi + k) * n_in..][..n_in]);
-            for (o, (wr, bias)) in self.weight.chunks_exact(n_in).zip(&self.bias).enumerate() {
-                let d = dot4(wr, rows);
-                for (k, v) in d.iter().enumerate() {
-                    out[(bi + k) * n_out + o] = v + bias;
-                }
-            }
-            bi += 4;
-        }
-        for bi in bi..batch {
-            let xr = &x[bi * n_in..(bi + 1) * n_in];
-            let orow = &mut out[bi * n_out..(bi + 1) * n_out];
-            for (o, (wr, bias)) in self.weight.chunks_exact(n_in).zip(&self.bias).enumerate() {
-                orow[o] = dot(wr, xr) + bias;
-            }
-        }
-        if tanh {
-            // A separate pass over the whole batch so that the rational tanh vectorises.
-            for v in out[..batch * n_out].iter_mut() {
-                *v = fast_tanh(*v);
-            }
-        }
-    }
-}
-
-/// Four dot products of `w` with four rows, with the same summation order as [`dot`] so that a
-/// state's label does not depend on its position in a batch.
-#[inline]
-fn dot4(w: &[f32], rows: [&[f32]; 4]) -> [f32; 4] {
-    let mut acc = [[0.0f32; 8]; 4];
-    let [r0, r1, r2, r3] = rows;
-    let chunks = w
-        .chunks_exact(8)
-        .zip(r0.chunks_exact(8))
-        .zip(r1.chunks_exact(8))
-        .zip(r2.chunks_exact(8))
-        .zip(r3.chunks_exact(8));
-    for ((((wc, c0), c1), c2), c3) in chunks {
-        for k in 0..8 {
-            acc[0][k] += wc[k] * c0[k];
-            acc[1][k] += wc[k] * c1[k];
-            acc[2][k] += wc[k] * c2[k];
-            acc[3][k] += wc[k] * c3[k];
-        }
-    }
-    let n = w.len() / 8 * 8;
-    std::array::from_fn(|j| {
-        let a = &acc[j];
-        let mut s = ((a[0] + a[4]) + (a[1] + a[5])) + ((a[2] + a[6]) + (a[3] + a[7]));
-        for (x, y) in w[n..].iter().zip(&rows[j][n..]) {
-            s += x * y;
-        }
-        s
-    })
-}
-
-/// `tanh` for f32 as a clamped rational function (the minimax approximation Eigen uses for
-/// `tanh` on floats): a few ulp from the exact value, branch-free, so a loop over it vectorises.
-/// libm's `tanhf` was most of the cost of a label.
-#[inline]
-pub fn fast_tanh(x: f32) -> f32 {
-    const CLAMP: f32 = 7.905_311;
-    const A1: f32 = 4.893_524_6e-3;
-    const A3: f32 = 6.372_619_3e-4;
-    const A5: f32 = 1.485_722_4e-5;
-    const A7: f32 = 5.122_297e-8;
-    const A9: f32 = -8.604_672e-11;
-    const A11: f32 = 2.000_188e-13;
-    const A13: f32 = -2.760_768_5e-16;
-    const B0: f32 = 4.893_525e-3;
-    const B2: f32 = 2.268_434_6e-3;
-    const B4: f32 = 1.185_347_1e-4;
-    const B6: f32 = 1.198_258_4e-6;
-    let tiny = x.abs() < 4e-4;
-    let c = x.clamp(-CLAMP, CLAMP);
-    let x2 = c * c;
-    let mut p = A13;
-    p = p * x2 + A11;
-    p = p * x2 + A9;
-    p = p * x2 + A7;
-    p = p * x2 + A5;
-    p = p * x2 + A3;
-    p = p * x2 + A1;
-    p *= c;
-    let mut q = B6;
-    q = q * x2 + B4;
-    q = q * x2 + B2;
-    q = q * x2 + B0;
-    if tiny { x } else { p / q }
-}
-
-/// Dot product with eight independent accumulators so that the compiler can vectorise it.
-#[inline]
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let ca = a.chunks_exact(8);
-    let cb = b.chunks_exact(8);
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for k in 0..8 {
-            acc[k] += x[k] * y[k];
-        }
-    }
-    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
-    for (x, y) in ra.iter().zip(rb) {
-        s += x * y;
-    }
-    s
 }
 
 impl Expert for MlpExpert {
@@ -618,44 +442,5 @@ mod tests {
     fn garbage_is_a_clear_error() {
         let err = MlpExpert::from_bytes(b"not a file").unwrap_err();
         assert!(matches!(err, Sb2Error::SafeTensors(_)), "{err}");
-    }
-
-    #[test]
-    fn fast_tanh_is_close_to_libm() {
-        let mut worst = 0.0f64;
-        for i in -200_000..=200_000 {
-            let x = i as f32 * 1e-4;
-            let err = (fast_tanh(x) as f64 - (x as f64).tanh()).abs();
-            worst = worst.max(err);
-        }
-        for x in [-1e30f32, -30.0, 30.0, 1e30, 0.0, -0.0, 1e-7] {
-            let err = (fast_tanh(x) as f64 - (x as f64).tanh()).abs();
-            worst = worst.max(err);
-        }
-        assert!(worst < 1e-6, "max error {worst}");
-    }
-
-    #[test]
-    fn dot4_sums_like_dot() {
-        let w: Vec<f32> = (0..70).map(|i| (i as f32 * 0.37).cos()).collect();
-        let rows: Vec<Vec<f32>> = (0..4)
-            .map(|r| {
-                (0..70)
-                    .map(|i| ((i * (r + 2)) as f32 * 0.11).sin())
-                    .collect()
-            })
-            .collect();
-        let d = dot4(&w, std::array::from_fn(|k| rows[k].as_slice()));
-        for k in 0..4 {
-            assert_eq!(d[k].to_bits(), dot(&w, &rows[k]).to_bits());
-        }
-    }
-
-    #[test]
-    fn dot_matches_naive_sum() {
-        let a: Vec<f32> = (0..19).map(|i| i as f32 * 0.5 - 3.0).collect();
-        let b: Vec<f32> = (0..19).map(|i| (i as f32).sin()).collect();
-        let naive: f32 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
-        assert!((dot(&a, &b) - naive).abs() < 1e-4);
     }
 }

@@ -2,27 +2,14 @@
 //! the same trajectory, which is how replays regenerate a demonstration without storing it.
 
 use stagger_core::Expert;
+use stagger_core::seed::demo_sampled_step;
 
 use super::types::{DemoMode, DemoStep, TrajectoryView};
 use crate::catalog::EnvSpec;
 use crate::error::ServiceError;
 
-fn splitmix64(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 /// The environment seed of episode `episode` of a demonstration with seed `seed`.
-pub fn episode_seed(seed: u64, episode: u32) -> u64 {
-    splitmix64(splitmix64(seed) ^ u64::from(episode))
-}
-
-/// Index of the one delivered step of an episode of `length` steps in ONE_STATE_PER_EPISODE mode.
-fn sampled_step(env_seed: u64, length: usize) -> usize {
-    (splitmix64(env_seed ^ 0xD1B5_4A32_D192_ED03) % length as u64) as usize
-}
+pub use stagger_core::seed::demo_episode_seed as episode_seed;
 
 /// Rolls `expert` out for `episodes` episodes in fresh instances of `env`.
 pub(super) fn roll_out(
@@ -66,7 +53,7 @@ pub(super) fn roll_out(
         }
         let length = steps.len() as u32;
         if mode == DemoMode::OneStatePerEpisode && !steps.is_empty() {
-            let k = sampled_step(env_seed, steps.len());
+            let k = demo_sampled_step(env_seed, steps.len());
             steps = vec![steps.swap_remove(k)];
         }
         out.push(TrajectoryView {
@@ -92,7 +79,7 @@ mod tests {
         assert_ne!(episode_seed(7, 3), episode_seed(7, 4));
         assert_ne!(episode_seed(7, 3), episode_seed(8, 3));
         for len in [1usize, 2, 17, 500] {
-            assert!(sampled_step(episode_seed(1, 2), len) < len);
+            assert!(demo_sampled_step(episode_seed(1, 2), len) < len);
         }
     }
 }
