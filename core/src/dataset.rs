@@ -64,6 +64,7 @@ pub(crate) fn read_json_lines<T: serde::de::DeserializeOwned>(
 
 /// How a state annotation was bought: inside an offline expert demonstration, or asked interactively.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "utoipa", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum AnnotationKind {
     /// A state inside a full expert demonstration trajectory.

@@ -4,6 +4,8 @@
 //! - [`env`]: the Gymnasium-shaped [`Env`] trait and [`Step`].
 //! - [`expert`]: the [`Expert`] trait.
 //! - [`dataset`]: labelled states, annotation kinds, datasets.
+//! - [`market`]: what the seller of labels and its buyers share: [`Prices`], [`Usage`] and [`Totals`],
+//!   demonstrations ([`DemoMode`], [`DemoStep`], [`DemoTrajectory`]).
 //! - [`policy`]: the [`Policy`] and [`Model`] (fitting oracle) traits.
 //! - [`policy_class`]: the policy classes by name, building a [`Model`] for a pair of spaces.
 //! - [`tabular`], [`linear`], [`mlp`]: the three classes (linear and MLP share the candle code).
@@ -22,6 +24,7 @@ pub mod envs;
 pub mod evaluate;
 pub mod expert;
 pub mod linear;
+pub mod market;
 pub mod mlp;
 pub mod policy;
 pub mod policy_class;
@@ -42,6 +45,7 @@ pub use evaluate::{
 };
 pub use expert::Expert;
 pub use linear::LinearConfig;
+pub use market::{DemoMode, DemoStep, DemoTrajectory, Prices, Totals, Usage};
 pub use mlp::{MlpConfig, MlpModel, Normalization};
 pub use policy::{FitError, FitReport, LossKind, Model, Policy};
 pub use policy_class::{PolicyClass, UnknownPolicyClass};

@@ -4,6 +4,7 @@ use serde::{Deserialize, Serialize};
 
 /// A space of observations or actions.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "utoipa", derive(utoipa::ToSchema))]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum Space {
     /// Integers `0..n`. As an observation it is a vector of length 1 holding the index.
@@ -12,10 +13,13 @@ pub enum Space {
         n: usize,
     },
     /// A box of `f32` vectors of length `low.len()`; unbounded dimensions use infinite bounds.
+    /// In JSON an infinite bound is `null` (JSON has no infinity; serde_json writes it so).
     Box {
-        /// Lower bounds, one per dimension.
+        /// Lower bounds, one per dimension (`null` in JSON: minus infinity).
+        #[cfg_attr(feature = "utoipa", schema(value_type = Vec<Option<f32>>))]
         low: Vec<f32>,
-        /// Upper bounds, one per dimension.
+        /// Upper bounds, one per dimension (`null` in JSON: plus infinity).
+        #[cfg_attr(feature = "utoipa", schema(value_type = Vec<Option<f32>>))]
         high: Vec<f32>,
     },
 }
@@ -186,6 +190,7 @@ impl Space {
 
 /// An action: a discrete index or a continuous vector.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "utoipa", derive(utoipa::ToSchema))]
 #[serde(untagged)]
 pub enum Action {
     /// Index into a discrete action space.

@@ -1,18 +1,13 @@
 //! The one interface through which a learner buys expert labels: offline demonstrations and
 //! interactive annotations, each paid for, plus the usage the seller reports.
+//!
+//! The values the seller defines (prices, usage, demonstrations) are `stagger_core::market`'s, the
+//! same types the server serves, re-exported here.
 
 use serde::{Deserialize, Serialize};
 use stagger_core::Action;
 
-/// How the seller samples states from each demonstration episode.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum DemoMode {
-    /// Every state of every episode (one offline annotation per state).
-    Full,
-    /// One uniformly drawn state per episode (state-sampled behaviour cloning).
-    OneStatePerEpisode,
-}
+pub use stagger_core::market::{DemoMode, DemoStep, DemoTrajectory, Prices, Usage};
 
 /// What a run is bound to when it opens.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -27,15 +22,6 @@ pub struct RunSpec {
     pub label: String,
 }
 
-/// Prices in integer credits per annotated state, fixed when the run opens.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Prices {
-    /// Price of one state inside an expert demonstration.
-    pub offline: u64,
-    /// Price of one state the learner asks about.
-    pub interactive: u64,
-}
-
 /// An opened run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunInfo {
@@ -48,38 +34,6 @@ pub struct RunInfo {
     /// The expert's reference return as the seller publishes it (its mean return over 20 seeded
     /// episodes in the seller's environment), if known.
     pub reference_return: Option<f64>,
-}
-
-/// One step of an expert demonstration.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DemoStep {
-    /// Time step within the episode (0 for the reset state).
-    pub t: u32,
-    /// The state.
-    pub state: Vec<f32>,
-    /// The expert's action on it.
-    pub action: Action,
-    /// Reward of the step.
-    pub reward: f64,
-    /// The episode ended inside the MDP after this step.
-    pub terminated: bool,
-    /// The episode was cut by the time limit after this step.
-    pub truncated: bool,
-}
-
-/// One expert trajectory, or in [`DemoMode::OneStatePerEpisode`] the one sampled step of it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DemoTrajectory {
-    /// Episode index within the request.
-    pub episode: u32,
-    /// Environment seed of the episode.
-    pub env_seed: u64,
-    /// The delivered (and paid) steps.
-    pub steps: Vec<DemoStep>,
-    /// Return of the whole episode.
-    pub episode_return: f64,
-    /// Length of the whole episode.
-    pub episode_length: u32,
 }
 
 /// Demonstrations bought in one request.
@@ -105,25 +59,6 @@ pub struct Labels {
     pub actions: Vec<Action>,
     /// Credits the request cost.
     pub charged: u64,
-}
-
-/// Spending of a run as the seller's ledger reports it.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Usage {
-    /// Budget the spending counts against.
-    pub budget: u64,
-    /// Credits spent.
-    pub spent: u64,
-    /// Credits left.
-    pub remaining: u64,
-    /// Offline states bought.
-    pub offline_count: u64,
-    /// Interactive states bought.
-    pub interactive_count: u64,
-    /// Credits spent on offline states.
-    pub offline_cost: u64,
-    /// Credits spent on interactive states.
-    pub interactive_cost: u64,
 }
 
 /// Why buying labels failed.
@@ -165,6 +100,12 @@ pub enum AnnotatorError {
     /// No run is open.
     #[error("no run is open: call open_run first")]
     NoRun,
+}
+
+impl From<stagger_proto::ConversionError> for AnnotatorError {
+    fn from(e: stagger_proto::ConversionError) -> Self {
+        AnnotatorError::Malformed(e.to_string())
+    }
 }
 
 /// The seller of expert labels: a metered annotation server, or the in-process stand-in for tests.

@@ -141,9 +141,11 @@ impl Annotator for InProcessAnnotator {
             trajectories.push(DemoTrajectory {
                 episode,
                 env_seed,
+                charged: steps.len() as u64 * self.prices.offline,
                 steps,
                 episode_return,
                 episode_length,
+                replayed: false,
             });
         }
         let states: u64 = trajectories.iter().map(|t| t.steps.len() as u64).sum();

@@ -4,7 +4,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use stagger_core::{Action, AnnotationKind, Dataset, Env, LabeledState, Model, Policy};
+use stagger_core::{Action, AnnotationKind, Dataset, Env, LabeledState, Model, Policy, Totals};
 
 use crate::annotator::{Annotator, AnnotatorError, DemoMode, DemoTrajectory, RunInfo, Usage};
 use crate::config::{EvalConfig, FullFit, RefitConfig};
@@ -13,7 +13,8 @@ use crate::evaluation::{EvalSummary, evaluate_policy};
 use crate::progress::Progress;
 use crate::seeds::{derive_seed, stream};
 
-/// What the learner has bought and paid, counted on its side.
+/// What the learner has bought and paid, counted on its side (checked against the seller's
+/// [`Usage`] through [`Tally::totals`]; its own field names are those of the result files).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Tally {
     /// Offline states bought.
@@ -35,25 +36,22 @@ impl Tally {
     pub fn annotations(&self) -> u64 {
         self.offline + self.interactive
     }
-    /// True when the server's ledger agrees with this tally exactly.
-    pub fn matches(&self, u: &Usage) -> bool {
-        u.offline_count == self.offline
-            && u.interactive_count == self.interactive
-            && u.offline_cost == self.offline_cost
-            && u.interactive_cost == self.interactive_cost
-            && u.spent == self.cost()
-    }
-    /// This tally in the shape of a usage report (budget fields as given).
-    pub fn as_usage(&self, budget: u64) -> Usage {
-        Usage {
-            budget,
-            spent: self.cost(),
-            remaining: budget.saturating_sub(self.cost()),
+    /// The counts and costs by kind, in the seller's shape.
+    pub fn totals(&self) -> Totals {
+        Totals {
             offline_count: self.offline,
             interactive_count: self.interactive,
             offline_cost: self.offline_cost,
             interactive_cost: self.interactive_cost,
         }
+    }
+    /// True when the server's ledger agrees with this tally exactly.
+    pub fn matches(&self, u: &Usage) -> bool {
+        u.totals() == self.totals() && u.spent == self.cost()
+    }
+    /// This tally in the shape of a usage report (budget fields as given).
+    pub fn as_usage(&self, budget: u64) -> Usage {
+        Usage::from_totals(budget, budget.saturating_sub(self.cost()), self.totals())
     }
 }
 

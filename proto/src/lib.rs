@@ -1,9 +1,9 @@
 //! The wire contract of the annotation service.
 //!
 //! - [`annotation::v1`]: messages and the tonic client/server of `proto/annotation/v1/annotation.proto`.
-//!
-//! Conversions between these messages and the domain types of `stagger-core` live with the crates that
-//! use both (server and learner), so this crate stays the contract and nothing else.
+//! - [`convert`]: `From`/`TryFrom` between those messages and the domain values of `stagger-core`
+//!   (spaces, actions, prices, usage, demonstrations), the one place both the server and the learner
+//!   convert them; each keeps only the conversions of its own types.
 
 /// Protobuf packages.
 pub mod annotation {
@@ -14,4 +14,7 @@ pub mod annotation {
     }
 }
 
+pub mod convert;
+
 pub use annotation::v1;
+pub use convert::ConversionError;

@@ -1,4 +1,5 @@
-//! Conversions between protobuf messages and the service's types, all in one file.
+//! Conversions between protobuf messages and the service's own types. The core values inside them
+//! (spaces, actions, prices, usage, demonstrations) convert with the impls of `stagger_proto::convert`.
 
 use stagger_core::{Action, Space};
 use stagger_proto::v1 as pb;
@@ -8,31 +9,17 @@ use crate::service::types::*;
 
 /// A core space as a message.
 pub fn space(s: &Space) -> pb::Space {
-    let kind = match s {
-        Space::Discrete { n } => pb::space::Kind::Discrete(pb::DiscreteSpace { n: *n as u32 }),
-        Space::Box { low, high } => pb::space::Kind::Box(pb::BoxSpace {
-            low: low.clone(),
-            high: high.clone(),
-        }),
-    };
-    pb::Space { kind: Some(kind) }
+    s.into()
 }
 
 /// A core action as a message.
 pub fn action(a: Action) -> pb::Action {
-    let kind = match a {
-        Action::Discrete(i) => pb::action::Kind::Discrete(i as u32),
-        Action::Continuous(values) => pb::action::Kind::Continuous(pb::ContinuousAction { values }),
-    };
-    pb::Action { kind: Some(kind) }
+    a.into()
 }
 
 /// Prices as a message.
 pub fn prices(p: Prices) -> pb::Prices {
-    pb::Prices {
-        offline: p.offline,
-        interactive: p.interactive,
-    }
+    p.into()
 }
 
 /// The catalogue as a message.
@@ -67,15 +54,7 @@ pub fn catalog(c: CatalogView) -> pb::Catalog {
 
 /// Usage as a message.
 pub fn usage(u: UsageView) -> pb::Usage {
-    pb::Usage {
-        budget: u.budget,
-        spent: u.spent,
-        remaining: u.remaining,
-        offline_count: u.offline_count,
-        interactive_count: u.interactive_count,
-        offline_cost: u.offline_cost,
-        interactive_cost: u.interactive_cost,
-    }
+    u.into()
 }
 
 /// A run as a message.
@@ -138,16 +117,8 @@ pub fn annotation(a: Annotation) -> pb::AnnotateResponse {
 
 /// A demonstrate request; an unknown mode number is refused.
 pub fn demonstrate(r: pb::DemonstrateRequest) -> Result<DemonstrateParams, Status> {
-    let mode = match pb::DemonstrationMode::try_from(r.mode) {
-        Ok(pb::DemonstrationMode::Full) => DemoMode::Full,
-        Ok(pb::DemonstrationMode::OneStatePerEpisode) => DemoMode::OneStatePerEpisode,
-        Err(_) => {
-            return Err(Status::invalid_argument(format!(
-                "unknown demonstration mode {}",
-                r.mode
-            )));
-        }
-    };
+    let mode = stagger_proto::convert::demo_mode(r.mode)
+        .map_err(|e| Status::invalid_argument(e.to_string()))?;
     Ok(DemonstrateParams {
         run_id: r.run_id,
         idempotency_key: r.idempotency_key,
@@ -159,24 +130,5 @@ pub fn demonstrate(r: pb::DemonstrateRequest) -> Result<DemonstrateParams, Statu
 
 /// A delivered trajectory as a message.
 pub fn trajectory(t: TrajectoryView) -> pb::Trajectory {
-    pb::Trajectory {
-        episode: t.episode,
-        env_seed: t.env_seed,
-        steps: t
-            .steps
-            .into_iter()
-            .map(|s| pb::DemoStep {
-                t: s.t,
-                state: Some(pb::State { values: s.state }),
-                action: Some(action(s.action)),
-                reward: s.reward,
-                terminated: s.terminated,
-                truncated: s.truncated,
-            })
-            .collect(),
-        episode_return: t.episode_return,
-        episode_length: t.episode_length,
-        charged: t.charged,
-        replayed: t.replayed,
-    }
+    t.into()
 }

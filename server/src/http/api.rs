@@ -1,6 +1,6 @@
 //! The `/v1` JSON API: the operations of the gRPC `Annotation` and `Admin` services, over the same
-//! [`crate::Service`] with the same semantics. Every handler authenticates, converts, calls the
-//! service and converts back; errors map in `error.rs`.
+//! [`crate::Service`] with the same semantics. Every handler authenticates, calls the service and
+//! returns its result as JSON; errors map in `error.rs`.
 //!
 //! Idempotency: the key travels in the JSON body (`idempotency_key`), as in the gRPC messages, so a
 //! request is self-contained and a retry resends the same body.
@@ -10,8 +10,11 @@ use axum::extract::State;
 
 use super::error::ApiError;
 use super::extract::{Auth, Body, Path};
-use super::schema::*;
-use crate::service::{AnnotateParams, DemonstrateParams};
+use super::schema::{AccountList, AnnotateBody, DemonstrateBody, ErrorBody, TopUpBody};
+use crate::service::{
+    AccountView, AnnotateParams, Annotation, CatalogView, CreatedAccount, DemonstrateParams,
+    Demonstration, NewAccountParams, OpenRun, RunView, UsageView,
+};
 use crate::state::AppState;
 
 /// Result of a JSON handler.
@@ -20,19 +23,19 @@ pub type ApiResult<T> = Result<Json<T>, ApiError>;
 /// Lists the experts and environments, with their spaces and default prices.
 #[utoipa::path(get, path = "/catalog", tag = "annotation",
     responses(
-        (status = 200, description = "The catalogue", body = CatalogJson),
+        (status = 200, description = "The catalogue", body = CatalogView),
         (status = 401, description = "Missing or unknown key", body = ErrorBody),
     ),
     security(("bearer" = [])))]
-pub async fn catalog(State(s): State<AppState>, Auth(_caller): Auth) -> ApiResult<CatalogJson> {
-    Ok(Json(s.service.catalog().await.into()))
+pub async fn catalog(State(s): State<AppState>, Auth(_caller): Auth) -> ApiResult<CatalogView> {
+    Ok(Json(s.service.catalog().await))
 }
 
 /// Opens a run of the calling account; its prices are fixed now.
 #[utoipa::path(post, path = "/runs", tag = "annotation",
-    request_body = OpenRunBody,
+    request_body = OpenRun,
     responses(
-        (status = 200, description = "The new run", body = RunJson),
+        (status = 200, description = "The new run", body = RunView),
         (status = 400, description = "Malformed body or expert/environment mismatch", body = ErrorBody),
         (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "The admin key has no account", body = ErrorBody),
@@ -42,16 +45,16 @@ pub async fn catalog(State(s): State<AppState>, Auth(_caller): Auth) -> ApiResul
 pub async fn open_run(
     State(s): State<AppState>,
     Auth(caller): Auth,
-    Body(body): Body<OpenRunBody>,
-) -> ApiResult<RunJson> {
-    Ok(Json(s.service.open_run(&caller, body.into()).await?.into()))
+    Body(body): Body<OpenRun>,
+) -> ApiResult<RunView> {
+    Ok(Json(s.service.open_run(&caller, body).await?))
 }
 
 /// One run with its usage (an account reads its own, the admin any).
 #[utoipa::path(get, path = "/runs/{run_id}", tag = "annotation",
     params(("run_id" = String, Path, description = "Run identifier")),
     responses(
-        (status = 200, description = "The run", body = RunJson),
+        (status = 200, description = "The run", body = RunView),
         (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "Another account's run", body = ErrorBody),
         (status = 404, description = "Unknown run", body = ErrorBody),
@@ -61,15 +64,15 @@ pub async fn get_run(
     State(s): State<AppState>,
     Auth(caller): Auth,
     Path(run_id): Path<String>,
-) -> ApiResult<RunJson> {
-    Ok(Json(s.service.get_run(&caller, &run_id).await?.into()))
+) -> ApiResult<RunView> {
+    Ok(Json(s.service.get_run(&caller, &run_id).await?))
 }
 
 /// Closes a run; later charges on it are refused (replays still work).
 #[utoipa::path(post, path = "/runs/{run_id}/close", tag = "annotation",
     params(("run_id" = String, Path, description = "Run identifier")),
     responses(
-        (status = 200, description = "The closed run", body = RunJson),
+        (status = 200, description = "The closed run", body = RunView),
         (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "Another account's run", body = ErrorBody),
         (status = 404, description = "Unknown run", body = ErrorBody),
@@ -79,8 +82,8 @@ pub async fn close_run(
     State(s): State<AppState>,
     Auth(caller): Auth,
     Path(run_id): Path<String>,
-) -> ApiResult<RunJson> {
-    Ok(Json(s.service.close_run(&caller, &run_id).await?.into()))
+) -> ApiResult<RunView> {
+    Ok(Json(s.service.close_run(&caller, &run_id).await?))
 }
 
 /// Offline demonstrations: the server rolls the run's expert out for `episodes` seeded episodes,
@@ -89,7 +92,7 @@ pub async fn close_run(
     params(("run_id" = String, Path, description = "Run identifier")),
     request_body = DemonstrateBody,
     responses(
-        (status = 200, description = "The trajectories (charged, or replayed)", body = DemonstrationJson),
+        (status = 200, description = "The trajectories (charged, or replayed)", body = Demonstration),
         (status = 400, description = "Malformed body, bad episode count, no environment", body = ErrorBody),
         (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 402, description = "Over budget; nothing charged", body = ErrorBody),
@@ -104,15 +107,15 @@ pub async fn demonstrate(
     Auth(caller): Auth,
     Path(run_id): Path<String>,
     Body(body): Body<DemonstrateBody>,
-) -> ApiResult<DemonstrationJson> {
+) -> ApiResult<Demonstration> {
     let params = DemonstrateParams {
         run_id,
         idempotency_key: body.idempotency_key,
         episodes: body.episodes,
         seed: body.seed,
-        mode: body.mode.into(),
+        mode: body.mode,
     };
-    Ok(Json(s.service.demonstrate(&caller, params).await?.into()))
+    Ok(Json(s.service.demonstrate(&caller, params).await?))
 }
 
 /// Interactive annotation: expert actions for a batch of states, each charged at the run's
@@ -121,7 +124,7 @@ pub async fn demonstrate(
     params(("run_id" = String, Path, description = "Run identifier")),
     request_body = AnnotateBody,
     responses(
-        (status = 200, description = "One action per state (charged, or replayed)", body = AnnotationJson),
+        (status = 200, description = "One action per state (charged, or replayed)", body = Annotation),
         (status = 400, description = "Malformed body, or a state outside the observation space", body = ErrorBody),
         (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 402, description = "Over budget; nothing charged", body = ErrorBody),
@@ -137,7 +140,7 @@ pub async fn annotate(
     Auth(caller): Auth,
     Path(run_id): Path<String>,
     Body(body): Body<AnnotateBody>,
-) -> ApiResult<AnnotationJson> {
+) -> ApiResult<Annotation> {
     let max = s.config.limits.max_batch;
     if body.states.len() > max {
         return Err(ApiError::too_large(format!(
@@ -150,14 +153,14 @@ pub async fn annotate(
         idempotency_key: body.idempotency_key,
         states: body.states,
     };
-    Ok(Json(s.service.annotate(&caller, params).await?.into()))
+    Ok(Json(s.service.annotate(&caller, params).await?))
 }
 
 /// Usage of one run.
 #[utoipa::path(get, path = "/runs/{run_id}/usage", tag = "annotation",
     params(("run_id" = String, Path, description = "Run identifier")),
     responses(
-        (status = 200, description = "Spending of the run", body = UsageJson),
+        (status = 200, description = "Spending of the run", body = UsageView),
         (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "Another account's run", body = ErrorBody),
         (status = 404, description = "Unknown run", body = ErrorBody),
@@ -167,27 +170,27 @@ pub async fn run_usage(
     State(s): State<AppState>,
     Auth(caller): Auth,
     Path(run_id): Path<String>,
-) -> ApiResult<UsageJson> {
-    Ok(Json(s.service.usage(&caller, Some(&run_id)).await?.into()))
+) -> ApiResult<UsageView> {
+    Ok(Json(s.service.usage(&caller, Some(&run_id)).await?))
 }
 
 /// Usage of the calling account.
 #[utoipa::path(get, path = "/usage", tag = "annotation",
     responses(
-        (status = 200, description = "Spending of the account", body = UsageJson),
+        (status = 200, description = "Spending of the account", body = UsageView),
         (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "The admin key has no account", body = ErrorBody),
     ),
     security(("bearer" = [])))]
-pub async fn account_usage(State(s): State<AppState>, Auth(caller): Auth) -> ApiResult<UsageJson> {
-    Ok(Json(s.service.usage(&caller, None).await?.into()))
+pub async fn account_usage(State(s): State<AppState>, Auth(caller): Auth) -> ApiResult<UsageView> {
+    Ok(Json(s.service.usage(&caller, None).await?))
 }
 
 /// Creates an account (admin key); its API key is returned once.
 #[utoipa::path(post, path = "/admin/accounts", tag = "admin",
-    request_body = NewAccountBody,
+    request_body = NewAccountParams,
     responses(
-        (status = 200, description = "The account and its key", body = CreatedAccountJson),
+        (status = 200, description = "The account and its key", body = CreatedAccount),
         (status = 400, description = "Malformed body", body = ErrorBody),
         (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "Not the admin key", body = ErrorBody),
@@ -196,17 +199,15 @@ pub async fn account_usage(State(s): State<AppState>, Auth(caller): Auth) -> Api
 pub async fn create_account(
     State(s): State<AppState>,
     Auth(caller): Auth,
-    Body(body): Body<NewAccountBody>,
-) -> ApiResult<CreatedAccountJson> {
-    Ok(Json(
-        s.service.create_account(&caller, body.into()).await?.into(),
-    ))
+    Body(body): Body<NewAccountParams>,
+) -> ApiResult<CreatedAccount> {
+    Ok(Json(s.service.create_account(&caller, body).await?))
 }
 
 /// Lists every account (admin key).
 #[utoipa::path(get, path = "/admin/accounts", tag = "admin",
     responses(
-        (status = 200, description = "All accounts", body = AccountListJson),
+        (status = 200, description = "All accounts", body = AccountList),
         (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "Not the admin key", body = ErrorBody),
     ),
@@ -214,11 +215,9 @@ pub async fn create_account(
 pub async fn list_accounts(
     State(s): State<AppState>,
     Auth(caller): Auth,
-) -> ApiResult<AccountListJson> {
+) -> ApiResult<AccountList> {
     let accounts = s.service.list_accounts(&caller).await?;
-    Ok(Json(AccountListJson {
-        accounts: accounts.into_iter().map(Into::into).collect(),
-    }))
+    Ok(Json(AccountList { accounts }))
 }
 
 /// Adds credits to an account (admin key); a non-empty idempotency key applies it once.
@@ -226,7 +225,7 @@ pub async fn list_accounts(
     params(("account_id" = String, Path, description = "Account identifier")),
     request_body = TopUpBody,
     responses(
-        (status = 200, description = "The account after the top-up", body = AccountJson),
+        (status = 200, description = "The account after the top-up", body = AccountView),
         (status = 400, description = "Malformed body or zero amount", body = ErrorBody),
         (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "Not the admin key", body = ErrorBody),
@@ -238,10 +237,10 @@ pub async fn top_up(
     Auth(caller): Auth,
     Path(account_id): Path<String>,
     Body(body): Body<TopUpBody>,
-) -> ApiResult<AccountJson> {
+) -> ApiResult<AccountView> {
     let a = s
         .service
         .top_up(&caller, &account_id, body.amount, &body.idempotency_key)
         .await?;
-    Ok(Json(a.into()))
+    Ok(Json(a))
 }

@@ -1,5 +1,6 @@
-//! Read-only dashboard endpoints under `/v1/dashboard`, every number computed from the ledger
-//! (DESIGN.md rule 6). An account key sees its own account and runs; the admin key sees all.
+//! Read-only dashboard endpoints under `/v1/dashboard`, every number computed from the ledger's
+//! charges (no counter kept on the side can drift from them). An account key sees its own account
+//! and runs; the admin key sees all.
 
 use axum::Json;
 use axum::extract::State;
@@ -9,21 +10,23 @@ use utoipa::IntoParams;
 use super::api::ApiResult;
 use super::error::ApiError;
 use super::extract::{Auth, Path, Query};
-use super::schema::*;
-use crate::service::{Caller, PageQuery, SeriesQuery};
+use super::schema::{AccountSummaries, ErrorBody, RunList};
+use crate::service::{
+    AccountSummary, Caller, EntriesPage, PageQuery, RunView, SeriesQuery, SpendingSeries,
+};
 use crate::state::AppState;
 
 /// Account summaries: every account for the admin key, the caller's own for an account key.
 #[utoipa::path(get, path = "/dashboard/accounts", tag = "dashboard",
     responses(
-        (status = 200, description = "Account summaries", body = AccountSummariesJson),
+        (status = 200, description = "Account summaries", body = AccountSummaries),
         (status = 401, description = "Missing or unknown key", body = ErrorBody),
     ),
     security(("bearer" = [])))]
 pub async fn accounts(
     State(s): State<AppState>,
     Auth(caller): Auth,
-) -> ApiResult<AccountSummariesJson> {
+) -> ApiResult<AccountSummaries> {
     let ids = match &caller {
         Caller::Account(id) => vec![id.clone()],
         Caller::Admin => s
@@ -36,16 +39,16 @@ pub async fn accounts(
     };
     let mut accounts = Vec::with_capacity(ids.len());
     for id in ids {
-        accounts.push(s.service.account_summary(&caller, &id).await?.into());
+        accounts.push(s.service.account_summary(&caller, &id).await?);
     }
-    Ok(Json(AccountSummariesJson { accounts }))
+    Ok(Json(AccountSummaries { accounts }))
 }
 
 /// One account: budget, spent, remaining, counts and cost by kind, run counts.
 #[utoipa::path(get, path = "/dashboard/accounts/{account_id}", tag = "dashboard",
     params(("account_id" = String, Path, description = "Account identifier")),
     responses(
-        (status = 200, description = "The account summary", body = AccountSummaryJson),
+        (status = 200, description = "The account summary", body = AccountSummary),
         (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "Another account", body = ErrorBody),
         (status = 404, description = "Unknown account", body = ErrorBody),
@@ -55,20 +58,15 @@ pub async fn account(
     State(s): State<AppState>,
     Auth(caller): Auth,
     Path(account_id): Path<String>,
-) -> ApiResult<AccountSummaryJson> {
-    Ok(Json(
-        s.service
-            .account_summary(&caller, &account_id)
-            .await?
-            .into(),
-    ))
+) -> ApiResult<AccountSummary> {
+    Ok(Json(s.service.account_summary(&caller, &account_id).await?))
 }
 
 /// The runs of one account with their usage, oldest first.
 #[utoipa::path(get, path = "/dashboard/accounts/{account_id}/runs", tag = "dashboard",
     params(("account_id" = String, Path, description = "Account identifier")),
     responses(
-        (status = 200, description = "The account's runs", body = RunListJson),
+        (status = 200, description = "The account's runs", body = RunList),
         (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "Another account", body = ErrorBody),
         (status = 404, description = "Unknown account", body = ErrorBody),
@@ -78,18 +76,16 @@ pub async fn account_runs(
     State(s): State<AppState>,
     Auth(caller): Auth,
     Path(account_id): Path<String>,
-) -> ApiResult<RunListJson> {
+) -> ApiResult<RunList> {
     let runs = s.service.list_runs(&caller, &account_id).await?;
-    Ok(Json(RunListJson {
-        runs: runs.into_iter().map(Into::into).collect(),
-    }))
+    Ok(Json(RunList { runs }))
 }
 
 /// One run: expert, environment, prices, budget, spent, remaining, counts and cost by kind.
 #[utoipa::path(get, path = "/dashboard/runs/{run_id}", tag = "dashboard",
     params(("run_id" = String, Path, description = "Run identifier")),
     responses(
-        (status = 200, description = "The run summary", body = RunJson),
+        (status = 200, description = "The run summary", body = RunView),
         (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "Another account's run", body = ErrorBody),
         (status = 404, description = "Unknown run", body = ErrorBody),
@@ -99,8 +95,8 @@ pub async fn run(
     State(s): State<AppState>,
     Auth(caller): Auth,
     Path(run_id): Path<String>,
-) -> ApiResult<RunJson> {
-    Ok(Json(s.service.run_summary(&caller, &run_id).await?.into()))
+) -> ApiResult<RunView> {
+    Ok(Json(s.service.run_summary(&caller, &run_id).await?))
 }
 
 /// Query of the ledger entries of a run.
@@ -118,7 +114,7 @@ pub struct EntriesParams {
 #[utoipa::path(get, path = "/dashboard/runs/{run_id}/entries", tag = "dashboard",
     params(("run_id" = String, Path, description = "Run identifier"), EntriesParams),
     responses(
-        (status = 200, description = "A page of entries", body = EntriesPageJson),
+        (status = 200, description = "A page of entries", body = EntriesPage),
         (status = 400, description = "Bad limit or cursor", body = ErrorBody),
         (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "Another account's run", body = ErrorBody),
@@ -130,16 +126,13 @@ pub async fn run_entries(
     Auth(caller): Auth,
     Path(run_id): Path<String>,
     Query(q): Query<EntriesParams>,
-) -> ApiResult<EntriesPageJson> {
+) -> ApiResult<EntriesPage> {
     let page = PageQuery {
         after: q.after,
         limit: q.limit,
     };
     Ok(Json(
-        s.service
-            .ledger_entries(&caller, &run_id, page)
-            .await?
-            .into(),
+        s.service.ledger_entries(&caller, &run_id, page).await?,
     ))
 }
 
@@ -165,7 +158,7 @@ pub struct SeriesParams {
 #[utoipa::path(get, path = "/dashboard/series", tag = "dashboard",
     params(SeriesParams),
     responses(
-        (status = 200, description = "The series", body = SpendingSeriesJson),
+        (status = 200, description = "The series", body = SpendingSeries),
         (status = 400, description = "Bad bucket or range", body = ErrorBody),
         (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "Another account", body = ErrorBody),
@@ -176,7 +169,7 @@ pub async fn series(
     State(s): State<AppState>,
     Auth(caller): Auth,
     Query(q): Query<SeriesParams>,
-) -> ApiResult<SpendingSeriesJson> {
+) -> ApiResult<SpendingSeries> {
     let bucket_ms = q.bucket.as_deref().map(parse_bucket).transpose()?;
     let query = SeriesQuery {
         account_id: q.account_id,
@@ -185,9 +178,7 @@ pub async fn series(
         from_ms: q.from_ms,
         to_ms: q.to_ms,
     };
-    Ok(Json(
-        s.service.spending_series(&caller, query).await?.into(),
-    ))
+    Ok(Json(s.service.spending_series(&caller, query).await?))
 }
 
 /// Parses a bucket width (`250ms`, `60s`, `5m`, `2h`, `1d`, or bare milliseconds) into milliseconds.

@@ -3,7 +3,8 @@
 //!
 //! - `api`: `/v1` operations (catalogue, runs, demonstrate, annotate, usage, admin).
 //! - `dashboard`: `/v1/dashboard` read-only views computed from the ledger.
-//! - [`schema`]: the JSON wire types with their OpenAPI schemas, and conversions.
+//! - [`schema`]: the HTTP-only JSON types (error body, path-addressed request bodies, list wrappers);
+//!   everything else is served as the service's own types.
 //! - `extract`: the bearer-key, JSON, query and path extractors (rejections in the error shape).
 //! - [`error`]: the one mapping of failures to statuses and `{"error": {"code", "message"}}`.
 //! - `openapi`: the document's fixed part and the bearer security scheme.
@@ -181,12 +182,52 @@ mod tests {
         let schemas = doc["components"]["schemas"].as_object().unwrap();
         for s in [
             "AnnotateBody",
-            "AnnotationJson",
+            "Annotation",
             "ErrorBody",
-            "SpaceJson",
-            "RunJson",
+            "Space",
+            "RunView",
+            "Usage",
+            "DemoTrajectory",
+            "LedgerEntry",
+            "AnnotationKind",
         ] {
             assert!(schemas.contains_key(s), "missing schema {s}");
+        }
+    }
+
+    #[test]
+    fn the_schemas_say_what_the_json_holds() {
+        let doc = serde_json::to_value(openapi()).unwrap();
+        let schemas = &doc["components"]["schemas"];
+        // serde_json writes an infinite f32 as null, so an unbounded box dimension is null.
+        let boxed = schemas["Space"]["oneOf"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|v| v["properties"]["type"]["enum"][0] == "box")
+            .expect("a box variant");
+        for bound in ["low", "high"] {
+            let types = &boxed["properties"][bound]["items"]["type"];
+            assert!(
+                types
+                    .as_array()
+                    .unwrap()
+                    .contains(&serde_json::json!("null")),
+                "{bound}: {types}"
+            );
+        }
+        for request in [
+            "AnnotateBody",
+            "DemonstrateBody",
+            "TopUpBody",
+            "OpenRun",
+            "NewAccountParams",
+        ] {
+            assert_eq!(
+                schemas[request]["additionalProperties"],
+                serde_json::json!(false),
+                "{request}"
+            );
         }
     }
 }

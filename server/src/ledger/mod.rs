@@ -9,6 +9,8 @@
 mod sqlite;
 
 pub use sqlite::SqliteLedger;
+/// Counts and costs by kind, what [`Ledger::totals`] sums the charges to.
+pub use stagger_core::market::Totals;
 
 use futures::future::BoxFuture;
 use serde::{Deserialize, Serialize};
@@ -169,30 +171,10 @@ pub enum ChargeOutcome {
     Replayed(IdempotencyRecord),
 }
 
-/// Counts and costs by kind.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Totals {
-    /// Offline states charged.
-    pub offline_count: u64,
-    /// Interactive states charged.
-    pub interactive_count: u64,
-    /// Credits for offline states.
-    pub offline_cost: u64,
-    /// Credits for interactive states.
-    pub interactive_cost: u64,
-}
-
-impl Totals {
-    /// Credits spent in total.
-    pub fn spent(&self) -> u64 {
-        self.offline_cost + self.interactive_cost
-    }
-}
-
 /// One ledger entry (an applied charge).
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct LedgerEntry {
-    /// Monotonic entry id.
+    /// Monotonic entry id (the pagination cursor).
     pub entry_id: u64,
     /// Run charged.
     pub run_id: String,

@@ -1,9 +1,26 @@
-//! Plain serde types of the service API: what the transports convert from and to.
+//! The types of the service API, with their OpenAPI schemas: the HTTP adapter serves them as they
+//! are and the gRPC adapter converts them to messages. The values the learner shares (prices, usage,
+//! demonstrations) are defined once in [`stagger_core::market`] and re-exported here.
+//!
+//! Request types refuse unknown fields, so a misspelt optional field is an error, not a default.
+//!
+//! Floats: states and actions are `f32` written in their shortest exact decimal form, so a state sent
+//! over HTTP hashes to the same idempotency payload as over gRPC. JSON has no infinity: an unbounded
+//! dimension of a box space is written `null`.
 
 use serde::{Deserialize, Serialize};
 use stagger_core::{Action, Space};
+use utoipa::ToSchema;
 
-use crate::ledger::{AccountRecord, LedgerEntry, RunRecord, Totals};
+use crate::ledger::{AccountRecord, LedgerEntry, RunRecord};
+
+pub use stagger_core::market::{DemoMode, DemoStep, DemoTrajectory, Prices, Usage};
+
+/// Spending of an account or a run (the service's name for [`Usage`]).
+pub type UsageView = Usage;
+
+/// One delivered trajectory (the service's name for [`DemoTrajectory`]).
+pub type TrajectoryView = DemoTrajectory;
 
 /// Who is calling, after authentication.
 #[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -15,17 +32,8 @@ pub enum Caller {
     Account(String),
 }
 
-/// Prices in integer credit units per state.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Prices {
-    /// Offline price (demonstration states).
-    pub offline: u64,
-    /// Interactive price (asked states).
-    pub interactive: u64,
-}
-
 /// One expert of the catalogue.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct ExpertInfo {
     /// Name.
     pub name: String,
@@ -40,12 +48,12 @@ pub struct ExpertInfo {
     /// Prices before per-account overrides.
     pub default_prices: Prices,
     /// The expert's mean return over 20 seeded episodes in the server's environment
-    /// (`stagger_core::expert_reference`); None without an environment.
+    /// (`stagger_core::expert_reference`); absent without an environment.
     pub reference_return: Option<f64>,
 }
 
 /// One environment of the catalogue.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct EnvironmentInfo {
     /// Name.
     pub name: String,
@@ -59,8 +67,8 @@ pub struct EnvironmentInfo {
     pub horizon: u32,
 }
 
-/// The catalogue.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// The catalogue: the experts and environments this server serves.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct CatalogView {
     /// Experts by name.
     pub experts: Vec<ExpertInfo>,
@@ -68,48 +76,14 @@ pub struct CatalogView {
     pub environments: Vec<EnvironmentInfo>,
 }
 
-/// Spending of an account or a run, computed from the ledger.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct UsageView {
-    /// Credits available in this scope (account budget, or the run's cap when it has one).
-    pub budget: u64,
-    /// Credits spent in this scope.
-    pub spent: u64,
-    /// Credits that can still be spent in this scope (for a run, also bounded by the account).
-    pub remaining: u64,
-    /// Offline states charged.
-    pub offline_count: u64,
-    /// Interactive states charged.
-    pub interactive_count: u64,
-    /// Credits for offline states.
-    pub offline_cost: u64,
-    /// Credits for interactive states.
-    pub interactive_cost: u64,
-}
-
-impl UsageView {
-    /// Builds a usage from ledger totals.
-    pub fn from_totals(budget: u64, remaining: u64, t: Totals) -> Self {
-        Self {
-            budget,
-            spent: t.spent(),
-            remaining,
-            offline_count: t.offline_count,
-            interactive_count: t.interactive_count,
-            offline_cost: t.offline_cost,
-            interactive_cost: t.interactive_cost,
-        }
-    }
-}
-
 /// An account, without its key.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 pub struct AccountView {
     /// Identifier.
     pub account_id: String,
     /// Display name.
     pub name: String,
-    /// Credits granted.
+    /// Credits granted (initial budget plus top-ups).
     pub budget: u64,
     /// Credits spent.
     pub spent: u64,
@@ -135,8 +109,8 @@ impl From<AccountRecord> for AccountView {
     }
 }
 
-/// A run with its usage.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+/// A run (session) with its fixed prices and its usage.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 pub struct RunView {
     /// Identifier.
     pub run_id: String,
@@ -146,11 +120,11 @@ pub struct RunView {
     pub expert: String,
     /// Environment (empty when the expert has none).
     pub environment: String,
-    /// Prices fixed at open.
+    /// Prices fixed when the run opened.
     pub prices: Prices,
-    /// Spending cap.
+    /// Spending cap of the run.
     pub budget_cap: Option<u64>,
-    /// Closed runs refuse charges.
+    /// Closed runs refuse new charges.
     pub closed: bool,
     /// Free text.
     pub label: String,
@@ -181,15 +155,16 @@ impl RunView {
     }
 }
 
-/// Parameters of opening a run.
-#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+/// Parameters of opening a run (the body of `POST /v1/runs`).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 pub struct OpenRun {
-    /// Expert name.
+    /// Expert name (see the catalogue).
     pub expert: String,
-    /// Environment name; `None` or empty: the expert's own.
+    /// Environment name; absent or empty: the expert's own.
     #[serde(default)]
     pub environment: Option<String>,
-    /// Spending cap of the run.
+    /// Spending cap of the run, in credits.
     #[serde(default)]
     pub budget_cap: Option<u64>,
     /// Free text shown on dashboards.
@@ -198,7 +173,8 @@ pub struct OpenRun {
 }
 
 /// Parameters of an interactive annotation.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 pub struct AnnotateParams {
     /// Run charged.
     pub run_id: String,
@@ -208,8 +184,8 @@ pub struct AnnotateParams {
     pub states: Vec<Vec<f32>>,
 }
 
-/// Result of an interactive annotation.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// Result of an interactive annotation: the labels of an annotate request.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct Annotation {
     /// The request's key.
     pub idempotency_key: String,
@@ -221,19 +197,9 @@ pub struct Annotation {
     pub replayed: bool,
 }
 
-/// How demonstration episodes are sampled.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum DemoMode {
-    /// Every state of every episode.
-    #[default]
-    Full,
-    /// One uniformly drawn state per episode.
-    OneStatePerEpisode,
-}
-
 /// Parameters of an offline demonstration.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 pub struct DemonstrateParams {
     /// Run charged.
     pub run_id: String,
@@ -248,44 +214,9 @@ pub struct DemonstrateParams {
     pub mode: DemoMode,
 }
 
-/// One step of a demonstration.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DemoStep {
-    /// Time step in the episode (0 = reset state).
-    pub t: u32,
-    /// The state.
-    pub state: Vec<f32>,
-    /// The expert's action on it.
-    pub action: Action,
-    /// Reward of taking the action.
-    pub reward: f64,
-    /// The step ended the episode inside the MDP.
-    pub terminated: bool,
-    /// The step hit the time limit.
-    pub truncated: bool,
-}
-
-/// One delivered trajectory (or its one sampled step).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct TrajectoryView {
-    /// Episode index within the request.
-    pub episode: u32,
-    /// Environment seed of the episode.
-    pub env_seed: u64,
-    /// Delivered (charged) steps.
-    pub steps: Vec<DemoStep>,
-    /// Undiscounted return of the whole episode.
-    pub episode_return: f64,
-    /// Length of the whole episode.
-    pub episode_length: u32,
-    /// Credits charged for the delivered steps.
-    pub charged: u64,
-    /// True for an idempotent replay.
-    pub replayed: bool,
-}
-
-/// Result of an offline demonstration.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// Result of an offline demonstration: all trajectories of a demonstrate request (charged and
+/// committed before they were sent).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 pub struct Demonstration {
     /// The trajectories, by episode.
     pub trajectories: Vec<TrajectoryView>,
@@ -295,23 +226,24 @@ pub struct Demonstration {
     pub replayed: bool,
 }
 
-/// Parameters of creating an account.
-#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+/// Parameters of creating an account (the body of `POST /v1/admin/accounts`).
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 pub struct NewAccountParams {
     /// Display name.
     pub name: String,
-    /// Initial budget.
+    /// Initial budget in credits.
     pub budget: u64,
-    /// Offline price override.
+    /// Offline price override for this account's new runs.
     #[serde(default)]
     pub offline_price: Option<u64>,
-    /// Interactive price override.
+    /// Interactive price override for this account's new runs.
     #[serde(default)]
     pub interactive_price: Option<u64>,
 }
 
 /// A created account and its key (shown once).
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 pub struct CreatedAccount {
     /// The account.
     pub account: AccountView,
@@ -319,12 +251,12 @@ pub struct CreatedAccount {
     pub api_key: String,
 }
 
-/// Dashboard: one account.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+/// Dashboard: one account with its spending.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 pub struct AccountSummary {
     /// The account.
     pub account: AccountView,
-    /// Its spending, computed from the ledger.
+    /// Budget, spent, remaining, counts and cost by kind, computed from the ledger.
     pub usage: UsageView,
     /// Number of runs.
     pub run_count: u64,
@@ -333,7 +265,8 @@ pub struct AccountSummary {
 }
 
 /// Dashboard: a spending time series query.
-#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 pub struct SeriesQuery {
     /// Account (default: the caller's; required for the admin unless `run_id` is given).
     #[serde(default)]
@@ -353,9 +286,9 @@ pub struct SeriesQuery {
 }
 
 /// Dashboard: one bucket of spending.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 pub struct SpendingBucket {
-    /// Bucket start, Unix milliseconds.
+    /// Bucket start, Unix milliseconds (a multiple of the bucket width).
     pub start_ms: i64,
     /// Offline states charged in the bucket.
     pub offline_count: u64,
@@ -372,20 +305,21 @@ pub struct SpendingBucket {
 }
 
 /// Dashboard: a spending time series (non-empty buckets only, oldest first).
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 pub struct SpendingSeries {
     /// Account covered.
     pub account_id: Option<String>,
     /// Run covered.
     pub run_id: Option<String>,
-    /// Bucket width.
+    /// Bucket width in milliseconds.
     pub bucket_ms: i64,
     /// Buckets.
     pub buckets: Vec<SpendingBucket>,
 }
 
 /// Dashboard: a page request over ledger entries.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
 pub struct PageQuery {
     /// Return entries with `entry_id` greater than this (the previous page's `next_after`).
     #[serde(default)]
@@ -396,12 +330,12 @@ pub struct PageQuery {
 }
 
 /// Dashboard: one page of a run's ledger entries.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 pub struct EntriesPage {
     /// Run.
     pub run_id: String,
     /// Entries, oldest first.
     pub entries: Vec<LedgerEntry>,
-    /// Pass as `after` to get the next page; `None` when this page is the last.
+    /// Pass as `after` to get the next page; absent (`null`) when this page is the last.
     pub next_after: Option<u64>,
 }
