@@ -47,7 +47,9 @@ pub use evaluate::{
 };
 pub use expert::Expert;
 pub use linear::LinearConfig;
-pub use market::{DemoMode, DemoStep, DemoTrajectory, Prices, Totals, Usage};
+pub use market::{
+    DemoError, DemoMode, DemoStep, DemoTrajectory, Prices, Totals, Usage, roll_out_demonstration,
+};
 pub use mlp::{MlpConfig, MlpModel, Normalization};
 pub use policy::{FitError, FitReport, LossKind, Model, Policy};
 pub use policy_class::{PolicyClass, UnknownPolicyClass};

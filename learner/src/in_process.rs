@@ -3,15 +3,11 @@
 
 use std::sync::Arc;
 
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use stagger_core::{Env, Expert};
 
 use crate::annotator::{
-    Annotator, AnnotatorError, DemoMode, DemoStep, DemoTrajectory, Demonstration, Labels, Prices,
-    RunInfo, RunSpec, Usage,
+    Annotator, AnnotatorError, DemoMode, Demonstration, Labels, Prices, RunInfo, RunSpec, Usage,
 };
-use crate::seeds::derive_seed;
 
 /// Labels from an expert held in this process, charged like the annotation server would.
 pub struct InProcessAnnotator {
@@ -71,30 +67,6 @@ impl InProcessAnnotator {
         self.usage.interactive_cost += interactive * self.prices.interactive;
         Ok(cost)
     }
-
-    fn rollout_expert(&mut self, env_seed: u64) -> (Vec<DemoStep>, f64) {
-        let mut obs = self.env.reset(env_seed);
-        let mut steps = Vec::new();
-        let mut ret = 0.0;
-        for t in 0.. {
-            let action = self.expert.act(&obs);
-            let step = self.env.step(&action);
-            ret += step.reward;
-            let done = step.done();
-            steps.push(DemoStep {
-                t,
-                state: std::mem::replace(&mut obs, step.obs),
-                action,
-                reward: step.reward,
-                terminated: step.terminated,
-                truncated: step.truncated,
-            });
-            if done {
-                break;
-            }
-        }
-        (steps, ret)
-    }
 }
 
 impl Annotator for InProcessAnnotator {
@@ -127,27 +99,18 @@ impl Annotator for InProcessAnnotator {
             return Err(AnnotatorError::NoRun);
         }
         self.requests += 1;
-        // Roll out first, then charge the whole request, as the server does.
-        let mut trajectories = Vec::with_capacity(episodes as usize);
-        for episode in 0..episodes {
-            let env_seed = derive_seed(seed, 0, u64::from(episode));
-            let (mut steps, episode_return) = self.rollout_expert(env_seed);
-            let episode_length = steps.len() as u32;
-            if mode == DemoMode::OneStatePerEpisode {
-                let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, 1, u64::from(episode)));
-                let pick = rng.random_range(0..steps.len());
-                steps = vec![steps.swap_remove(pick)];
-            }
-            trajectories.push(DemoTrajectory {
-                episode,
-                env_seed,
-                charged: steps.len() as u64 * self.prices.offline,
-                steps,
-                episode_return,
-                episode_length,
-                replayed: false,
-            });
-        }
+        // Roll out first, then charge the whole request, as the server does, with the server's
+        // own rollout, seeds and sampling (the environment is time-limited).
+        let trajectories = stagger_core::roll_out_demonstration(
+            self.env.as_mut(),
+            self.expert.as_ref(),
+            episodes,
+            seed,
+            mode,
+            self.prices.offline,
+            usize::MAX,
+        )
+        .map_err(|e| AnnotatorError::Malformed(e.to_string()))?;
         let states: u64 = trajectories.iter().map(|t| t.steps.len() as u64).sum();
         let charged = self.charge(states, 0)?;
         Ok(Demonstration {

@@ -1,4 +1,5 @@
-//! The one error type of the service, with the category of each failure (DESIGN.md rules 2-4).
+//! The one error type of the service, with the category of each failure (the service rules of
+//! docs/ARCHITECTURE.md: hard budgets, safe retries, clear errors).
 
 use stagger_core::SpaceError;
 

@@ -1,4 +1,5 @@
-//! The hybrid toy MDP of the Stagger paper (ALGORITHMS.md, "Hybrid toy MDP"), with its tabular expert.
+//! The hybrid toy MDP of the Warm-Stagger theorem (Li & Zhang, NeurIPS 2025; the construction
+//! follows the paper's public experiment code), with its tabular expert.
 //!
 //! States are indices: good states `E = 0..|E|`, recovery states `E' = |E|..|E|+|E'|`, the recoverable
 //! bad state `b' = |E|+|E'|` and the absorbing bad state `b = |E|+|E'|+1`. The expert's action in each

@@ -53,3 +53,128 @@ pub struct DemoTrajectory {
     /// True for an idempotent replay (nothing new was charged).
     pub replayed: bool,
 }
+
+/// Why a demonstration could not be rolled out.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DemoError {
+    /// The expert answered an action outside the environment's action space.
+    #[error("expert returned an invalid action at step {t} of episode {episode}: {source}")]
+    InvalidAction {
+        /// Episode index within the request.
+        episode: u32,
+        /// Time step within the episode.
+        t: u32,
+        /// Why the action is not in the space.
+        source: crate::space::SpaceError,
+    },
+}
+
+/// Rolls `expert` out in `env` for `episodes` seeded episodes of at most `max_steps` steps, as the
+/// seller delivers a demonstration: episode `i` is reset with
+/// [`demo_episode_seed`](crate::seed::demo_episode_seed)`(seed, i)`, every state is labelled with the
+/// expert's action, and in [`DemoMode::OneStatePerEpisode`] only the step
+/// [`demo_sampled_step`](crate::seed::demo_sampled_step) picks is delivered. Each delivered state
+/// costs `price`. The same arguments always give the same trajectories, which is how a replayed
+/// demonstration is regenerated instead of stored.
+pub fn roll_out_demonstration(
+    env: &mut dyn crate::Env,
+    expert: &dyn crate::Expert,
+    episodes: u32,
+    seed: u64,
+    mode: DemoMode,
+    price: u64,
+    max_steps: usize,
+) -> Result<Vec<DemoTrajectory>, DemoError> {
+    use crate::seed::{demo_episode_seed, demo_sampled_step};
+    let mut out = Vec::with_capacity(episodes as usize);
+    for episode in 0..episodes {
+        let env_seed = demo_episode_seed(seed, episode);
+        let mut obs = env.reset(env_seed);
+        let mut steps = Vec::new();
+        let mut episode_return = 0.0;
+        let cap = max_steps.clamp(1, u32::MAX as usize) as u32;
+        for t in 0..cap {
+            let action = expert.act(&obs);
+            env.action_space()
+                .check_action(&action)
+                .map_err(|source| DemoError::InvalidAction { episode, t, source })?;
+            let step = env.step(&action);
+            episode_return += step.reward;
+            let done = step.done();
+            steps.push(DemoStep {
+                t,
+                state: std::mem::replace(&mut obs, step.obs),
+                action,
+                reward: step.reward,
+                terminated: step.terminated,
+                truncated: step.truncated,
+            });
+            if done {
+                break;
+            }
+        }
+        let episode_length = steps.len() as u32;
+        if mode == DemoMode::OneStatePerEpisode && !steps.is_empty() {
+            let k = demo_sampled_step(env_seed, steps.len());
+            steps = vec![steps.swap_remove(k)];
+        }
+        out.push(DemoTrajectory {
+            episode,
+            env_seed,
+            charged: steps.len() as u64 * price,
+            steps,
+            episode_return,
+            episode_length,
+            replayed: false,
+        });
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::registry::{make_env, make_expert};
+    use crate::seed::{demo_episode_seed, demo_sampled_step};
+
+    #[test]
+    fn one_state_per_episode_delivers_the_sampled_step_of_the_full_episode() {
+        let mut env = make_env("cartpole").unwrap();
+        let expert = make_expert("cartpole").unwrap();
+        let full =
+            roll_out_demonstration(env.as_mut(), expert.as_ref(), 3, 11, DemoMode::Full, 2, 500)
+                .unwrap();
+        let again =
+            roll_out_demonstration(env.as_mut(), expert.as_ref(), 3, 11, DemoMode::Full, 2, 500)
+                .unwrap();
+        assert_eq!(full, again, "the same seed gives the same demonstration");
+        let one = roll_out_demonstration(
+            env.as_mut(),
+            expert.as_ref(),
+            3,
+            11,
+            DemoMode::OneStatePerEpisode,
+            2,
+            500,
+        )
+        .unwrap();
+        for (i, (f, o)) in full.iter().zip(&one).enumerate() {
+            assert_eq!(f.env_seed, demo_episode_seed(11, i as u32));
+            assert_eq!(f.episode_length as usize, f.steps.len());
+            assert_eq!(f.charged, 2 * f.steps.len() as u64);
+            assert_eq!(
+                (o.episode_length, o.episode_return),
+                (f.episode_length, f.episode_return)
+            );
+            assert_eq!(o.steps.len(), 1);
+            assert_eq!(o.charged, 2);
+            let k = demo_sampled_step(f.env_seed, f.steps.len());
+            assert_eq!(o.steps[0], f.steps[k]);
+        }
+        // The cap holds even for an environment that would go on.
+        let capped =
+            roll_out_demonstration(env.as_mut(), expert.as_ref(), 1, 11, DemoMode::Full, 1, 7)
+                .unwrap();
+        assert_eq!(capped[0].steps.len(), 7);
+    }
+}

@@ -6,12 +6,14 @@
 //!
 //! - [`prices`]: [`Prices`], credits per offline and per interactive state.
 //! - [`usage`]: [`Totals`] (counts and costs by kind) and [`Usage`] (totals against a budget).
-//! - [`demo`]: [`DemoMode`], [`DemoStep`], [`DemoTrajectory`], a delivered expert demonstration.
+//! - [`demo`]: [`DemoMode`], [`DemoStep`], [`DemoTrajectory`], a delivered expert demonstration,
+//!   and [`roll_out_demonstration`], the one way one is rolled out (by the server and by the
+//!   learner's in-process stand-in).
 
 pub mod demo;
 pub mod prices;
 pub mod usage;
 
-pub use demo::{DemoMode, DemoStep, DemoTrajectory};
+pub use demo::{DemoError, DemoMode, DemoStep, DemoTrajectory, roll_out_demonstration};
 pub use prices::Prices;
 pub use usage::{Totals, Usage};

@@ -107,7 +107,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn every_category_has_the_code_of_design_rules_2_to_4() {
+    fn every_category_has_the_code_the_service_rules_give() {
         let cases = [
             (
                 ServiceError::InvalidArgument("x".into()),

@@ -59,7 +59,7 @@ impl ApiError {
     }
 }
 
-/// The HTTP status of an error category (DESIGN.md rules 2-4).
+/// The HTTP status of an error category (see the service rules in docs/ARCHITECTURE.md).
 pub fn status(category: ErrorCategory) -> StatusCode {
     match category {
         ErrorCategory::InvalidArgument => StatusCode::BAD_REQUEST,

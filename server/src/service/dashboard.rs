@@ -1,5 +1,5 @@
-//! Read queries behind the dashboard endpoints. Every number comes from the ledger (DESIGN.md
-//! rule 6); an account sees only its own data, the admin sees everything.
+//! Read queries behind the dashboard endpoints. Every number comes from the ledger (the rule
+//! "the ledger is the source of truth", docs/ARCHITECTURE.md); an account sees only its own data, the admin sees everything.
 
 use super::Service;
 use super::types::*;
