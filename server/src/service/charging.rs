@@ -64,13 +64,28 @@ impl Service {
         let states = p.states;
         let work = async move {
             let count = states.len() as u64;
-            let actions = if states.len() <= INLINE_BATCH {
-                expert.act_batch(&states)
+            let (expert, actions) = if states.len() <= INLINE_BATCH {
+                let actions = expert.act_batch(&states);
+                (expert, actions)
             } else {
-                tokio::task::spawn_blocking(move || expert.act_batch(&states))
-                    .await
-                    .map_err(|e| ServiceError::Internal(format!("labelling task failed: {e}")))?
+                tokio::task::spawn_blocking(move || {
+                    let actions = expert.act_batch(&states);
+                    (expert, actions)
+                })
+                .await
+                .map_err(|e| ServiceError::Internal(format!("labelling task failed: {e}")))?
             };
+            // A label the expert got wrong (a NaN from an extreme state, say) is not an action: it
+            // must never be charged, nor stored as a replay no client could read back.
+            let space = expert.action_space();
+            for (index, action) in actions.iter().enumerate() {
+                space.check_action(action).map_err(|e| {
+                    ServiceError::InvalidArgument(format!(
+                        "the expert cannot label state {index} of the batch (its action is \
+                         invalid: {e}); nothing was charged"
+                    ))
+                })?;
+            }
             let stored = StoredAnnotation { actions };
             let response = serde_json::to_vec(&stored)
                 .map_err(|e| ServiceError::Internal(format!("encoding response: {e}")))?;

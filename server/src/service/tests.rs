@@ -188,3 +188,91 @@ async fn dashboard_queries_come_from_the_ledger_and_respect_ownership() {
         Err(ServiceError::PermissionDenied(_))
     ));
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_label_that_is_not_an_action_is_refused_and_never_charged() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = ServerConfig::with_data_dir(dir.path());
+    let catalog = Catalog::builtin(Some(&["ant-bullet".to_string()])).unwrap();
+    let ledger = Arc::new(SqliteLedger::open(&config.ledger_path(), 64).unwrap());
+    let s = Service::new(config, catalog, ledger, "admin-key-for-tests");
+    let expert = s.catalog_ref().expert("ant-bullet").unwrap().expert.clone();
+    let (low, high) = match expert.observation_space() {
+        stagger_core::Space::Box { low, high } => (low.clone(), high.clone()),
+        other => panic!("ant-bullet observes a box, not {other:?}"),
+    };
+    let dim = low.len();
+    // Most of its observation space is unbounded, so states of magnitude near f32::MAX there are
+    // valid inputs; on some of them the network's answer is not finite.
+    let bounded = |j: usize| low[j].is_finite() && high[j].is_finite();
+    let extreme: Vec<Vec<f32>> = (0..32u32)
+        .map(|i| {
+            (0..dim)
+                .map(|j| match (bounded(j), (i >> (j % 5)) & 1 == 1) {
+                    (true, _) => (low[j] + high[j]) / 2.0,
+                    (false, true) => 3.4e38,
+                    (false, false) => -3.4e38,
+                })
+                .collect()
+        })
+        .collect();
+    let bad = extreme
+        .iter()
+        .find(|x| expert.action_space().check_action(&expert.act(x)).is_err())
+        .expect("some extreme state gives an invalid action")
+        .clone();
+    let good: Vec<f32> = (0..dim)
+        .map(|j| {
+            if bounded(j) {
+                (low[j] + high[j]) / 2.0
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    assert!(
+        expert
+            .action_space()
+            .check_action(&expert.act(&good))
+            .is_ok()
+    );
+
+    let (caller, _) = account(&s, "a", 100).await;
+    let run = s
+        .open_run(
+            &caller,
+            OpenRun {
+                expert: "ant-bullet".into(),
+                ..Default::default()
+            },
+        )
+        .await
+        .unwrap();
+    let ask = |key: &str, states: Vec<Vec<f32>>| AnnotateParams {
+        run_id: run.run_id.clone(),
+        idempotency_key: key.into(),
+        states,
+    };
+    let e = s
+        .annotate(&caller, ask("k", vec![good.clone(), bad.clone()]))
+        .await
+        .unwrap_err();
+    assert!(
+        matches!(&e, ServiceError::InvalidArgument(m) if m.contains("state 1")),
+        "{e:?}"
+    );
+    let usage = s.usage(&caller, Some(&run.run_id)).await.unwrap();
+    assert_eq!((usage.spent, usage.interactive_count), (0, 0));
+    // Nothing was stored under the key either: it is free for a request the expert can label.
+    let a = s
+        .annotate(&caller, ask("k", vec![good.clone()]))
+        .await
+        .unwrap();
+    assert_eq!((a.charged, a.replayed), (1, false));
+    let again = s.annotate(&caller, ask("k", vec![good])).await.unwrap();
+    assert_eq!(
+        (again.charged, again.replayed, again.actions),
+        (1, true, a.actions)
+    );
+    assert_eq!(s.usage(&caller, None).await.unwrap().spent, 1);
+}
