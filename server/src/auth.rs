@@ -64,6 +64,7 @@ pub fn load_or_create_admin_key(
     }
     match std::fs::read_to_string(path) {
         Ok(text) if !text.trim().is_empty() => {
+            crate::private_files::warn_if_shared(path, "admin key file");
             return Ok((text.trim().to_owned(), AdminKeySource::File));
         }
         Ok(_) => {}

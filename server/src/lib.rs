@@ -12,6 +12,7 @@
 //! - [`http`]: the axum router: JSON API, dashboards, `/metrics`, `/openapi.json`.
 //! - [`metrics`]: the process-wide Prometheus recorder and the metric names.
 //! - `lingering`: accepted gRPC connections that close without a TCP reset.
+//! - [`private_files`]: the data directory and its files, created readable by the server's user only.
 //! - `server`: [`run`] and [`LocalServer`].
 
 pub mod auth;
@@ -23,6 +24,7 @@ pub mod http;
 pub mod ledger;
 mod lingering;
 pub mod metrics;
+pub mod private_files;
 mod server;
 pub mod service;
 mod state;

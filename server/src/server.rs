@@ -62,10 +62,11 @@ pub struct Prepared {
 /// Opens the data directory (ledger, admin key) and builds the service over `catalog`.
 pub fn prepare(config: ServerConfig, catalog: Catalog) -> Result<Prepared, ServerError> {
     let config = config.validate()?;
-    std::fs::create_dir_all(&config.data_dir).map_err(|source| ServerError::Io {
+    crate::private_files::create_dir(&config.data_dir).map_err(|source| ServerError::Io {
         context: format!("cannot create data dir {}", config.data_dir.display()),
         source,
     })?;
+    crate::private_files::warn_if_shared(&config.data_dir, "data directory");
     let (admin_key, admin_key_source) =
         auth::load_or_create_admin_key(config.admin_key.as_deref(), &config.admin_key_path())
             .map_err(|source| ServerError::Io {
@@ -315,5 +316,46 @@ impl Drop for LocalServer {
         if let Some(stop) = self.stop.take() {
             let _ = stop.send(());
         }
+    }
+}
+
+#[cfg(all(test, unix))]
+mod tests {
+    use std::os::unix::fs::PermissionsExt;
+
+    use super::*;
+
+    fn mode(p: &std::path::Path) -> u32 {
+        std::fs::metadata(p).unwrap().permissions().mode() & 0o777
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn the_data_directory_and_its_files_are_private() {
+        let tmp = tempfile::tempdir().unwrap();
+        let data = tmp.path().join("data");
+        let config = ServerConfig::with_data_dir(&data);
+        let (ledger_path, key_path) = (config.ledger_path(), config.admin_key_path());
+        let catalog = Catalog::builtin(Some(&["cartpole".to_string()])).unwrap();
+        let prepared = prepare(config, catalog).unwrap();
+        // A write, so that SQLite has made its WAL file.
+        prepared
+            .service
+            .create_account(
+                &Caller::Admin,
+                NewAccountParams {
+                    name: "a".into(),
+                    budget: 1,
+                    ..Default::default()
+                },
+            )
+            .await
+            .unwrap();
+        let mut wal = ledger_path.as_os_str().to_owned();
+        wal.push("-wal");
+        assert_eq!(mode(&data), 0o700);
+        for file in [ledger_path.clone(), key_path, wal.into()] {
+            assert_eq!(mode(&file), 0o600, "{}", file.display());
+        }
+        prepared.service.ledger().shutdown().await;
     }
 }

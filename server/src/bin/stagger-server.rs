@@ -61,10 +61,10 @@ async fn main() -> anyhow::Result<()> {
     println!("stagger-server listening: gRPC http://{grpc_addr}  HTTP http://{http_addr}");
     println!("data dir: {}", data_dir.display());
     match prepared.admin_key_source {
+        // Only where it is: the key itself would end up in terminal scroll-back and container logs.
         AdminKeySource::Generated => println!(
-            "admin key generated and saved to {} (mode 0600): {}",
-            key_path.display(),
-            prepared.admin_key
+            "admin key generated and saved to {} (mode 0600)",
+            key_path.display()
         ),
         AdminKeySource::File => println!("admin key: in {}", key_path.display()),
         AdminKeySource::Configured => println!("admin key: from the configuration"),

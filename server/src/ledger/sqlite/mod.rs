@@ -179,11 +179,15 @@ impl SqliteLedger {
         if let Some(dir) = path.parent()
             && !dir.as_os_str().is_empty()
         {
-            std::fs::create_dir_all(dir).map_err(|e| {
+            crate::private_files::create_dir(dir).map_err(|e| {
                 LedgerError::Storage(format!("cannot create {}: {e}", dir.display()))
             })?;
         }
         let lock = lock(path)?;
+        // Created private before SQLite opens it, so its WAL and shared-memory files are too.
+        crate::private_files::create_file(path)
+            .map_err(|e| LedgerError::Storage(format!("cannot create {}: {e}", path.display())))?;
+        crate::private_files::warn_if_shared(path, "ledger");
         let conn = open_connection(path).map_err(storage)?;
         match schema::prepare(&conn) {
             Ok(found) if found != schema::VERSION && found != 0 => tracing::info!(
