@@ -47,8 +47,12 @@ impl EmbeddedServer {
         let (temp, data_dir) = match &config.data_dir {
             Some(d) => (None, d.clone()),
             None => {
-                let t = tempfile::Builder::new()
-                    .prefix("stagger-ledger-")
+                let mut builder = tempfile::Builder::new();
+                builder.prefix("stagger-ledger-");
+                // Private like any data directory of the server (which warns about a shared one).
+                #[cfg(unix)]
+                builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o700));
+                let t = builder
                     .tempdir()
                     .map_err(|e| setup("cannot create a data directory", e))?;
                 let p = t.path().to_path_buf();
