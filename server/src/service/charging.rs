@@ -126,16 +126,19 @@ impl Service {
         let run = self.own_run(caller, &p.run_id).await?;
         let expert = self.served_expert(&run)?.expert.clone();
         let env = self.served_environment(&run)?.clone();
+        let price = unit_price(&run, AnnotationKind::Offline);
         let charge = Charge {
             run: &run,
             account,
             kind: AnnotationKind::Offline,
             key: &p.idempotency_key,
             payload_hash: demonstrate_hash(&run.run_id, &p),
-            // A rollout of up to `max_demo_episodes` episodes costs far more than one read.
-            check: KeyCheck::BeforeWork,
+            // A rollout of up to `max_demo_episodes` episodes costs far more than one read, and
+            // every episode delivers at least one state.
+            check: KeyCheck::BeforeWork {
+                least_cost: u64::from(p.episodes).saturating_mul(price),
+            },
         };
-        let price = unit_price(&run, AnnotationKind::Offline);
         let (episodes, seed, mode) = (p.episodes, p.seed, p.mode);
         let work = async move {
             let trajectories = tokio::task::spawn_blocking(move || {

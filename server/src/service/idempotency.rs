@@ -27,9 +27,13 @@ pub(super) enum KeyCheck {
     /// right when the work costs less than a ledger round trip (labelling a batch of states).
     InCharge,
     /// From a read of the key's record before the work, for work that is expensive (rolling out
-    /// whole episodes): a mismatched payload or a new key on a closed run is refused before any of
-    /// it, and a replay skips the charge. The charge still checks the key atomically for a new key.
-    BeforeWork,
+    /// whole episodes): a mismatched payload, a new key on a closed run, or a new key whose request
+    /// costs at least `least_cost` credits when less is left, is refused before any of it, and a
+    /// replay skips the charge. The charge still checks the key and the budget atomically.
+    BeforeWork {
+        /// The least the request can cost whatever the work delivers (0: no early budget check).
+        least_cost: u64,
+    },
 }
 
 /// One charging request as the protocol sees it.
@@ -118,15 +122,26 @@ impl Service {
         let _guard = self.enter_flight(c.account, c.key)?;
         let first = match c.check {
             KeyCheck::InCharge => None,
-            KeyCheck::BeforeWork => {
+            KeyCheck::BeforeWork { least_cost } => {
                 let first = self.ledger.idempotency(c.account, c.key).await?;
                 match &first {
                     Some(rec) => same_payload(&c, rec)?,
-                    // The ledger would refuse it too, but only after the work.
+                    // The ledger would refuse these too, but only after the work, which an
+                    // unfunded caller could then have the server do for free.
                     None if c.run.closed => {
                         return Err(ServiceError::RunClosed {
                             run_id: c.run.run_id.clone(),
                         });
+                    }
+                    None if least_cost > 0 => {
+                        let (remaining, scope) = self.spendable(c.run).await?;
+                        if remaining < least_cost {
+                            return Err(ServiceError::BudgetExhausted {
+                                scope,
+                                remaining,
+                                requested: least_cost,
+                            });
+                        }
                     }
                     None => {}
                 }

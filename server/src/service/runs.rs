@@ -73,6 +73,34 @@ impl Service {
         Ok(UsageView::from_totals(budget, remaining, totals))
     }
 
+    /// Credits the run can still spend, and the scope that binds (`"run"` when its cap leaves less
+    /// than the account, else `"account"`), from the ledger.
+    pub(super) async fn spendable(
+        &self,
+        r: &RunRecord,
+    ) -> Result<(u64, &'static str), ServiceError> {
+        let account =
+            self.ledger.account(&r.account_id).await?.ok_or_else(|| {
+                ServiceError::Internal(format!("run {} has no account", r.run_id))
+            })?;
+        let account_left = account.budget.saturating_sub(account.spent);
+        match r.budget_cap {
+            Some(cap) => {
+                let spent = self
+                    .ledger
+                    .totals(Scope::Run(r.run_id.clone()))
+                    .await?
+                    .spent();
+                let run_left = cap.saturating_sub(spent);
+                if run_left < account_left {
+                    return Ok((run_left, "run"));
+                }
+                Ok((account_left, "account"))
+            }
+            None => Ok((account_left, "account")),
+        }
+    }
+
     /// A run with its usage.
     pub(super) async fn run_view(&self, r: RunRecord) -> Result<RunView, ServiceError> {
         let usage = self.run_usage(&r).await?;

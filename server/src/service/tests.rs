@@ -276,3 +276,64 @@ async fn a_label_that_is_not_an_action_is_refused_and_never_charged() {
     );
     assert_eq!(s.usage(&caller, None).await.unwrap().spent, 1);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_demonstration_the_budget_cannot_pay_is_refused_before_any_rollout() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = service(dir.path()).await;
+    let (caller, _) = account(&s, "a", 10).await;
+    let run = s
+        .open_run(
+            &caller,
+            OpenRun {
+                expert: "cartpole".into(),
+                ..Default::default()
+            },
+        )
+        .await
+        .unwrap();
+    let demo = |key: &str, episodes: u32, mode: DemoMode| DemonstrateParams {
+        run_id: run.run_id.clone(),
+        idempotency_key: key.into(),
+        episodes,
+        seed: 3,
+        mode,
+    };
+    // 11 episodes deliver at least 11 states: more than the 10 credits left. The refusal names
+    // that least cost, not what a rollout would have delivered (cartpole's expert lasts 500 steps),
+    // so it came before any rollout.
+    let e = s
+        .demonstrate(&caller, demo("big", 11, DemoMode::Full))
+        .await
+        .unwrap_err();
+    assert_eq!(
+        e,
+        ServiceError::BudgetExhausted {
+            scope: "account",
+            remaining: 10,
+            requested: 11
+        }
+    );
+    // One that can pay is charged what it delivers; its key still replays once the budget is gone.
+    let first = s
+        .demonstrate(&caller, demo("ok", 10, DemoMode::OneStatePerEpisode))
+        .await
+        .unwrap();
+    assert_eq!((first.charged, first.replayed), (10, false));
+    assert_eq!(s.usage(&caller, None).await.unwrap().remaining, 0);
+    let again = s
+        .demonstrate(&caller, demo("ok", 10, DemoMode::OneStatePerEpisode))
+        .await
+        .unwrap();
+    assert_eq!((again.charged, again.replayed), (10, true));
+    assert_eq!(again.trajectories.len(), first.trajectories.len());
+    let e = s
+        .demonstrate(&caller, demo("more", 1, DemoMode::Full))
+        .await
+        .unwrap_err();
+    assert!(
+        matches!(e, ServiceError::BudgetExhausted { requested: 1, .. }),
+        "{e:?}"
+    );
+    assert_eq!(s.usage(&caller, None).await.unwrap().spent, 10);
+}
