@@ -134,11 +134,11 @@ impl Service {
                         });
                     }
                     None if least_cost > 0 => {
-                        let (remaining, scope) = self.spendable(c.run).await?;
-                        if remaining < least_cost {
+                        let (usage, scope) = self.run_budget(c.run).await?;
+                        if usage.remaining < least_cost {
                             return Err(ServiceError::BudgetExhausted {
                                 scope,
-                                remaining,
+                                remaining: usage.remaining,
                                 requested: least_cost,
                             });
                         }
@@ -243,7 +243,7 @@ pub(super) fn demonstrate_hash(run_id: &str, p: &DemonstrateParams) -> String {
 #[cfg(test)]
 mod tests {
     use crate::error::ServiceError;
-    use crate::service::tests::{account, params, service};
+    use crate::service::tests::{account, cartpole_run, params, service};
     use crate::service::*;
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -251,16 +251,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let s = service(dir.path()).await;
         let (caller, account_id) = account(&s, "a", 100).await;
-        let run = s
-            .open_run(
-                &caller,
-                OpenRun {
-                    expert: "cartpole".into(),
-                    ..Default::default()
-                },
-            )
-            .await
-            .unwrap();
+        let run = cartpole_run(&s, &caller).await;
         let guard = s.enter_flight(&account_id, "k").unwrap();
         let e = s
             .annotate(&caller, params(&run.run_id, "k", 2))
@@ -353,16 +344,7 @@ mod tests {
         for op in [Op::Annotate, Op::Demonstrate] {
             // Keys are scoped by account: one account per operation lets both use the same keys.
             let (caller, account_id) = account(&s, &format!("{op:?}"), 1_000_000).await;
-            let run = s
-                .open_run(
-                    &caller,
-                    OpenRun {
-                        expert: "cartpole".into(),
-                        ..Default::default()
-                    },
-                )
-                .await
-                .unwrap();
+            let run = cartpole_run(&s, &caller).await;
             let spent = async || s.usage(&caller, Some(&run.run_id)).await.unwrap().spent;
             let mut seq = Vec::new();
 

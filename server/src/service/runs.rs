@@ -60,45 +60,29 @@ impl Service {
 
     /// Budget, remaining credits and totals of one run.
     async fn run_usage(&self, r: &RunRecord) -> Result<UsageView, ServiceError> {
+        Ok(self.run_budget(r).await?.0)
+    }
+
+    /// [`Self::run_usage`], and the scope that binds what is left: `"run"` when the run's cap
+    /// leaves less than the account, else `"account"`.
+    pub(super) async fn run_budget(
+        &self,
+        r: &RunRecord,
+    ) -> Result<(UsageView, &'static str), ServiceError> {
         let totals = self.ledger.totals(Scope::Run(r.run_id.clone())).await?;
         let account =
             self.ledger.account(&r.account_id).await?.ok_or_else(|| {
                 ServiceError::Internal(format!("run {} has no account", r.run_id))
             })?;
         let account_left = account.budget.saturating_sub(account.spent);
-        let (budget, remaining) = match r.budget_cap {
-            Some(cap) => (cap, cap.saturating_sub(totals.spent()).min(account_left)),
-            None => (account.budget, account_left),
-        };
-        Ok(UsageView::from_totals(budget, remaining, totals))
-    }
-
-    /// Credits the run can still spend, and the scope that binds (`"run"` when its cap leaves less
-    /// than the account, else `"account"`), from the ledger.
-    pub(super) async fn spendable(
-        &self,
-        r: &RunRecord,
-    ) -> Result<(u64, &'static str), ServiceError> {
-        let account =
-            self.ledger.account(&r.account_id).await?.ok_or_else(|| {
-                ServiceError::Internal(format!("run {} has no account", r.run_id))
-            })?;
-        let account_left = account.budget.saturating_sub(account.spent);
-        match r.budget_cap {
-            Some(cap) => {
-                let spent = self
-                    .ledger
-                    .totals(Scope::Run(r.run_id.clone()))
-                    .await?
-                    .spent();
-                let run_left = cap.saturating_sub(spent);
-                if run_left < account_left {
-                    return Ok((run_left, "run"));
-                }
-                Ok((account_left, "account"))
+        let (budget, remaining, scope) = match r.budget_cap {
+            Some(cap) if cap.saturating_sub(totals.spent()) < account_left => {
+                (cap, cap.saturating_sub(totals.spent()), "run")
             }
-            None => Ok((account_left, "account")),
-        }
+            Some(cap) => (cap, account_left, "account"),
+            None => (account.budget, account_left, "account"),
+        };
+        Ok((UsageView::from_totals(budget, remaining, totals), scope))
     }
 
     /// A run with its usage.

@@ -34,6 +34,19 @@ pub(super) async fn account(s: &Service, name: &str, budget: u64) -> (Caller, St
     (caller, created.account.account_id)
 }
 
+/// A run of `caller` on the cartpole expert, with no cap.
+pub(super) async fn cartpole_run(s: &Service, caller: &Caller) -> RunView {
+    s.open_run(
+        caller,
+        OpenRun {
+            expert: "cartpole".into(),
+            ..Default::default()
+        },
+    )
+    .await
+    .unwrap()
+}
+
 pub(super) fn params(run_id: &str, key: &str, n: usize) -> AnnotateParams {
     AnnotateParams {
         run_id: run_id.into(),
@@ -282,16 +295,7 @@ async fn a_demonstration_the_budget_cannot_pay_is_refused_before_any_rollout() {
     let dir = tempfile::tempdir().unwrap();
     let s = service(dir.path()).await;
     let (caller, _) = account(&s, "a", 10).await;
-    let run = s
-        .open_run(
-            &caller,
-            OpenRun {
-                expert: "cartpole".into(),
-                ..Default::default()
-            },
-        )
-        .await
-        .unwrap();
+    let run = cartpole_run(&s, &caller).await;
     let demo = |key: &str, episodes: u32, mode: DemoMode| DemonstrateParams {
         run_id: run.run_id.clone(),
         idempotency_key: key.into(),
