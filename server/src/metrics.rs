@@ -91,8 +91,15 @@ fn describe() {
 }
 
 /// Records one finished request: the request counter, the latency, and the error counter when
-/// `code` is not `"ok"`.
-pub fn record_request(transport: &'static str, method: String, code: &'static str, secs: f64) {
+/// `code` is not `"ok"`. `method` is a static name (gRPC) or an owned one (HTTP's route templates); a static one is
+/// never copied.
+pub fn record_request(
+    transport: &'static str,
+    method: impl Into<metrics::SharedString>,
+    code: &'static str,
+    secs: f64,
+) {
+    let method = method.into();
     metrics::histogram!(DURATION, "transport" => transport, "method" => method.clone())
         .record(secs);
     metrics::counter!(REQUESTS, "transport" => transport, "method" => method, "code" => code)

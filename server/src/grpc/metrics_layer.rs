@@ -98,7 +98,7 @@ impl Call {
         }
         crate::metrics::record_request(
             "grpc",
-            self.method.to_owned(),
+            self.method,
             code,
             self.start.elapsed().as_secs_f64(),
         );
