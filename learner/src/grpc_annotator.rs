@@ -16,10 +16,11 @@ use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Channel, Endpoint};
 use tonic::{Code, Request, Status};
 
+use stagger_core::Action;
+
 use crate::annotator::{
-    Annotator, AnnotatorError, DemoMode, Demonstration, Labels, RunInfo, RunSpec, Usage,
+    Annotator, AnnotatorError, DemoMode, Demonstration, Labels, Prices, RunInfo, RunSpec, Usage,
 };
-use crate::convert;
 
 /// How to reach the server and how hard to try.
 #[derive(Debug, Clone)]
@@ -225,7 +226,7 @@ impl GrpcAnnotator {
                 .await
             }
         })?;
-        Ok(convert::usage_from_proto(usage.into_inner()))
+        Ok(usage.into_inner().into())
     }
 
     /// Test hook: the next `n` answers of the server are thrown away after they arrived (any charge
@@ -342,7 +343,10 @@ impl Annotator for GrpcAnnotator {
             .filter(|r| r.is_finite());
         let info = RunInfo {
             run_id: run.run_id,
-            prices: convert::prices_from_proto(run.prices)?,
+            prices: run
+                .prices
+                .map(Prices::from)
+                .ok_or_else(|| AnnotatorError::Malformed("run without prices".into()))?,
             budget_cap: run.budget_cap,
             reference_return,
         };
@@ -365,7 +369,7 @@ impl Annotator for GrpcAnnotator {
             idempotency_key: key,
             episodes,
             seed,
-            mode: convert::mode_to_proto(mode) as i32,
+            mode: v1::DemonstrationMode::from(mode) as i32,
         };
         let messages = self.call(move || {
             let mut c = client.clone();
@@ -385,7 +389,7 @@ impl Annotator for GrpcAnnotator {
         for t in messages {
             reported += t.charged;
             replayed |= t.replayed;
-            trajectories.push(convert::trajectory_from_proto(t)?);
+            trajectories.push(t.try_into()?);
         }
         if trajectories.len() != episodes as usize {
             return Err(AnnotatorError::Malformed(format!(
@@ -416,7 +420,10 @@ impl Annotator for GrpcAnnotator {
         let req = v1::AnnotateRequest {
             run_id: run.run_id.clone(),
             idempotency_key: key,
-            states: states.iter().map(|s| convert::state_to_proto(s)).collect(),
+            states: states
+                .iter()
+                .map(|s| v1::State { values: s.to_vec() })
+                .collect(),
         };
         let resp = self
             .call(move || {
@@ -444,7 +451,7 @@ impl Annotator for GrpcAnnotator {
         let actions = resp
             .actions
             .into_iter()
-            .map(convert::action_from_proto)
+            .map(Action::try_from)
             .collect::<Result<Vec<_>, _>>()?;
         Ok(Labels { actions, charged })
     }
@@ -457,7 +464,7 @@ impl Annotator for GrpcAnnotator {
             let run_id = run_id.clone();
             async move { c.get_usage(v1::GetUsageRequest { run_id }).await }
         })?;
-        Ok(convert::usage_from_proto(usage.into_inner()))
+        Ok(usage.into_inner().into())
     }
 
     fn close_run(&mut self) -> Result<(), AnnotatorError> {

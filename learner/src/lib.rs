@@ -8,7 +8,6 @@
 //! - [`in_process`]: [`InProcessAnnotator`], a core expert with the server's accounting, for tests.
 //! - `embedded`: the embedded annotation server (loopback, temporary ledger, an account); feature
 //!   `embedded`, on by default, the only part that depends on the server crate.
-//! - [`convert`]: wire messages to and from core types.
 //! - [`config`]: [`RunConfig`], algorithm names and per-algorithm settings, validated.
 //! - [`run_loop`]: [`Session`], the loop every algorithm shares (budget, aggregate, refits, evaluation,
 //!   the learner's tally).
@@ -26,7 +25,6 @@ pub mod algos;
 pub mod annotator;
 pub mod compare;
 pub mod config;
-pub mod convert;
 #[cfg(feature = "embedded")]
 pub mod embedded;
 pub mod error;
