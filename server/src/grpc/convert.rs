@@ -1,26 +1,10 @@
 //! Conversions between protobuf messages and the service's own types. The core values inside them
 //! (spaces, actions, prices, usage, demonstrations) convert with the impls of `stagger_proto::convert`.
 
-use stagger_core::{Action, Space};
 use stagger_proto::v1 as pb;
 use tonic::Status;
 
 use crate::service::types::*;
-
-/// A core space as a message.
-pub fn space(s: &Space) -> pb::Space {
-    s.into()
-}
-
-/// A core action as a message.
-pub fn action(a: Action) -> pb::Action {
-    a.into()
-}
-
-/// Prices as a message.
-pub fn prices(p: Prices) -> pb::Prices {
-    p.into()
-}
 
 /// The catalogue as a message.
 pub fn catalog(c: CatalogView) -> pb::Catalog {
@@ -32,9 +16,9 @@ pub fn catalog(c: CatalogView) -> pb::Catalog {
                 name: e.name,
                 environment: e.environment.unwrap_or_default(),
                 description: e.description,
-                observation_space: Some(space(&e.observation_space)),
-                action_space: Some(space(&e.action_space)),
-                default_prices: Some(prices(e.default_prices)),
+                observation_space: Some((&e.observation_space).into()),
+                action_space: Some((&e.action_space).into()),
+                default_prices: Some(e.default_prices.into()),
                 reference_return: e.reference_return,
             })
             .collect(),
@@ -44,17 +28,12 @@ pub fn catalog(c: CatalogView) -> pb::Catalog {
             .map(|e| pb::EnvironmentInfo {
                 name: e.name,
                 description: e.description,
-                observation_space: Some(space(&e.observation_space)),
-                action_space: Some(space(&e.action_space)),
+                observation_space: Some((&e.observation_space).into()),
+                action_space: Some((&e.action_space).into()),
                 horizon: e.horizon,
             })
             .collect(),
     }
-}
-
-/// Usage as a message.
-pub fn usage(u: UsageView) -> pb::Usage {
-    u.into()
 }
 
 /// A run as a message.
@@ -64,12 +43,12 @@ pub fn run(r: RunView) -> pb::Run {
         account_id: r.account_id,
         expert: r.expert,
         environment: r.environment,
-        prices: Some(prices(r.prices)),
+        prices: Some(r.prices.into()),
         budget_cap: r.budget_cap,
         closed: r.closed,
         label: r.label,
         created_at_ms: r.created_at_ms,
-        usage: Some(usage(r.usage)),
+        usage: Some(r.usage.into()),
     }
 }
 
@@ -109,7 +88,7 @@ pub fn annotate(r: pb::AnnotateRequest) -> AnnotateParams {
 pub fn annotation(a: Annotation) -> pb::AnnotateResponse {
     pb::AnnotateResponse {
         idempotency_key: a.idempotency_key,
-        actions: a.actions.into_iter().map(action).collect(),
+        actions: a.actions.into_iter().map(Into::into).collect(),
         charged: a.charged,
         replayed: a.replayed,
     }
@@ -126,9 +105,4 @@ pub fn demonstrate(r: pb::DemonstrateRequest) -> Result<DemonstrateParams, Statu
         seed: r.seed,
         mode,
     })
-}
-
-/// A delivered trajectory as a message.
-pub fn trajectory(t: TrajectoryView) -> pb::Trajectory {
-    t.into()
 }

@@ -131,11 +131,7 @@ impl Annotation for AnnotationGrpc {
         let params = convert::demonstrate(m)?;
         // The whole request is charged and committed before the first trajectory is sent.
         let demo = self.service.demonstrate(&c, params).await?;
-        let stream = tokio_stream::iter(
-            demo.trajectories
-                .into_iter()
-                .map(|t| Ok(convert::trajectory(t))),
-        );
+        let stream = tokio_stream::iter(demo.trajectories.into_iter().map(|t| Ok(t.into())));
         Ok(Response::new(Box::pin(stream)))
     }
 
@@ -186,7 +182,7 @@ impl Annotation for AnnotationGrpc {
         let (c, m) = authenticated(req)?;
         let run_id = Some(m.run_id.as_str()).filter(|s| !s.is_empty());
         let usage = self.service.usage(&c, run_id).await?;
-        Ok(Response::new(convert::usage(usage)))
+        Ok(Response::new(usage.into()))
     }
 }
 
