@@ -48,7 +48,8 @@ pub use evaluate::{
 pub use expert::Expert;
 pub use linear::LinearConfig;
 pub use market::{
-    DemoError, DemoMode, DemoStep, DemoTrajectory, Prices, Totals, Usage, roll_out_demonstration,
+    DemoError, DemoMode, DemoSpec, DemoStep, DemoTrajectory, Prices, Totals, Usage,
+    roll_out_demonstration,
 };
 pub use mlp::{MlpConfig, MlpModel, Normalization};
 pub use policy::{FitError, FitReport, LossKind, Model, Policy};

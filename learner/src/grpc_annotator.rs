@@ -160,6 +160,24 @@ fn is_transient(code: Code) -> bool {
     )
 }
 
+/// The wait a rate-limited refusal asks for (RESOURCE_EXHAUSTED with `x-stagger-error:
+/// rate_limited` and the delay in `x-stagger-retry-after-ms`); `None` for any other status,
+/// a spent budget included.
+fn rate_limit_delay(status: &Status) -> Option<Duration> {
+    if status.code() != Code::ResourceExhausted {
+        return None;
+    }
+    let md = status.metadata();
+    if md.get("x-stagger-error")?.to_str().ok()? != "rate_limited" {
+        return None;
+    }
+    let ms = md
+        .get("x-stagger-retry-after-ms")
+        .and_then(|v| v.to_str().ok()?.parse().ok())
+        .unwrap_or(1000);
+    Some(Duration::from_millis(ms))
+}
+
 fn map_status(status: Status) -> AnnotatorError {
     match status.code() {
         Code::ResourceExhausted => AnnotatorError::BudgetExhausted(status.message().to_string()),
@@ -264,8 +282,9 @@ impl GrpcAnnotator {
     }
 }
 
-/// Calls `attempt` again after each transient error (UNAVAILABLE, DEADLINE_EXCEEDED, ABORTED), with
-/// exponential backoff, up to `config.max_retries` times. The caller builds every attempt from the
+/// Calls `attempt` again after each transient error (UNAVAILABLE, DEADLINE_EXCEEDED, ABORTED, and a
+/// rate-limited RESOURCE_EXHAUSTED after the delay it asks for), with exponential backoff, up to
+/// `config.max_retries` times. The caller builds every attempt from the
 /// same request, so a retry carries the same idempotency key. Returns the result and the retries made.
 pub async fn with_retries<T, F, Fut>(
     config: &GrpcConfig,
@@ -280,7 +299,7 @@ where
     loop {
         match attempt().await {
             Ok(v) => return (Ok(v), retries),
-            Err(s) if is_transient(s.code()) => {
+            Err(s) if is_transient(s.code()) || rate_limit_delay(&s).is_some() => {
                 if retries >= u64::from(config.max_retries) {
                     let err = AnnotatorError::RetriesExhausted {
                         attempts: retries as u32 + 1,
@@ -289,7 +308,9 @@ where
                     return (Err(err), retries);
                 }
                 retries += 1;
-                tokio::time::sleep(delay).await;
+                // A rate-limited refusal says how long until a request passes: no sooner.
+                let wait = rate_limit_delay(&s).map_or(delay, |asked| asked.max(delay));
+                tokio::time::sleep(wait).await;
                 delay = (delay * 2).min(config.backoff_max);
             }
             Err(s) => return (Err(map_status(s)), retries),
@@ -575,5 +596,35 @@ mod tests {
         ));
         assert!(matches!(r, Err(AnnotatorError::Refused { .. })), "{r:?}");
         assert_eq!(keys.lock().unwrap().len(), 3);
+    }
+
+    #[test]
+    fn a_rate_limited_call_is_retried_after_the_delay_it_asks_for() {
+        let limited = |ms: &str| {
+            let mut s = Status::resource_exhausted("rate limited");
+            s.metadata_mut()
+                .insert("x-stagger-error", "rate_limited".parse().unwrap());
+            s.metadata_mut()
+                .insert("x-stagger-retry-after-ms", ms.parse().unwrap());
+            s
+        };
+        assert_eq!(rate_limit_delay(&limited("30")), Some(Duration::from_millis(30)));
+        let mut spent = Status::resource_exhausted("budget exhausted");
+        spent
+            .metadata_mut()
+            .insert("x-stagger-error", "budget_exhausted".parse().unwrap());
+        assert_eq!(rate_limit_delay(&spent), None);
+        let mut calls = 0;
+        let start = std::time::Instant::now();
+        let (r, retries) = block(with_retries(&fast(), || {
+            calls += 1;
+            std::future::ready(if calls == 1 {
+                Err(limited("30"))
+            } else {
+                Ok(7)
+            })
+        }));
+        assert_eq!((r.unwrap(), retries), (7, 1));
+        assert!(start.elapsed() >= Duration::from_millis(30));
     }
 }

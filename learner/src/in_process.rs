@@ -100,17 +100,30 @@ impl Annotator for InProcessAnnotator {
         }
         self.requests += 1;
         // Roll out first, then charge the whole request, as the server does, with the server's
-        // own rollout, seeds and sampling (the environment is time-limited).
+        // own rollout, seeds and sampling (the environment is time-limited), stopping as the
+        // server does once the demonstration delivers more than the budget pays for.
+        let price = self.prices.offline;
+        let affordable = (price > 0).then(|| self.limit().saturating_sub(self.usage.spent) / price);
         let trajectories = stagger_core::roll_out_demonstration(
             self.env.as_mut(),
             self.expert.as_ref(),
-            episodes,
-            seed,
-            mode,
-            self.prices.offline,
+            stagger_core::DemoSpec {
+                episodes,
+                seed,
+                mode,
+            },
+            price,
             usize::MAX,
+            affordable,
         )
-        .map_err(|e| AnnotatorError::Malformed(e.to_string()))?;
+        .map_err(|e| match e {
+            stagger_core::DemoError::Unaffordable { affordable } => {
+                AnnotatorError::BudgetExhausted(format!(
+                    "the demonstration delivers more than the {affordable} states the budget pays for"
+                ))
+            }
+            e => AnnotatorError::Malformed(e.to_string()),
+        })?;
         let states: u64 = trajectories.iter().map(|t| t.steps.len() as u64).sum();
         let charged = self.charge(states, 0)?;
         Ok(Demonstration {

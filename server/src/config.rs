@@ -101,6 +101,18 @@ pub struct Limits {
     pub max_message_bytes: usize,
     /// Most charges the ledger writer groups into one transaction. Default 512.
     pub max_group_commit: usize,
+    /// Requests per second one account may make (each call, and each message of a stream);
+    /// 0 turns the limit off. Default 0: budgets bound what an account spends and the connection
+    /// limits what it holds; a shared deployment sets this (see docs/reliability.md).
+    pub rate_per_sec: u32,
+    /// Requests an account may make at once above its rate, after a pause. Default 0: the rate.
+    pub rate_burst: u32,
+    /// Demonstrations (rollouts, replays too) one account may have in progress at once; more are
+    /// refused as rate limited. Default 2.
+    pub max_demos_per_account: u32,
+    /// Rollouts running at once on the whole server; more wait their turn. Default 0: one per
+    /// CPU core.
+    pub max_rollouts: u32,
 }
 
 impl Default for Limits {
@@ -110,6 +122,10 @@ impl Default for Limits {
             max_demo_episodes: 1000,
             max_message_bytes: 16 << 20,
             max_group_commit: 512,
+            rate_per_sec: 0,
+            rate_burst: 0,
+            max_demos_per_account: 2,
+            max_rollouts: 0,
         }
     }
 }
@@ -131,6 +147,9 @@ pub struct ServerConfig {
     pub limits: Limits,
     /// Experts to serve, by name; `None` serves every built-in expert.
     pub experts: Option<Vec<String>>,
+    /// `GET /metrics` without a key (the Prometheus convention). Default true: the metrics hold
+    /// request counts and totals, no account's data; set false to require the admin key.
+    pub public_metrics: bool,
 }
 
 impl Default for ServerConfig {
@@ -143,6 +162,7 @@ impl Default for ServerConfig {
             prices: PriceConfig::default(),
             limits: Limits::default(),
             experts: None,
+            public_metrics: true,
         }
     }
 }
@@ -169,10 +189,20 @@ impl ServerConfig {
     /// Checks ranges; every constructor path ends here.
     pub fn validate(self) -> Result<Self, ConfigError> {
         let l = &self.limits;
-        if l.max_batch == 0 || l.max_demo_episodes == 0 || l.max_group_commit == 0 {
+        if l.max_batch == 0
+            || l.max_demo_episodes == 0
+            || l.max_group_commit == 0
+            || l.max_demos_per_account == 0
+        {
             return Err(ConfigError::Invalid(
-                "limits.max_batch, limits.max_demo_episodes and limits.max_group_commit must be at least 1"
+                "limits.max_batch, limits.max_demo_episodes, limits.max_group_commit and \
+                 limits.max_demos_per_account must be at least 1"
                     .into(),
+            ));
+        }
+        if l.rate_burst > 0 && l.rate_per_sec == 0 {
+            return Err(ConfigError::Invalid(
+                "limits.rate_burst needs limits.rate_per_sec".into(),
             ));
         }
         if l.max_message_bytes < 1024 {
@@ -236,6 +266,9 @@ pub struct CliArgs {
     /// Most episodes per demonstrate request.
     #[arg(long)]
     pub max_demo_episodes: Option<u32>,
+    /// Requests per second per account (0: no limit).
+    #[arg(long)]
+    pub rate_per_sec: Option<u32>,
     /// Experts to serve (comma-separated); default all built-in experts.
     #[arg(
         long,
@@ -260,9 +293,11 @@ impl CliArgs {
             limits: RawLimits {
                 max_batch: self.max_batch,
                 max_demo_episodes: self.max_demo_episodes,
+                rate_per_sec: self.rate_per_sec,
                 ..RawLimits::default()
             },
             experts: self.experts.clone(),
+            public_metrics: None,
         }
     }
 }
@@ -287,6 +322,8 @@ pub struct RawConfig {
     pub limits: RawLimits,
     /// See [`ServerConfig::experts`].
     pub experts: Option<Vec<String>>,
+    /// See [`ServerConfig::public_metrics`].
+    pub public_metrics: Option<bool>,
 }
 
 /// Raw prices.
@@ -314,6 +351,14 @@ pub struct RawLimits {
     pub max_message_bytes: Option<usize>,
     /// See [`Limits::max_group_commit`].
     pub max_group_commit: Option<usize>,
+    /// See [`Limits::rate_per_sec`].
+    pub rate_per_sec: Option<u32>,
+    /// See [`Limits::rate_burst`].
+    pub rate_burst: Option<u32>,
+    /// See [`Limits::max_demos_per_account`].
+    pub max_demos_per_account: Option<u32>,
+    /// See [`Limits::max_rollouts`].
+    pub max_rollouts: Option<u32>,
 }
 
 impl RawConfig {
@@ -362,6 +407,13 @@ impl RawConfig {
                 "STAGGER_MAX_MESSAGE_BYTES" => {
                     raw.limits.max_message_bytes = Some(parse(&name, &value)?)
                 }
+                "STAGGER_PUBLIC_METRICS" => raw.public_metrics = Some(parse(&name, &value)?),
+                "STAGGER_RATE_PER_SEC" => raw.limits.rate_per_sec = Some(parse(&name, &value)?),
+                "STAGGER_RATE_BURST" => raw.limits.rate_burst = Some(parse(&name, &value)?),
+                "STAGGER_MAX_DEMOS_PER_ACCOUNT" => {
+                    raw.limits.max_demos_per_account = Some(parse(&name, &value)?)
+                }
+                "STAGGER_MAX_ROLLOUTS" => raw.limits.max_rollouts = Some(parse(&name, &value)?),
                 "STAGGER_EXPERTS" => {
                     raw.experts = Some(
                         value
@@ -406,7 +458,15 @@ impl RawConfig {
             &mut self.limits.max_group_commit,
             other.limits.max_group_commit,
         );
+        over(&mut self.limits.rate_per_sec, other.limits.rate_per_sec);
+        over(&mut self.limits.rate_burst, other.limits.rate_burst);
+        over(
+            &mut self.limits.max_demos_per_account,
+            other.limits.max_demos_per_account,
+        );
+        over(&mut self.limits.max_rollouts, other.limits.max_rollouts);
         over(&mut self.experts, other.experts);
+        over(&mut self.public_metrics, other.public_metrics);
     }
 
     /// Fills defaults and validates.
@@ -434,8 +494,16 @@ impl RawConfig {
                     .max_message_bytes
                     .unwrap_or(dl.max_message_bytes),
                 max_group_commit: self.limits.max_group_commit.unwrap_or(dl.max_group_commit),
+                rate_per_sec: self.limits.rate_per_sec.unwrap_or(dl.rate_per_sec),
+                rate_burst: self.limits.rate_burst.unwrap_or(dl.rate_burst),
+                max_demos_per_account: self
+                    .limits
+                    .max_demos_per_account
+                    .unwrap_or(dl.max_demos_per_account),
+                max_rollouts: self.limits.max_rollouts.unwrap_or(dl.max_rollouts),
             },
             experts: self.experts,
+            public_metrics: self.public_metrics.unwrap_or(d.public_metrics),
         }
         .validate()
     }

@@ -57,6 +57,15 @@ pub enum ServiceError {
         /// The closed run.
         run_id: String,
     },
+    /// The account sends requests faster than its rate limit, or has too much expensive work in
+    /// progress; nothing was done or charged. Retry after `retry_after_ms`.
+    #[error("rate limited: {what}; retry after {retry_after_ms} ms")]
+    RateLimited {
+        /// Which limit.
+        what: String,
+        /// How long to wait before the next attempt can pass.
+        retry_after_ms: u64,
+    },
     /// The server cannot serve now (shutting down, ledger writer gone).
     #[error("unavailable: {0}")]
     Unavailable(String),
@@ -84,6 +93,9 @@ pub enum ErrorCategory {
     InFlight,
     /// Charging a closed run (FAILED_PRECONDITION, 409).
     RunClosed,
+    /// Too many requests or too much work in progress (RESOURCE_EXHAUSTED, 429, with a retry
+    /// delay).
+    RateLimited,
     /// Try again later (UNAVAILABLE, 503).
     Unavailable,
     /// Server bug or storage failure (INTERNAL, 500).
@@ -102,6 +114,7 @@ impl ErrorCategory {
             ErrorCategory::IdempotencyMismatch => "idempotency_mismatch",
             ErrorCategory::InFlight => "in_flight",
             ErrorCategory::RunClosed => "run_closed",
+            ErrorCategory::RateLimited => "rate_limited",
             ErrorCategory::Unavailable => "unavailable",
             ErrorCategory::Internal => "internal",
         }
@@ -122,8 +135,19 @@ impl ServiceError {
             ServiceError::IdempotencyMismatch { .. } => ErrorCategory::IdempotencyMismatch,
             ServiceError::InFlight { .. } => ErrorCategory::InFlight,
             ServiceError::RunClosed { .. } => ErrorCategory::RunClosed,
+            ServiceError::RateLimited { .. } => ErrorCategory::RateLimited,
             ServiceError::Unavailable(_) => ErrorCategory::Unavailable,
             ServiceError::Internal(_) => ErrorCategory::Internal,
+        }
+    }
+}
+
+impl ServiceError {
+    /// How long the client should wait before retrying, for errors that say so.
+    pub fn retry_after_ms(&self) -> Option<u64> {
+        match self {
+            ServiceError::RateLimited { retry_after_ms, .. } => Some(*retry_after_ms),
+            _ => None,
         }
     }
 }

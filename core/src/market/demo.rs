@@ -67,26 +67,54 @@ pub enum DemoError {
         /// Why the action is not in the space.
         source: crate::space::SpaceError,
     },
+    /// The demonstration would deliver more than the buyer can pay for; the rollout stopped there.
+    #[error("the demonstration delivers more than the {affordable} states that can be paid for")]
+    Unaffordable {
+        /// The most states that could be paid for.
+        affordable: u64,
+    },
 }
 
-/// Rolls `expert` out in `env` for `episodes` seeded episodes of at most `max_steps` steps, as the
-/// seller delivers a demonstration: episode `i` is reset with
+/// What a demonstration request asks for: how many seeded episodes, and which of their states.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DemoSpec {
+    /// Number of episodes.
+    pub episodes: u32,
+    /// Seed of the request; episode `i` is reset with
+    /// [`demo_episode_seed`](crate::seed::demo_episode_seed)`(seed, i)`.
+    pub seed: u64,
+    /// Which states are delivered.
+    pub mode: DemoMode,
+}
+
+/// Rolls `expert` out in `env` for `spec.episodes` seeded episodes of at most `max_steps` steps, as
+/// the seller delivers a demonstration: episode `i` is reset with
 /// [`demo_episode_seed`](crate::seed::demo_episode_seed)`(seed, i)`, every state is labelled with the
 /// expert's action, and in [`DemoMode::OneStatePerEpisode`] only the step
 /// [`demo_sampled_step`](crate::seed::demo_sampled_step) picks is delivered. Each delivered state
 /// costs `price`. The same arguments always give the same trajectories, which is how a replayed
 /// demonstration is regenerated instead of stored.
+///
+/// With `affordable = Some(n)` the rollout stops with [`DemoError::Unaffordable`] as soon as it
+/// would deliver more than `n` states, so a buyer who cannot pay for a demonstration cannot make
+/// the seller roll out more of it than it could have paid for.
 pub fn roll_out_demonstration(
     env: &mut dyn crate::Env,
     expert: &dyn crate::Expert,
-    episodes: u32,
-    seed: u64,
-    mode: DemoMode,
+    spec: DemoSpec,
     price: u64,
     max_steps: usize,
+    affordable: Option<u64>,
 ) -> Result<Vec<DemoTrajectory>, DemoError> {
     use crate::seed::{demo_episode_seed, demo_sampled_step};
+    let DemoSpec {
+        episodes,
+        seed,
+        mode,
+    } = spec;
     let mut out = Vec::with_capacity(episodes as usize);
+    let mut delivered = 0u64;
+    let over = |delivered: u64| affordable.is_some_and(|n| delivered > n);
     for episode in 0..episodes {
         let env_seed = demo_episode_seed(seed, episode);
         let mut obs = env.reset(env_seed);
@@ -109,6 +137,11 @@ pub fn roll_out_demonstration(
                 terminated: step.terminated,
                 truncated: step.truncated,
             });
+            if mode == DemoMode::Full && over(delivered + steps.len() as u64) {
+                return Err(DemoError::Unaffordable {
+                    affordable: affordable.unwrap_or(0),
+                });
+            }
             if done {
                 break;
             }
@@ -117,6 +150,12 @@ pub fn roll_out_demonstration(
         if mode == DemoMode::OneStatePerEpisode && !steps.is_empty() {
             let k = demo_sampled_step(env_seed, steps.len());
             steps = vec![steps.swap_remove(k)];
+        }
+        delivered += steps.len() as u64;
+        if over(delivered) {
+            return Err(DemoError::Unaffordable {
+                affordable: affordable.unwrap_or(0),
+            });
         }
         out.push(DemoTrajectory {
             episode,
@@ -142,20 +181,19 @@ mod tests {
         let mut env = make_env("cartpole").unwrap();
         let expert = make_expert("cartpole").unwrap();
         let full =
-            roll_out_demonstration(env.as_mut(), expert.as_ref(), 3, 11, DemoMode::Full, 2, 500)
+            roll_out_demonstration(env.as_mut(), expert.as_ref(), spec(3, DemoMode::Full), 2, 500, None)
                 .unwrap();
         let again =
-            roll_out_demonstration(env.as_mut(), expert.as_ref(), 3, 11, DemoMode::Full, 2, 500)
+            roll_out_demonstration(env.as_mut(), expert.as_ref(), spec(3, DemoMode::Full), 2, 500, None)
                 .unwrap();
         assert_eq!(full, again, "the same seed gives the same demonstration");
         let one = roll_out_demonstration(
             env.as_mut(),
             expert.as_ref(),
-            3,
-            11,
-            DemoMode::OneStatePerEpisode,
+            spec(3, DemoMode::OneStatePerEpisode),
             2,
             500,
+            None,
         )
         .unwrap();
         for (i, (f, o)) in full.iter().zip(&one).enumerate() {
@@ -173,8 +211,54 @@ mod tests {
         }
         // The cap holds even for an environment that would go on.
         let capped =
-            roll_out_demonstration(env.as_mut(), expert.as_ref(), 1, 11, DemoMode::Full, 1, 7)
+            roll_out_demonstration(env.as_mut(), expert.as_ref(), spec(1, DemoMode::Full), 1, 7, None)
                 .unwrap();
         assert_eq!(capped[0].steps.len(), 7);
+    }
+
+    fn spec(episodes: u32, mode: DemoMode) -> DemoSpec {
+        DemoSpec {
+            episodes,
+            seed: 11,
+            mode,
+        }
+    }
+
+    #[test]
+    fn an_unaffordable_demonstration_stops_once_it_delivers_more_than_can_be_paid_for() {
+        let mut env = make_env("cartpole").unwrap();
+        let expert = make_expert("cartpole").unwrap();
+        let full = spec(3, DemoMode::Full);
+        let all = roll_out_demonstration(env.as_mut(), expert.as_ref(), full, 1, 500, None).unwrap();
+        let states: u64 = all.iter().map(|t| t.steps.len() as u64).sum();
+        // Exactly affordable: delivered whole.
+        let exact =
+            roll_out_demonstration(env.as_mut(), expert.as_ref(), full, 1, 500, Some(states));
+        assert_eq!(exact.as_ref(), Ok(&all));
+        // One state short: refused, and the expert was asked about at most one state too many.
+        struct Counting<'a>(&'a dyn crate::Expert, std::sync::atomic::AtomicU64);
+        impl crate::Expert for Counting<'_> {
+            fn observation_space(&self) -> &crate::Space {
+                self.0.observation_space()
+            }
+            fn action_space(&self) -> &crate::Space {
+                self.0.action_space()
+            }
+            fn act(&self, obs: &[f32]) -> crate::Action {
+                self.1.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                self.0.act(obs)
+            }
+        }
+        let counting = Counting(expert.as_ref(), std::sync::atomic::AtomicU64::new(0));
+        let short = roll_out_demonstration(env.as_mut(), &counting, full, 1, 500, Some(10));
+        assert_eq!(short, Err(DemoError::Unaffordable { affordable: 10 }));
+        assert_eq!(counting.1.into_inner(), 11);
+        // One state per episode costs one state each, however long the episodes are.
+        let one = spec(3, DemoMode::OneStatePerEpisode);
+        assert!(roll_out_demonstration(env.as_mut(), expert.as_ref(), one, 1, 500, Some(3)).is_ok());
+        assert_eq!(
+            roll_out_demonstration(env.as_mut(), expert.as_ref(), one, 1, 500, Some(2)),
+            Err(DemoError::Unaffordable { affordable: 2 })
+        );
     }
 }

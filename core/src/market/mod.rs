@@ -14,6 +14,6 @@ pub mod demo;
 pub mod prices;
 pub mod usage;
 
-pub use demo::{DemoError, DemoMode, DemoStep, DemoTrajectory, roll_out_demonstration};
+pub use demo::{DemoError, DemoMode, DemoSpec, DemoStep, DemoTrajectory, roll_out_demonstration};
 pub use prices::Prices;
 pub use usage::{Totals, Usage};

@@ -156,11 +156,14 @@ impl Annotation for AnnotationGrpc {
         tokio::spawn(async move {
             while let Some(msg) = inbound.next().await {
                 let out = match msg {
-                    Ok(m) => service
-                        .annotate(&c, convert::annotate(m))
-                        .await
-                        .map(convert::annotation)
-                        .map_err(Status::from),
+                    Ok(m) => match service.admit(&c) {
+                        Ok(()) => service
+                            .annotate(&c, convert::annotate(m))
+                            .await
+                            .map(convert::annotation)
+                            .map_err(Status::from),
+                        Err(e) => Err(Status::from(e)),
+                    },
                     // The client went away or sent garbage: nothing to answer.
                     Err(_) => break,
                 };

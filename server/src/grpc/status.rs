@@ -18,7 +18,7 @@ pub fn code(category: ErrorCategory) -> Code {
         ErrorCategory::NotFound => Code::NotFound,
         ErrorCategory::Unauthenticated => Code::Unauthenticated,
         ErrorCategory::PermissionDenied => Code::PermissionDenied,
-        ErrorCategory::BudgetExhausted => Code::ResourceExhausted,
+        ErrorCategory::BudgetExhausted | ErrorCategory::RateLimited => Code::ResourceExhausted,
         ErrorCategory::IdempotencyMismatch | ErrorCategory::RunClosed => Code::FailedPrecondition,
         ErrorCategory::InFlight => Code::Aborted,
         ErrorCategory::Unavailable => Code::Unavailable,
@@ -31,7 +31,7 @@ pub const ERROR_KEY: &str = "x-stagger-error";
 
 /// Every category, to read a category name back (`code` above is exhaustive: a new category
 /// fails to compile there first).
-const CATEGORIES: [ErrorCategory; 10] = [
+const CATEGORIES: [ErrorCategory; 11] = [
     ErrorCategory::InvalidArgument,
     ErrorCategory::NotFound,
     ErrorCategory::Unauthenticated,
@@ -40,16 +40,25 @@ const CATEGORIES: [ErrorCategory; 10] = [
     ErrorCategory::IdempotencyMismatch,
     ErrorCategory::InFlight,
     ErrorCategory::RunClosed,
+    ErrorCategory::RateLimited,
     ErrorCategory::Unavailable,
     ErrorCategory::Internal,
 ];
 
-/// Converts a service error; the message is the error's text, and the category travels in the
-/// `x-stagger-error` metadata.
+/// Metadata key of the retry delay of a rate-limited call, in milliseconds.
+pub const RETRY_AFTER_MS_KEY: &str = "x-stagger-retry-after-ms";
+
+/// Converts a service error; the message is the error's text, the category travels in the
+/// `x-stagger-error` metadata, and a retry delay in `x-stagger-retry-after-ms`.
 pub fn to_status(e: &ServiceError) -> Status {
     let mut s = Status::new(code(e.category()), e.to_string());
     if let Ok(v) = e.category().as_str().parse() {
         s.metadata_mut().insert(ERROR_KEY, v);
+    }
+    if let Some(ms) = e.retry_after_ms()
+        && let Ok(v) = ms.to_string().parse()
+    {
+        s.metadata_mut().insert(RETRY_AFTER_MS_KEY, v);
     }
     s
 }
@@ -138,6 +147,13 @@ mod tests {
             (
                 ServiceError::RunClosed { run_id: "r".into() },
                 Code::FailedPrecondition,
+            ),
+            (
+                ServiceError::RateLimited {
+                    what: "x".into(),
+                    retry_after_ms: 1500,
+                },
+                Code::ResourceExhausted,
             ),
             (ServiceError::Unavailable("x".into()), Code::Unavailable),
             (ServiceError::Internal("x".into()), Code::Internal),

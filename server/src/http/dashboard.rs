@@ -10,9 +10,10 @@ use utoipa::IntoParams;
 use super::api::ApiResult;
 use super::error::ApiError;
 use super::extract::{Auth, Path, Query};
-use super::schema::{AccountSummaries, ErrorBody, RunList};
+use super::schema::{AccountSummaries, ErrorBody};
 use crate::service::{
-    AccountSummary, Caller, EntriesPage, PageQuery, RunView, SeriesQuery, SpendingSeries,
+    AccountSummary, Caller, EntriesPage, PageQuery, RunView, RunsPage, RunsQuery, SeriesQuery,
+    SpendingSeries,
 };
 use crate::state::AppState;
 
@@ -62,11 +63,24 @@ pub async fn account(
     Ok(Json(s.service.account_summary(&caller, &account_id).await?))
 }
 
-/// The runs of one account with their usage, oldest first.
+/// Query of the runs of an account.
+#[derive(Debug, Clone, Default, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct RunsParams {
+    /// Page size, 1 to 1000 (default 100).
+    pub limit: Option<u32>,
+    /// Cursor: the `next_after` of the previous page (the runs after that run).
+    pub after: Option<String>,
+}
+
+/// One page of the runs of an account with their usage, oldest first; follow `next_after` until
+/// it is `null`.
 #[utoipa::path(get, path = "/dashboard/accounts/{account_id}/runs", tag = "dashboard",
-    params(("account_id" = String, Path, description = "Account identifier")),
+    params(("account_id" = String, Path, description = "Account identifier"), RunsParams),
     responses(
-        (status = 200, description = "The account's runs", body = RunList),
+        (status = 200, description = "A page of the account's runs", body = RunsPage),
+        (status = 400, description = "Bad limit or cursor", body = ErrorBody),
         (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "Another account", body = ErrorBody),
         (status = 404, description = "Unknown account", body = ErrorBody),
@@ -76,9 +90,15 @@ pub async fn account_runs(
     State(s): State<AppState>,
     Auth(caller): Auth,
     Path(account_id): Path<String>,
-) -> ApiResult<RunList> {
-    let runs = s.service.list_runs(&caller, &account_id).await?;
-    Ok(Json(RunList { runs }))
+    Query(q): Query<RunsParams>,
+) -> ApiResult<RunsPage> {
+    let page = RunsQuery {
+        after: q.after,
+        limit: q.limit,
+    };
+    Ok(Json(
+        s.service.list_runs(&caller, &account_id, page).await?,
+    ))
 }
 
 /// One run: expert, environment, prices, budget, spent, remaining, counts and cost by kind.

@@ -32,6 +32,8 @@ pub struct ApiError {
     pub code: &'static str,
     /// What went wrong, for people.
     pub message: String,
+    /// Seconds to wait before retrying (the `Retry-After` header), for rate-limited requests.
+    pub retry_after_secs: Option<u64>,
 }
 
 /// The error code of a response, left in its extensions for the metrics middleware.
@@ -45,6 +47,7 @@ impl ApiError {
             status,
             code,
             message: message.into(),
+            retry_after_secs: None,
         }
     }
 
@@ -67,6 +70,7 @@ pub fn status(category: ErrorCategory) -> StatusCode {
         ErrorCategory::Unauthenticated => StatusCode::UNAUTHORIZED,
         ErrorCategory::PermissionDenied => StatusCode::FORBIDDEN,
         ErrorCategory::BudgetExhausted => StatusCode::PAYMENT_REQUIRED,
+        ErrorCategory::RateLimited => StatusCode::TOO_MANY_REQUESTS,
         ErrorCategory::IdempotencyMismatch => StatusCode::UNPROCESSABLE_ENTITY,
         ErrorCategory::InFlight | ErrorCategory::RunClosed => StatusCode::CONFLICT,
         ErrorCategory::Unavailable => StatusCode::SERVICE_UNAVAILABLE,
@@ -80,7 +84,11 @@ impl From<ServiceError> for ApiError {
         if category == ErrorCategory::Internal {
             tracing::error!(error = %e, "internal error");
         }
-        Self::new(status(category), category.as_str(), e.to_string())
+        Self {
+            // Retry-After counts whole seconds: round up, so a client that waits that long passes.
+            retry_after_secs: e.retry_after_ms().map(|ms| ms.div_ceil(1000).max(1)),
+            ..Self::new(status(category), category.as_str(), e.to_string())
+        }
     }
 }
 
@@ -128,6 +136,11 @@ impl IntoResponse for ApiError {
                 .headers_mut()
                 .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
         }
+        if let Some(secs) = self.retry_after_secs {
+            response
+                .headers_mut()
+                .insert(header::RETRY_AFTER, HeaderValue::from(secs));
+        }
         response.extensions_mut().insert(ErrorCode(self.code));
         response
     }
@@ -163,6 +176,7 @@ mod tests {
             (C::IdempotencyMismatch, 422),
             (C::InFlight, 409),
             (C::RunClosed, 409),
+            (C::RateLimited, 429),
             (C::Unavailable, 503),
             (C::Internal, 500),
         ];
@@ -181,5 +195,19 @@ mod tests {
         assert_eq!(e.status, StatusCode::PAYMENT_REQUIRED);
         assert_eq!(e.code, "budget_exhausted");
         assert!(e.message.contains("3 credits left"), "{}", e.message);
+        assert_eq!(e.into_response().headers().get(header::RETRY_AFTER), None);
+    }
+
+    #[test]
+    fn a_rate_limited_request_says_when_to_retry_in_whole_seconds() {
+        for (ms, secs) in [(1u64, 1u64), (1000, 1), (1001, 2), (0, 1)] {
+            let e = ApiError::from(ServiceError::RateLimited {
+                what: "x".into(),
+                retry_after_ms: ms,
+            });
+            assert_eq!((e.status.as_u16(), e.code), (429, "rate_limited"));
+            let r = e.into_response();
+            assert_eq!(r.headers()[header::RETRY_AFTER], secs.to_string(), "{ms}");
+        }
     }
 }

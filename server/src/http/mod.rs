@@ -35,6 +35,8 @@ pub use dashboard::parse_bucket;
 pub use error::ApiError;
 pub use openapi::ApiDoc;
 
+use schema::ErrorBody;
+
 use crate::state::AppState;
 
 /// The HTTP router of a server.
@@ -119,15 +121,35 @@ async fn readyz(State(state): State<AppState>) -> (StatusCode, &'static str) {
     }
 }
 
-/// Prometheus metrics in the text exposition format.
+/// Prometheus metrics in the text exposition format. Open to anyone who reaches the port unless
+/// the server is configured with `public_metrics = false`; then only with the admin key.
 #[utoipa::path(get, path = "/metrics", tag = "operations",
-    responses((status = 200, description = "Metrics", body = String,
-        content_type = "text/plain; version=0.0.4")))]
-async fn metrics_text() -> impl IntoResponse {
-    (
+    responses(
+        (status = 200, description = "Metrics", body = String,
+            content_type = "text/plain; version=0.0.4"),
+        (status = 401, description = "Restricted and no admin key", body = ErrorBody),
+        (status = 403, description = "Restricted and an account key", body = ErrorBody),
+    ))]
+async fn metrics_text(
+    State(state): State<AppState>,
+    headers: axum::http::HeaderMap,
+) -> Result<impl IntoResponse, ApiError> {
+    if !state.service.config().public_metrics {
+        let authorization = headers
+            .get(header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok());
+        let caller = state.service.authenticate(authorization).await?;
+        if caller != crate::service::Caller::Admin {
+            return Err(crate::error::ServiceError::PermissionDenied(
+                "the metrics need the admin key".into(),
+            )
+            .into());
+        }
+    }
+    Ok((
         [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
         crate::metrics::render(),
-    )
+    ))
 }
 
 /// This OpenAPI document.

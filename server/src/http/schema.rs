@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 use stagger_core::DemoMode;
 use utoipa::ToSchema;
 
-use crate::service::{AccountSummary, AccountView, RunView};
+use crate::service::{AccountSummary, AccountView};
 
 /// Error response.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
@@ -77,12 +77,6 @@ pub struct AccountSummaries {
     pub accounts: Vec<AccountSummary>,
 }
 
-/// Dashboard: runs of one account.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
-pub struct RunList {
-    /// Runs, oldest first.
-    pub runs: Vec<RunView>,
-}
 
 #[cfg(test)]
 mod tests {

@@ -58,6 +58,15 @@ pub enum LedgerError {
 /// Result of ledger operations.
 pub type LedgerResult<T> = Result<T, LedgerError>;
 
+/// The number of runs of an account.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RunCounts {
+    /// Every run.
+    pub total: u64,
+    /// Runs not closed.
+    pub open: u64,
+}
+
 /// An account as stored.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct AccountRecord {
@@ -240,8 +249,16 @@ pub trait Ledger: Send + Sync + 'static {
     fn open_run(&self, run: RunRecord) -> BoxFuture<'_, LedgerResult<RunRecord>>;
     /// One run.
     fn run(&self, run_id: &str) -> BoxFuture<'_, LedgerResult<Option<RunRecord>>>;
-    /// The runs of an account, oldest first.
-    fn runs_of(&self, account_id: &str) -> BoxFuture<'_, LedgerResult<Vec<RunRecord>>>;
+    /// At most `limit` runs of an account, oldest first, starting after the run `after` (the
+    /// order is by creation time, then run id); `after` must be a run of the account.
+    fn runs_of(
+        &self,
+        account_id: &str,
+        after: Option<&str>,
+        limit: u32,
+    ) -> BoxFuture<'_, LedgerResult<Vec<RunRecord>>>;
+    /// How many runs an account has, and how many of them are open.
+    fn run_counts(&self, account_id: &str) -> BoxFuture<'_, LedgerResult<RunCounts>>;
     /// Marks a run closed (idempotent).
     fn close_run(&self, run_id: &str) -> BoxFuture<'_, LedgerResult<RunRecord>>;
     /// The idempotency record of `(account, key)`, if any.

@@ -7,8 +7,23 @@ use crate::error::ServiceError;
 
 impl Service {
     /// Authenticates an `authorization` header value (`Bearer <key>`): the admin key or an
-    /// account key.
+    /// account key. The call counts against the account's request rate.
     pub async fn authenticate(&self, authorization: Option<&str>) -> Result<Caller, ServiceError> {
+        let caller = self.identify(authorization).await?;
+        self.admit(&caller)?;
+        Ok(caller)
+    }
+
+    /// Counts one more request of `caller` (a message of a stream) against its rate.
+    pub fn admit(&self, caller: &Caller) -> Result<(), ServiceError> {
+        match caller {
+            Caller::Admin => Ok(()),
+            Caller::Account(id) => self.admission.admit(id),
+        }
+    }
+
+    /// The caller an `authorization` header value names.
+    async fn identify(&self, authorization: Option<&str>) -> Result<Caller, ServiceError> {
         let key = auth::parse_bearer(authorization)?;
         let hash = auth::hash_key(key);
         if auth::same_secret(&hash, &self.admin_key_hash) {

@@ -1,12 +1,12 @@
 //! The charging operations: interactive annotation and offline demonstrations. Each validates its
 //! request, then hands its work to the one idempotency protocol (`idempotency`).
 
-use stagger_core::{Action, AnnotationKind};
+use stagger_core::{Action, AnnotationKind, DemoSpec};
 
 use super::Service;
 use super::demo;
 use super::idempotency::{
-    Charge, KeyCheck, Settled, Work, annotate_hash, demonstrate_hash, unit_price,
+    Charge, KeyCheck, Left, Settled, Work, annotate_hash, demonstrate_hash, unit_price,
 };
 use super::types::*;
 use super::validate::check_text;
@@ -45,7 +45,11 @@ impl Service {
             )));
         }
         let run = self.own_run(caller, &p.run_id).await?;
-        let expert = self.served_expert(&run)?.expert.clone();
+        let expert = match self.served_expert(&run) {
+            Ok(spec) => spec.expert.clone(),
+            // The labels of a charged key are stored: they replay without the expert.
+            Err(unserved) => return self.replay_without_expert(account, &run, p, unserved).await,
+        };
         let space = expert.observation_space();
         for (index, s) in p.states.iter().enumerate() {
             space
@@ -62,7 +66,7 @@ impl Service {
             check: KeyCheck::InCharge,
         };
         let states = p.states;
-        let work = async move {
+        let work = |_left| async move {
             let count = states.len() as u64;
             let (expert, actions) = if states.len() <= INLINE_BATCH {
                 let actions = expert.act_batch(&states);
@@ -124,8 +128,16 @@ impl Service {
             )));
         }
         let run = self.own_run(caller, &p.run_id).await?;
-        let expert = self.served_expert(&run)?.expert.clone();
-        let env = self.served_environment(&run)?.clone();
+        let _slot = self.admission.enter_demo(account)?;
+        // A demonstration, a replay too, is rolled out again by its expert in its environment.
+        let regenerated_by = |e: ServiceError| match e {
+            ServiceError::Unavailable(m) => ServiceError::Unavailable(format!(
+                "{m}; a demonstration, a replayed one too, is rolled out again by its expert"
+            )),
+            e => e,
+        };
+        let expert = self.served_expert(&run).map_err(regenerated_by)?.expert.clone();
+        let env = self.served_environment(&run).map_err(regenerated_by)?.clone();
         let price = unit_price(&run, AnnotationKind::Offline);
         let charge = Charge {
             run: &run,
@@ -139,10 +151,18 @@ impl Service {
                 least_cost: u64::from(p.episodes).saturating_mul(price),
             },
         };
-        let (episodes, seed, mode) = (p.episodes, p.seed, p.mode);
-        let work = async move {
+        let spec = DemoSpec {
+            episodes: p.episodes,
+            seed: p.seed,
+            mode: p.mode,
+        };
+        let work = |left: Option<Left>| async move {
+            // A fresh key stops as soon as it delivers more than is left to pay for; a replay
+            // regenerates the whole demonstration. Rollouts take turns on the cores.
+            let turn = self.admission.rollout_turn().await?;
             let trajectories = tokio::task::spawn_blocking(move || {
-                demo::roll_out(&env, expert.as_ref(), episodes, seed, mode, price)
+                let _turn = turn;
+                demo::roll_out(&env, expert.as_ref(), spec, price, left)
             })
             .await
             .map_err(|e| ServiceError::Internal(format!("rollout task failed: {e}")))??;
@@ -171,6 +191,29 @@ impl Service {
                 replayed: true,
             },
         })
+    }
+}
+
+impl Service {
+    /// Answers an annotate request on a run whose expert is no longer served: the stored labels
+    /// of a key charged before with the same payload, else `unserved` (the request is not
+    /// charged). A replay writes nothing, so it needs no in-flight slot.
+    async fn replay_without_expert(
+        &self,
+        account: &str,
+        run: &crate::ledger::RunRecord,
+        p: AnnotateParams,
+        unserved: ServiceError,
+    ) -> Result<Annotation, ServiceError> {
+        match self.ledger.idempotency(account, &p.idempotency_key).await? {
+            Some(first) if first.payload_hash == annotate_hash(&run.run_id, &p.states) => {
+                replayed_annotation(p.idempotency_key, first)
+            }
+            Some(_) => Err(ServiceError::IdempotencyMismatch {
+                key: p.idempotency_key,
+            }),
+            None => Err(unserved),
+        }
     }
 }
 

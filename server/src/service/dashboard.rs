@@ -6,7 +6,7 @@ use super::types::*;
 use crate::error::ServiceError;
 use crate::ledger::Scope;
 
-/// Default and largest page of ledger entries.
+/// Default and largest page of ledger entries and of runs.
 const DEFAULT_PAGE: u32 = 100;
 const MAX_PAGE: u32 = 1000;
 /// Default bucket width of the spending series, and the most buckets one query may span.
@@ -27,30 +27,59 @@ impl Service {
             .await?
             .ok_or_else(|| ServiceError::NotFound(format!("account {account_id:?}")))?;
         let usage = self.account_usage(account_id).await?;
-        let runs = self.ledger.runs_of(account_id).await?;
+        let counts = self.ledger.run_counts(account_id).await?;
         Ok(AccountSummary {
             account: account.into(),
             usage,
-            run_count: runs.len() as u64,
-            open_runs: runs.iter().filter(|r| !r.closed).count() as u64,
+            run_count: counts.total,
+            open_runs: counts.open,
         })
     }
 
-    /// The runs of one account with their usage, oldest first.
+    /// One page of the runs of one account with their usage, oldest first.
     pub async fn list_runs(
         &self,
         caller: &Caller,
         account_id: &str,
-    ) -> Result<Vec<RunView>, ServiceError> {
+        page: RunsQuery,
+    ) -> Result<RunsPage, ServiceError> {
         Self::require_reader(caller, account_id)?;
+        let limit = page_limit(page.limit)?;
         if self.ledger.account(account_id).await?.is_none() {
             return Err(ServiceError::NotFound(format!("account {account_id:?}")));
         }
-        let mut out = Vec::new();
-        for r in self.ledger.runs_of(account_id).await? {
-            out.push(self.run_view(r).await?);
+        if let Some(after) = &page.after {
+            // A cursor is a run of this account; anything else is a bad request, not an empty page.
+            match self.ledger.run(after).await? {
+                Some(r) if r.account_id == account_id => {}
+                _ => {
+                    return Err(ServiceError::InvalidArgument(format!(
+                        "after {after:?} is not a run of account {account_id}"
+                    )));
+                }
+            }
         }
-        Ok(out)
+        // One extra row tells whether another page follows.
+        let mut runs = self
+            .ledger
+            .runs_of(account_id, page.after.as_deref(), limit + 1)
+            .await?;
+        let more = runs.len() > limit as usize;
+        runs.truncate(limit as usize);
+        let next_after = if more {
+            runs.last().map(|r| r.run_id.clone())
+        } else {
+            None
+        };
+        let mut views = Vec::with_capacity(runs.len());
+        for r in runs {
+            views.push(self.run_view(r).await?);
+        }
+        Ok(RunsPage {
+            account_id: account_id.to_owned(),
+            runs: views,
+            next_after,
+        })
     }
 
     /// One run with its expert, environment, prices and usage.
@@ -153,12 +182,7 @@ impl Service {
         page: PageQuery,
     ) -> Result<EntriesPage, ServiceError> {
         self.readable_run(caller, run_id).await?;
-        let limit = page.limit.unwrap_or(DEFAULT_PAGE);
-        if limit == 0 || limit > MAX_PAGE {
-            return Err(ServiceError::InvalidArgument(format!(
-                "limit must be between 1 and {MAX_PAGE}"
-            )));
-        }
+        let limit = page_limit(page.limit)?;
         // One extra row tells whether another page follows.
         let mut entries = self
             .ledger
@@ -176,5 +200,15 @@ impl Service {
             entries,
             next_after,
         })
+    }
+}
+
+/// The page size asked for, or the default; refused outside 1..=MAX_PAGE.
+fn page_limit(limit: Option<u32>) -> Result<u32, ServiceError> {
+    match limit.unwrap_or(DEFAULT_PAGE) {
+        l @ 1..=MAX_PAGE => Ok(l),
+        _ => Err(ServiceError::InvalidArgument(format!(
+            "limit must be between 1 and {MAX_PAGE}"
+        ))),
     }
 }

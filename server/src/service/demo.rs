@@ -2,38 +2,47 @@
 //! ([`stagger_core::roll_out_demonstration`]). The same (seed, episode, mode) always gives the same
 //! trajectory, which is how replays regenerate a demonstration without storing it.
 
-use stagger_core::Expert;
+use stagger_core::{DemoError, DemoSpec, Expert};
 
-use super::types::{DemoMode, TrajectoryView};
+use super::idempotency::Left;
+use super::types::TrajectoryView;
 use crate::catalog::EnvSpec;
 use crate::error::ServiceError;
 
 /// The environment seed of episode `episode` of a demonstration with seed `seed`.
 pub use stagger_core::seed::demo_episode_seed as episode_seed;
 
-/// Rolls `expert` out for `episodes` episodes in a fresh instance of `env`.
+/// Rolls `expert` out for `spec` in a fresh instance of `env`. Given the credits `left` to a fresh
+/// request, it stops with `BudgetExhausted` as soon as it delivers more states than they pay for.
 pub(super) fn roll_out(
     env: &EnvSpec,
     expert: &dyn Expert,
-    episodes: u32,
-    seed: u64,
-    mode: DemoMode,
+    spec: DemoSpec,
     price: u64,
+    left: Option<Left>,
 ) -> Result<Vec<TrajectoryView>, ServiceError> {
     let mut instance = (env.factory)().map_err(|e| {
         ServiceError::Internal(format!("cannot make environment {}: {e}", env.name))
     })?;
+    let affordable = left.and_then(|l| l.credits.checked_div(price));
     // The environment is time-limited; the cap only guards against a broken wrapper.
     stagger_core::roll_out_demonstration(
         instance.as_mut(),
         expert,
-        episodes,
-        seed,
-        mode,
+        spec,
         price,
         env.horizon,
+        affordable,
     )
-    .map_err(|e| ServiceError::Internal(e.to_string()))
+    .map_err(|e| match (e, left) {
+        (DemoError::Unaffordable { affordable }, Some(left)) => ServiceError::BudgetExhausted {
+            scope: left.scope,
+            remaining: left.credits,
+            // The least the demonstration costs: one state more than can be paid for.
+            requested: affordable.saturating_add(1).saturating_mul(price),
+        },
+        (e, _) => ServiceError::Internal(e.to_string()),
+    })
 }
 
 #[cfg(test)]

@@ -36,6 +36,16 @@ pub(super) enum KeyCheck {
     },
 }
 
+/// The credits a fresh request may still spend, read before its work, and the scope that binds
+/// them (`"account"` or `"run"`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) struct Left {
+    /// Credits left.
+    pub credits: u64,
+    /// Which budget leaves them.
+    pub scope: &'static str,
+}
+
 /// One charging request as the protocol sees it.
 pub(super) struct Charge<'a> {
     /// The run charged (its price of `kind` is the unit price).
@@ -114,12 +124,20 @@ impl Service {
     /// Runs `work` for a charging request under the key's in-flight slot and charges its result
     /// once: a fresh key is charged, a used key with the same payload is replayed, a used key with
     /// another payload is refused. Nothing is charged for a refused request or failed work.
-    pub(super) async fn charge_once<T>(
+    ///
+    /// `work` is given the credits left before it for a fresh key checked
+    /// [`KeyCheck::BeforeWork`] (so it can stop as soon as it delivers more than can be paid
+    /// for), and `None` when it must run whole: a replay, or a key checked in the charge.
+    pub(super) async fn charge_once<T, F>(
         &self,
         c: Charge<'_>,
-        work: impl Future<Output = Result<Work<T>, ServiceError>>,
-    ) -> Result<Settled<T>, ServiceError> {
+        work: impl FnOnce(Option<Left>) -> F,
+    ) -> Result<Settled<T>, ServiceError>
+    where
+        F: Future<Output = Result<Work<T>, ServiceError>>,
+    {
         let _guard = self.enter_flight(c.account, c.key)?;
+        let mut left = None;
         let first = match c.check {
             KeyCheck::InCharge => None,
             KeyCheck::BeforeWork { least_cost } => {
@@ -133,7 +151,7 @@ impl Service {
                             run_id: c.run.run_id.clone(),
                         });
                     }
-                    None if least_cost > 0 => {
+                    None => {
                         let (usage, scope) = self.run_budget(c.run).await?;
                         if usage.remaining < least_cost {
                             return Err(ServiceError::BudgetExhausted {
@@ -142,8 +160,11 @@ impl Service {
                                 requested: least_cost,
                             });
                         }
+                        left = Some(Left {
+                            credits: usage.remaining,
+                            scope,
+                        });
                     }
-                    None => {}
                 }
                 first
             }
@@ -152,7 +173,7 @@ impl Service {
             value,
             count,
             response,
-        } = work.await?;
+        } = work(left).await?;
         if let Some(first) = first {
             return Ok(Settled::Replayed { value, first });
         }
@@ -209,7 +230,9 @@ fn record_charge(kind: AnnotationKind, count: u64, amount: u64) {
     metrics::counter!("stagger_credits_total", "kind" => kind.as_str()).increment(amount);
 }
 
-/// Payload hash of an annotate request: the run and every state's exact bits.
+/// Payload hash of an annotate request: the run and every state's exact bits, except that `-0.0`
+/// counts as `0.0` (they compare equal, give the expert the same labels, and a client's serialiser
+/// may drop the sign of a zero between a request and its retry).
 pub(super) fn annotate_hash(run_id: &str, states: &[Vec<f32>]) -> String {
     let mut h = Sha256::new();
     h.update(b"annotate\0");
@@ -218,7 +241,8 @@ pub(super) fn annotate_hash(run_id: &str, states: &[Vec<f32>]) -> String {
     h.update((states.len() as u64).to_le_bytes());
     for s in states {
         h.update((s.len() as u64).to_le_bytes());
-        for v in s {
+        for &v in s {
+            let v = if v == 0.0 { 0.0f32 } else { v };
             h.update(v.to_bits().to_le_bytes());
         }
     }

@@ -10,6 +10,7 @@
 //!
 //! One file per operation group, each its own `impl Service` block:
 //! - `access`: authentication, the API key cache and the caller checks (`require_*`).
+//! - `admission`: the per-account request rate and the caps on demonstrations in progress.
 //! - `catalog`: the catalogue view and the lookup of a run's served expert and environment.
 //! - `runs`: the run cache, opening, reading and closing runs, usage.
 //! - `charging`: the charging operations, annotate and demonstrate.
@@ -21,6 +22,7 @@
 
 mod access;
 mod admin;
+mod admission;
 mod catalog;
 mod charging;
 mod dashboard;
@@ -49,6 +51,9 @@ pub use demo::episode_seed;
 pub use types::*;
 pub use validate::now_ms;
 
+/// Most runs the service keeps in memory (about 200 bytes each).
+pub const RUN_CACHE_CAPACITY: usize = 65_536;
+
 /// The annotation service. Cheap to share behind an `Arc`.
 pub struct Service {
     config: Arc<ServerConfig>,
@@ -58,10 +63,13 @@ pub struct Service {
     /// API key hash -> account id; keys never change, so a hit is always right.
     keys: RwLock<HashMap<String, String>>,
     /// Immutable part of runs (owner, expert, prices, cap) and the closed flag, which only goes
-    /// from false to true; the ledger checks `closed` again inside the charge transaction.
-    runs: RwLock<HashMap<String, RunRecord>>,
+    /// from false to true; the ledger checks `closed` again inside the charge transaction. Holds
+    /// at most [`RUN_CACHE_CAPACITY`] runs (the ones in use; the others are read again).
+    runs: quick_cache::sync::Cache<String, RunRecord>,
     /// (account, idempotency key) of requests being processed.
     in_flight: Mutex<HashSet<(String, String)>>,
+    /// Request rates and the caps on expensive work.
+    admission: admission::Admission,
 }
 
 impl std::fmt::Debug for Service {
@@ -81,13 +89,14 @@ impl Service {
         admin_key: &str,
     ) -> Self {
         Self {
-            config: Arc::new(config),
             catalog,
             ledger,
             admin_key_hash: auth::hash_key(admin_key),
             keys: RwLock::new(HashMap::new()),
-            runs: RwLock::new(HashMap::new()),
+            runs: quick_cache::sync::Cache::new(RUN_CACHE_CAPACITY),
             in_flight: Mutex::new(HashSet::new()),
+            admission: admission::Admission::new(&config.limits),
+            config: Arc::new(config),
         }
     }
 

@@ -9,8 +9,8 @@ use crate::ledger::{RunRecord, Scope};
 impl Service {
     /// The record of a run, from the cache or else from the ledger (then cached).
     async fn run_record(&self, run_id: &str) -> Result<RunRecord, ServiceError> {
-        if let Some(r) = self.runs.read().get(run_id) {
-            return Ok(r.clone());
+        if let Some(r) = self.runs.get(run_id) {
+            return Ok(r);
         }
         if run_id.is_empty() {
             return Err(ServiceError::InvalidArgument(
@@ -28,7 +28,7 @@ impl Service {
 
     /// Remembers the latest record of a run.
     fn cache_run(&self, r: RunRecord) {
-        self.runs.write().insert(r.run_id.clone(), r);
+        self.runs.insert(r.run_id.clone(), r);
     }
 
     /// The run if the caller may read it.

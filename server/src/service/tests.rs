@@ -9,8 +9,19 @@ use crate::error::ServiceError;
 use crate::ledger::SqliteLedger;
 
 pub(super) async fn service(dir: &std::path::Path) -> Service {
-    let config = ServerConfig::with_data_dir(dir);
-    let catalog = Catalog::builtin(Some(&["cartpole".to_string()])).unwrap();
+    service_with(dir, &["cartpole"], |_| {})
+}
+
+/// A service serving `experts`, over the ledger in `dir`, with a tuned configuration.
+pub(super) fn service_with(
+    dir: &std::path::Path,
+    experts: &[&str],
+    tune: impl FnOnce(&mut ServerConfig),
+) -> Service {
+    let mut config = ServerConfig::with_data_dir(dir);
+    tune(&mut config);
+    let names: Vec<String> = experts.iter().map(|e| e.to_string()).collect();
+    let catalog = Catalog::builtin(Some(&names)).unwrap();
     let ledger = Arc::new(SqliteLedger::open(&config.ledger_path(), 64).unwrap());
     Service::new(config, catalog, ledger, "admin-key-for-tests")
 }
@@ -100,7 +111,12 @@ async fn dashboard_queries_come_from_the_ledger_and_respect_ownership() {
     assert_eq!((sum.run_count, sum.open_runs), (1, 1));
     assert_eq!(sum.account.spent, 18);
 
-    let runs = s.list_runs(&Caller::Admin, &alice_id).await.unwrap();
+    let runs = s
+        .list_runs(&Caller::Admin, &alice_id, RunsQuery::default())
+        .await
+        .unwrap();
+    assert_eq!(runs.next_after, None);
+    let runs = runs.runs;
     assert_eq!(runs.len(), 1);
     assert_eq!(runs[0].usage.spent, 18);
     assert_eq!(runs[0].label, "dash");
@@ -340,4 +356,296 @@ async fn a_demonstration_the_budget_cannot_pay_is_refused_before_any_rollout() {
         "{e:?}"
     );
     assert_eq!(s.usage(&caller, None).await.unwrap().spent, 10);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_demonstration_stops_as_soon_as_it_delivers_more_than_is_left() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = service(dir.path()).await;
+    let (caller, _) = account(&s, "a", 100).await;
+    let run = cartpole_run(&s, &caller).await;
+    let demo = |key: &str, episodes: u32| DemonstrateParams {
+        run_id: run.run_id.clone(),
+        idempotency_key: key.into(),
+        episodes,
+        seed: 3,
+        mode: DemoMode::Full,
+    };
+    // Ten cartpole episodes deliver 5000 states; 100 credits pass the least-cost check (10) but
+    // pay for 100 states. The rollout stops at the 101st, which the refusal names.
+    let e = s.demonstrate(&caller, demo("big", 10)).await.unwrap_err();
+    assert_eq!(
+        e,
+        ServiceError::BudgetExhausted {
+            scope: "account",
+            remaining: 100,
+            requested: 101
+        }
+    );
+    assert_eq!(s.usage(&caller, None).await.unwrap().spent, 0);
+    // The run's cap binds the same way, and names its scope.
+    let capped = s
+        .open_run(
+            &caller,
+            OpenRun {
+                expert: "cartpole".into(),
+                budget_cap: Some(30),
+                ..Default::default()
+            },
+        )
+        .await
+        .unwrap();
+    let e = s
+        .demonstrate(
+            &caller,
+            DemonstrateParams {
+                run_id: capped.run_id.clone(),
+                ..demo("capped", 1)
+            },
+        )
+        .await
+        .unwrap_err();
+    assert!(
+        matches!(e, ServiceError::BudgetExhausted { scope: "run", remaining: 30, requested: 31 }),
+        "{e:?}"
+    );
+    // A replay regenerates the whole demonstration whatever is left.
+    s.top_up(&Caller::Admin, &account_id_of(&caller), 400, "more")
+        .await
+        .unwrap();
+    let first = s.demonstrate(&caller, demo("one", 1)).await.unwrap();
+    let states = first.trajectories[0].steps.len() as u64;
+    assert_eq!((first.charged, first.replayed), (states, false));
+    let left = s.usage(&caller, None).await.unwrap().remaining;
+    if left > 0 {
+        s.annotate(&caller, params(&run.run_id, "rest", left as usize))
+            .await
+            .unwrap();
+    }
+    assert_eq!(s.usage(&caller, None).await.unwrap().remaining, 0);
+    let again = s.demonstrate(&caller, demo("one", 1)).await.unwrap();
+    assert_eq!((again.charged, again.replayed), (states, true));
+    assert_eq!(again.trajectories[0].steps, first.trajectories[0].steps);
+}
+
+fn account_id_of(caller: &Caller) -> String {
+    match caller {
+        Caller::Account(id) => id.clone(),
+        Caller::Admin => panic!("the admin has no account"),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_account_with_its_demonstration_slots_in_use_is_refused_without_a_charge() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = service_with(dir.path(), &["cartpole"], |c| {
+        c.limits.max_demos_per_account = 1
+    });
+    let (caller, account_id) = account(&s, "a", 10_000).await;
+    let (other, _) = account(&s, "b", 10_000).await;
+    let run = cartpole_run(&s, &caller).await;
+    let other_run = cartpole_run(&s, &other).await;
+    let demo = |run_id: &str| DemonstrateParams {
+        run_id: run_id.into(),
+        idempotency_key: "k".into(),
+        episodes: 1,
+        seed: 3,
+        mode: DemoMode::OneStatePerEpisode,
+    };
+    let slot = s.admission.enter_demo(&account_id).unwrap();
+    let e = s.demonstrate(&caller, demo(&run.run_id)).await.unwrap_err();
+    assert!(
+        matches!(&e, ServiceError::RateLimited { retry_after_ms, .. } if *retry_after_ms > 0),
+        "{e:?}"
+    );
+    assert_eq!(e.category().as_str(), "rate_limited");
+    // Another account is not held up, and the slot frees when the demonstration ends.
+    s.demonstrate(&other, demo(&other_run.run_id)).await.unwrap();
+    drop(slot);
+    let d = s.demonstrate(&caller, demo(&run.run_id)).await.unwrap();
+    assert_eq!((d.charged, d.replayed), (1, false));
+    assert_eq!(s.admission.demos_of(&account_id), 0);
+    assert_eq!(s.usage(&caller, None).await.unwrap().spent, 1);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_request_rate_of_an_account_is_limited_and_the_admin_is_not() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = service_with(dir.path(), &["cartpole"], |c| {
+        c.limits.rate_per_sec = 1;
+        c.limits.rate_burst = 3;
+    });
+    let created = s
+        .create_account(
+            &Caller::Admin,
+            NewAccountParams {
+                name: "a".into(),
+                budget: 10,
+                ..Default::default()
+            },
+        )
+        .await
+        .unwrap();
+    let bearer = format!("Bearer {}", created.api_key);
+    for _ in 0..3 {
+        s.authenticate(Some(&bearer)).await.unwrap();
+    }
+    let e = s.authenticate(Some(&bearer)).await.unwrap_err();
+    let ServiceError::RateLimited { retry_after_ms, .. } = e else {
+        panic!("the fourth call of a burst of three passed: {e:?}");
+    };
+    assert!((1..=1000).contains(&retry_after_ms), "{retry_after_ms}");
+    for _ in 0..100 {
+        s.authenticate(Some("Bearer admin-key-for-tests"))
+            .await
+            .unwrap();
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_minus_zero_and_a_zero_are_the_same_payload() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = service(dir.path()).await;
+    let (caller, _) = account(&s, "a", 100).await;
+    let run = cartpole_run(&s, &caller).await;
+    let ask = |x: f32| AnnotateParams {
+        run_id: run.run_id.clone(),
+        idempotency_key: "k".into(),
+        states: vec![vec![x, 0.0, 0.02, 0.0]],
+    };
+    let first = s.annotate(&caller, ask(0.0)).await.unwrap();
+    let again = s.annotate(&caller, ask(-0.0)).await.unwrap();
+    assert_eq!((again.replayed, again.actions), (true, first.actions));
+    // A different number is still a different payload.
+    assert_eq!(
+        s.annotate(&caller, ask(1e-30)).await.unwrap_err(),
+        ServiceError::IdempotencyMismatch { key: "k".into() }
+    );
+    assert_eq!(s.usage(&caller, None).await.unwrap().spent, 1);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn labels_replay_after_their_expert_is_no_longer_served() {
+    let dir = tempfile::tempdir().unwrap();
+    let (caller, run_id, first) = {
+        let s = service(dir.path()).await;
+        let (caller, _) = account(&s, "a", 100).await;
+        let run = cartpole_run(&s, &caller).await;
+        let first = s
+            .annotate(&caller, params(&run.run_id, "k", 3))
+            .await
+            .unwrap();
+        s.ledger().shutdown().await;
+        (caller, run.run_id, first)
+    };
+    // The same ledger, served by a server without the cartpole expert.
+    let s = service_with(dir.path(), &["acrobot"], |_| {});
+    let again = s
+        .annotate(&caller, params(&run_id, "k", 3))
+        .await
+        .unwrap();
+    assert_eq!(
+        (again.replayed, again.charged, &again.actions),
+        (true, first.charged, &first.actions)
+    );
+    assert_eq!(
+        s.annotate(&caller, params(&run_id, "k", 2)).await.unwrap_err(),
+        ServiceError::IdempotencyMismatch { key: "k".into() }
+    );
+    // A new key is not served, and a demonstration (which a replay rolls out again) says why.
+    let e = s
+        .annotate(&caller, params(&run_id, "new", 3))
+        .await
+        .unwrap_err();
+    assert_eq!(e.category().as_str(), "unavailable", "{e:?}");
+    let e = s
+        .demonstrate(
+            &caller,
+            DemonstrateParams {
+                run_id: run_id.clone(),
+                idempotency_key: "d".into(),
+                episodes: 1,
+                seed: 1,
+                mode: DemoMode::Full,
+            },
+        )
+        .await
+        .unwrap_err();
+    assert!(
+        matches!(&e, ServiceError::Unavailable(m) if m.contains("rolled out again")),
+        "{e:?}"
+    );
+    assert_eq!(s.usage(&caller, None).await.unwrap().spent, first.charged);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_top_up_keyed_initial_is_an_ordinary_top_up() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = service(dir.path()).await;
+    let (_, account_id) = account(&s, "a", 100).await;
+    // The same amount as the initial budget, under the key the initial budget once used.
+    let a = s
+        .top_up(&Caller::Admin, &account_id, 100, "initial")
+        .await
+        .unwrap();
+    assert_eq!(a.budget, 200);
+    let a = s
+        .top_up(&Caller::Admin, &account_id, 100, "initial")
+        .await
+        .unwrap();
+    assert_eq!(a.budget, 200, "a retry is applied once");
+    let e = s
+        .top_up(&Caller::Admin, &account_id, 7, "initial")
+        .await
+        .unwrap_err();
+    assert_eq!(e.category().as_str(), "idempotency_mismatch");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_runs_of_an_account_come_in_pages() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = service(dir.path()).await;
+    let (alice, alice_id) = account(&s, "alice", 100).await;
+    let (bob, bob_id) = account(&s, "bob", 100).await;
+    let mut opened = Vec::new();
+    for _ in 0..5 {
+        opened.push(cartpole_run(&s, &alice).await.run_id);
+    }
+    let bobs = cartpole_run(&s, &bob).await.run_id;
+    let page = |after: Option<String>, limit: Option<u32>| RunsQuery { after, limit };
+    let mut seen = Vec::new();
+    let mut after = None;
+    loop {
+        let p = s
+            .list_runs(&alice, &alice_id, page(after.clone(), Some(2)))
+            .await
+            .unwrap();
+        assert!(p.runs.len() <= 2);
+        seen.extend(p.runs.into_iter().map(|r| r.run_id));
+        match p.next_after {
+            Some(next) => after = Some(next),
+            None => break,
+        }
+    }
+    assert_eq!(seen, opened);
+    let all = s
+        .list_runs(&Caller::Admin, &alice_id, page(None, None))
+        .await
+        .unwrap();
+    assert_eq!((all.runs.len(), all.next_after), (5, None));
+    for bad in [
+        page(Some(bobs.clone()), None),
+        page(Some("run_nope".into()), None),
+        page(None, Some(0)),
+        page(None, Some(1001)),
+    ] {
+        let e = s.list_runs(&alice, &alice_id, bad.clone()).await.unwrap_err();
+        assert_eq!(e.category().as_str(), "invalid_argument", "{bad:?}");
+    }
+    assert!(matches!(
+        s.list_runs(&alice, &bob_id, page(None, None)).await,
+        Err(ServiceError::PermissionDenied(_))
+    ));
+    let sum = s.account_summary(&alice, &alice_id).await.unwrap();
+    assert_eq!((sum.run_count, sum.open_runs), (5, 5));
 }

@@ -329,6 +329,29 @@ pub struct PageQuery {
     pub limit: Option<u32>,
 }
 
+/// Dashboard: a page request over an account's runs.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RunsQuery {
+    /// Return the runs after this one (the previous page's `next_after`).
+    #[serde(default)]
+    pub after: Option<String>,
+    /// Page size (default 100, at most 1000).
+    #[serde(default)]
+    pub limit: Option<u32>,
+}
+
+/// Dashboard: one page of an account's runs with their usage, oldest first.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct RunsPage {
+    /// Account.
+    pub account_id: String,
+    /// Runs, oldest first.
+    pub runs: Vec<RunView>,
+    /// Pass as `after` to get the next page; absent (`null`) when this page is the last.
+    pub next_after: Option<String>,
+}
+
 /// Dashboard: one page of a run's ledger entries.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 pub struct EntriesPage {

@@ -42,7 +42,7 @@ use tokio::sync::oneshot;
 
 use super::{
     AccountRecord, ChargeOutcome, ChargeRequest, IdempotencyRecord, Ledger, LedgerEntry,
-    LedgerError, LedgerResult, NewAccount, RunRecord, Scope, SeriesBucket, Totals,
+    LedgerError, LedgerResult, NewAccount, RunCounts, RunRecord, Scope, SeriesBucket, Totals,
 };
 use schema::open_connection;
 use writer::{JobKind, Msg, Writer};
@@ -331,9 +331,11 @@ impl Ledger for SqliteLedger {
                 ])
             })
             .map_err(storage)?;
+            // The initial budget's row has the empty key, which no client's top-up can have
+            // (the service gives a top-up without a key a fresh one).
             conn.prepare_cached(
                 "INSERT INTO topups (account_id, idempotency_key, amount, created_at_ms) \
-                 VALUES (?1, 'initial', ?2, ?3)",
+                 VALUES (?1, '', ?2, ?3)",
             )
             .and_then(|mut s| s.execute(params![a.account_id, budget, a.created_at_ms]))
             .map_err(storage)?;
@@ -460,15 +462,37 @@ impl Ledger for SqliteLedger {
         self.read(move |conn| get_run(conn, &id))
     }
 
-    fn runs_of(&self, account_id: &str) -> BoxFuture<'_, LedgerResult<Vec<RunRecord>>> {
-        let id = account_id.to_owned();
+    fn runs_of(
+        &self,
+        account_id: &str,
+        after: Option<&str>,
+        limit: u32,
+    ) -> BoxFuture<'_, LedgerResult<Vec<RunRecord>>> {
+        let (id, after) = (account_id.to_owned(), after.map(str::to_owned));
         self.read(move |conn| {
             let mut stmt = conn.prepare_cached(concat!(
                 "SELECT ",
                 run_cols!(),
-                " FROM runs WHERE account_id = ?1 ORDER BY created_at_ms, run_id"
+                " FROM runs WHERE account_id = ?1 AND (?2 IS NULL OR (created_at_ms, run_id) > \
+                 (SELECT created_at_ms, run_id FROM runs WHERE run_id = ?2)) \
+                 ORDER BY created_at_ms, run_id LIMIT ?3"
             ))?;
-            stmt.query_map([id], run_row)?.collect()
+            stmt.query_map(params![id, after, limit], run_row)?.collect()
+        })
+    }
+
+    fn run_counts(&self, account_id: &str) -> BoxFuture<'_, LedgerResult<RunCounts>> {
+        let id = account_id.to_owned();
+        self.read(move |conn| {
+            conn.prepare_cached(
+                "SELECT COUNT(*), COALESCE(SUM(closed = 0), 0) FROM runs WHERE account_id = ?1",
+            )?
+            .query_row([id], |r| {
+                Ok(RunCounts {
+                    total: r.get::<_, i64>(0)? as u64,
+                    open: r.get::<_, i64>(1)? as u64,
+                })
+            })
         })
     }
 
@@ -758,6 +782,35 @@ mod tests {
     }
 
     #[tokio::test]
+    async fn runs_page_in_creation_order_and_count() {
+        let dir = tempfile::tempdir().unwrap();
+        let l = SqliteLedger::open(&dir.path().join("l.sqlite"), 8).unwrap();
+        l.create_account(account("a", 100)).await.unwrap();
+        l.create_account(account("b", 100)).await.unwrap();
+        // Creation times tie for some runs: the run id breaks the tie.
+        for (id, at) in [("r3", 5), ("r1", 5), ("r2", 9), ("r0", 1)] {
+            l.open_run(RunRecord {
+                created_at_ms: at,
+                ..run(id, "a", None)
+            })
+            .await
+            .unwrap();
+        }
+        l.open_run(run("x", "b", None)).await.unwrap();
+        l.close_run("r1").await.unwrap();
+        let ids = |runs: Vec<RunRecord>| runs.into_iter().map(|r| r.run_id).collect::<Vec<_>>();
+        assert_eq!(ids(l.runs_of("a", None, 10).await.unwrap()), ["r0", "r1", "r3", "r2"]);
+        assert_eq!(ids(l.runs_of("a", None, 2).await.unwrap()), ["r0", "r1"]);
+        assert_eq!(ids(l.runs_of("a", Some("r1"), 2).await.unwrap()), ["r3", "r2"]);
+        assert!(l.runs_of("a", Some("r2"), 2).await.unwrap().is_empty());
+        assert_eq!(
+            l.run_counts("a").await.unwrap(),
+            RunCounts { total: 4, open: 3 }
+        );
+        assert_eq!(l.run_counts("nobody").await.unwrap(), RunCounts::default());
+    }
+
+    #[tokio::test]
     async fn runs_close_top_ups_are_idempotent_and_queries_page_and_bucket() {
         let dir = tempfile::tempdir().unwrap();
         let l = SqliteLedger::open(&dir.path().join("l.sqlite"), 8).unwrap();
@@ -810,7 +863,7 @@ mod tests {
                 .unwrap_err(),
             LedgerError::RunClosed { run_id: "r".into() }
         );
-        assert_eq!(l.runs_of("a").await.unwrap().len(), 1);
+        assert_eq!(l.runs_of("a", None, 10).await.unwrap().len(), 1);
         assert_eq!(l.list_accounts().await.unwrap().len(), 1);
     }
 
