@@ -47,6 +47,7 @@ async fn build(dir: &std::path::Path, n: u64) -> anyhow::Result<std::path::PathB
         l.create_account(NewAccount {
             account_id: "acc".into(),
             name: "bench".into(),
+            key_id: "key".into(),
             key_hash: format!("key-{n}"),
             budget: u64::MAX / 4,
             offline_price: None,

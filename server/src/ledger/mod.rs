@@ -1,4 +1,5 @@
-//! The durable ledger: accounts, runs, append-only charges and idempotency records.
+//! The durable ledger: accounts and their API keys, runs, append-only charges and idempotency
+//! records.
 //!
 //! [`Ledger`] is the storage-neutral trait (no SQLite types in it, so a PostgreSQL backend can follow);
 //! [`SqliteLedger`] is the embedded default in the data directory.
@@ -84,7 +85,9 @@ pub struct NewAccount {
     pub account_id: String,
     /// Display name.
     pub name: String,
-    /// SHA-256 hex of the API key.
+    /// Identifier of the account's first API key (`key_...`), chosen by the caller.
+    pub key_id: String,
+    /// SHA-256 hex of the first API key.
     pub key_hash: String,
     /// Initial budget.
     pub budget: u64,
@@ -94,6 +97,54 @@ pub struct NewAccount {
     pub interactive_price: Option<u64>,
     /// Unix milliseconds.
     pub created_at_ms: i64,
+}
+
+/// An API key as stored: only its hash, never the key.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ApiKeyRecord {
+    /// Identifier (`key_...`), shown in listings; not a secret.
+    pub key_id: String,
+    /// The account the key authenticates.
+    pub account_id: String,
+    /// SHA-256 hex of the key (the service uses it to evict the key from its cache; it never
+    /// leaves the server).
+    pub key_hash: String,
+    /// Free text naming the key's holder or use.
+    pub label: String,
+    /// Unix milliseconds.
+    pub created_at_ms: i64,
+    /// When the key was revoked (Unix milliseconds); a revoked key authenticates nothing.
+    pub revoked_at_ms: Option<i64>,
+}
+
+/// A new API key to insert.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NewApiKey {
+    /// Identifier chosen by the caller.
+    pub key_id: String,
+    /// Owning account (must exist).
+    pub account_id: String,
+    /// SHA-256 hex of the key.
+    pub key_hash: String,
+    /// Free text.
+    pub label: String,
+    /// Unix milliseconds.
+    pub created_at_ms: i64,
+}
+
+/// A key rotation: which key is revoked and what replaces it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct KeyRotation {
+    /// Owning account.
+    pub account_id: String,
+    /// The key revoked.
+    pub key_id: String,
+    /// Identifier of the new key, chosen by the caller.
+    pub new_key_id: String,
+    /// SHA-256 hex of the new key.
+    pub new_key_hash: String,
+    /// Unix milliseconds: the revocation time and the new key's creation time.
+    pub at_ms: i64,
 }
 
 /// A run as stored; its prices are fixed at open.
@@ -217,9 +268,9 @@ pub enum Scope {
 /// The storage of the service. Methods return boxed futures so the trait stays object-safe and a
 /// network database can implement it without blocking threads.
 pub trait Ledger: Send + Sync + 'static {
-    /// Inserts an account.
+    /// Inserts an account with its first API key.
     fn create_account(&self, account: NewAccount) -> BoxFuture<'_, LedgerResult<AccountRecord>>;
-    /// The account whose API key hashes to `key_hash`.
+    /// The account whose live (unrevoked) API key hashes to `key_hash`.
     fn account_by_key_hash(
         &self,
         key_hash: &str,
@@ -270,6 +321,29 @@ pub trait Ledger: Send + Sync + 'static {
         from_ms: i64,
         to_ms: i64,
     ) -> BoxFuture<'_, LedgerResult<Vec<SeriesBucket>>>;
+    /// Adds an API key to an existing account (`NotFound` for an unknown account).
+    fn create_key(&self, key: NewApiKey) -> BoxFuture<'_, LedgerResult<ApiKeyRecord>>;
+    /// The API key hashing to `key_hash`, live or revoked.
+    fn key_by_hash(&self, key_hash: &str) -> BoxFuture<'_, LedgerResult<Option<ApiKeyRecord>>>;
+    /// The API keys of an account, live and revoked, oldest first (`NotFound` for an unknown
+    /// account).
+    fn list_keys(&self, account_id: &str) -> BoxFuture<'_, LedgerResult<Vec<ApiKeyRecord>>>;
+    /// Revokes key `key_id` of `account_id` at `at_ms`; a key revoked before keeps its first
+    /// revocation time. `NotFound` for an unknown account, or a key it does not own.
+    fn revoke_key(
+        &self,
+        account_id: &str,
+        key_id: &str,
+        at_ms: i64,
+    ) -> BoxFuture<'_, LedgerResult<ApiKeyRecord>>;
+    /// In one transaction: revokes the live key `rotation.key_id` of `rotation.account_id` and
+    /// inserts its replacement, which takes the old key's label; returns `(revoked, created)`.
+    /// `NotFound` as for [`Ledger::revoke_key`], `Invalid` if the key is revoked already (nothing
+    /// is written).
+    fn rotate_key(
+        &self,
+        rotation: KeyRotation,
+    ) -> BoxFuture<'_, LedgerResult<(ApiKeyRecord, ApiKeyRecord)>>;
     /// Stops accepting writes after the pending ones are committed.
     fn shutdown(&self) -> BoxFuture<'_, ()>;
 }

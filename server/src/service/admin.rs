@@ -8,7 +8,8 @@ use crate::error::ServiceError;
 use crate::ledger::NewAccount;
 
 impl Service {
-    /// Creates an account (admin only); the API key is returned once and stored hashed.
+    /// Creates an account (admin only) with its first API key (labelled `initial`); the key is
+    /// returned once and stored hashed.
     pub async fn create_account(
         &self,
         caller: &Caller,
@@ -21,11 +22,13 @@ impl Service {
             check_credits("price", price)?;
         }
         let api_key = auth::generate_key(auth::ACCOUNT_KEY_PREFIX);
+        let key_id = new_id("key_");
         let record = self
             .ledger
             .create_account(NewAccount {
                 account_id: new_id("acc_"),
                 name: p.name,
+                key_id: key_id.clone(),
                 key_hash: auth::hash_key(&api_key),
                 budget: p.budget,
                 offline_price: p.offline_price,
@@ -36,6 +39,7 @@ impl Service {
         Ok(CreatedAccount {
             account: record.into(),
             api_key,
+            key_id,
         })
     }
 

@@ -5,6 +5,7 @@
 //! - `charge`: the atomic charge the writer applies (idempotency, budgets, append).
 //! - `keys`: the writer's in-memory index of idempotency keys.
 //! - `balances`: the writer's cache of account and run budget state.
+//! - `api_keys`: the accounts' API keys (hashes), created, listed, revoked and rotated.
 //!
 //! Durability: `journal_mode=WAL` with `synchronous=FULL`, so every commit is fsynced before it
 //! returns. With WAL, `synchronous=NORMAL` could lose the last commits on power loss, and those
@@ -23,6 +24,7 @@
 //! commits happen. A checkpoint only moves already-durable WAL frames, so it has no bearing on
 //! rule 1.
 
+mod api_keys;
 mod balances;
 mod charge;
 mod keys;
@@ -41,8 +43,9 @@ use stagger_core::AnnotationKind;
 use tokio::sync::oneshot;
 
 use super::{
-    AccountRecord, ChargeOutcome, ChargeRequest, IdempotencyRecord, Ledger, LedgerEntry,
-    LedgerError, LedgerResult, NewAccount, RunRecord, Scope, SeriesBucket, Totals,
+    AccountRecord, ApiKeyRecord, ChargeOutcome, ChargeRequest, IdempotencyRecord, KeyRotation,
+    Ledger, LedgerEntry, LedgerError, LedgerResult, NewAccount, NewApiKey, RunRecord, Scope,
+    SeriesBucket, Totals,
 };
 use schema::open_connection;
 use writer::{JobKind, Msg, Writer};
@@ -316,20 +319,30 @@ impl Ledger for SqliteLedger {
                 .map(|v| to_i64(v, "price"))
                 .transpose()?;
             conn.prepare_cached(
-                "INSERT INTO accounts (account_id, name, key_hash, budget, spent, offline_price, \
-                 interactive_price, created_at_ms) VALUES (?1, ?2, ?3, ?4, 0, ?5, ?6, ?7)",
+                "INSERT INTO accounts (account_id, name, budget, spent, offline_price, \
+                 interactive_price, created_at_ms) VALUES (?1, ?2, ?3, 0, ?4, ?5, ?6)",
             )
             .and_then(|mut s| {
                 s.execute(params![
                     a.account_id,
                     a.name,
-                    a.key_hash,
                     budget,
                     op,
                     ip,
                     a.created_at_ms
                 ])
             })
+            .map_err(storage)?;
+            api_keys::insert(
+                conn,
+                &NewApiKey {
+                    key_id: a.key_id.clone(),
+                    account_id: a.account_id.clone(),
+                    key_hash: a.key_hash.clone(),
+                    label: "initial".into(),
+                    created_at_ms: a.created_at_ms,
+                },
+            )
             .map_err(storage)?;
             conn.prepare_cached(
                 "INSERT INTO topups (account_id, idempotency_key, amount, created_at_ms) \
@@ -349,11 +362,12 @@ impl Ledger for SqliteLedger {
     ) -> BoxFuture<'_, LedgerResult<Option<AccountRecord>>> {
         let h = key_hash.to_owned();
         self.read(move |conn| {
-            conn.prepare_cached(concat!(
-                "SELECT ",
-                account_cols!(),
-                " FROM accounts WHERE key_hash = ?1"
-            ))?
+            conn.prepare_cached(
+                "SELECT a.account_id, a.name, a.budget, a.spent, a.offline_price, \
+                 a.interactive_price, a.created_at_ms FROM api_keys k \
+                 JOIN accounts a ON a.account_id = k.account_id \
+                 WHERE k.key_hash = ?1 AND k.revoked_at_ms IS NULL",
+            )?
             .query_row([h], account_row)
             .optional()
         })
@@ -599,6 +613,48 @@ impl Ledger for SqliteLedger {
         })
     }
 
+    fn create_key(&self, key: NewApiKey) -> BoxFuture<'_, LedgerResult<ApiKeyRecord>> {
+        self.write(move |conn| api_keys::create(conn, &key))
+    }
+
+    fn key_by_hash(&self, key_hash: &str) -> BoxFuture<'_, LedgerResult<Option<ApiKeyRecord>>> {
+        let h = key_hash.to_owned();
+        self.read(move |conn| api_keys::by_hash(conn, &h))
+    }
+
+    fn list_keys(&self, account_id: &str) -> BoxFuture<'_, LedgerResult<Vec<ApiKeyRecord>>> {
+        let id = account_id.to_owned();
+        let found = self.read(move |conn| {
+            Ok(match get_account(conn, &id)? {
+                Some(_) => Some(api_keys::of_account(conn, &id)?),
+                None => None,
+            })
+        });
+        let id = account_id.to_owned();
+        Box::pin(async move {
+            found
+                .await?
+                .ok_or_else(|| LedgerError::NotFound(format!("account {id:?}")))
+        })
+    }
+
+    fn revoke_key(
+        &self,
+        account_id: &str,
+        key_id: &str,
+        at_ms: i64,
+    ) -> BoxFuture<'_, LedgerResult<ApiKeyRecord>> {
+        let (a, k) = (account_id.to_owned(), key_id.to_owned());
+        self.write(move |conn| api_keys::revoke(conn, &a, &k, at_ms))
+    }
+
+    fn rotate_key(
+        &self,
+        rotation: KeyRotation,
+    ) -> BoxFuture<'_, LedgerResult<(ApiKeyRecord, ApiKeyRecord)>> {
+        self.write(move |conn| api_keys::rotate(conn, &rotation))
+    }
+
     fn shutdown(&self) -> BoxFuture<'_, ()> {
         let (ack, done) = oneshot::channel();
         let sent = self.tx.send(Msg::Stop(ack)).is_ok();
@@ -633,6 +689,7 @@ mod tests {
         NewAccount {
             account_id: id.into(),
             name: id.into(),
+            key_id: format!("key-{id}"),
             key_hash: format!("hash-{id}"),
             budget,
             offline_price: None,
@@ -974,6 +1031,15 @@ mod tests {
         }
         assert_eq!(l.account("a").await.unwrap().unwrap().spent, 7);
         assert_eq!(l.totals(Scope::Run("r".into())).await.unwrap().spent(), 7);
+        // Its account's key still finds the account (now as the account's first API key).
+        assert_eq!(
+            l.account_by_key_hash("h")
+                .await
+                .unwrap()
+                .unwrap()
+                .account_id,
+            "a"
+        );
     }
 
     #[tokio::test]
