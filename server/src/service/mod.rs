@@ -15,6 +15,7 @@
 //! - `charging`: the charging operations, annotate and demonstrate.
 //! - `idempotency`: the in-flight guard, the one idempotency protocol of every charge, payload hashes.
 //! - `admin`: accounts and top-ups.
+//! - `keys`: an account's API keys: creating, listing, revoking and rotating them.
 //! - `dashboard`: the read queries of the dashboard endpoints.
 //! - `validate`: input checks shared by the operations, new ids and the clock.
 //! - `demo`: seeded expert rollouts; [`types`]: the plain serde types.
@@ -26,6 +27,7 @@ mod charging;
 mod dashboard;
 mod demo;
 mod idempotency;
+mod keys;
 mod runs;
 pub mod types;
 mod validate;
@@ -35,6 +37,7 @@ mod tests;
 
 use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
+use std::time::Duration;
 
 // parking_lot locks do not poison: a panic while holding one of these short critical sections
 // (plain map inserts and lookups) cannot leave a map half-updated, so there is nothing to recover.
@@ -45,6 +48,7 @@ use crate::catalog::Catalog;
 use crate::config::ServerConfig;
 use crate::ledger::{Ledger, RunRecord};
 
+pub use access::KEY_CACHE_TTL;
 pub use demo::episode_seed;
 pub use types::*;
 pub use validate::now_ms;
@@ -55,8 +59,10 @@ pub struct Service {
     catalog: Catalog,
     ledger: Arc<dyn Ledger>,
     admin_key_hash: String,
-    /// API key hash -> account id; keys never change, so a hit is always right.
-    keys: RwLock<HashMap<String, String>>,
+    /// API key hash -> account id, each entry trusted for `key_ttl` (see `access`).
+    keys: RwLock<access::KeyCache>,
+    /// How long a cached key is trusted before the ledger is asked again.
+    key_ttl: Duration,
     /// Immutable part of runs (owner, expert, prices, cap) and the closed flag, which only goes
     /// from false to true; the ledger checks `closed` again inside the charge transaction.
     runs: RwLock<HashMap<String, RunRecord>>,
@@ -85,10 +91,18 @@ impl Service {
             catalog,
             ledger,
             admin_key_hash: auth::hash_key(admin_key),
-            keys: RwLock::new(HashMap::new()),
+            keys: RwLock::new(access::KeyCache::default()),
+            key_ttl: KEY_CACHE_TTL,
             runs: RwLock::new(HashMap::new()),
             in_flight: Mutex::new(HashSet::new()),
         }
+    }
+
+    /// The same service trusting a cached API key for `ttl` instead of [`KEY_CACHE_TTL`] (how
+    /// late a key revoked by another process on the same ledger stops working here).
+    pub fn with_key_cache_ttl(mut self, ttl: Duration) -> Self {
+        self.key_ttl = ttl;
+        self
     }
 
     /// The configuration the service runs with.

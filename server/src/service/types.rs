@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use stagger_core::{Action, Space};
 use utoipa::ToSchema;
 
-use crate::ledger::{AccountRecord, LedgerEntry, RunRecord};
+use crate::ledger::{AccountRecord, ApiKeyRecord, LedgerEntry, RunRecord};
 
 pub use stagger_core::market::{DemoMode, DemoStep, DemoTrajectory, Prices, Usage};
 
@@ -249,6 +249,55 @@ pub struct CreatedAccount {
     pub account: AccountView,
     /// Its API key; the server keeps only the hash.
     pub api_key: String,
+    /// The key's identifier (to list, revoke or rotate it).
+    pub key_id: String,
+}
+
+/// An API key of an account, without the key (which is shown only when it is created).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct KeyView {
+    /// Identifier (`key_...`); not a secret.
+    pub key_id: String,
+    /// The account it authenticates.
+    pub account_id: String,
+    /// Free text naming the key's holder or use (`initial` for an account's first key).
+    pub label: String,
+    /// Unix milliseconds.
+    pub created_at_ms: i64,
+    /// When it was revoked (Unix milliseconds); absent (`null`) while the key is live.
+    pub revoked_at_ms: Option<i64>,
+}
+
+impl From<ApiKeyRecord> for KeyView {
+    fn from(k: ApiKeyRecord) -> Self {
+        Self {
+            key_id: k.key_id,
+            account_id: k.account_id,
+            label: k.label,
+            created_at_ms: k.created_at_ms,
+            revoked_at_ms: k.revoked_at_ms,
+        }
+    }
+}
+
+/// A new API key (shown once).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct CreatedKey {
+    /// The key's record.
+    pub key: KeyView,
+    /// The API key itself; the server keeps only the hash.
+    pub api_key: String,
+}
+
+/// A rotation: the new key (shown once) and the revoked one.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct RotatedKey {
+    /// The new key's record (with the old key's label).
+    pub key: KeyView,
+    /// The new API key itself; the server keeps only the hash.
+    pub api_key: String,
+    /// The old key, revoked now.
+    pub revoked: KeyView,
 }
 
 /// Dashboard: one account with its spending.
