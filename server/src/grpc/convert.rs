@@ -106,3 +106,14 @@ pub fn demonstrate(r: pb::DemonstrateRequest) -> Result<DemonstrateParams, Statu
         mode,
     })
 }
+
+/// An API key (without the key) as a message.
+pub fn api_key(k: KeyView) -> pb::ApiKey {
+    pb::ApiKey {
+        key_id: k.key_id,
+        account_id: k.account_id,
+        label: k.label,
+        created_at_ms: k.created_at_ms,
+        revoked_at_ms: k.revoked_at_ms,
+    }
+}

@@ -150,17 +150,27 @@ impl Annotation for AnnotationGrpc {
         &self,
         req: Request<Streaming<pb::AnnotateRequest>>,
     ) -> Result<Response<Self::AnnotateStreamStream>, Status> {
+        // The key is checked again on every message (a cache lookup), so a stream stops being
+        // served once its key is revoked.
+        let authorization = req
+            .metadata()
+            .get("authorization")
+            .and_then(|v| v.to_str().ok())
+            .map(str::to_owned);
         let (c, mut inbound) = authenticated(req)?;
         let service = self.service.clone();
         let (tx, rx) = tokio::sync::mpsc::channel(16);
         tokio::spawn(async move {
             while let Some(msg) = inbound.next().await {
                 let out = match msg {
-                    Ok(m) => service
-                        .annotate(&c, convert::annotate(m))
-                        .await
-                        .map(convert::annotation)
-                        .map_err(Status::from),
+                    Ok(m) => match service.reauthenticate(&c, authorization.as_deref()).await {
+                        Ok(()) => service
+                            .annotate(&c, convert::annotate(m))
+                            .await
+                            .map(convert::annotation)
+                            .map_err(Status::from),
+                        Err(e) => Err(Status::from(e)),
+                    },
                     // The client went away or sent garbage: nothing to answer.
                     Err(_) => break,
                 };
@@ -203,6 +213,7 @@ impl Admin for AdminGrpc {
         Ok(Response::new(pb::CreateAccountResponse {
             account: Some(convert::account(created.account)),
             api_key: created.api_key,
+            key_id: created.key_id,
         }))
     }
 
@@ -226,6 +237,57 @@ impl Admin for AdminGrpc {
         let accounts = self.service.list_accounts(&c).await?;
         Ok(Response::new(pb::ListAccountsResponse {
             accounts: accounts.into_iter().map(convert::account).collect(),
+        }))
+    }
+
+    async fn create_api_key(
+        &self,
+        req: Request<pb::CreateApiKeyRequest>,
+    ) -> Result<Response<pb::CreateApiKeyResponse>, Status> {
+        let (c, m) = authenticated(req)?;
+        let created = self.service.create_key(&c, &m.account_id, &m.label).await?;
+        Ok(Response::new(pb::CreateApiKeyResponse {
+            key: Some(convert::api_key(created.key)),
+            api_key: created.api_key,
+        }))
+    }
+
+    async fn list_api_keys(
+        &self,
+        req: Request<pb::ListApiKeysRequest>,
+    ) -> Result<Response<pb::ListApiKeysResponse>, Status> {
+        let (c, m) = authenticated(req)?;
+        let keys = self.service.list_keys(&c, &m.account_id).await?;
+        Ok(Response::new(pb::ListApiKeysResponse {
+            keys: keys.into_iter().map(convert::api_key).collect(),
+        }))
+    }
+
+    async fn revoke_api_key(
+        &self,
+        req: Request<pb::RevokeApiKeyRequest>,
+    ) -> Result<Response<pb::ApiKey>, Status> {
+        let (c, m) = authenticated(req)?;
+        let key = self
+            .service
+            .revoke_key(&c, &m.account_id, &m.key_id)
+            .await?;
+        Ok(Response::new(convert::api_key(key)))
+    }
+
+    async fn rotate_api_key(
+        &self,
+        req: Request<pb::RotateApiKeyRequest>,
+    ) -> Result<Response<pb::RotateApiKeyResponse>, Status> {
+        let (c, m) = authenticated(req)?;
+        let rotated = self
+            .service
+            .rotate_key(&c, &m.account_id, &m.key_id)
+            .await?;
+        Ok(Response::new(pb::RotateApiKeyResponse {
+            key: Some(convert::api_key(rotated.key)),
+            api_key: rotated.api_key,
+            revoked: Some(convert::api_key(rotated.revoked)),
         }))
     }
 }
