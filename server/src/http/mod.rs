@@ -2,6 +2,7 @@
 //! thin over [`crate::service::Service`].
 //!
 //! - `api`: `/v1` operations (catalogue, runs, demonstrate, annotate, usage, admin).
+//! - `keys`: `/v1/admin/accounts/{account_id}/keys`, an account's API keys.
 //! - `dashboard`: `/v1/dashboard` read-only views computed from the ledger.
 //! - [`schema`]: the HTTP-only JSON types (error body, path-addressed request bodies, list wrappers);
 //!   everything else is served as the service's own types.
@@ -16,6 +17,7 @@ mod api;
 mod dashboard;
 pub mod error;
 mod extract;
+mod keys;
 mod openapi;
 pub mod schema;
 
@@ -67,6 +69,9 @@ fn api_router() -> OpenApiRouter<AppState> {
         .routes(routes!(api::account_usage))
         .routes(routes!(api::create_account, api::list_accounts))
         .routes(routes!(api::top_up))
+        .routes(routes!(keys::create_key, keys::list_keys))
+        .routes(routes!(keys::revoke_key))
+        .routes(routes!(keys::rotate_key))
         .routes(routes!(dashboard::accounts))
         .routes(routes!(dashboard::account))
         .routes(routes!(dashboard::account_runs))
@@ -162,6 +167,9 @@ mod tests {
             "/v1/usage",
             "/v1/admin/accounts",
             "/v1/admin/accounts/{account_id}/top-up",
+            "/v1/admin/accounts/{account_id}/keys",
+            "/v1/admin/accounts/{account_id}/keys/{key_id}/revoke",
+            "/v1/admin/accounts/{account_id}/keys/{key_id}/rotate",
             "/v1/dashboard/accounts",
             "/v1/dashboard/accounts/{account_id}",
             "/v1/dashboard/accounts/{account_id}/runs",
@@ -177,6 +185,8 @@ mod tests {
         }
         assert!(paths["/v1/admin/accounts"]["get"].is_object());
         assert!(paths["/v1/admin/accounts"]["post"].is_object());
+        assert!(paths["/v1/admin/accounts/{account_id}/keys"]["get"].is_object());
+        assert!(paths["/v1/admin/accounts/{account_id}/keys"]["post"].is_object());
         let schemes = &doc["components"]["securitySchemes"];
         assert_eq!(schemes["bearer"]["scheme"], "bearer");
         let schemas = doc["components"]["schemas"].as_object().unwrap();
@@ -190,6 +200,9 @@ mod tests {
             "DemoTrajectory",
             "LedgerEntry",
             "AnnotationKind",
+            "KeyView",
+            "CreatedKey",
+            "RotatedKey",
         ] {
             assert!(schemas.contains_key(s), "missing schema {s}");
         }
@@ -222,6 +235,7 @@ mod tests {
             "TopUpBody",
             "OpenRun",
             "NewAccountParams",
+            "NewKeyBody",
         ] {
             assert_eq!(
                 schemas[request]["additionalProperties"],

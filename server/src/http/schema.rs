@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 use stagger_core::DemoMode;
 use utoipa::ToSchema;
 
-use crate::service::{AccountSummary, AccountView, RunView};
+use crate::service::{AccountSummary, AccountView, KeyView, RunView};
 
 /// Error response.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
@@ -68,6 +68,22 @@ pub struct TopUpBody {
 pub struct AccountList {
     /// Accounts, oldest first.
     pub accounts: Vec<AccountView>,
+}
+
+/// Body of `POST /v1/admin/accounts/{account_id}/keys`.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct NewKeyBody {
+    /// Free text naming the key's holder or use (at most 256 bytes; default empty).
+    #[serde(default)]
+    pub label: String,
+}
+
+/// An account's API keys.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct KeyList {
+    /// Keys, live and revoked, oldest first.
+    pub keys: Vec<KeyView>,
 }
 
 /// Dashboard: account summaries (the admin sees every account, an account only itself).
