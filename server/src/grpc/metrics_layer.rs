@@ -39,7 +39,15 @@ const METHODS: [(&str, &[&str]); 2] = [
     ),
     (
         <AdminServer<AdminGrpc> as NamedService>::NAME,
-        &["CreateAccount", "TopUp", "ListAccounts"],
+        &[
+            "CreateAccount",
+            "TopUp",
+            "ListAccounts",
+            "CreateApiKey",
+            "ListApiKeys",
+            "RevokeApiKey",
+            "RotateApiKey",
+        ],
     ),
 ];
 
@@ -211,6 +219,10 @@ mod tests {
             "Annotate"
         );
         assert_eq!(method_label("/annotation.v1.Admin/TopUp"), "TopUp");
+        assert_eq!(
+            method_label("/annotation.v1.Admin/RotateApiKey"),
+            "RotateApiKey"
+        );
         assert_eq!(method_label("/annotation.v1.Admin/Annotate"), "unknown");
         assert_eq!(method_label("/annotation.v1.Annotation/Nope"), "unknown");
         assert_eq!(method_label("/x"), "unknown");
