@@ -2,6 +2,7 @@
 
 mod admission;
 mod harness;
+mod keys;
 mod learner_e2e;
 mod server_grpc;
 mod server_http;
