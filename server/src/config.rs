@@ -14,6 +14,9 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+mod network;
+pub use network::{MAX_DURATION_MS, NetworkConfig, RawNetwork};
+
 /// Why a configuration was refused.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -131,6 +134,8 @@ pub struct ServerConfig {
     pub limits: Limits,
     /// Experts to serve, by name; `None` serves every built-in expert.
     pub experts: Option<Vec<String>>,
+    /// Connection timeouts and caps of both listeners, and TLS.
+    pub network: NetworkConfig,
 }
 
 impl Default for ServerConfig {
@@ -143,6 +148,7 @@ impl Default for ServerConfig {
             prices: PriceConfig::default(),
             limits: Limits::default(),
             experts: None,
+            network: NetworkConfig::default(),
         }
     }
 }
@@ -190,6 +196,7 @@ impl ServerConfig {
         if self.data_dir.as_os_str().is_empty() {
             return Err(ConfigError::Invalid("data_dir must not be empty".into()));
         }
+        self.network.validate()?;
         Ok(self)
     }
 
@@ -243,6 +250,12 @@ pub struct CliArgs {
         value_parser = clap::builder::PossibleValuesParser::new(stagger_core::registry::expert_names())
     )]
     pub experts: Option<Vec<String>>,
+    /// PEM certificate chain: serve TLS on both listeners (with --tls-key).
+    #[arg(long, requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
 }
 
 impl CliArgs {
@@ -263,6 +276,11 @@ impl CliArgs {
                 ..RawLimits::default()
             },
             experts: self.experts.clone(),
+            network: RawNetwork {
+                tls_cert: self.tls_cert.clone(),
+                tls_key: self.tls_key.clone(),
+                ..RawNetwork::default()
+            },
         }
     }
 }
@@ -287,6 +305,9 @@ pub struct RawConfig {
     pub limits: RawLimits,
     /// See [`ServerConfig::experts`].
     pub experts: Option<Vec<String>>,
+    /// See [`ServerConfig::network`].
+    #[serde(default)]
+    pub network: RawNetwork,
 }
 
 /// Raw prices.
@@ -371,7 +392,7 @@ impl RawConfig {
                             .collect(),
                     )
                 }
-                _ => {}
+                _ => raw.network.set_from_env(&name, &value)?,
             }
         }
         Ok(raw)
@@ -407,6 +428,7 @@ impl RawConfig {
             other.limits.max_group_commit,
         );
         over(&mut self.experts, other.experts);
+        self.network.merge(other.network);
     }
 
     /// Fills defaults and validates.
@@ -436,6 +458,7 @@ impl RawConfig {
                 max_group_commit: self.limits.max_group_commit.unwrap_or(dl.max_group_commit),
             },
             experts: self.experts,
+            network: self.network.into_config(),
         }
         .validate()
     }
