@@ -11,7 +11,9 @@
 //! - [`grpc`]: the tonic services (`Annotation`, `Admin`), conversions, the status mapping.
 //! - [`http`]: the axum router: JSON API, dashboards, `/metrics`, `/openapi.json`.
 //! - [`metrics`]: the process-wide Prometheus recorder and the metric names.
-//! - `lingering`: accepted gRPC connections that close without a TCP reset.
+//! - [`net`]: connection hygiene of both listeners: the accept loop (backs off on EMFILE), the
+//!   connection cap, idle and header-read timeouts, lingering close, TLS (rustls), the HTTP serve
+//!   loop.
 //! - [`private_files`]: the data directory and its files, created readable by the server's user only.
 //! - `server`: [`run`] and [`LocalServer`].
 
@@ -22,15 +24,15 @@ mod error;
 pub mod grpc;
 pub mod http;
 pub mod ledger;
-mod lingering;
 pub mod metrics;
+pub mod net;
 pub mod private_files;
 mod server;
 pub mod service;
 mod state;
 
 pub use catalog::{Catalog, EnvSpec, ExpertSpec};
-pub use config::{CliArgs, Limits, PriceConfig, PriceOverride, ServerConfig};
+pub use config::{CliArgs, Limits, NetworkConfig, PriceConfig, PriceOverride, ServerConfig};
 pub use error::{ErrorCategory, ServiceError};
 pub use ledger::{Ledger, SqliteLedger};
 pub use server::{LocalServer, Prepared, ServerError, prepare, run, serve};

@@ -8,12 +8,17 @@ use std::time::Duration;
 
 use tokio::net::TcpListener;
 use tokio::sync::watch;
+use tokio_rustls::TlsAcceptor;
+use tokio_stream::StreamExt;
 
 use crate::auth::{self, AdminKeySource};
 use crate::catalog::{Catalog, CatalogError};
-use crate::config::{ConfigError, ServerConfig};
+use crate::config::{ConfigError, NetworkConfig, ServerConfig};
 use crate::error::ServiceError;
 use crate::ledger::{Ledger, LedgerError, SqliteLedger};
+use crate::net::accept::AcceptSettings;
+use crate::net::limit::ConnectionLimit;
+use crate::net::tls::{Tls, TlsError};
 use crate::service::{Caller, NewAccountParams, Service};
 use crate::state::AppState;
 
@@ -46,6 +51,17 @@ pub enum ServerError {
     /// A transport failed while serving.
     #[error("{0}")]
     Transport(String),
+    /// The TLS certificate or key could not be loaded.
+    #[error(transparent)]
+    Tls(#[from] TlsError),
+}
+
+/// The TLS acceptors of `net`, when TLS is configured.
+fn load_tls(net: &NetworkConfig) -> Result<Option<Tls>, ServerError> {
+    Ok(match net.tls() {
+        Some((cert, key)) => Some(Tls::load(cert, key)?),
+        None => None,
+    })
 }
 
 /// A service ready to serve, with its admin key.
@@ -62,6 +78,9 @@ pub struct Prepared {
 /// Opens the data directory (ledger, admin key) and builds the service over `catalog`.
 pub fn prepare(config: ServerConfig, catalog: Catalog) -> Result<Prepared, ServerError> {
     let config = config.validate()?;
+    // Loaded again by `serve`; checked here so that a bad file stops the start before the ledger
+    // is opened.
+    load_tls(&config.network)?;
     crate::private_files::create_dir(&config.data_dir).map_err(|source| ServerError::Io {
         context: format!("cannot create data dir {}", config.data_dir.display()),
         source,
@@ -114,23 +133,41 @@ pub async fn serve(
         let _ = rx.wait_for(|s| *s).await;
     };
 
+    let net = service.config().network.clone();
+    let tls = load_tls(&net)?;
+    let accept = |listener: TcpListener, name: &'static str, tls: Option<TlsAcceptor>| {
+        crate::net::accept::spawn(
+            listener,
+            AcceptSettings {
+                listener: name,
+                limit: ConnectionLimit::new(net.max_connections),
+                idle_timeout: net.idle_timeout(),
+                tls,
+                handshake_timeout: net.header_read_timeout(),
+            },
+        )
+    };
+    crate::net::warn_if_cap_exceeds_file_limit(net.max_connections);
+
     let (annotation, admin) = crate::grpc::services(service.clone());
-    // Without TCP_NODELAY, Nagle's algorithm holds back the tail of larger responses until the
-    // peer's delayed ACK (about 40 ms per unary batch of 256 labels, measured by the throughput bench).
-    // Connections close through `LingeringTcp`, so the end of a stream sent during a graceful
-    // shutdown is not lost to a TCP reset.
-    let incoming = tokio_stream::StreamExt::map(
-        tokio_stream::wrappers::TcpListenerStream::new(grpc),
-        |accepted| {
-            accepted.map(|tcp| {
-                if let Err(e) = tcp.set_nodelay(true) {
-                    tracing::warn!(error = %e, "could not set TCP_NODELAY on a gRPC connection");
-                }
-                crate::lingering::LingeringTcp::new(tcp)
-            })
-        },
-    );
+    // Connections come from the accept loop (`net::accept`): TCP_NODELAY set (without it, Nagle's
+    // algorithm holds back the tail of larger responses until the peer's delayed ACK, about 40 ms
+    // per unary batch of 256 labels), the cap, the idle timeout, TLS, and a close through
+    // `LingeringTcp`, so the end of a stream sent during a graceful shutdown is not lost to a TCP
+    // reset.
+    let incoming = tokio_stream::wrappers::ReceiverStream::new(accept(
+        grpc,
+        "gRPC",
+        tls.as_ref().map(|t| t.grpc.clone()),
+    ))
+    .map(Ok::<_, std::convert::Infallible>);
+    // The timeout bounds the time to the response head: a unary call, or the work before a
+    // Demonstrate stream's first message; an open AnnotateStream is not cut by it.
     let grpc_server = tonic::transport::Server::builder()
+        .http2_keepalive_interval(Some(net.http2_keepalive_interval()))
+        .http2_keepalive_timeout(Some(net.http2_keepalive_timeout()))
+        .max_concurrent_streams(net.max_concurrent_streams)
+        .timeout(net.request_timeout())
         .layer(crate::grpc::layers(service.clone()))
         .add_service(annotation)
         .add_service(admin)
@@ -141,19 +178,13 @@ pub async fn serve(
         on_end();
         r
     });
-    let http = axum::serve::ListenerExt::tap_io(http, |tcp| {
-        if let Err(e) = tcp.set_nodelay(true) {
-            tracing::warn!(error = %e, "could not set TCP_NODELAY on an HTTP connection");
-        }
-    });
-    let http_server = axum::serve(http, crate::http::router(state))
-        .with_graceful_shutdown(stopped(stop_rx.clone()))
-        .into_future();
+    let http_incoming = accept(http, "HTTP", tls.as_ref().map(|t| t.http.clone()));
+    let router = crate::http::router(state);
+    let http_stopped = stopped(stop_rx.clone());
     let on_end = stop_all;
     let http_task = tokio::spawn(async move {
-        let r = http_server.await;
+        crate::net::http::serve(router, http_incoming, &net, http_stopped).await;
         on_end();
-        r
     });
 
     stopped(stop_rx).await;
@@ -168,11 +199,7 @@ pub async fn serve(
         Ok((g, h)) => {
             g.map_err(|e| ServerError::Transport(format!("gRPC task: {e}")))?
                 .map_err(|e| ServerError::Transport(format!("gRPC: {e}")))?;
-            h.map_err(|e| ServerError::Transport(format!("HTTP task: {e}")))?
-                .map_err(|e| ServerError::Io {
-                    context: "HTTP server".into(),
-                    source: e,
-                })?;
+            h.map_err(|e| ServerError::Transport(format!("HTTP task: {e}")))?;
             Ok(())
         }
         Err(_) => {
@@ -201,6 +228,8 @@ pub async fn run(
 pub struct LocalServer {
     grpc_addr: SocketAddr,
     http_addr: SocketAddr,
+    /// `https` when the listeners serve TLS, else `http`.
+    scheme: &'static str,
     admin_key: String,
     service: Arc<Service>,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
@@ -236,6 +265,11 @@ impl LocalServer {
             })
         };
         let (grpc_addr, http_addr) = (addr(&grpc)?, addr(&http)?);
+        let scheme = if config.network.tls().is_some() {
+            "https"
+        } else {
+            "http"
+        };
         let prepared = prepare(config, catalog)?;
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
         let service = prepared.service.clone();
@@ -245,6 +279,7 @@ impl LocalServer {
         Ok(Self {
             grpc_addr,
             http_addr,
+            scheme,
             admin_key: prepared.admin_key,
             service,
             stop: Some(stop),
@@ -252,14 +287,24 @@ impl LocalServer {
         })
     }
 
-    /// `http://127.0.0.1:PORT` of the gRPC listener.
+    /// `http://127.0.0.1:PORT` of the gRPC listener (`https://` with TLS).
     pub fn grpc_url(&self) -> String {
-        format!("http://{}", self.grpc_addr)
+        format!("{}://{}", self.scheme, self.grpc_addr)
     }
 
-    /// `http://127.0.0.1:PORT` of the HTTP listener.
+    /// `http://127.0.0.1:PORT` of the HTTP listener (`https://` with TLS).
     pub fn http_url(&self) -> String {
-        format!("http://{}", self.http_addr)
+        format!("{}://{}", self.scheme, self.http_addr)
+    }
+
+    /// The gRPC listener's address.
+    pub fn grpc_addr(&self) -> SocketAddr {
+        self.grpc_addr
+    }
+
+    /// The HTTP listener's address.
+    pub fn http_addr(&self) -> SocketAddr {
+        self.http_addr
     }
 
     /// The admin key.

@@ -47,6 +47,11 @@ async fn main() -> anyhow::Result<()> {
     let (grpc_addr, http_addr) = (grpc.local_addr()?, http.local_addr()?);
     let key_path = config.admin_key_path();
     let data_dir = config.data_dir.clone();
+    let scheme = if config.network.tls().is_some() {
+        "https"
+    } else {
+        "http"
+    };
     let prepared = stagger_server::prepare(config, catalog).context("opening the data dir")?;
 
     let experts: Vec<String> = prepared
@@ -58,7 +63,7 @@ async fn main() -> anyhow::Result<()> {
         .map(|e| e.name)
         .collect();
     tracing::info!(%grpc_addr, %http_addr, data_dir = %data_dir.display(), ?experts, "listening");
-    println!("stagger-server listening: gRPC http://{grpc_addr}  HTTP http://{http_addr}");
+    println!("stagger-server listening: gRPC {scheme}://{grpc_addr}  HTTP {scheme}://{http_addr}");
     println!("data dir: {}", data_dir.display());
     match prepared.admin_key_source {
         // Only where it is: the key itself would end up in terminal scroll-back and container logs.
@@ -70,13 +75,14 @@ async fn main() -> anyhow::Result<()> {
         AdminKeySource::Configured => println!("admin key: from the configuration"),
     }
     let key = key_path.display();
+    let plaintext = if scheme == "http" { "-plaintext " } else { "" };
     println!("create an account (its API key is printed once), over HTTP or gRPC:");
     println!(
-        "  curl -s -X POST http://{http_addr}/v1/admin/accounts -H \"authorization: Bearer $(cat {key})\" \\\n    \
+        "  curl -s -X POST {scheme}://{http_addr}/v1/admin/accounts -H \"authorization: Bearer $(cat {key})\" \\\n    \
          -H 'content-type: application/json' -d '{{\"name\":\"me\",\"budget\":10000}}'"
     );
     println!(
-        "  grpcurl -plaintext -import-path proto -proto annotation/v1/annotation.proto \\\n    \
+        "  grpcurl {plaintext}-import-path proto -proto annotation/v1/annotation.proto \\\n    \
          -H \"authorization: Bearer $(cat {key})\" -d '{{\"name\":\"me\",\"budget\":10000}}' \\\n    \
          {grpc_addr} annotation.v1.Admin/CreateAccount"
     );

@@ -1,4 +1,4 @@
-//! Accepted gRPC connections that close without a TCP reset.
+//! Accepted connections that close without a TCP reset.
 //!
 //! When the server closes a connection (graceful shutdown: GOAWAY, the open streams finish, the
 //! connection is dropped) the client may still be sending small frames, such as HTTP/2 window
@@ -9,7 +9,8 @@
 //!
 //! [`LingeringTcp`] avoids that: when dropped it shuts its write side (FIN, after everything
 //! written) and keeps reading and discarding until the peer closes too, for at most
-//! [`LINGER`], on a task of its own.
+//! [`LINGER`], on a task of its own. The connection's slot under the listener's cap
+//! ([`super::limit`]) is held until then, so lingering sockets count against the cap too.
 
 use std::io;
 use std::pin::Pin;
@@ -18,6 +19,7 @@ use std::time::Duration;
 
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt, ReadBuf};
 use tokio::net::TcpStream;
+use tokio::sync::OwnedSemaphorePermit;
 use tonic::transport::server::{Connected, TcpConnectInfo};
 
 /// Longest a closed connection keeps draining what the peer still sends.
@@ -27,13 +29,15 @@ pub const LINGER: Duration = Duration::from_secs(2);
 #[derive(Debug)]
 pub struct LingeringTcp {
     inner: Option<TcpStream>,
+    slot: Option<OwnedSemaphorePermit>,
 }
 
 impl LingeringTcp {
-    /// Wraps an accepted connection.
-    pub fn new(stream: TcpStream) -> Self {
+    /// Wraps an accepted connection holding `slot` (if any) until it is closed.
+    pub fn new(stream: TcpStream, slot: Option<OwnedSemaphorePermit>) -> Self {
         Self {
             inner: Some(stream),
+            slot,
         }
     }
 
@@ -98,6 +102,7 @@ impl Drop for LingeringTcp {
         let Some(mut stream) = self.inner.take() else {
             return;
         };
+        let slot = self.slot.take();
         // Outside a runtime (nothing to drain on) the stream just closes.
         let Ok(runtime) = tokio::runtime::Handle::try_current() else {
             return;
@@ -113,6 +118,7 @@ impl Drop for LingeringTcp {
                 }
             })
             .await;
+            drop(slot);
         });
     }
 }
