@@ -101,8 +101,14 @@ impl NetworkConfig {
         for (name, ms) in [
             ("header_read_timeout_ms", self.header_read_timeout_ms),
             ("idle_timeout_ms", self.idle_timeout_ms),
-            ("http2_keepalive_interval_ms", self.http2_keepalive_interval_ms),
-            ("http2_keepalive_timeout_ms", self.http2_keepalive_timeout_ms),
+            (
+                "http2_keepalive_interval_ms",
+                self.http2_keepalive_interval_ms,
+            ),
+            (
+                "http2_keepalive_timeout_ms",
+                self.http2_keepalive_timeout_ms,
+            ),
             ("request_timeout_ms", self.request_timeout_ms),
         ] {
             if ms == 0 || ms > MAX_DURATION_MS {
@@ -134,9 +140,11 @@ impl NetworkConfig {
             (Some(_), None) | (None, Some(_)) => Err(ConfigError::Invalid(
                 "network.tls_cert and network.tls_key must be set together".into(),
             )),
-            (Some(c), Some(k)) if c.as_os_str().is_empty() || k.as_os_str().is_empty() => Err(
-                ConfigError::Invalid("network.tls_cert and network.tls_key must not be empty".into()),
-            ),
+            (Some(c), Some(k)) if c.as_os_str().is_empty() || k.as_os_str().is_empty() => {
+                Err(ConfigError::Invalid(
+                    "network.tls_cert and network.tls_key must not be empty".into(),
+                ))
+            }
             _ => Ok(()),
         }
     }
@@ -209,7 +217,10 @@ impl RawNetwork {
                 *a = b;
             }
         }
-        over(&mut self.header_read_timeout_ms, other.header_read_timeout_ms);
+        over(
+            &mut self.header_read_timeout_ms,
+            other.header_read_timeout_ms,
+        );
         over(&mut self.idle_timeout_ms, other.idle_timeout_ms);
         over(&mut self.max_connections, other.max_connections);
         over(
@@ -220,7 +231,10 @@ impl RawNetwork {
             &mut self.http2_keepalive_timeout_ms,
             other.http2_keepalive_timeout_ms,
         );
-        over(&mut self.max_concurrent_streams, other.max_concurrent_streams);
+        over(
+            &mut self.max_concurrent_streams,
+            other.max_concurrent_streams,
+        );
         over(&mut self.request_timeout_ms, other.request_timeout_ms);
         over(&mut self.tls_cert, other.tls_cert);
         over(&mut self.tls_key, other.tls_key);
@@ -298,10 +312,7 @@ mod tests {
         assert_eq!(n.max_connections, 9);
         assert_eq!(n.request_timeout(), Duration::from_millis(1500));
         assert_eq!(n.header_read_timeout_ms, 10_000);
-        assert_eq!(
-            n.tls(),
-            Some((Path::new("/c.pem"), Path::new("/k.pem")))
-        );
+        assert_eq!(n.tls(), Some((Path::new("/c.pem"), Path::new("/k.pem"))));
     }
 
     #[test]
@@ -314,7 +325,10 @@ mod tests {
                 .to_string();
             assert!(e.contains(needle), "{toml}: {e}");
         };
-        refused("[network]\nheader_read_timeout_ms = 0\n", "header_read_timeout_ms");
+        refused(
+            "[network]\nheader_read_timeout_ms = 0\n",
+            "header_read_timeout_ms",
+        );
         refused("[network]\nrequest_timeout_ms = 0\n", "request_timeout_ms");
         refused(
             "[network]\nidle_timeout_ms = 999999999999\n",
@@ -325,7 +339,10 @@ mod tests {
             "longer than",
         );
         refused("[network]\nmax_connections = 0\n", "max_connections");
-        refused("[network]\nmax_concurrent_streams = 0\n", "max_concurrent_streams");
+        refused(
+            "[network]\nmax_concurrent_streams = 0\n",
+            "max_concurrent_streams",
+        );
         refused("[network]\ntls_cert = \"/c.pem\"\n", "set together");
         let e = RawConfig::from_env([("STAGGER_IDLE_TIMEOUT_MS".to_string(), "soon".to_string())])
             .unwrap_err();

@@ -146,7 +146,9 @@ pub fn warn_if_cap_exceeds_file_limit(max_connections: usize) {
     let Some(limit) = open_file_limit() else {
         return;
     };
-    let needed = (max_connections as u64).saturating_mul(2).saturating_add(64);
+    let needed = (max_connections as u64)
+        .saturating_mul(2)
+        .saturating_add(64);
     if needed > limit {
         tracing::warn!(
             open_file_limit = limit,

@@ -141,7 +141,10 @@ mod tests {
         let cert_path = dir.path().join("cert.pem");
         let key_path = dir.path().join("key.pem");
         let e = Tls::load(&cert_path, &key_path).unwrap_err().to_string();
-        assert!(e.contains("certificate file") && e.contains("cert.pem"), "{e}");
+        assert!(
+            e.contains("certificate file") && e.contains("cert.pem"),
+            "{e}"
+        );
 
         let c = rcgen::generate_simple_self_signed(vec!["localhost".into()]).unwrap();
         std::fs::write(&cert_path, c.cert.pem()).unwrap();
