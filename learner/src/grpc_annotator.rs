@@ -13,7 +13,7 @@ use stagger_proto::v1::annotation_client::AnnotationClient;
 use tonic::metadata::MetadataValue;
 use tonic::service::Interceptor;
 use tonic::service::interceptor::InterceptedService;
-use tonic::transport::{Channel, Endpoint};
+use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
 use tonic::{Code, Request, Status};
 
 use stagger_core::Action;
@@ -25,8 +25,11 @@ use crate::annotator::{
 /// How to reach the server and how hard to try.
 #[derive(Debug, Clone)]
 pub struct GrpcConfig {
-    /// Server address, e.g. `http://127.0.0.1:50051`.
+    /// Server address, e.g. `http://127.0.0.1:50051`; `https://` connects with TLS.
     pub url: String,
+    /// PEM file of the certificate authorities an `https://` server's certificate is checked
+    /// against (required for `https://`: no system roots are built in).
+    pub ca_cert: Option<std::path::PathBuf>,
     /// The account's API key (sent as `authorization: Bearer <key>`).
     pub api_key: String,
     /// Time allowed to establish the connection (default 5 s).
@@ -47,6 +50,7 @@ impl GrpcConfig {
         Self {
             url: url.into(),
             api_key: api_key.into(),
+            ca_cert: None,
             connect_timeout: Duration::from_secs(5),
             request_timeout: Duration::from_secs(60),
             max_retries: 6,
@@ -187,10 +191,24 @@ impl GrpcAnnotator {
             MetadataValue::try_from(format!("Bearer {}", config.api_key)).map_err(|_| {
                 AnnotatorError::Unauthenticated("the API key is not valid ASCII".into())
             })?;
-        let endpoint = Endpoint::from_shared(config.url.clone())
+        let mut endpoint = Endpoint::from_shared(config.url.clone())
             .map_err(|e| unreachable(format!("invalid address: {e}")))?
             .connect_timeout(config.connect_timeout)
             .timeout(config.request_timeout);
+        if config.url.starts_with("https://") {
+            let Some(ca) = &config.ca_cert else {
+                return Err(unreachable(
+                    "an https:// server needs the CA certificate file (GrpcConfig::ca_cert, \
+                     --ca-cert)"
+                        .into(),
+                ));
+            };
+            let pem = std::fs::read(ca)
+                .map_err(|e| unreachable(format!("CA certificate {}: {e}", ca.display())))?;
+            endpoint = endpoint
+                .tls_config(ClientTlsConfig::new().ca_certificate(Certificate::from_pem(pem)))
+                .map_err(|e| unreachable(format!("TLS set-up: {e}")))?;
+        }
         let channel = rt
             .block_on(endpoint.connect())
             .map_err(|e| unreachable(format!("{e} ({})", source_chain(&e))))?;

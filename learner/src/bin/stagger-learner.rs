@@ -94,6 +94,9 @@ struct Common {
     /// API key of the account on --server.
     #[arg(long, env = "STAGGER_API_KEY", hide_env_values = true)]
     api_key: Option<String>,
+    /// PEM file of the CA that signed an https:// --server's certificate.
+    #[arg(long, env = "STAGGER_CA_CERT", requires = "server")]
+    ca_cert: Option<std::path::PathBuf>,
     /// Credits each run may spend.
     #[arg(long, default_value_t = 500)]
     budget: u64,
@@ -188,10 +191,12 @@ impl Common {
                 )
             }
         };
-        drop(GrpcAnnotator::connect(GrpcConfig::new(&url, &key))?);
+        let ca_cert = self.ca_cert.clone().filter(|_| server.is_none());
+        drop(GrpcAnnotator::connect(grpc_config(&url, &key, &ca_cert))?);
         Ok(Endpoint {
             url,
             key,
+            ca_cert,
             server,
             label,
         })
@@ -202,14 +207,24 @@ impl Common {
 struct Endpoint {
     url: String,
     key: String,
+    ca_cert: Option<std::path::PathBuf>,
     server: Option<EmbeddedServer>,
     label: String,
 }
 
+fn grpc_config(url: &str, key: &str, ca_cert: &Option<std::path::PathBuf>) -> GrpcConfig {
+    GrpcConfig {
+        ca_cert: ca_cert.clone(),
+        ..GrpcConfig::new(url, key)
+    }
+}
+
 impl Endpoint {
     fn connect(&self) -> Result<GrpcAnnotator, LearnerError> {
-        Ok(GrpcAnnotator::connect(GrpcConfig::new(
-            &self.url, &self.key,
+        Ok(GrpcAnnotator::connect(grpc_config(
+            &self.url,
+            &self.key,
+            &self.ca_cert,
         ))?)
     }
 
