@@ -1,5 +1,6 @@
 //! Workspace integration tests.
 
+mod connections;
 mod harness;
 mod learner_e2e;
 mod server_grpc;
