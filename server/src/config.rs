@@ -14,6 +14,9 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+mod network;
+pub use network::{MAX_DURATION_MS, NetworkConfig, RawNetwork};
+
 /// Why a configuration was refused.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -150,6 +153,8 @@ pub struct ServerConfig {
     /// `GET /metrics` without a key (the Prometheus convention). Default true: the metrics hold
     /// request counts and totals, no account's data; set false to require the admin key.
     pub public_metrics: bool,
+    /// Connection timeouts and caps of both listeners, and TLS.
+    pub network: NetworkConfig,
 }
 
 impl Default for ServerConfig {
@@ -163,6 +168,7 @@ impl Default for ServerConfig {
             limits: Limits::default(),
             experts: None,
             public_metrics: true,
+            network: NetworkConfig::default(),
         }
     }
 }
@@ -220,6 +226,7 @@ impl ServerConfig {
         if self.data_dir.as_os_str().is_empty() {
             return Err(ConfigError::Invalid("data_dir must not be empty".into()));
         }
+        self.network.validate()?;
         Ok(self)
     }
 
@@ -276,6 +283,12 @@ pub struct CliArgs {
         value_parser = clap::builder::PossibleValuesParser::new(stagger_core::registry::expert_names())
     )]
     pub experts: Option<Vec<String>>,
+    /// PEM certificate chain: serve TLS on both listeners (with --tls-key).
+    #[arg(long, requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
 }
 
 impl CliArgs {
@@ -298,6 +311,11 @@ impl CliArgs {
             },
             experts: self.experts.clone(),
             public_metrics: None,
+            network: RawNetwork {
+                tls_cert: self.tls_cert.clone(),
+                tls_key: self.tls_key.clone(),
+                ..RawNetwork::default()
+            },
         }
     }
 }
@@ -324,6 +342,9 @@ pub struct RawConfig {
     pub experts: Option<Vec<String>>,
     /// See [`ServerConfig::public_metrics`].
     pub public_metrics: Option<bool>,
+    /// See [`ServerConfig::network`].
+    #[serde(default)]
+    pub network: RawNetwork,
 }
 
 /// Raw prices.
@@ -423,7 +444,7 @@ impl RawConfig {
                             .collect(),
                     )
                 }
-                _ => {}
+                _ => raw.network.set_from_env(&name, &value)?,
             }
         }
         Ok(raw)
@@ -467,6 +488,7 @@ impl RawConfig {
         over(&mut self.limits.max_rollouts, other.limits.max_rollouts);
         over(&mut self.experts, other.experts);
         over(&mut self.public_metrics, other.public_metrics);
+        self.network.merge(other.network);
     }
 
     /// Fills defaults and validates.
@@ -504,6 +526,7 @@ impl RawConfig {
             },
             experts: self.experts,
             public_metrics: self.public_metrics.unwrap_or(d.public_metrics),
+            network: self.network.into_config(),
         }
         .validate()
     }

@@ -1,6 +1,7 @@
 //! Workspace integration tests.
 
 mod admission;
+mod connections;
 mod harness;
 mod keys;
 mod learner_e2e;
