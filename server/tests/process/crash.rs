@@ -141,15 +141,19 @@ fn record_resend(book: &mut Book, key: &str, got: Got) {
                 replayed: true,
             };
             if got != same {
-                book.lost_or_changed
-                    .push(format!("{key}: first {actions:?}/{charged}, resend {got:?}"));
+                book.lost_or_changed.push(format!(
+                    "{key}: first {actions:?}/{charged}, resend {got:?}"
+                ));
             }
         }
-        (None, Got::Labels {
-            actions,
-            charged,
-            replayed,
-        }) => {
+        (
+            None,
+            Got::Labels {
+                actions,
+                charged,
+                replayed,
+            },
+        ) => {
             if replayed {
                 book.committed_unanswered += 1;
             }
@@ -215,7 +219,12 @@ async fn load(
 
 /// Sends every key of the book again, over the other transport for every other key, and checks
 /// each answer against what was seen before.
-async fn resend_all(server: &ServerProcess, account_key: &str, runs: &[String], book: &Arc<Mutex<Book>>) {
+async fn resend_all(
+    server: &ServerProcess,
+    account_key: &str,
+    runs: &[String],
+    book: &Arc<Mutex<Book>>,
+) {
     let sent: Vec<(String, Sent)> = book
         .lock()
         .sent
@@ -336,7 +345,11 @@ async fn crash_test() {
     let unsettled = book
         .sent
         .keys()
-        .filter(|k| book.known.get(*k).is_none_or(|k| k.answer.is_none() && k.refused.is_none()))
+        .filter(|k| {
+            book.known
+                .get(*k)
+                .is_none_or(|k| k.answer.is_none() && k.refused.is_none())
+        })
         .count();
     assert_eq!(unsettled, 0);
     let refused_at_end = book.known.values().filter(|k| k.answer.is_none()).count();
@@ -359,7 +372,11 @@ async fn crash_test() {
         );
     }
     let entry_sum: u64 = entry_keys.values().sum();
-    assert_eq!(entries.len(), charged_keys.len(), "one ledger entry per charged key");
+    assert_eq!(
+        entries.len(),
+        charged_keys.len(),
+        "one ledger entry per charged key"
+    );
     assert_eq!(spent, charged_sum, "spent == sum over keys of their charge");
     assert_eq!(spent, entry_sum, "spent == sum of the ledger entries");
     for (k, c) in &charged_keys {
@@ -367,9 +384,16 @@ async fn crash_test() {
     }
     assert!(spent <= budget, "spent {spent} over the budget {budget}");
     // The drain ran the budget down: what is left cannot pay the largest request.
-    assert!(budget - spent < 4, "the budget was not exhausted: {spent} of {budget}");
     assert!(
-        book.refused_by_code.get("budget_exhausted").copied().unwrap_or(0) > 0,
+        budget - spent < 4,
+        "the budget was not exhausted: {spent} of {budget}"
+    );
+    assert!(
+        book.refused_by_code
+            .get("budget_exhausted")
+            .copied()
+            .unwrap_or(0)
+            > 0,
         "no budget refusal seen"
     );
     assert_eq!(

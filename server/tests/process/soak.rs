@@ -119,7 +119,8 @@ async fn client(s: Arc<Shared>, task: usize, until: Instant) {
             1 => {
                 let (tx, rx) = tokio::sync::mpsc::channel(4);
                 let call = g.annotate_stream(tokio_stream::wrappers::ReceiverStream::new(rx));
-                let first = annotate_request(&run, &format!("{idem}-0"), &cartpole_states(&mut rng, 3));
+                let first =
+                    annotate_request(&run, &format!("{idem}-0"), &cartpole_states(&mut rng, 3));
                 tx.send(first).await.expect("stream open");
                 let mut inbound = match call.await {
                     Ok(r) => r.into_inner(),
@@ -158,7 +159,12 @@ async fn client(s: Arc<Shared>, task: usize, until: Instant) {
                 let states = some_states(&mut rng, 16);
                 let body = json!({"idempotency_key": idem, "states": states});
                 let r = http
-                    .send(reqwest::Method::POST, &format!("/v1/runs/{run}/annotate"), key, Some(&body))
+                    .send(
+                        reqwest::Method::POST,
+                        &format!("/v1/runs/{run}/annotate"),
+                        key,
+                        Some(&body),
+                    )
                     .await;
                 match &r {
                     Ok((200, v)) => {
@@ -211,7 +217,12 @@ async fn client(s: Arc<Shared>, task: usize, until: Instant) {
                     "mode": if n % 10 == 0 { "full" } else { "one_state_per_episode" },
                 });
                 let r = http
-                    .send(reqwest::Method::POST, &format!("/v1/runs/{run}/demonstrate"), key, Some(&body))
+                    .send(
+                        reqwest::Method::POST,
+                        &format!("/v1/runs/{run}/demonstrate"),
+                        key,
+                        Some(&body),
+                    )
                     .await;
                 match &r {
                     Ok((200, v)) => s.rich.lock().charge(u64_of(&v["charged"])),
@@ -222,18 +233,37 @@ async fn client(s: Arc<Shared>, task: usize, until: Instant) {
             5 => {
                 let ok = match n % 3 {
                     0 => g
-                        .get_usage(pb::GetUsageRequest { run_id: run.clone() })
+                        .get_usage(pb::GetUsageRequest {
+                            run_id: run.clone(),
+                        })
                         .await
                         .map(|_| ())
                         .map_err(|e| grpc_error_code(&e)),
                     1 => http
-                        .send(reqwest::Method::GET, &format!("/v1/runs/{run}/usage"), key, None)
+                        .send(
+                            reqwest::Method::GET,
+                            &format!("/v1/runs/{run}/usage"),
+                            key,
+                            None,
+                        )
                         .await
-                        .and_then(|(st, v)| if st == 200 { Ok(()) } else { Err(format!("{st} {v}")) }),
+                        .and_then(|(st, v)| {
+                            if st == 200 {
+                                Ok(())
+                            } else {
+                                Err(format!("{st} {v}"))
+                            }
+                        }),
                     _ => http
                         .send(reqwest::Method::GET, "/v1/dashboard/accounts", key, None)
                         .await
-                        .and_then(|(st, v)| if st == 200 { Ok(()) } else { Err(format!("{st} {v}")) }),
+                        .and_then(|(st, v)| {
+                            if st == 200 {
+                                Ok(())
+                            } else {
+                                Err(format!("{st} {v}"))
+                            }
+                        }),
                 };
                 match ok {
                     Ok(()) => s.rich.lock().other(),
@@ -252,7 +282,9 @@ async fn client(s: Arc<Shared>, task: usize, until: Instant) {
                             s.rich.lock().refused(code, intended);
                         }
                     }
-                } else if let Some((k, states, c)) = done.get(rng.random_range(0..done.len().max(1))).cloned() {
+                } else if let Some((k, states, c)) =
+                    done.get(rng.random_range(0..done.len().max(1))).cloned()
+                {
                     match g.annotate(annotate_request(&run, &k, &states)).await {
                         Ok(a) => {
                             let a = a.into_inner();
