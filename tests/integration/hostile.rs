@@ -1176,7 +1176,7 @@ async fn every_bad_request_of_the_table_gets_its_exact_status_and_charges_nothin
             let req = pb::AnnotateRequest {
                 run_id: run.clone(),
                 idempotency_key: "s2".into(),
-                states: states_msg(&[good.clone()]),
+                states: states_msg(std::slice::from_ref(&good)),
             };
             Box::pin(async move {
                 let mut s = c

@@ -177,7 +177,7 @@ async fn client(s: Arc<Shared>, task: usize, until: Instant) {
             }
             // Demonstrations over gRPC: mostly one state per episode, sometimes a full episode.
             3 => {
-                let full = n % 10 == 0;
+                let full = n.is_multiple_of(10);
                 let req = pb::DemonstrateRequest {
                     run_id: run.clone(),
                     idempotency_key: idem,
@@ -214,7 +214,7 @@ async fn client(s: Arc<Shared>, task: usize, until: Instant) {
                     "idempotency_key": idem,
                     "episodes": rng.random_range(1..=3),
                     "seed": rng.random::<u32>(),
-                    "mode": if n % 10 == 0 { "full" } else { "one_state_per_episode" },
+                    "mode": if n.is_multiple_of(10) { "full" } else { "one_state_per_episode" },
                 });
                 let r = http
                     .send(
@@ -272,7 +272,7 @@ async fn client(s: Arc<Shared>, task: usize, until: Instant) {
             }
             // Replays of earlier keys (must be identical, uncharged) and deliberate bad input.
             _ => {
-                if n % 2 == 0 {
+                if n.is_multiple_of(2) {
                     let bad = vec![vec![0.0f32; 3]];
                     match g.annotate(annotate_request(&run, &idem, &bad)).await {
                         Ok(_) => s.rich.lock().refused("bad state answered".into(), false),
@@ -412,7 +412,7 @@ async fn soak() {
     assert!(rich.unexpected.is_empty(), "{:?}", rich.unexpected);
     assert!(poor.unexpected.is_empty(), "{:?}", poor.unexpected);
     assert!(rich.charges > 100, "too little load to prove anything");
-    assert!(rich.replays > 0 && rich.intended.get("invalid_argument").is_some());
+    assert!(rich.replays > 0 && rich.intended.contains_key("invalid_argument"));
     assert!(poor.intended.get("budget_exhausted").copied().unwrap_or(0) > 0);
     assert_eq!(u64_of(&rich_usage["spent"]), rich.charged);
     assert_eq!(sum(&rich_entries), rich.charged);
