@@ -2,7 +2,9 @@
 
 mod admission;
 mod connections;
+mod faults;
 mod harness;
+mod hostile;
 mod keys;
 mod learner_e2e;
 mod server_grpc;
