@@ -157,10 +157,18 @@ pub struct GrpcAnnotator {
     lose: std::sync::Arc<std::sync::atomic::AtomicU32>,
 }
 
+/// Failures worth another attempt with the same request. Besides the server's own UNAVAILABLE
+/// and ABORTED, and a missed deadline, a connection lost under a call surfaces in tonic as
+/// CANCELLED ("operation was canceled") or UNKNOWN ("transport error", "h2 protocol error"); the
+/// server never answers either itself, and a retry carries the same idempotency key.
 fn is_transient(code: Code) -> bool {
     matches!(
         code,
-        Code::Unavailable | Code::DeadlineExceeded | Code::Aborted
+        Code::Unavailable
+            | Code::DeadlineExceeded
+            | Code::Aborted
+            | Code::Cancelled
+            | Code::Unknown
     )
 }
 
@@ -300,8 +308,9 @@ impl GrpcAnnotator {
     }
 }
 
-/// Calls `attempt` again after each transient error (UNAVAILABLE, DEADLINE_EXCEEDED, ABORTED, and a
-/// rate-limited RESOURCE_EXHAUSTED after the delay it asks for), with exponential backoff, up to
+/// Calls `attempt` again after each transient error (UNAVAILABLE, DEADLINE_EXCEEDED, ABORTED,
+/// CANCELLED and UNKNOWN from a lost connection, and a rate-limited RESOURCE_EXHAUSTED after the
+/// delay it asks for), with exponential backoff, up to
 /// `config.max_retries` times. The caller builds every attempt from the
 /// same request, so a retry carries the same idempotency key. Returns the result and the retries made.
 pub async fn with_retries<T, F, Fut>(
@@ -567,11 +576,21 @@ mod tests {
     #[test]
     fn transient_errors_are_retried_with_the_same_idempotency_key() {
         let keys = Arc::new(Mutex::new(Vec::new()));
-        let script = vec![Code::Unavailable, Code::DeadlineExceeded, Code::Aborted];
-        let (r, retries) = block(with_retries(&fast(), scripted(script, keys.clone())));
+        let script = vec![
+            Code::Unavailable,
+            Code::DeadlineExceeded,
+            Code::Aborted,
+            Code::Cancelled,
+            Code::Unknown,
+        ];
+        let config = GrpcConfig {
+            max_retries: 5,
+            ..fast()
+        };
+        let (r, retries) = block(with_retries(&config, scripted(script, keys.clone())));
         assert_eq!(r.unwrap(), 42);
-        assert_eq!(retries, 3);
-        assert_eq!(*keys.lock().unwrap(), vec!["r:7"; 4]);
+        assert_eq!(retries, 5);
+        assert_eq!(*keys.lock().unwrap(), vec!["r:7"; 6]);
     }
 
     #[test]
@@ -626,7 +645,10 @@ mod tests {
                 .insert("x-stagger-retry-after-ms", ms.parse().unwrap());
             s
         };
-        assert_eq!(rate_limit_delay(&limited("30")), Some(Duration::from_millis(30)));
+        assert_eq!(
+            rate_limit_delay(&limited("30")),
+            Some(Duration::from_millis(30))
+        );
         let mut spent = Status::resource_exhausted("budget exhausted");
         spent
             .metadata_mut()

@@ -9,7 +9,11 @@ use stagger_proto::v1 as pb;
 
 use crate::harness::{TestServer, cartpole_states};
 
-async fn get(t: &TestServer, path: &str, key: Option<&str>) -> (StatusCode, reqwest::header::HeaderMap, String) {
+async fn get(
+    t: &TestServer,
+    path: &str,
+    key: Option<&str>,
+) -> (StatusCode, reqwest::header::HeaderMap, String) {
     let mut req = reqwest::Client::new().get(format!("{}{path}", t.server().http_url()));
     if let Some(k) = key {
         req = req.bearer_auth(k);
@@ -66,7 +70,13 @@ async fn an_account_over_its_rate_is_told_when_to_retry_on_both_transports_and_n
     for _ in 0..10 {
         let (status, headers, _) = get(&t, "/v1/usage", Some(&key)).await;
         if status == StatusCode::TOO_MANY_REQUESTS {
-            retry_after = Some(headers["retry-after"].to_str().unwrap().parse::<u64>().unwrap());
+            retry_after = Some(
+                headers["retry-after"]
+                    .to_str()
+                    .unwrap()
+                    .parse::<u64>()
+                    .unwrap(),
+            );
             break;
         }
     }
@@ -135,8 +145,9 @@ async fn a_demonstration_is_rolled_out_no_further_than_the_budget_pays_for() {
     let (_, key) = t.account("a", 50).await;
     let (_, run) = post(&t, "/v1/runs", &key, &json!({"expert": "cartpole"})).await;
     let run_id = run["run_id"].as_str().unwrap().to_owned();
-    // 1000 cartpole episodes would be 500,000 states; 50 credits pay for 50.
-    let body = json!({"idempotency_key": "d", "episodes": 1000, "seed": 1});
+    // Ten cartpole episodes deliver 5,000 states; 50 credits pass the least-cost check (one state
+    // per episode) but pay for 50 states.
+    let body = json!({"idempotency_key": "d", "episodes": 10, "seed": 1});
     let (status, v) = post(&t, &format!("/v1/runs/{run_id}/demonstrate"), &key, &body).await;
     assert_eq!(status, StatusCode::PAYMENT_REQUIRED, "{v}");
     assert_eq!(v["error"]["code"], "budget_exhausted");
@@ -144,7 +155,7 @@ async fn a_demonstration_is_rolled_out_no_further_than_the_budget_pays_for() {
         v["error"]["message"].as_str().unwrap().contains("costs 51"),
         "{v}"
     );
-    // The refusal names the 51st state: the rollout stopped there, not after 500,000.
+    // The refusal names the 51st state: the rollout stopped there, not after 5,000.
     let (_, _, usage) = get(&t, "/v1/usage", Some(&key)).await;
     let usage: Value = serde_json::from_str(&usage).unwrap();
     assert_eq!(usage["spent"], 0);
@@ -156,7 +167,13 @@ async fn the_runs_of_an_account_are_paged_over_http() {
     let (account, key) = t.account("a", 10).await;
     let mut opened = Vec::new();
     for i in 0..5 {
-        let (_, run) = post(&t, "/v1/runs", &key, &json!({"expert": "cartpole", "label": format!("r{i}")})).await;
+        let (_, run) = post(
+            &t,
+            "/v1/runs",
+            &key,
+            &json!({"expert": "cartpole", "label": format!("r{i}")}),
+        )
+        .await;
         opened.push(run["run_id"].as_str().unwrap().to_owned());
     }
     let mut seen = Vec::new();
@@ -167,9 +184,14 @@ async fn the_runs_of_an_account_are_paged_over_http() {
         let page: Value = serde_json::from_str(&body).unwrap();
         let runs = page["runs"].as_array().unwrap();
         assert!(runs.len() <= 2);
-        seen.extend(runs.iter().map(|r| r["run_id"].as_str().unwrap().to_owned()));
+        seen.extend(
+            runs.iter()
+                .map(|r| r["run_id"].as_str().unwrap().to_owned()),
+        );
         match page["next_after"].as_str() {
-            Some(next) => path = format!("/v1/dashboard/accounts/{account}/runs?limit=2&after={next}"),
+            Some(next) => {
+                path = format!("/v1/dashboard/accounts/{account}/runs?limit=2&after={next}")
+            }
             None => break,
         }
     }
@@ -195,8 +217,14 @@ async fn metrics_can_be_restricted_to_the_admin() {
 
     let closed = TestServer::start_with(|c| c.public_metrics = false).await;
     let (_, key) = closed.account("a", 1).await;
-    assert_eq!(get(&closed, "/metrics", None).await.0, StatusCode::UNAUTHORIZED);
-    assert_eq!(get(&closed, "/metrics", Some(&key)).await.0, StatusCode::FORBIDDEN);
+    assert_eq!(
+        get(&closed, "/metrics", None).await.0,
+        StatusCode::UNAUTHORIZED
+    );
+    assert_eq!(
+        get(&closed, "/metrics", Some(&key)).await.0,
+        StatusCode::FORBIDDEN
+    );
     let admin = closed.server().admin_key().to_owned();
     let (status, _, body) = get(&closed, "/metrics", Some(&admin)).await;
     assert_eq!(status, StatusCode::OK);

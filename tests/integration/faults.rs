@@ -286,12 +286,18 @@ async fn learn_through(
 
 /// The account's ledger: (spent, sum of every entry of every run, entries, distinct keys).
 async fn ledger(ts: &TestServer, account_id: &str) -> (u64, u64, usize, usize) {
-    use stagger_server::service::{Caller, PageQuery};
+    use stagger_server::service::{Caller, PageQuery, RunsQuery};
     let s = ts.server().service();
     let caller = Caller::Account(account_id.to_owned());
     let spent = s.usage(&caller, None).await.expect("usage").spent;
     let (mut sum, mut n, mut keys) = (0, 0, std::collections::HashSet::new());
-    for run in s.list_runs(&caller, account_id).await.expect("runs") {
+    let runs = RunsQuery {
+        limit: Some(1000),
+        after: None,
+    };
+    let page = s.list_runs(&caller, account_id, runs).await.expect("runs");
+    assert_eq!(page.next_after, None, "one page holds every run");
+    for run in page.runs {
         let page = PageQuery {
             limit: Some(1000),
             after: None,
@@ -311,8 +317,9 @@ async fn ledger(ts: &TestServer, account_id: &str) -> (u64, u64, usize, usize) {
 }
 
 /// The failures a broken connection gives today that the learner does not retry (see the BUG notes).
+/// A transport failure that outlasted the learner's retries.
 fn known_transport_failure(msg: &str) -> bool {
-    msg.contains("refused the request (Unknown)") || msg.contains("refused the request (Cancelled)")
+    msg.contains("gave up after") && (msg.contains("Unknown") || msg.contains("Cancelled"))
 }
 
 fn show(st: &FaultStats) -> String {
@@ -347,34 +354,10 @@ async fn a_learner_run_through_a_faulty_network_never_pays_twice_and_its_totals_
         // Connections dropped at accept, chunks delayed, and connections cut right after a
         // whole response (the next request finds them closed and reconnects).
         let proxy = FaultProxy::start(upstream, plan(0xfa17 + seed, false)).await;
-        let (r, retries) = match learn_through(&proxy, &key, seed).await {
-            Ok(v) => v,
-            Err(e) => {
-                // BUG: a request sent while the proxy closes its connection ends CANCELLED
-                // ("operation was canceled") or UNKNOWN ("transport error", "h2 protocol
-                // error"), which the learner's client does not retry, so the run ends with that error. Held to
-                // the current behaviour: only that failure, and the ledger stays consistent.
-                let msg = e.to_string();
-                assert!(
-                    known_transport_failure(&msg),
-                    "unexpected failure: {msg}; {}",
-                    show(&proxy.stats)
-                );
-                assert!(proxy.stats.faults() > 0, "{}", show(&proxy.stats));
-                let (spent, sum, entries, keys) = ledger(&ts, &account_id).await;
-                assert_eq!(
-                    (spent, entries),
-                    (sum, keys),
-                    "one entry per key, summing to the spending"
-                );
-                println!(
-                    "faults: seed {seed}, cuts after whole responses: {}; the run failed (not retried): \
-                     {msg}; account spent={spent}, ledger entries={entries}",
-                    show(&proxy.stats)
-                );
-                continue;
-            }
-        };
+        // A connection lost under a call (CANCELLED, UNKNOWN) is retried with the same key.
+        let (r, retries) = learn_through(&proxy, &key, seed)
+            .await
+            .unwrap_or_else(|e| panic!("the run failed: {e}; {}", show(&proxy.stats)));
         let st = &proxy.stats;
         // The learner's own check, then the same comparison against a client that bypasses the proxy.
         r.check_usage().expect("learner totals equal the server's");
@@ -417,11 +400,10 @@ async fn a_learner_run_through_a_faulty_network_never_pays_twice_and_its_totals_
         );
     }
 
-    // Cuts in the middle of a response. BUG: tonic reports such a cut as UNKNOWN ("h2 protocol
-    // error: error reading a body from connection"), which the learner's client does not treat as
-    // transient, so the run ends with that error instead of retrying with the same key. Held to
-    // the current behaviour: the run finishes, or fails with exactly that error; either way the
-    // ledger stays consistent (one entry per key, nothing charged twice).
+    // Cuts in the middle of a response: tonic reports them as UNKNOWN ("h2 protocol error"),
+    // which the learner retries with the same key. The run finishes, or (should the cuts outlast
+    // its retries) fails with such a transport error; either way the ledger stays consistent
+    // (one entry per key, nothing charged twice).
     let proxy = FaultProxy::start(upstream, plan(0xc0de, true)).await;
     let outcome = match learn_through(&proxy, &key, 7).await {
         Ok((r, retries)) => {

@@ -360,9 +360,12 @@ async fn raw_grpc(
     }
 }
 
-/// The protobuf decoding failure tonic answers with INTERNAL (see the report of this test).
+/// A message that does not decode: refused as the client's malformed input (the server rewrites
+/// tonic's INTERNAL), with its category.
 fn is_decode_failure(s: &tonic::Status) -> bool {
-    s.code() == Code::Internal && s.message().starts_with("failed to decode Protobuf message")
+    s.code() == Code::InvalidArgument
+        && s.message().contains("failed to decode Protobuf message")
+        && s.metadata().get("x-stagger-error").map(|v| v.as_bytes()) == Some(b"invalid_argument")
 }
 
 #[test]
@@ -468,9 +471,6 @@ fn arbitrary_bytes_as_grpc_messages_are_refused_without_a_charge() {
                         .or_default() += 1;
                     prop_assert_eq!(after, before, "refused yet charged: {:?}", s);
                     if is_decode_failure(s) {
-                        // BUG: an undecodable message is INTERNAL (tonic's mapping of a
-                        // protobuf decode error), not INVALID_ARGUMENT, and has no
-                        // x-stagger-error entry. Recorded, and held to that one form here.
                         let mut d = decode_internal.borrow_mut();
                         if d.len() < 3 {
                             d.push(format!("{} {:02x?}: {}", methods[m], body, s.message()));
@@ -495,7 +495,7 @@ fn arbitrary_bytes_as_grpc_messages_are_refused_without_a_charge() {
         codes.borrow()
     );
     for d in decode_internal.borrow().iter() {
-        println!("hostile: grpc bytes: decode failure answered INTERNAL: {d}");
+        println!("hostile: grpc bytes: decode failure refused: {d}");
     }
     if let Err(e) = result {
         panic!("{e}");
@@ -958,9 +958,12 @@ async fn every_bad_request_of_the_table_gets_its_exact_status_and_charges_nothin
             na,
             demo(a(), &run, 6, 0),
         ),
-        // BUG: an unknown demonstration mode is INVALID_ARGUMENT without the x-stagger-error
-        // entry that every other gRPC error carries (grpc/convert.rs builds a plain Status).
-        grow("grpc: unknown demo mode", ia, None, demo(a(), &run, 1, 7)),
+        grow(
+            "grpc: unknown demo mode",
+            ia,
+            Some("invalid_argument"),
+            demo(a(), &run, 1, 7),
+        ),
         grow(
             "grpc: demonstration over the budget",
             ra,

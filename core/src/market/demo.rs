@@ -180,12 +180,24 @@ mod tests {
     fn one_state_per_episode_delivers_the_sampled_step_of_the_full_episode() {
         let mut env = make_env("cartpole").unwrap();
         let expert = make_expert("cartpole").unwrap();
-        let full =
-            roll_out_demonstration(env.as_mut(), expert.as_ref(), spec(3, DemoMode::Full), 2, 500, None)
-                .unwrap();
-        let again =
-            roll_out_demonstration(env.as_mut(), expert.as_ref(), spec(3, DemoMode::Full), 2, 500, None)
-                .unwrap();
+        let full = roll_out_demonstration(
+            env.as_mut(),
+            expert.as_ref(),
+            spec(3, DemoMode::Full),
+            2,
+            500,
+            None,
+        )
+        .unwrap();
+        let again = roll_out_demonstration(
+            env.as_mut(),
+            expert.as_ref(),
+            spec(3, DemoMode::Full),
+            2,
+            500,
+            None,
+        )
+        .unwrap();
         assert_eq!(full, again, "the same seed gives the same demonstration");
         let one = roll_out_demonstration(
             env.as_mut(),
@@ -210,9 +222,15 @@ mod tests {
             assert_eq!(o.steps[0], f.steps[k]);
         }
         // The cap holds even for an environment that would go on.
-        let capped =
-            roll_out_demonstration(env.as_mut(), expert.as_ref(), spec(1, DemoMode::Full), 1, 7, None)
-                .unwrap();
+        let capped = roll_out_demonstration(
+            env.as_mut(),
+            expert.as_ref(),
+            spec(1, DemoMode::Full),
+            1,
+            7,
+            None,
+        )
+        .unwrap();
         assert_eq!(capped[0].steps.len(), 7);
     }
 
@@ -229,7 +247,8 @@ mod tests {
         let mut env = make_env("cartpole").unwrap();
         let expert = make_expert("cartpole").unwrap();
         let full = spec(3, DemoMode::Full);
-        let all = roll_out_demonstration(env.as_mut(), expert.as_ref(), full, 1, 500, None).unwrap();
+        let all =
+            roll_out_demonstration(env.as_mut(), expert.as_ref(), full, 1, 500, None).unwrap();
         let states: u64 = all.iter().map(|t| t.steps.len() as u64).sum();
         // Exactly affordable: delivered whole.
         let exact =
@@ -255,7 +274,9 @@ mod tests {
         assert_eq!(counting.1.into_inner(), 11);
         // One state per episode costs one state each, however long the episodes are.
         let one = spec(3, DemoMode::OneStatePerEpisode);
-        assert!(roll_out_demonstration(env.as_mut(), expert.as_ref(), one, 1, 500, Some(3)).is_ok());
+        assert!(
+            roll_out_demonstration(env.as_mut(), expert.as_ref(), one, 1, 500, Some(3)).is_ok()
+        );
         assert_eq!(
             roll_out_demonstration(env.as_mut(), expert.as_ref(), one, 1, 500, Some(2)),
             Err(DemoError::Unaffordable { affordable: 2 })

@@ -96,8 +96,9 @@ pub fn annotation(a: Annotation) -> pb::AnnotateResponse {
 
 /// A demonstrate request; an unknown mode number is refused.
 pub fn demonstrate(r: pb::DemonstrateRequest) -> Result<DemonstrateParams, Status> {
-    let mode = stagger_proto::convert::demo_mode(r.mode)
-        .map_err(|e| Status::invalid_argument(e.to_string()))?;
+    let mode = stagger_proto::convert::demo_mode(r.mode).map_err(|e| {
+        super::to_status(&crate::error::ServiceError::InvalidArgument(e.to_string()))
+    })?;
     Ok(DemonstrateParams {
         run_id: r.run_id,
         idempotency_key: r.idempotency_key,

@@ -144,13 +144,14 @@ where
         };
         let future = self.inner.call(req);
         Box::pin(async move {
-            let response = match future.await {
+            let mut response = match future.await {
                 Ok(r) => r,
                 Err(e) => {
                     call.finish("internal", None);
                     return Err(e);
                 }
             };
+            super::status::decode_failure_as_invalid_argument(response.headers_mut());
             // Recorded before the head is sent, so a client that has its answer sees it counted.
             let call = match outcome(response.headers()) {
                 Some(code) => {

@@ -105,6 +105,27 @@ pub fn outcome(headers: &HeaderMap) -> Option<&'static str> {
     })
 }
 
+/// Rewrites tonic's answer to a request message that does not decode (INTERNAL, "failed to decode
+/// Protobuf message: ...") as what it is, the client's malformed input: INVALID_ARGUMENT with the
+/// `invalid_argument` category. Tonic decodes before the handler runs and offers no hook, so this
+/// runs on the response head, where such a refusal is the whole answer.
+pub fn decode_failure_as_invalid_argument(headers: &mut HeaderMap) {
+    let Some(status) = Status::from_header_map(headers) else {
+        return;
+    };
+    if status.code() != Code::Internal
+        || !status
+            .message()
+            .starts_with("failed to decode Protobuf message")
+    {
+        return;
+    }
+    let refused = to_status(&ServiceError::InvalidArgument(status.message().to_owned()));
+    if refused.add_header(headers).is_err() {
+        tracing::warn!("could not rewrite a decode failure's status");
+    }
+}
+
 impl From<ServiceError> for Status {
     fn from(e: ServiceError) -> Self {
         to_status(&e)

@@ -96,9 +96,7 @@ pub async fn account_runs(
         after: q.after,
         limit: q.limit,
     };
-    Ok(Json(
-        s.service.list_runs(&caller, &account_id, page).await?,
-    ))
+    Ok(Json(s.service.list_runs(&caller, &account_id, page).await?))
 }
 
 /// One run: expert, environment, prices, budget, spent, remaining, counts and cost by kind.

@@ -93,7 +93,6 @@ pub struct AccountSummaries {
     pub accounts: Vec<AccountSummary>,
 }
 
-
 #[cfg(test)]
 mod tests {
     use serde_json::json;

@@ -136,8 +136,15 @@ impl Service {
             )),
             e => e,
         };
-        let expert = self.served_expert(&run).map_err(regenerated_by)?.expert.clone();
-        let env = self.served_environment(&run).map_err(regenerated_by)?.clone();
+        let expert = self
+            .served_expert(&run)
+            .map_err(regenerated_by)?
+            .expert
+            .clone();
+        let env = self
+            .served_environment(&run)
+            .map_err(regenerated_by)?
+            .clone();
         let price = unit_price(&run, AnnotationKind::Offline);
         let charge = Charge {
             run: &run,

@@ -406,7 +406,14 @@ async fn a_demonstration_stops_as_soon_as_it_delivers_more_than_is_left() {
         .await
         .unwrap_err();
     assert!(
-        matches!(e, ServiceError::BudgetExhausted { scope: "run", remaining: 30, requested: 31 }),
+        matches!(
+            e,
+            ServiceError::BudgetExhausted {
+                scope: "run",
+                remaining: 30,
+                requested: 31
+            }
+        ),
         "{e:?}"
     );
     // A replay regenerates the whole demonstration whatever is left.
@@ -460,7 +467,9 @@ async fn an_account_with_its_demonstration_slots_in_use_is_refused_without_a_cha
     );
     assert_eq!(e.category().as_str(), "rate_limited");
     // Another account is not held up, and the slot frees when the demonstration ends.
-    s.demonstrate(&other, demo(&other_run.run_id)).await.unwrap();
+    s.demonstrate(&other, demo(&other_run.run_id))
+        .await
+        .unwrap();
     drop(slot);
     let d = s.demonstrate(&caller, demo(&run.run_id)).await.unwrap();
     assert_eq!((d.charged, d.replayed), (1, false));
@@ -540,16 +549,15 @@ async fn labels_replay_after_their_expert_is_no_longer_served() {
     };
     // The same ledger, served by a server without the cartpole expert.
     let s = service_with(dir.path(), &["acrobot"], |_| {});
-    let again = s
-        .annotate(&caller, params(&run_id, "k", 3))
-        .await
-        .unwrap();
+    let again = s.annotate(&caller, params(&run_id, "k", 3)).await.unwrap();
     assert_eq!(
         (again.replayed, again.charged, &again.actions),
         (true, first.charged, &first.actions)
     );
     assert_eq!(
-        s.annotate(&caller, params(&run_id, "k", 2)).await.unwrap_err(),
+        s.annotate(&caller, params(&run_id, "k", 2))
+            .await
+            .unwrap_err(),
         ServiceError::IdempotencyMismatch { key: "k".into() }
     );
     // A new key is not served, and a demonstration (which a replay rolls out again) says why.
@@ -639,7 +647,10 @@ async fn the_runs_of_an_account_come_in_pages() {
         page(None, Some(0)),
         page(None, Some(1001)),
     ] {
-        let e = s.list_runs(&alice, &alice_id, bad.clone()).await.unwrap_err();
+        let e = s
+            .list_runs(&alice, &alice_id, bad.clone())
+            .await
+            .unwrap_err();
         assert_eq!(e.category().as_str(), "invalid_argument", "{bad:?}");
     }
     assert!(matches!(

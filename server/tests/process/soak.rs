@@ -202,10 +202,10 @@ async fn client(s: Arc<Shared>, task: usize, until: Instant) {
                         }
                         match failed {
                             None => s.rich.lock().charge(charged),
-                            Some(code) => s.rich.lock().refused(code, false),
+                            Some(code) => demo_refused(&s, code).await,
                         }
                     }
-                    Err(e) => s.rich.lock().refused(grpc_error_code(&e), false),
+                    Err(e) => demo_refused(&s, grpc_error_code(&e)).await,
                 }
             }
             // Demonstrations over HTTP.
@@ -226,7 +226,7 @@ async fn client(s: Arc<Shared>, task: usize, until: Instant) {
                     .await;
                 match &r {
                     Ok((200, v)) => s.rich.lock().charge(u64_of(&v["charged"])),
-                    _ => s.rich.lock().refused(code_of(&r), false),
+                    _ => demo_refused(&s, code_of(&r)).await,
                 }
             }
             // Reads: usage over both transports and a dashboard page.
@@ -425,4 +425,15 @@ async fn soak() {
         rss_end < rss_start + 64 * 1024,
         "RSS grew from {rss_start} KiB to {rss_end} KiB"
     );
+}
+
+/// A refused demonstration of the rich account: its clients share one account, which may have only
+/// `max_demos_per_account` demonstrations in progress, so a `rate_limited` refusal is intended (and
+/// the client waits a little); anything else is not.
+async fn demo_refused(s: &Shared, code: String) {
+    let intended = code == "rate_limited" || code == "429 rate_limited";
+    s.rich.lock().refused(code, intended);
+    if intended {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
 }

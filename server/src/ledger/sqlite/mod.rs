@@ -491,7 +491,8 @@ impl Ledger for SqliteLedger {
                  (SELECT created_at_ms, run_id FROM runs WHERE run_id = ?2)) \
                  ORDER BY created_at_ms, run_id LIMIT ?3"
             ))?;
-            stmt.query_map(params![id, after, limit], run_row)?.collect()
+            stmt.query_map(params![id, after, limit], run_row)?
+                .collect()
         })
     }
 
@@ -856,9 +857,15 @@ mod tests {
         l.open_run(run("x", "b", None)).await.unwrap();
         l.close_run("r1").await.unwrap();
         let ids = |runs: Vec<RunRecord>| runs.into_iter().map(|r| r.run_id).collect::<Vec<_>>();
-        assert_eq!(ids(l.runs_of("a", None, 10).await.unwrap()), ["r0", "r1", "r3", "r2"]);
+        assert_eq!(
+            ids(l.runs_of("a", None, 10).await.unwrap()),
+            ["r0", "r1", "r3", "r2"]
+        );
         assert_eq!(ids(l.runs_of("a", None, 2).await.unwrap()), ["r0", "r1"]);
-        assert_eq!(ids(l.runs_of("a", Some("r1"), 2).await.unwrap()), ["r3", "r2"]);
+        assert_eq!(
+            ids(l.runs_of("a", Some("r1"), 2).await.unwrap()),
+            ["r3", "r2"]
+        );
         assert!(l.runs_of("a", Some("r2"), 2).await.unwrap().is_empty());
         assert_eq!(
             l.run_counts("a").await.unwrap(),
