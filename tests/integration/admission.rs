@@ -195,6 +195,10 @@ async fn the_runs_of_an_account_are_paged_over_http() {
             None => break,
         }
     }
+    // Each run once (runs opened in the same millisecond are ordered by id, not by opening).
+    let (mut seen, mut opened) = (seen, opened);
+    seen.sort();
+    opened.sort();
     assert_eq!(seen, opened);
     for bad in ["limit=0", "limit=5000", "after=run_unknown", "colour=red"] {
         let (status, _, body) = get(

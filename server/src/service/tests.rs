@@ -635,12 +635,19 @@ async fn the_runs_of_an_account_come_in_pages() {
             None => break,
         }
     }
-    assert_eq!(seen, opened);
     let all = s
         .list_runs(&Caller::Admin, &alice_id, page(None, None))
         .await
         .unwrap();
     assert_eq!((all.runs.len(), all.next_after), (5, None));
+    // The pages follow the one order of the listing (creation time, then run id for runs opened
+    // in the same millisecond), each run once.
+    let listed: Vec<String> = all.runs.iter().map(|r| r.run_id.clone()).collect();
+    assert_eq!(seen, listed);
+    let (mut seen, mut opened) = (seen, opened);
+    seen.sort();
+    opened.sort();
+    assert_eq!(seen, opened);
     for bad in [
         page(Some(bobs.clone()), None),
         page(Some("run_nope".into()), None),
