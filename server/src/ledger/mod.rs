@@ -279,11 +279,6 @@ pub enum Scope {
 pub trait Ledger: Send + Sync + 'static {
     /// Inserts an account with its first API key.
     fn create_account(&self, account: NewAccount) -> BoxFuture<'_, LedgerResult<AccountRecord>>;
-    /// The account whose live (unrevoked) API key hashes to `key_hash`.
-    fn account_by_key_hash(
-        &self,
-        key_hash: &str,
-    ) -> BoxFuture<'_, LedgerResult<Option<AccountRecord>>>;
     /// One account.
     fn account(&self, account_id: &str) -> BoxFuture<'_, LedgerResult<Option<AccountRecord>>>;
     /// All accounts, oldest first.

@@ -140,6 +140,7 @@ pub(super) fn rotate(
 mod tests {
     use super::super::SqliteLedger;
     use super::super::schema::{self, open_connection};
+    use super::super::tests::live_key;
     use super::*;
     use crate::ledger::{Ledger, NewAccount};
 
@@ -207,7 +208,7 @@ mod tests {
             // Revoke: only live keys find their account; the first revocation time stays.
             let r = l.revoke_key("a", "key-a", 7).await.unwrap();
             assert_eq!((r.revoked_at_ms, r.key_hash.as_str()), (Some(7), "hash-a"));
-            assert!(l.account_by_key_hash("hash-a").await.unwrap().is_none());
+            assert!(live_key(&l, "hash-a").await.is_none());
             assert_eq!(
                 l.key_by_hash("hash-a")
                     .await
@@ -220,14 +221,7 @@ mod tests {
                 l.revoke_key("a", "key-a", 9).await.unwrap().revoked_at_ms,
                 Some(7)
             );
-            assert_eq!(
-                l.account_by_key_hash("hash-k2")
-                    .await
-                    .unwrap()
-                    .unwrap()
-                    .account_id,
-                "a"
-            );
+            assert_eq!(live_key(&l, "hash-k2").await.unwrap().account_id, "a");
             for e in [
                 l.revoke_key("a", "key-b", 9).await.unwrap_err(),
                 l.revoke_key("nobody", "key-a", 9).await.unwrap_err(),
@@ -276,14 +270,7 @@ mod tests {
             got,
             vec![("key-a", Some(7)), ("k2", Some(11)), ("k3", None)]
         );
-        assert_eq!(
-            l.account_by_key_hash("hash-k3")
-                .await
-                .unwrap()
-                .unwrap()
-                .account_id,
-            "a"
-        );
+        assert_eq!(live_key(&l, "hash-k3").await.unwrap().account_id, "a");
         assert_eq!(l.list_keys("b").await.unwrap().len(), 1);
     }
 
@@ -307,7 +294,7 @@ mod tests {
             .unwrap();
         let l = SqliteLedger::open(&path, 8).unwrap();
         for (hash, id) in [("ha", "a"), ("hb", "b")] {
-            let acc = l.account_by_key_hash(hash).await.unwrap().unwrap();
+            let acc = live_key(&l, hash).await.unwrap();
             assert_eq!(acc.account_id, id);
             let keys = l.list_keys(id).await.unwrap();
             assert_eq!(keys.len(), 1);
@@ -320,9 +307,9 @@ mod tests {
         l.rotate_key(rotation("a", &old.key_id, "new", 20))
             .await
             .unwrap();
-        assert!(l.account_by_key_hash("ha").await.unwrap().is_none());
-        assert!(l.account_by_key_hash("hash-new").await.unwrap().is_some());
+        assert!(live_key(&l, "ha").await.is_none());
+        assert!(live_key(&l, "hash-new").await.is_some());
         l.create_account(account("c")).await.unwrap();
-        assert!(l.account_by_key_hash("hash-c").await.unwrap().is_some());
+        assert!(live_key(&l, "hash-c").await.is_some());
     }
 }

@@ -358,23 +358,6 @@ impl Ledger for SqliteLedger {
         })
     }
 
-    fn account_by_key_hash(
-        &self,
-        key_hash: &str,
-    ) -> BoxFuture<'_, LedgerResult<Option<AccountRecord>>> {
-        let h = key_hash.to_owned();
-        self.read(move |conn| {
-            conn.prepare_cached(
-                "SELECT a.account_id, a.name, a.budget, a.spent, a.offline_price, \
-                 a.interactive_price, a.created_at_ms FROM api_keys k \
-                 JOIN accounts a ON a.account_id = k.account_id \
-                 WHERE k.key_hash = ?1 AND k.revoked_at_ms IS NULL",
-            )?
-            .query_row([h], account_row)
-            .optional()
-        })
-    }
-
     fn account(&self, account_id: &str) -> BoxFuture<'_, LedgerResult<Option<AccountRecord>>> {
         let id = account_id.to_owned();
         self.read(move |conn| get_account(conn, &id))
@@ -707,8 +690,19 @@ impl Drop for SqliteLedger {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
+
+    /// The live (unrevoked) API key hashing to `hash`, as authentication finds it.
+    pub(in crate::ledger::sqlite) async fn live_key(
+        l: &SqliteLedger,
+        hash: &str,
+    ) -> Option<ApiKeyRecord> {
+        l.key_by_hash(hash)
+            .await
+            .unwrap()
+            .filter(|k| k.revoked_at_ms.is_none())
+    }
 
     fn account(id: &str, budget: u64) -> NewAccount {
         NewAccount {
@@ -801,14 +795,7 @@ mod tests {
             l.charge(charge("r", "a", "k1", 3, 15)).await.unwrap(),
             ChargeOutcome::Replayed(_)
         ));
-        assert_eq!(
-            l.account_by_key_hash("hash-a")
-                .await
-                .unwrap()
-                .unwrap()
-                .account_id,
-            "a"
-        );
+        assert_eq!(live_key(&l, "hash-a").await.unwrap().account_id, "a");
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -1092,14 +1079,7 @@ mod tests {
         assert_eq!(l.account("a").await.unwrap().unwrap().spent, 7);
         assert_eq!(l.totals(Scope::Run("r".into())).await.unwrap().spent(), 7);
         // Its account's key still finds the account (now as the account's first API key).
-        assert_eq!(
-            l.account_by_key_hash("h")
-                .await
-                .unwrap()
-                .unwrap()
-                .account_id,
-            "a"
-        );
+        assert_eq!(live_key(&l, "h").await.unwrap().account_id, "a");
     }
 
     #[tokio::test]
