@@ -29,14 +29,14 @@ fn env_steps(c: &mut Criterion) {
             .map(|_| env.action_space().sample(&mut rng))
             .collect();
         let mut seed = 0;
-        env.reset(seed);
+        env.reset(seed).unwrap();
         group.bench_function(name, |b| {
             b.iter(|| {
                 for a in &actions {
-                    let s = env.step(a);
+                    let s = env.step(a).unwrap();
                     if s.done() {
                         seed += 1;
-                        env.reset(seed);
+                        env.reset(seed).unwrap();
                     }
                     black_box(&s);
                 }
@@ -52,14 +52,14 @@ fn expert_labels(c: &mut Criterion) {
         let mut env = make_env(name).expect("built-in");
         // Real states from a rollout of the expert itself.
         let mut states = Vec::with_capacity(BATCH);
-        let mut obs = env.reset(1);
+        let mut obs = env.reset(1).unwrap();
         let mut seed = 1;
         while states.len() < BATCH {
             states.push(obs.clone());
-            let s = env.step(&expert.act(&obs));
+            let s = env.step(&expert.act(&obs)).unwrap();
             obs = if s.done() {
                 seed += 1;
-                env.reset(seed)
+                env.reset(seed).unwrap()
             } else {
                 s.obs
             };

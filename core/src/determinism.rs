@@ -4,7 +4,7 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::env::Env;
+use crate::env::{Env, EnvFault};
 use crate::space::Action;
 
 /// One recorded episode: reset observation, then per step the action, observation, reward and flags.
@@ -36,20 +36,25 @@ impl Recorded {
 
 /// Runs one episode from `reset(seed)` for at most `max_steps` steps, with actions drawn uniformly
 /// from the action space by a generator seeded with `action_seed`.
-pub fn record(env: &mut dyn Env, seed: u64, action_seed: u64, max_steps: usize) -> Recorded {
+pub fn record(
+    env: &mut dyn Env,
+    seed: u64,
+    action_seed: u64,
+    max_steps: usize,
+) -> Result<Recorded, EnvFault> {
     let mut rng = ChaCha8Rng::seed_from_u64(action_seed);
-    let initial_obs = env.reset(seed);
+    let initial_obs = env.reset(seed)?;
     let mut steps = Vec::new();
     for _ in 0..max_steps {
         let action = env.action_space().sample(&mut rng);
-        let s = env.step(&action);
+        let s = env.step(&action)?;
         let done = s.done();
         steps.push((action, s.obs, s.reward, s.terminated, s.truncated));
         if done {
             break;
         }
     }
-    Recorded { initial_obs, steps }
+    Ok(Recorded { initial_obs, steps })
 }
 
 /// What the determinism check found wrong.
@@ -73,6 +78,9 @@ pub enum DeterminismError {
         /// The seeds tried.
         seeds: Vec<u64>,
     },
+    /// The environment failed.
+    #[error(transparent)]
+    Fault(#[from] EnvFault),
     /// An observation left the observation space.
     #[error("seed {seed}: observation {obs:?} is outside the observation space")]
     ObservationOutOfSpace {
@@ -95,8 +103,8 @@ pub fn check_determinism<E: Env>(
     let mut reused = make();
     for &seed in seeds {
         let action_seed = seed ^ 0x5eed;
-        let a = record(&mut make(), seed, action_seed, max_steps);
-        let b = record(&mut make(), seed, action_seed, max_steps);
+        let a = record(&mut make(), seed, action_seed, max_steps)?;
+        let b = record(&mut make(), seed, action_seed, max_steps)?;
         if !a.same_bits(&b) {
             return Err(DeterminismError::FreshInstancesDiffer { seed });
         }
@@ -106,8 +114,8 @@ pub fn check_determinism<E: Env>(
             seed.wrapping_add(1),
             action_seed,
             max_steps / 2,
-        );
-        if !record(&mut reused, seed, action_seed, max_steps).same_bits(&a) {
+        )?;
+        if !record(&mut reused, seed, action_seed, max_steps)?.same_bits(&a) {
             return Err(DeterminismError::ResetDoesNotRestart { seed });
         }
         let space = reused.observation_space().clone();
@@ -125,7 +133,7 @@ pub fn check_determinism<E: Env>(
         let same_actions: Vec<_> = seeds
             .iter()
             .map(|&s| record(&mut make(), s, 0, max_steps))
-            .collect();
+            .collect::<Result<_, _>>()?;
         if same_actions.windows(2).all(|w| w[0].same_bits(&w[1])) {
             return Err(DeterminismError::SeedsIgnored {
                 seeds: seeds.to_vec(),
@@ -159,17 +167,17 @@ mod tests {
         fn action_space(&self) -> &Space {
             &self.actions
         }
-        fn reset(&mut self, _seed: u64) -> Vec<f32> {
+        fn reset(&mut self, _seed: u64) -> Result<Vec<f32>, EnvFault> {
             self.value = COUNTER.fetch_add(1, Ordering::Relaxed) as f32;
-            vec![self.value]
+            Ok(vec![self.value])
         }
-        fn step(&mut self, _action: &Action) -> Step {
-            Step {
+        fn step(&mut self, _action: &Action) -> Result<Step, EnvFault> {
+            Ok(Step {
                 obs: vec![self.value],
                 reward: 0.0,
                 terminated: true,
                 truncated: false,
-            }
+            })
         }
     }
 
@@ -183,16 +191,16 @@ mod tests {
         fn action_space(&self) -> &Space {
             &self.1
         }
-        fn reset(&mut self, _seed: u64) -> Vec<f32> {
-            vec![0.0]
+        fn reset(&mut self, _seed: u64) -> Result<Vec<f32>, EnvFault> {
+            Ok(vec![0.0])
         }
-        fn step(&mut self, _action: &Action) -> Step {
-            Step {
+        fn step(&mut self, _action: &Action) -> Result<Step, EnvFault> {
+            Ok(Step {
                 obs: vec![0.0],
                 reward: 1.0,
                 terminated: true,
                 truncated: false,
-            }
+            })
         }
     }
 

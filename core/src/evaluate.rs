@@ -35,6 +35,9 @@ pub enum EvalError {
         /// The value.
         value: f64,
     },
+    /// The environment failed during an episode.
+    #[error(transparent)]
+    Env(#[from] crate::env::EnvFault),
     /// The loss does not apply to the dataset's actions.
     #[error("{0}")]
     Mismatch(String),
@@ -85,15 +88,94 @@ pub fn evaluate(
     if episodes == 0 {
         return Err(EvalError::Empty("zero evaluation episodes"));
     }
-    let mut returns = Vec::with_capacity(episodes);
-    let mut lengths = Vec::with_capacity(episodes);
-    for i in 0..episodes as u64 {
-        let s = eval_episode_seed(seed, i);
-        let mut rng = ChaCha8Rng::seed_from_u64(eval_policy_seed(s));
-        let t = rollout(env, policy, s, &mut rng);
-        returns.push(t.total_return());
-        lengths.push(t.len());
+    let episodes = (0..episodes)
+        .map(|i| eval_episode(env, policy, seed, i))
+        .collect::<Result<Vec<_>, _>>()?;
+    summarise_episodes(&episodes, seed)
+}
+
+/// [`evaluate`] with the episodes spread over several environments of one kind, one thread each
+/// (environments that run in their own processes then step in parallel). Every episode is seeded on
+/// its own, so the result is the same as [`evaluate`]'s whatever the number of environments and the
+/// order in which the threads take the episodes.
+pub fn evaluate_parallel(
+    envs: &mut [Box<dyn Env>],
+    policy: &dyn Policy,
+    episodes: usize,
+    seed: u64,
+) -> Result<EvalStats, EvalError> {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    if episodes == 0 {
+        return Err(EvalError::Empty("zero evaluation episodes"));
     }
+    match envs {
+        [] => return Err(EvalError::Empty("no environment to evaluate in")),
+        [env] => return evaluate(env.as_mut(), policy, episodes, seed),
+        _ => {}
+    }
+    let next = AtomicUsize::new(0);
+    let mut results: Vec<Option<Result<(f64, usize), EvalError>>> = vec![None; episodes];
+    let per_thread: Vec<Vec<(usize, Result<(f64, usize), EvalError>)>> =
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = envs
+                .iter_mut()
+                .take(episodes)
+                .map(|env| {
+                    let next = &next;
+                    scope.spawn(move || {
+                        let mut done = Vec::new();
+                        loop {
+                            let i = next.fetch_add(1, Ordering::Relaxed);
+                            if i >= episodes {
+                                break done;
+                            }
+                            let r = eval_episode(env.as_mut(), policy, seed, i);
+                            let failed = r.is_err();
+                            done.push((i, r));
+                            if failed {
+                                // Stop handing out episodes: the evaluation has failed anyway.
+                                next.store(episodes, Ordering::Relaxed);
+                                break done;
+                            }
+                        }
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().expect("an evaluation thread panicked"))
+                .collect()
+        });
+    for (i, r) in per_thread.into_iter().flatten() {
+        results[i] = Some(r);
+    }
+    // The first failure in episode order is the one reported.
+    let mut episodes_out = Vec::with_capacity(episodes);
+    for r in results {
+        match r {
+            Some(r) => episodes_out.push(r?),
+            None => break,
+        }
+    }
+    summarise_episodes(&episodes_out, seed)
+}
+
+/// Episode `i` of an evaluation with `seed`: its return and length.
+fn eval_episode(
+    env: &mut dyn Env,
+    policy: &dyn Policy,
+    seed: u64,
+    i: usize,
+) -> Result<(f64, usize), EvalError> {
+    let s = eval_episode_seed(seed, i as u64);
+    let mut rng = ChaCha8Rng::seed_from_u64(eval_policy_seed(s));
+    let t = rollout(env, policy, s, &mut rng)?;
+    Ok((t.total_return(), t.len()))
+}
+
+fn summarise_episodes(episodes: &[(f64, usize)], seed: u64) -> Result<EvalStats, EvalError> {
+    let returns: Vec<f64> = episodes.iter().map(|e| e.0).collect();
+    let lengths = episodes.iter().map(|e| e.1).collect();
     let (mean, std) = mean_std(&returns);
     let ci80 = bootstrap_interval(&returns, EVAL_LEVEL, EVAL_RESAMPLES, seed)?;
     Ok(EvalStats {

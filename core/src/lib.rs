@@ -1,4 +1,5 @@
-//! The domain of the project, with no I/O besides loading files.
+//! The domain of the project, with no I/O besides loading files and the environment bridge's worker
+//! processes.
 //!
 //! - [`space`]: discrete and box spaces, actions, and the membership checks that reject bad states.
 //! - [`env`]: the Gymnasium-shaped [`Env`] trait and [`Step`].
@@ -13,11 +14,15 @@
 //! - [`rollout`](mod@rollout): running a policy in an environment; an expert as a policy.
 //! - [`evaluate`](mod@evaluate): returns with mean, std and bootstrap interval; plain losses on datasets.
 //! - [`envs`]: the built-in environments (classic control ports, XOR buttons, hybrid toy MDP).
-//! - [`time_limit`]: the [`TimeLimit`] wrapper; [`determinism`]: the shared determinism check.
+//! - [`bridge`]: environments of the Python ecosystem (PyBullet, Gymnasium) in worker processes,
+//!   behind the same [`Env`] trait; the one module that starts processes.
+//! - [`time_limit`]: the [`TimeLimit`] wrapper; [`time_feature`]: the [`TimeFeature`] wrapper some
+//!   experts were trained with; [`determinism`]: the shared determinism check.
 //! - [`sb2`]: trained MLP experts in the `sb2-mlp-actor/v1` safetensors format ([`MlpExpert`]).
 //! - [`registry`]: the built-in environments and experts by name.
 //! - [`seed`]: SplitMix64 seed derivation (evaluation episodes, demonstrations, learner streams).
 
+pub mod bridge;
 pub mod dataset;
 pub mod determinism;
 pub mod env;
@@ -35,15 +40,16 @@ pub mod sb2;
 pub mod seed;
 pub mod space;
 pub mod tabular;
+pub mod time_feature;
 pub mod time_limit;
 pub mod trajectory;
 
 pub use dataset::{AnnotationKind, Dataset, DatasetError, LabeledState};
-pub use env::{Env, Step};
+pub use env::{Env, EnvFault, FaultKind, Step};
 pub use envs::{EnvError, PhysicalState};
 pub use evaluate::{
-    EvalError, EvalStats, bootstrap_interval, evaluate, expert_reference, squared_error,
-    zero_one_loss,
+    EvalError, EvalStats, bootstrap_interval, evaluate, evaluate_parallel, expert_reference,
+    squared_error, zero_one_loss,
 };
 pub use expert::Expert;
 pub use linear::LinearConfig;
@@ -60,5 +66,6 @@ pub use sb2::{MlpExpert, Sb2Error};
 pub use seed::{demo_episode_seed, derive_seed, eval_episode_seed};
 pub use space::{Action, Space, SpaceError};
 pub use tabular::{TabularConfig, TabularModel};
+pub use time_feature::TimeFeature;
 pub use time_limit::TimeLimit;
 pub use trajectory::{Trajectory, TrajectoryStep};

@@ -2,10 +2,16 @@
 //!
 //! The trained expert files are embedded in the library (`include_bytes!`), so binaries work from any
 //! directory; [`MlpExpert::from_path`] loads other files.
+//!
+//! Environments are native ports ([`ENVIRONMENTS`]), the papers' PyBullet tasks and Box2D's lunar
+//! landers through the environment bridge ([`BRIDGED_ENVIRONMENTS`], each with the wrappers its expert
+//! was trained with), or any Gymnasium id through the bridge as `gym:<id>` (optionally followed by
+//! `gymnasium.make` keyword arguments as a JSON object: `gym:LunarLander-v3{"continuous": true}`).
 
 use std::sync::{Arc, OnceLock};
 
-use crate::env::Env;
+use crate::bridge::{BridgeKind, BridgeSpec, BridgedEnv};
+use crate::env::{Env, EnvFault};
 use crate::envs::{
     Acrobot, CartPole, EnvError, HybridToy, HybridToyConfig, MountainCarContinuous, Pendulum, Xor,
     XorConfig, XorExpert, acrobot, cartpole, mountain_car_continuous, pendulum,
@@ -13,15 +19,16 @@ use crate::envs::{
 use crate::expert::Expert;
 use crate::sb2::{MlpExpert, Sb2Error};
 use crate::space::Space;
+use crate::time_feature::TimeFeature;
 use crate::time_limit::TimeLimit;
 
 /// A built-in environment.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EnvEntry {
     /// Registry name.
-    pub name: &'static str,
+    pub name: String,
     /// One-line description.
-    pub description: &'static str,
+    pub description: String,
     /// Episode length limit `H` of the time-limit wrapper.
     pub horizon: usize,
     /// Observation space.
@@ -43,6 +50,9 @@ pub struct ExpertEntry {
     pub observation_space: Space,
     /// Space of its actions.
     pub action_space: Space,
+    /// Its verified deterministic mean return (seeds 0..19 of the Gymnasium or PyBullet original, as
+    /// `core/experts/README.md` reports), for the trained experts.
+    pub verified_return: Option<f64>,
 }
 
 /// Why a registry lookup failed.
@@ -75,6 +85,12 @@ pub enum RegistryError {
     /// A custom configuration is invalid.
     #[error(transparent)]
     Config(#[from] EnvError),
+    /// A bridged environment could not be started.
+    #[error(transparent)]
+    Bridge(#[from] EnvFault),
+    /// A `gym:` name is malformed, or a bridged environment does not fit its wrappers.
+    #[error("{0}")]
+    BadName(String),
 }
 
 /// Names of the built-in environments, in catalogue order.
@@ -87,6 +103,108 @@ pub const ENVIRONMENTS: [&str; 6] = [
     "pendulum",
 ];
 
+/// An environment of the Python ecosystem with a built-in name, run through the bridge.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BridgedTask {
+    /// Registry name (the matching expert has the same name).
+    pub name: &'static str,
+    /// One-line description.
+    pub description: &'static str,
+    /// Bullet class or Gymnasium id.
+    pub kind: BridgeKind,
+    /// The class name or id.
+    pub id: &'static str,
+    /// Keyword arguments, as JSON.
+    pub kwargs: &'static str,
+    /// Time limit.
+    pub horizon: usize,
+    /// Whether the observation gets the `1 - t/horizon` feature (the expert was trained with it).
+    pub time_feature: bool,
+}
+
+/// The bridged environments with built-in names: the papers' four PyBullet tasks (pybullet 3.2.7's
+/// `pybullet_envs.gym_locomotion_envs`, 1000 steps, as their experts were verified) and the two lunar
+/// landers of Gymnasium's Box2D family.
+pub const BRIDGED_ENVIRONMENTS: [BridgedTask; 6] = [
+    BridgedTask {
+        name: "hopper-bullet",
+        description: "PyBullet HopperBulletEnv-v0: a one-legged robot hops forward (15 observations, 3 torques)",
+        kind: BridgeKind::Bullet,
+        id: "HopperBulletEnv",
+        kwargs: "{}",
+        horizon: 1000,
+        time_feature: false,
+    },
+    BridgedTask {
+        name: "half-cheetah-bullet",
+        description: "PyBullet HalfCheetahBulletEnv-v0: a planar cheetah runs (26 observations + time feature, 6 torques)",
+        kind: BridgeKind::Bullet,
+        id: "HalfCheetahBulletEnv",
+        kwargs: "{}",
+        horizon: 1000,
+        time_feature: true,
+    },
+    BridgedTask {
+        name: "walker2d-bullet",
+        description: "PyBullet Walker2DBulletEnv-v0: a planar biped walks (22 observations + time feature, 6 torques)",
+        kind: BridgeKind::Bullet,
+        id: "Walker2DBulletEnv",
+        kwargs: "{}",
+        horizon: 1000,
+        time_feature: true,
+    },
+    BridgedTask {
+        name: "ant-bullet",
+        description: "PyBullet AntBulletEnv-v0: a four-legged ant walks (28 observations + time feature, 8 torques)",
+        kind: BridgeKind::Bullet,
+        id: "AntBulletEnv",
+        kwargs: "{}",
+        horizon: 1000,
+        time_feature: true,
+    },
+    BridgedTask {
+        name: "lunar-lander",
+        description: "Gymnasium LunarLander-v3 (Box2D): land between the flags with four discrete engines",
+        kind: BridgeKind::Gym,
+        id: "LunarLander-v3",
+        kwargs: "{}",
+        horizon: 1000,
+        time_feature: false,
+    },
+    BridgedTask {
+        name: "lunar-lander-continuous",
+        description: "Gymnasium LunarLander-v3 continuous (Box2D): land between the flags with two throttles",
+        kind: BridgeKind::Gym,
+        id: "LunarLander-v3",
+        kwargs: r#"{"continuous": true}"#,
+        horizon: 1000,
+        time_feature: false,
+    },
+];
+
+impl BridgedTask {
+    /// The bridge spec of the task.
+    pub fn spec(&self) -> BridgeSpec {
+        BridgeSpec {
+            name: self.name.to_owned(),
+            kind: self.kind,
+            id: self.id.to_owned(),
+            kwargs: serde_json::from_str(self.kwargs).expect("built-in kwargs are JSON"),
+            python_path: Vec::new(),
+        }
+    }
+}
+
+/// The bridged task with a built-in name.
+pub fn bridged_task(name: &str) -> Option<&'static BridgedTask> {
+    BRIDGED_ENVIRONMENTS.iter().find(|t| t.name == name)
+}
+
+/// True when `name` runs through the environment bridge (a worker process per instance).
+pub fn is_bridged(name: &str) -> bool {
+    bridged_task(name).is_some() || name.starts_with("gym:")
+}
+
 /// A trained expert shipped with the library.
 struct EmbeddedMlp {
     name: &'static str,
@@ -95,6 +213,7 @@ struct EmbeddedMlp {
     key: &'static str,
     bytes: &'static [u8],
     verified: &'static str,
+    verified_mean: f64,
 }
 
 macro_rules! expert_file {
@@ -110,6 +229,7 @@ const EMBEDDED: [EmbeddedMlp; 10] = [
         key: "CartPole-v1 (ppo2)",
         bytes: expert_file!("CartPole-v1.safetensors"),
         verified: "500.00 ± 0.00",
+        verified_mean: 500.00,
     },
     EmbeddedMlp {
         name: "acrobot",
@@ -117,6 +237,7 @@ const EMBEDDED: [EmbeddedMlp; 10] = [
         key: "Acrobot-v1 (ppo2)",
         bytes: expert_file!("Acrobot-v1.safetensors"),
         verified: "-80.85 ± 13.71",
+        verified_mean: -80.85,
     },
     EmbeddedMlp {
         name: "mountain-car-continuous",
@@ -124,6 +245,7 @@ const EMBEDDED: [EmbeddedMlp; 10] = [
         key: "MountainCarContinuous-v0 (ppo2)",
         bytes: expert_file!("MountainCarContinuous-v0.safetensors"),
         verified: "92.39 ± 1.35",
+        verified_mean: 92.39,
     },
     EmbeddedMlp {
         name: "pendulum",
@@ -131,48 +253,55 @@ const EMBEDDED: [EmbeddedMlp; 10] = [
         key: "Pendulum-v0 (ppo2, evaluated on Pendulum-v1)",
         bytes: expert_file!("Pendulum-v0.safetensors"),
         verified: "-151.58 ± 102.80",
+        verified_mean: -151.58,
     },
     EmbeddedMlp {
         name: "lunar-lander",
-        environment: None,
+        environment: Some("lunar-lander"),
         key: "LunarLander-v2 (trpo, alt/trpo)",
         bytes: expert_file!("alt/trpo/LunarLander-v2.safetensors"),
         verified: "149.44 ± 95.27 on LunarLander-v3",
+        verified_mean: 149.44,
     },
     EmbeddedMlp {
         name: "lunar-lander-continuous",
-        environment: None,
+        environment: Some("lunar-lander-continuous"),
         key: "LunarLanderContinuous-v2 (ppo2)",
         bytes: expert_file!("LunarLanderContinuous-v2.safetensors"),
         verified: "250.22 ± 28.40 on LunarLander-v3 continuous",
+        verified_mean: 250.22,
     },
     EmbeddedMlp {
         name: "hopper-bullet",
-        environment: None,
+        environment: Some("hopper-bullet"),
         key: "HopperBulletEnv-v0 (ppo2)",
         bytes: expert_file!("HopperBulletEnv-v0.safetensors"),
         verified: "2510.94 ± 68.21 on pybullet 3.2.7",
+        verified_mean: 2510.94,
     },
     EmbeddedMlp {
         name: "half-cheetah-bullet",
-        environment: None,
+        environment: Some("half-cheetah-bullet"),
         key: "HalfCheetahBulletEnv-v0 (ppo2, time feature)",
         bytes: expert_file!("HalfCheetahBulletEnv-v0.safetensors"),
         verified: "2923.58 ± 307.25 on pybullet 3.2.7",
+        verified_mean: 2923.58,
     },
     EmbeddedMlp {
         name: "walker2d-bullet",
-        environment: None,
+        environment: Some("walker2d-bullet"),
         key: "Walker2DBulletEnv-v0 (ppo2, time feature)",
         bytes: expert_file!("Walker2DBulletEnv-v0.safetensors"),
         verified: "2267.70 ± 21.43 on pybullet 3.2.7",
+        verified_mean: 2267.70,
     },
     EmbeddedMlp {
         name: "ant-bullet",
-        environment: None,
+        environment: Some("ant-bullet"),
         key: "AntBulletEnv-v0 (trpo, time feature)",
         bytes: expert_file!("AntBulletEnv-v0.safetensors"),
         verified: "3067.09 ± 45.93 on pybullet 3.2.7",
+        verified_mean: 3067.09,
     },
 ];
 
@@ -185,9 +314,12 @@ pub fn expert_names() -> Vec<&'static str> {
 }
 
 fn unknown_env(name: &str) -> RegistryError {
+    let mut known: Vec<String> = ENVIRONMENTS.iter().map(|s| s.to_string()).collect();
+    known.extend(BRIDGED_ENVIRONMENTS.iter().map(|t| t.name.to_string()));
+    known.push("gym:<Gymnasium id>".into());
     RegistryError::UnknownEnvironment {
         name: name.to_string(),
-        known: ENVIRONMENTS.iter().map(|s| s.to_string()).collect(),
+        known,
     }
 }
 
@@ -267,14 +399,78 @@ pub fn environments() -> Vec<EnvEntry> {
         .map(|(&name, description)| {
             let env = make_env(name).expect("every catalogue name builds");
             EnvEntry {
-                name,
-                description,
+                name: name.to_owned(),
+                description: description.to_owned(),
                 horizon: horizon(name).expect("every catalogue name has a horizon"),
                 observation_space: env.observation_space().clone(),
                 action_space: env.action_space().clone(),
             }
         })
         .collect()
+}
+
+/// The bridged environments with built-in names, listed without starting them: their spaces are
+/// those of the expert of the same name, which was trained on exactly these observations (the
+/// bridge's tests check that the started environments agree).
+pub fn bridged_environments() -> Vec<EnvEntry> {
+    BRIDGED_ENVIRONMENTS
+        .iter()
+        .filter_map(|t| {
+            let expert = mlp_expert(t.name).ok()?;
+            Some(EnvEntry {
+                name: t.name.to_owned(),
+                description: t.description.to_owned(),
+                horizon: t.horizon,
+                observation_space: expert.observation_space().clone(),
+                action_space: expert.action_space().clone(),
+            })
+        })
+        .collect()
+}
+
+/// The entry of any environment name: a native one, a bridged one with a built-in name, or a
+/// `gym:` id (which is started once to read its spaces and time limit).
+pub fn env_entry(name: &str) -> Result<EnvEntry, RegistryError> {
+    if let Some(e) = environments().into_iter().find(|e| e.name == name) {
+        return Ok(e);
+    }
+    if let Some(e) = bridged_environments().into_iter().find(|e| e.name == name) {
+        return Ok(e);
+    }
+    if name.starts_with("gym:") {
+        let (env, horizon) = make_bridged_gym(name)?;
+        return Ok(EnvEntry {
+            name: name.to_owned(),
+            description: format!("Gymnasium {} through the environment bridge", &name[4..]),
+            horizon,
+            observation_space: env.observation_space().clone(),
+            action_space: env.action_space().clone(),
+        });
+    }
+    Err(unknown_env(name))
+}
+
+fn make_bridged_gym(name: &str) -> Result<(Box<dyn Env>, usize), RegistryError> {
+    let spec = BridgeSpec::parse_gym(name)
+        .expect("a gym: name")
+        .map_err(RegistryError::BadName)?;
+    let env = BridgedEnv::new(&spec)?;
+    let horizon = env.max_episode_steps().ok_or_else(|| {
+        RegistryError::BadName(format!(
+            "`{name}` has no registered time limit; give one as gym:<id>{{\"max_episode_steps\": N}}"
+        ))
+    })?;
+    Ok((Box::new(TimeLimit::new(env, horizon)), horizon))
+}
+
+fn make_bridged_task(task: &BridgedTask) -> Result<Box<dyn Env>, RegistryError> {
+    let env = BridgedEnv::new(&task.spec())?;
+    Ok(if task.time_feature {
+        let env = TimeFeature::new(env, task.horizon).map_err(RegistryError::BadName)?;
+        Box::new(TimeLimit::new(env, task.horizon))
+    } else {
+        Box::new(TimeLimit::new(env, task.horizon))
+    })
 }
 
 /// The time limit of a built-in environment.
@@ -286,7 +482,10 @@ pub fn horizon(name: &str) -> Result<usize, RegistryError> {
         "acrobot" => acrobot::MAX_EPISODE_STEPS,
         "mountain-car-continuous" => mountain_car_continuous::MAX_EPISODE_STEPS,
         "pendulum" => pendulum::MAX_EPISODE_STEPS,
-        _ => return Err(unknown_env(name)),
+        _ => match bridged_task(name) {
+            Some(t) => t.horizon,
+            None => return Err(unknown_env(name)),
+        },
     })
 }
 
@@ -299,7 +498,11 @@ pub fn make_env(name: &str) -> Result<Box<dyn Env>, RegistryError> {
         "acrobot" => Box::new(acrobot()),
         "mountain-car-continuous" => Box::new(mountain_car_continuous()),
         "pendulum" => Box::new(pendulum()),
-        _ => return Err(unknown_env(name)),
+        _ if name.starts_with("gym:") => make_bridged_gym(name)?.0,
+        _ => match bridged_task(name) {
+            Some(t) => make_bridged_task(t)?,
+            None => return Err(unknown_env(name)),
+        },
     })
 }
 
@@ -314,6 +517,7 @@ pub fn experts() -> Vec<ExpertEntry> {
             .into(),
         observation_space: x.observation_space().clone(),
         action_space: x.action_space().clone(),
+        verified_return: None,
     });
     let toy = HybridToyConfig::default();
     out.push(ExpertEntry {
@@ -327,6 +531,7 @@ pub fn experts() -> Vec<ExpertEntry> {
             n: toy.num_states(),
         },
         action_space: Space::Discrete { n: toy.num_actions },
+        verified_return: None,
     });
     for (spec, expert) in EMBEDDED.iter().zip(loaded()) {
         if let Ok(e) = expert {
@@ -345,6 +550,7 @@ pub fn experts() -> Vec<ExpertEntry> {
                 ),
                 observation_space: e.observation_space().clone(),
                 action_space: e.action_space().clone(),
+                verified_return: Some(spec.verified_mean),
             });
         }
     }

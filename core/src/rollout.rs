@@ -4,7 +4,7 @@ use std::ops::Deref;
 
 use rand::RngCore;
 
-use crate::env::Env;
+use crate::env::{Env, EnvFault};
 use crate::expert::Expert;
 use crate::policy::Policy;
 use crate::space::Action;
@@ -21,13 +21,13 @@ pub struct RolloutOptions {
 }
 
 /// One episode of `policy` from `env.reset(seed)` until it terminates or is truncated; `rng` is what
-/// the policy may randomise with.
+/// the policy may randomise with. An environment fault ends the episode with that fault.
 pub fn rollout(
     env: &mut dyn Env,
     policy: &dyn Policy,
     seed: u64,
     rng: &mut dyn RngCore,
-) -> Trajectory {
+) -> Result<Trajectory, EnvFault> {
     rollout_with(env, policy, seed, rng, RolloutOptions::default())
 }
 
@@ -38,8 +38,8 @@ pub fn rollout_with(
     seed: u64,
     rng: &mut dyn RngCore,
     options: RolloutOptions,
-) -> Trajectory {
-    let mut obs = env.reset(seed);
+) -> Result<Trajectory, EnvFault> {
+    let mut obs = env.reset(seed)?;
     let mut steps = Vec::new();
     loop {
         if options.max_steps.is_some_and(|m| steps.len() >= m) {
@@ -54,7 +54,7 @@ pub fn rollout_with(
         } else {
             policy.act(&obs, rng)
         };
-        let step = env.step(&action);
+        let step = env.step(&action)?;
         let done = step.done();
         steps.push(TrajectoryStep {
             obs: std::mem::replace(&mut obs, step.obs),
@@ -67,11 +67,11 @@ pub fn rollout_with(
             break;
         }
     }
-    Trajectory {
+    Ok(Trajectory {
         seed,
         steps,
         final_obs: obs,
-    }
+    })
 }
 
 /// An expert used as a policy (for expert rollouts, DAgger mixtures, evaluation of the expert). Holds

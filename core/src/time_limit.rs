@@ -1,6 +1,6 @@
 //! The time-limit wrapper: truncates an episode after `H` steps, as Gymnasium's `TimeLimit` does.
 
-use crate::env::{Env, Step};
+use crate::env::{Env, EnvFault, Step};
 use crate::space::{Action, Space};
 
 /// Wraps an environment and sets `truncated` on the step that reaches `max_steps`.
@@ -56,17 +56,17 @@ impl<E: Env> Env for TimeLimit<E> {
     fn action_space(&self) -> &Space {
         self.inner.action_space()
     }
-    fn reset(&mut self, seed: u64) -> Vec<f32> {
+    fn reset(&mut self, seed: u64) -> Result<Vec<f32>, EnvFault> {
         self.elapsed = 0;
         self.inner.reset(seed)
     }
-    fn step(&mut self, action: &Action) -> Step {
-        let mut step = self.inner.step(action);
+    fn step(&mut self, action: &Action) -> Result<Step, EnvFault> {
+        let mut step = self.inner.step(action)?;
         self.elapsed += 1;
         if self.elapsed >= self.max_steps {
             step.truncated = true;
         }
-        step
+        Ok(step)
     }
 }
 
@@ -79,10 +79,10 @@ mod tests {
     fn truncates_on_the_limit_and_restarts_on_reset() {
         let mut env = TimeLimit::new(CartPole::new(), 3);
         for _ in 0..2 {
-            env.reset(0);
+            env.reset(0).unwrap();
             // Alternate pushes keep the pole up for a few steps.
             let flags: Vec<bool> = (0..3)
-                .map(|t| env.step(&Action::Discrete(t % 2)).truncated)
+                .map(|t| env.step(&Action::Discrete(t % 2)).unwrap().truncated)
                 .collect();
             assert_eq!(flags, [false, false, true]);
             assert_eq!(env.elapsed(), 3);

@@ -61,7 +61,7 @@ fn replay<E: Env + PhysicalState>(make: impl Fn() -> E, env_id: &str, resync: bo
     for traj in data["trajectories"].as_array().expect("trajectories") {
         let seed = traj["seed"].as_u64().expect("seed");
         let mut env = make();
-        env.reset(seed);
+        env.reset(seed).unwrap();
         let initial = floats(&traj["initial_state"]);
         env.set_state(&initial).expect("initial state");
         let mut previous = initial;
@@ -74,7 +74,7 @@ fn replay<E: Env + PhysicalState>(make: impl Fn() -> E, env_id: &str, resync: bo
                 reward,
                 terminated,
                 truncated,
-            } = env.step(&action(&step["action"]));
+            } = env.step(&action(&step["action"])).unwrap();
             let obs: Vec<f64> = obs.iter().map(|v| *v as f64).collect();
             let state = floats(&step["state"]);
             errors.obs = errors.obs.max(mixed_err(&obs, &floats(&step["obs"])));
@@ -160,9 +160,9 @@ fn pendulum_reproduces_gymnasium() {
 }
 
 fn step_from<E: Env + PhysicalState>(env: &mut E, state: &[f64], a: Action) -> Step {
-    env.reset(0);
+    env.reset(0).unwrap();
     env.set_state(state).expect("state");
-    env.step(&a)
+    env.step(&a).unwrap()
 }
 
 #[test]
@@ -174,7 +174,7 @@ fn cartpole_terminates_on_the_cart_position() {
     assert_eq!(s.reward, 1.0, "the terminating step still pays 1");
     assert!((env.state()[0] - 2.41).abs() < 1e-15);
     // Stepping past the end pays nothing, as in Gymnasium.
-    assert_eq!(env.step(&Action::Discrete(1)).reward, 0.0);
+    assert_eq!(env.step(&Action::Discrete(1)).unwrap().reward, 0.0);
     let s = step_from(&mut env, &[-2.39, -1.0, 0.0, 0.0], Action::Discrete(0));
     assert!(s.terminated);
     // Inside the bounds nothing ends: x = 2.38 + 0.02 * 0.5 = 2.39.
@@ -297,10 +297,10 @@ fn pendulum_normalises_angles_with_floor_mod() {
 #[test]
 fn pendulum_truncates_at_its_time_limit() {
     let mut env = make_env("pendulum").expect("pendulum");
-    env.reset(3);
+    env.reset(3).unwrap();
     let mut steps = 0;
     loop {
-        let s = env.step(&Action::Continuous(vec![0.0]));
+        let s = env.step(&Action::Continuous(vec![0.0])).unwrap();
         steps += 1;
         if s.done() {
             assert!(s.truncated && !s.terminated);
@@ -352,19 +352,19 @@ fn every_environment_is_deterministic() {
 #[test]
 fn registry_lists_and_makes_every_environment() {
     let entries = registry::environments();
-    let names: Vec<_> = entries.iter().map(|e| e.name).collect();
+    let names: Vec<_> = entries.iter().map(|e| e.name.as_str()).collect();
     assert_eq!(names, ENVIRONMENTS.to_vec());
     for e in &entries {
-        let mut env = make_env(e.name).expect("listed environments build");
+        let mut env = make_env(&e.name).expect("listed environments build");
         assert_eq!(env.observation_space(), &e.observation_space);
         assert_eq!(env.action_space(), &e.action_space);
-        let obs = env.reset(1);
+        let obs = env.reset(1).unwrap();
         assert!(e.observation_space.contains(&obs), "{}: {obs:?}", e.name);
         // The time limit is the listed horizon when nothing terminates earlier.
         let mut steps = 0;
         let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(5);
         loop {
-            let s = env.step(&e.action_space.sample(&mut rng));
+            let s = env.step(&e.action_space.sample(&mut rng)).unwrap();
             steps += 1;
             if s.done() {
                 assert!(steps <= e.horizon);

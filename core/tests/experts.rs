@@ -183,10 +183,10 @@ fn returns(name: &str, seeds: std::ops::Range<u64>) -> Vec<f64> {
     let mut env = make_env(name).expect("env");
     seeds
         .map(|seed| {
-            let mut obs = env.reset(seed);
+            let mut obs = env.reset(seed).unwrap();
             let mut total = 0.0;
             loop {
-                let s = env.step(&expert.act(&obs));
+                let s = env.step(&expert.act(&obs)).unwrap();
                 total += s.reward;
                 if s.done() {
                     break total;
@@ -271,10 +271,10 @@ fn xor_expert_is_never_wrong() {
     for horizon in [1, 10, 37] {
         let mut env = registry::xor(&stagger_core::envs::XorConfig { horizon }).expect("xor");
         for seed in 0..20 {
-            let mut obs = env.reset(seed);
+            let mut obs = env.reset(seed).unwrap();
             let (mut total, mut steps) = (0.0, 0);
             loop {
-                let s = env.step(&expert.act(&obs));
+                let s = env.step(&expert.act(&obs)).unwrap();
                 total += s.reward;
                 steps += 1;
                 if s.done() {
@@ -289,12 +289,14 @@ fn xor_expert_is_never_wrong() {
     // One wrong press derails the XOR rule: following the expert's rule afterwards is always wrong.
     let mut env = registry::xor(&Default::default()).expect("xor");
     for seed in 0..10 {
-        let obs = env.reset(seed);
-        let mut s = env.step(&Action::Discrete(1 - expert.act(&obs).index()));
+        let obs = env.reset(seed).unwrap();
+        let mut s = env
+            .step(&Action::Discrete(1 - expert.act(&obs).index()))
+            .unwrap();
         assert_eq!(s.reward, 0.0);
         let mut total = 0.0;
         while !s.done() {
-            s = env.step(&expert.act(&s.obs));
+            s = env.step(&expert.act(&s.obs)).unwrap();
             total += s.reward;
         }
         assert_eq!(total, 0.0, "seed {seed}");
@@ -313,10 +315,10 @@ fn hybrid_toy_expert_scores_about_92_and_random_far_below() {
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let random: Vec<f64> = (0..200)
         .map(|seed| {
-            env.reset(seed);
+            env.reset(seed).unwrap();
             let mut total = 0.0;
             loop {
-                let s = env.step(&env.action_space().sample(&mut rng));
+                let s = env.step(&env.action_space().sample(&mut rng)).unwrap();
                 total += s.reward;
                 if s.done() {
                     break total;
@@ -345,15 +347,15 @@ fn hybrid_toy_transitions_follow_the_construction() {
         config.recoverable_bad(),
         config.absorbing_bad(),
     );
-    env.reset(0);
+    env.reset(0).unwrap();
     let wrong = |s: usize| Action::Discrete((table[s] + 1) % config.num_actions);
     let step_at = |env: &mut stagger_core::TimeLimit<stagger_core::envs::HybridToy>,
                    seed: u64,
                    s: usize,
                    a: Action| {
-        env.reset(seed);
+        env.reset(seed).unwrap();
         env.inner_mut().set_state_index(s).expect("state");
-        env.step(&a)
+        env.step(&a).unwrap()
     };
     // E, wrong action: absorbing bad state; reward 1 for the step taken in E.
     let s = step_at(&mut env, 0, 7, wrong(7));
@@ -410,7 +412,7 @@ fn registry_lists_and_makes_every_expert() {
                 assert_eq!(env_name, e.name);
                 let mut env = make_env(env_name).expect("its environment");
                 assert_eq!(env.action_space(), expert.action_space(), "{}", e.name);
-                let obs = env.reset(0);
+                let obs = env.reset(0).unwrap();
                 assert!(expert.observation_space().contains(&obs), "{}", e.name);
                 assert!(
                     expert

@@ -3,6 +3,7 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use stagger_core::EnvFault;
 use stagger_core::registry::{make_env, make_expert};
 use stagger_core::{
     Action, AnnotationKind, Dataset, Env, ExpertPolicy, LabeledState, LinearConfig, LossKind,
@@ -451,22 +452,22 @@ impl Env for Walk {
     fn action_space(&self) -> &Space {
         &self.act
     }
-    fn reset(&mut self, seed: u64) -> Vec<f32> {
+    fn reset(&mut self, seed: u64) -> Result<Vec<f32>, EnvFault> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         self.x = rng.random_range(-10..=10) as f32;
         self.t = 0;
-        vec![self.x]
+        Ok(vec![self.x])
     }
-    fn step(&mut self, action: &Action) -> Step {
+    fn step(&mut self, action: &Action) -> Result<Step, EnvFault> {
         let before = self.x.abs();
         self.x += if action.index() == 1 { 1.0 } else { -1.0 };
         self.t += 1;
-        Step {
+        Ok(Step {
             obs: vec![self.x],
             reward: if self.x.abs() < before { 1.0 } else { 0.0 },
             terminated: self.x.abs() > 20.0,
             truncated: self.t >= 30,
-        }
+        })
     }
 }
 
@@ -489,7 +490,7 @@ impl Policy for Homing {
 fn rollouts_record_the_episode() {
     let mut env = Walk::new();
     let mut rng = ChaCha8Rng::seed_from_u64(0);
-    let t = rollout(&mut env, &Homing { noisy: false }, 3, &mut rng);
+    let t = rollout(&mut env, &Homing { noisy: false }, 3, &mut rng).unwrap();
     assert_eq!(t.len(), 30);
     assert!(t.steps.last().unwrap().truncated);
     let start = t.steps[0].obs[0].abs();
@@ -515,7 +516,8 @@ fn rollouts_record_the_episode() {
             max_steps: Some(5),
             sample: false,
         },
-    );
+    )
+    .unwrap();
     assert_eq!(capped.len(), 5);
     assert!(capped.steps[4].truncated);
     let mut expected = t.steps[..5].to_vec();
@@ -557,7 +559,7 @@ fn behaviour_cloning_in_the_walk_recovers_the_policy() {
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let mut data = Dataset::new();
     for ep in 0..20 {
-        let t = rollout(&mut env, &expert, 100 + ep, &mut rng);
+        let t = rollout(&mut env, &expert, 100 + ep, &mut rng).unwrap();
         data.extend(t.labeled_states(AnnotationKind::Offline, ep));
     }
     let mut model = PolicyClass::parse("linear")
@@ -578,7 +580,7 @@ fn cartpole_behaviour_cloning_reaches_the_expert() {
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let mut data = Dataset::new();
     for ep in 0..10u64 {
-        let t = rollout(&mut *env, &expert_policy, 1000 + ep, &mut rng);
+        let t = rollout(&mut *env, &expert_policy, 1000 + ep, &mut rng).unwrap();
         assert_eq!(t.len(), 500, "the expert balances for 500 steps");
         data.extend(t.labeled_states(AnnotationKind::Offline, ep));
     }
@@ -673,7 +675,7 @@ fn tabular_behaviour_cloning_on_the_toy_mdps() {
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         let mut data = Dataset::new();
         for ep in 0..episodes {
-            let t = rollout(&mut *env, &expert_policy, 500 + ep, &mut rng);
+            let t = rollout(&mut *env, &expert_policy, 500 + ep, &mut rng).unwrap();
             data.extend(t.labeled_states(AnnotationKind::Offline, ep));
         }
         let mut model = PolicyClass::parse("tabular")

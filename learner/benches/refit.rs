@@ -14,7 +14,7 @@ fn dataset(n: usize) -> Dataset {
     let mut data = Dataset::new();
     let mut episode = 0u64;
     while data.len() < n {
-        let mut obs = env.reset(episode);
+        let mut obs = env.reset(episode).unwrap();
         for t in 0.. {
             let a = expert.act(&obs);
             data.push(LabeledState {
@@ -30,7 +30,7 @@ fn dataset(n: usize) -> Dataset {
             } else {
                 a
             };
-            let step = env.step(&act);
+            let step = env.step(&act).unwrap();
             if step.done() || data.len() >= n {
                 break;
             }

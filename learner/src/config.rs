@@ -290,8 +290,12 @@ impl Default for WarmStart {
 pub struct RunConfig {
     /// Algorithm.
     pub algo: Algo,
-    /// Environment (and expert) name.
+    /// Environment name.
     pub env: String,
+    /// Expert to buy labels from (default: the one named like the environment; a `gym:` environment
+    /// needs one named here, for example `cartpole` for `gym:CartPole-v1`).
+    #[serde(default)]
+    pub expert: Option<String>,
     /// Policy class name (`tabular`, `linear`, `mlp`).
     pub policy: String,
     /// Credits the run may spend (also the run's budget cap on the server).
@@ -323,6 +327,7 @@ impl RunConfig {
         Self {
             algo,
             env: env.to_string(),
+            expert: None,
             policy: policy.to_string(),
             budget,
             seed,
@@ -335,6 +340,11 @@ impl RunConfig {
             loss: None,
             refit_steps: None,
         }
+    }
+
+    /// The expert of the run: [`RunConfig::expert`], else the environment's name.
+    pub fn expert_name(&self) -> &str {
+        self.expert.as_deref().unwrap_or(&self.env)
     }
 
     /// Checks the values that do not depend on the server.

@@ -39,6 +39,10 @@ pub enum LearnerError {
     /// The environment or expert could not be made.
     #[error("{0}")]
     Setup(String),
+    /// The learner's environment failed (a bridged environment's process died, hung or sent
+    /// malformed data); the run stops with what it has.
+    #[error(transparent)]
+    Environment(#[from] stagger_core::EnvFault),
     /// The learner's own totals disagree with the server's ledger.
     #[error("usage mismatch: the learner counted {learner:?}, the server reports {server:?}")]
     UsageMismatch {

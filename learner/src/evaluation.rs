@@ -2,7 +2,7 @@
 //! `evaluate`), summarised as mean, spread and the 80% bootstrap interval the papers report.
 
 use serde::{Deserialize, Serialize};
-use stagger_core::{Env, Policy, evaluate};
+use stagger_core::{Env, EvalError, Policy, evaluate_parallel};
 
 use crate::error::LearnerError;
 
@@ -21,15 +21,31 @@ pub struct EvalSummary {
     pub episodes: usize,
 }
 
-/// Return of `policy` over `episodes` seeded episodes (a pure function of its inputs).
+impl EvalSummary {
+    /// The summary of no evaluation at all (a run whose environment failed before its first one).
+    pub fn none() -> Self {
+        Self {
+            mean: f64::NAN,
+            std: f64::NAN,
+            lo: f64::NAN,
+            hi: f64::NAN,
+            episodes: 0,
+        }
+    }
+}
+
+/// Return of `policy` over `episodes` seeded episodes (a pure function of its inputs), spread over
+/// the environments given (one thread each; the result does not depend on how many).
 pub fn evaluate_policy(
-    env: &mut dyn Env,
+    envs: &mut [Box<dyn Env>],
     policy: &dyn Policy,
     episodes: usize,
     seed: u64,
 ) -> Result<EvalSummary, LearnerError> {
-    let stats = evaluate(env, policy, episodes, seed)
-        .map_err(|e| LearnerError::Setup(format!("evaluation failed: {e}")))?;
+    let stats = evaluate_parallel(envs, policy, episodes, seed).map_err(|e| match e {
+        EvalError::Env(fault) => LearnerError::Environment(fault),
+        e => LearnerError::Setup(format!("evaluation failed: {e}")),
+    })?;
     Ok(EvalSummary {
         mean: stats.mean,
         std: stats.std,

@@ -16,17 +16,28 @@ use crate::report::CurvePoint;
 use crate::run_loop::{Session, SessionParts, StopReason, Tally};
 use crate::seeds::{derive_seed, stream};
 
-/// The registry entry of an environment; an unknown name is refused with the list of valid ones.
+/// The registry entry of an environment (a `gym:` id is started once to read its spaces); an
+/// unknown name is refused with the list of valid ones.
 pub fn env_entry(name: &str) -> Result<EnvEntry, LearnerError> {
-    let all = registry::environments();
-    let valid = all.iter().map(|e| e.name.to_string()).collect();
-    all.into_iter()
-        .find(|e| e.name == name)
-        .ok_or_else(|| LearnerError::UnknownName {
+    registry::env_entry(name).map_err(|e| match e {
+        registry::RegistryError::UnknownEnvironment { name, known } => LearnerError::UnknownName {
             what: "environment",
-            name: name.to_string(),
-            valid,
-        })
+            name,
+            valid: known,
+        },
+        registry::RegistryError::Bridge(fault) => LearnerError::Environment(fault),
+        e => LearnerError::Setup(e.to_string()),
+    })
+}
+
+/// How many environments evaluate in parallel: one per core for a bridged environment (each is a
+/// Python process stepping on its own), one for a native port (microseconds per step).
+pub fn eval_workers(env: &str) -> usize {
+    if registry::is_bridged(env) {
+        std::thread::available_parallelism().map_or(2, |n| n.get())
+    } else {
+        1
+    }
 }
 
 /// The default policy class of an environment: tabular for discrete states, an MLP otherwise.
@@ -168,16 +179,23 @@ pub fn execute(
     progress: &mut dyn Progress,
 ) -> Result<RunResult, LearnerError> {
     let (entry, class) = check(config)?;
-    let make_env =
-        || registry::make_env(&config.env).map_err(|e| LearnerError::Setup(e.to_string()));
-    let (env, eval_env) = (make_env()?, make_env()?);
+    let make_env = || {
+        registry::make_env(&config.env).map_err(|e| match e {
+            registry::RegistryError::Bridge(fault) => LearnerError::Environment(fault),
+            e => LearnerError::Setup(e.to_string()),
+        })
+    };
+    let env = make_env()?;
+    let eval_envs = (0..eval_workers(&config.env))
+        .map(|_| make_env())
+        .collect::<Result<Vec<_>, _>>()?;
     let model = class.build(
         &entry.observation_space,
         &entry.action_space,
         derive_seed(config.seed, stream::MODEL, 0),
     )?;
     let run = annotator.open_run(&RunSpec {
-        expert: config.env.clone(),
+        expert: config.expert_name().to_owned(),
         environment: config.env.clone(),
         budget_cap: Some(config.budget),
         label: format!("{} seed {}", config.algo, config.seed),
@@ -192,7 +210,7 @@ pub fn execute(
         SessionInputs {
             run,
             env,
-            eval_env,
+            eval_envs,
             horizon: entry.horizon,
             model,
         },
@@ -241,7 +259,7 @@ pub fn execute(
 struct SessionInputs {
     run: crate::annotator::RunInfo,
     env: Box<dyn stagger_core::Env>,
-    eval_env: Box<dyn stagger_core::Env>,
+    eval_envs: Vec<Box<dyn stagger_core::Env>>,
     horizon: usize,
     model: Box<dyn Model>,
 }
@@ -266,7 +284,7 @@ fn run_session(
         annotator,
         run: inputs.run,
         env: inputs.env,
-        eval_env: inputs.eval_env,
+        eval_envs: inputs.eval_envs,
         horizon: inputs.horizon,
         model: inputs.model,
         budget: config.budget,
@@ -276,13 +294,21 @@ fn run_session(
         max_batch: config.max_batch,
         progress,
     });
-    match config.algo {
-        Algo::Bc => algos::bc::run(&mut s, config.bc_episodes_per_request)?,
-        Algo::LoglossBc => algos::logloss_bc::run(&mut s, config.bc_episodes_per_request)?,
-        Algo::BcSampled => algos::bc_sampled::run(&mut s, chunk)?,
-        Algo::Dagger => algos::dagger::run(&mut s, &config.dagger)?,
-        Algo::Stagger => algos::stagger::run(&mut s)?,
-        Algo::WarmStagger => algos::warm_stagger::run(&mut s, config.warm_start, chunk)?,
+    let ran = match config.algo {
+        Algo::Bc => algos::bc::run(&mut s, config.bc_episodes_per_request),
+        Algo::LoglossBc => algos::logloss_bc::run(&mut s, config.bc_episodes_per_request),
+        Algo::BcSampled => algos::bc_sampled::run(&mut s, chunk),
+        Algo::Dagger => algos::dagger::run(&mut s, &config.dagger),
+        Algo::Stagger => algos::stagger::run(&mut s),
+        Algo::WarmStagger => algos::warm_stagger::run(&mut s, config.warm_start, chunk),
+    };
+    match ran {
+        Ok(()) => {}
+        // A failed environment ends the run with what it has, like a spent budget.
+        Err(LearnerError::Environment(fault)) => s.stop(StopReason::EnvironmentFailed {
+            message: fault.to_string(),
+        }),
+        Err(e) => return Err(e),
     }
     s.finish()
 }

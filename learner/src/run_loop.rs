@@ -81,6 +81,12 @@ pub enum StopReason {
     },
     /// The algorithm finished on its own.
     Finished,
+    /// The learner's environment failed (see [`LearnerError::Environment`]); the run ended with
+    /// what it had learned so far.
+    EnvironmentFailed {
+        /// The fault.
+        message: String,
+    },
 }
 
 impl std::fmt::Display for StopReason {
@@ -94,6 +100,9 @@ impl std::fmt::Display for StopReason {
                 )
             }
             StopReason::Finished => f.write_str("the algorithm finished"),
+            StopReason::EnvironmentFailed { message } => {
+                write!(f, "the environment failed ({message})")
+            }
         }
     }
 }
@@ -124,8 +133,8 @@ pub struct SessionParts<'a> {
     pub run: RunInfo,
     /// The learner's own copy of the environment (rollouts while learning).
     pub env: Box<dyn Env>,
-    /// A second copy for evaluation and validation rollouts.
-    pub eval_env: Box<dyn Env>,
+    /// Copies for evaluation and validation rollouts, stepped in parallel (at least one).
+    pub eval_envs: Vec<Box<dyn Env>>,
     /// Time limit H of an episode.
     pub horizon: usize,
     /// The policy being learned.
@@ -149,7 +158,7 @@ pub struct Session<'a> {
     annotator: &'a mut dyn Annotator,
     run: RunInfo,
     env: Box<dyn Env>,
-    eval_env: Box<dyn Env>,
+    eval_envs: Vec<Box<dyn Env>>,
     horizon: usize,
     model: Box<dyn Model>,
     data: Dataset,
@@ -180,7 +189,7 @@ impl<'a> Session<'a> {
             annotator: parts.annotator,
             run: parts.run,
             env: parts.env,
-            eval_env: parts.eval_env,
+            eval_envs: parts.eval_envs,
             horizon: parts.horizon,
             model: parts.model,
             data: Dataset::new(),
@@ -260,13 +269,13 @@ impl<'a> Session<'a> {
     }
 
     /// A fresh episode of the learner's environment, with its seed drawn from the run seed.
-    pub fn reset_episode(&mut self) -> (u64, Vec<f32>) {
+    pub fn reset_episode(&mut self) -> Result<(u64, Vec<f32>), LearnerError> {
         let episode = self.episodes;
         self.episodes += 1;
         let obs = self
             .env
-            .reset(derive_seed(self.seed, stream::TRAIN_EPISODES, episode));
-        (episode, obs)
+            .reset(derive_seed(self.seed, stream::TRAIN_EPISODES, episode))?;
+        Ok((episode, obs))
     }
 
     /// The current policy's action.
@@ -275,8 +284,8 @@ impl<'a> Session<'a> {
     }
 
     /// One step of the learner's environment.
-    pub fn env_step(&mut self, action: &Action) -> stagger_core::Step {
-        self.env.step(action)
+    pub fn env_step(&mut self, action: &Action) -> Result<stagger_core::Step, LearnerError> {
+        Ok(self.env.step(action)?)
     }
 
     /// Buys `episodes` expert demonstrations and adds every delivered state to the aggregate as
@@ -400,18 +409,18 @@ impl<'a> Session<'a> {
         episodes: usize,
         seed: u64,
     ) -> Result<EvalSummary, LearnerError> {
-        evaluate_policy(self.eval_env.as_mut(), policy, episodes, seed)
+        evaluate_policy(&mut self.eval_envs, policy, episodes, seed)
     }
 
     /// Return of `policy` on held-out validation episodes (distinct from the evaluation episodes).
     pub fn validate(&mut self, policy: &dyn Policy, episodes: usize) -> Result<f64, LearnerError> {
         let seed = derive_seed(self.seed, stream::VALIDATION, 0);
-        Ok(evaluate_policy(self.eval_env.as_mut(), policy, episodes, seed)?.mean)
+        Ok(evaluate_policy(&mut self.eval_envs, policy, episodes, seed)?.mean)
     }
 
     fn evaluate_now(&mut self) -> Result<(), LearnerError> {
         let eval = evaluate_policy(
-            self.eval_env.as_mut(),
+            &mut self.eval_envs,
             self.model.as_ref(),
             self.eval.episodes,
             self.eval.seed,
@@ -438,6 +447,14 @@ impl<'a> Session<'a> {
     /// Ends the session: the last curve point (if the last annotations were not evaluated yet) and
     /// the evaluation of the returned policy.
     pub fn finish(mut self) -> Result<SessionOutcome, LearnerError> {
+        if let Some(StopReason::EnvironmentFailed { .. }) = &self.stop {
+            // The environment is what failed: no more episodes; the last evaluation stands.
+            let final_eval = self
+                .curve
+                .last()
+                .map_or_else(EvalSummary::none, |p| p.eval.clone());
+            return Ok(self.into_outcome(final_eval));
+        }
         if !self.fitted && !self.data.is_empty() {
             self.model.fit(&self.data)?;
             self.fitted = true;
@@ -448,12 +465,16 @@ impl<'a> Session<'a> {
             self.evaluate_now()?;
         }
         let final_eval = evaluate_policy(
-            self.eval_env.as_mut(),
+            &mut self.eval_envs,
             self.model.as_ref(),
             self.eval.episodes,
             self.eval.seed,
         )?;
-        Ok(SessionOutcome {
+        Ok(self.into_outcome(final_eval))
+    }
+
+    fn into_outcome(self, final_eval: EvalSummary) -> SessionOutcome {
+        SessionOutcome {
             curve: self.curve,
             tally: self.tally,
             model: self.model,
@@ -461,6 +482,6 @@ impl<'a> Session<'a> {
             stop: self.stop.unwrap_or(StopReason::Finished),
             data: self.data,
             demo_returns: self.demo_returns,
-        })
+        }
     }
 }

@@ -137,7 +137,9 @@ fn states(n: usize, seed: u64) -> anyhow::Result<Vec<Vec<f32>>> {
     let mut rng = StdRng::seed_from_u64(seed);
     Ok((0..)
         .flat_map(|episode| {
-            rollout(env.as_mut(), &expert, seed.wrapping_add(episode), &mut rng).steps
+            rollout(env.as_mut(), &expert, seed.wrapping_add(episode), &mut rng)
+                .unwrap()
+                .steps
         })
         .map(|step| step.obs)
         .take(n)

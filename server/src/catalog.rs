@@ -5,10 +5,10 @@ use std::collections::BTreeMap;
 use std::fmt;
 use std::sync::{Arc, OnceLock};
 
-use stagger_core::{Env, Expert, Space};
+use stagger_core::{Env, EnvFault, Expert, FaultKind, Space};
 
-/// Makes a fresh, time-limited environment.
-pub type EnvFactory = Arc<dyn Fn() -> Result<Box<dyn Env>, String> + Send + Sync>;
+/// Makes a fresh, time-limited environment (a bridged one can fail to start).
+pub type EnvFactory = Arc<dyn Fn() -> Result<Box<dyn Env>, EnvFault> + Send + Sync>;
 
 /// One environment the server can roll experts out in.
 #[derive(Clone)]
@@ -25,6 +25,30 @@ pub struct EnvSpec {
     pub action_space: Space,
     /// Makes a fresh instance.
     pub factory: EnvFactory,
+    /// True when it runs through the environment bridge (a Python worker process per instance).
+    pub bridged: bool,
+}
+
+impl EnvSpec {
+    /// The spec of a registry environment, made by `registry::make_env`.
+    pub fn from_registry(entry: stagger_core::registry::EnvEntry) -> Self {
+        let name = entry.name.clone();
+        let factory_name = name.clone();
+        Self {
+            bridged: stagger_core::registry::is_bridged(&name),
+            name,
+            description: entry.description,
+            horizon: entry.horizon,
+            observation_space: entry.observation_space,
+            action_space: entry.action_space,
+            factory: Arc::new(move || {
+                stagger_core::registry::make_env(&factory_name).map_err(|e| match e {
+                    stagger_core::RegistryError::Bridge(fault) => fault,
+                    e => EnvFault::new(&factory_name, FaultKind::Unavailable, e.to_string()),
+                })
+            }),
+        }
+    }
 }
 
 /// One loaded expert.
@@ -73,6 +97,14 @@ impl ExpertSpec {
                 }
             }
         })
+    }
+
+    /// The same expert with its reference return given instead of computed (the bridged
+    /// environments' experts publish their verified return: 20 episodes of a Python environment
+    /// cost seconds of every core).
+    pub fn with_reference_return(self, reference: Option<f64>) -> Self {
+        let _ = self.reference.set(reference);
+        self
     }
 
     /// The reference return if it was computed already (`None` if not yet).
@@ -182,16 +214,11 @@ impl Catalog {
     pub fn builtin(only: Option<&[String]>) -> Result<Self, CatalogError> {
         use stagger_core::registry;
         let mut catalog = Catalog::new();
-        for e in registry::environments() {
-            let name = e.name;
-            catalog = catalog.with_env(EnvSpec {
-                name: name.to_owned(),
-                description: e.description.to_owned(),
-                horizon: e.horizon,
-                observation_space: e.observation_space,
-                action_space: e.action_space,
-                factory: Arc::new(move || registry::make_env(name).map_err(|e| e.to_string())),
-            });
+        for e in registry::environments()
+            .into_iter()
+            .chain(registry::bridged_environments())
+        {
+            catalog = catalog.with_env(EnvSpec::from_registry(e));
         }
         let entries = registry::experts();
         if let Some(names) = only {
@@ -219,12 +246,16 @@ impl Catalog {
                 name: e.name.to_owned(),
                 message: err.to_string(),
             })?;
-            catalog = catalog.with_expert(ExpertSpec::new(
+            let mut spec = ExpertSpec::new(
                 e.name,
                 e.environment.map(str::to_owned),
                 e.description,
                 expert,
-            ));
+            );
+            if e.environment.is_some_and(registry::is_bridged) {
+                spec = spec.with_reference_return(e.verified_return);
+            }
+            catalog = catalog.with_expert(spec);
         }
         Ok(catalog)
     }

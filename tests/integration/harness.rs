@@ -146,7 +146,9 @@ pub fn cartpole_states(n: usize, seed: u64) -> Vec<Vec<f32>> {
     let mut rng = StdRng::seed_from_u64(seed);
     (0..)
         .flat_map(|episode| {
-            rollout(env.as_mut(), &expert, seed.wrapping_add(episode), &mut rng).steps
+            rollout(env.as_mut(), &expert, seed.wrapping_add(episode), &mut rng)
+                .unwrap()
+                .steps
         })
         .map(|step| step.obs)
         .take(n)

@@ -7,7 +7,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::{EnvError, PhysicalState, check_state, pow2, uniform};
-use crate::env::{Env, Step};
+use crate::env::{Env, EnvFault, Step};
 use crate::space::{Action, Space};
 
 const DT: f64 = 0.2;
@@ -151,15 +151,15 @@ impl Env for Acrobot {
     fn action_space(&self) -> &Space {
         &self.action_space
     }
-    fn reset(&mut self, seed: u64) -> Vec<f32> {
+    fn reset(&mut self, seed: u64) -> Result<Vec<f32>, EnvFault> {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         for v in &mut self.state {
             // Gymnasium casts the reset state to float32.
             *v = uniform(&mut self.rng, -0.1, 0.1) as f32 as f64;
         }
-        self.obs()
+        Ok(self.obs())
     }
-    fn step(&mut self, action: &Action) -> Step {
+    fn step(&mut self, action: &Action) -> Result<Step, EnvFault> {
         let torque = AVAIL_TORQUE[action.index()];
         let s = self.state;
         let ns = rk4(&[s[0], s[1], s[2], s[3], torque]);
@@ -170,11 +170,11 @@ impl Env for Acrobot {
             bound(ns[3], -MAX_VEL_2, MAX_VEL_2),
         ];
         let terminated = self.terminal();
-        Step {
+        Ok(Step {
             obs: self.obs(),
             reward: if terminated { 0.0 } else { -1.0 },
             terminated,
             truncated: false,
-        }
+        })
     }
 }

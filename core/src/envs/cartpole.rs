@@ -4,7 +4,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::{EnvError, PhysicalState, check_state, pow2, uniform};
-use crate::env::{Env, Step};
+use crate::env::{Env, EnvFault, Step};
 use crate::space::{Action, Space};
 
 const GRAVITY: f64 = 9.8;
@@ -85,15 +85,15 @@ impl Env for CartPole {
     fn action_space(&self) -> &Space {
         &self.action_space
     }
-    fn reset(&mut self, seed: u64) -> Vec<f32> {
+    fn reset(&mut self, seed: u64) -> Result<Vec<f32>, EnvFault> {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         for v in &mut self.state {
             *v = uniform(&mut self.rng, -0.05, 0.05);
         }
         self.steps_beyond_terminated = None;
-        self.obs()
+        Ok(self.obs())
     }
-    fn step(&mut self, action: &Action) -> Step {
+    fn step(&mut self, action: &Action) -> Result<Step, EnvFault> {
         let [x, x_dot, theta, theta_dot] = self.state;
         let force = if action.index() == 1 {
             FORCE_MAG
@@ -129,11 +129,11 @@ impl Env for CartPole {
             self.steps_beyond_terminated = Some(0);
             1.0
         };
-        Step {
+        Ok(Step {
             obs: self.obs(),
             reward,
             terminated,
             truncated: false,
-        }
+        })
     }
 }

@@ -19,7 +19,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::EnvError;
-use crate::env::{Env, Step};
+use crate::env::{Env, EnvFault, Step};
 use crate::expert::Expert;
 use crate::space::{Action, Space};
 
@@ -179,12 +179,12 @@ impl Env for HybridToy {
     fn action_space(&self) -> &Space {
         &self.action_space
     }
-    fn reset(&mut self, seed: u64) -> Vec<f32> {
+    fn reset(&mut self, seed: u64) -> Result<Vec<f32>, EnvFault> {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         self.state = self.uniform_good();
-        vec![self.state as f32]
+        Ok(vec![self.state as f32])
     }
-    fn step(&mut self, action: &Action) -> Step {
+    fn step(&mut self, action: &Action) -> Result<Step, EnvFault> {
         let c = &self.config;
         let s = self.state;
         let (good_end, bad_rec, bad_abs) = (c.num_good, c.recoverable_bad(), c.absorbing_bad());
@@ -210,12 +210,12 @@ impl Env for HybridToy {
         } else {
             bad_abs
         };
-        Step {
+        Ok(Step {
             obs: vec![self.state as f32],
             reward,
             terminated: false,
             truncated: false,
-        }
+        })
     }
 }
 
@@ -276,7 +276,7 @@ mod tests {
         let mut env = HybridToy::new(HybridToyConfig::default()).expect("valid");
         let expert = env.expert();
         for seed in 0..50 {
-            let obs = env.reset(seed);
+            let obs = env.reset(seed).unwrap();
             let s = obs[0] as usize;
             assert!(s < 200);
             assert_eq!(expert.act(&obs), Action::Discrete(expert.table()[s]));

@@ -9,7 +9,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::{EnvError, PhysicalState, check_state, pow2, uniform};
-use crate::env::{Env, Step};
+use crate::env::{Env, EnvFault, Step};
 use crate::space::{Action, Space};
 
 const MIN_ACTION: f32 = -1.0;
@@ -142,14 +142,14 @@ impl Env for MountainCarContinuous {
     fn action_space(&self) -> &Space {
         &self.action_space
     }
-    fn reset(&mut self, seed: u64) -> Vec<f32> {
+    fn reset(&mut self, seed: u64) -> Result<Vec<f32>, EnvFault> {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         self.position = uniform(&mut self.rng, -0.6, -0.4);
         self.velocity = 0.0;
         self.f32_state = false;
-        self.obs()
+        Ok(self.obs())
     }
-    fn step(&mut self, action: &Action) -> Step {
+    fn step(&mut self, action: &Action) -> Result<Step, EnvFault> {
         let a = action.values()[0];
         let (pos, vel, terminated) = if self.f32_state {
             self.step_f32(a)
@@ -162,11 +162,11 @@ impl Env for MountainCarContinuous {
         self.f32_state = true;
         let goal = if terminated { 100.0 } else { 0.0 };
         let reward = goal - pow2(a as f64) * 0.1;
-        Step {
+        Ok(Step {
             obs: self.obs(),
             reward,
             terminated,
             truncated: false,
-        }
+        })
     }
 }

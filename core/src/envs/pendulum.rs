@@ -7,7 +7,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::{EnvError, PhysicalState, check_state, pow2, pow2_f32, uniform};
-use crate::env::{Env, Step};
+use crate::env::{Env, EnvFault, Step};
 use crate::space::{Action, Space};
 
 const MAX_SPEED: f64 = 8.0;
@@ -79,15 +79,15 @@ impl Env for Pendulum {
     fn action_space(&self) -> &Space {
         &self.action_space
     }
-    fn reset(&mut self, seed: u64) -> Vec<f32> {
+    fn reset(&mut self, seed: u64) -> Result<Vec<f32>, EnvFault> {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         self.state = [
             uniform(&mut self.rng, -PI, PI),
             uniform(&mut self.rng, -1.0, 1.0),
         ];
-        self.obs()
+        Ok(self.obs())
     }
-    fn step(&mut self, action: &Action) -> Step {
+    fn step(&mut self, action: &Action) -> Result<Step, EnvFault> {
         let [th, thdot] = self.state;
         let u: f32 = action.values()[0].clamp(-MAX_TORQUE, MAX_TORQUE);
         // `u ** 2` and `0.001 * u**2` are float32 operations in numpy 2; the squares are `pow` calls.
@@ -98,11 +98,11 @@ impl Env for Pendulum {
         let newthdot = newthdot.clamp(-MAX_SPEED, MAX_SPEED);
         let newth = th + newthdot * DT;
         self.state = [newth, newthdot];
-        Step {
+        Ok(Step {
             obs: self.obs(),
             reward: -costs,
             terminated: false,
             truncated: false,
-        }
+        })
     }
 }

@@ -12,7 +12,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::EnvError;
-use crate::env::{Env, Step};
+use crate::env::{Env, EnvFault, Step};
 use crate::expert::Expert;
 use crate::space::{Action, Space};
 
@@ -94,26 +94,26 @@ impl Env for Xor {
     fn action_space(&self) -> &Space {
         &self.action_space
     }
-    fn reset(&mut self, seed: u64) -> Vec<f32> {
+    fn reset(&mut self, seed: u64) -> Result<Vec<f32>, EnvFault> {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         self.previous = 0;
         self.correct_previous = 0;
         self.picture = self.rng.random_range(0..2);
-        self.obs()
+        Ok(self.obs())
     }
-    fn step(&mut self, action: &Action) -> Step {
+    fn step(&mut self, action: &Action) -> Result<Step, EnvFault> {
         let a = action.index();
         let correct = self.picture ^ self.correct_previous;
         let reward = if a == correct { 1.0 } else { 0.0 };
         self.correct_previous = correct;
         self.previous = a.min(1);
         self.picture = self.rng.random_range(0..2);
-        Step {
+        Ok(Step {
             obs: self.obs(),
             reward,
             terminated: false,
             truncated: false,
-        }
+        })
     }
 }
 
@@ -167,11 +167,11 @@ mod tests {
         let mut env = Xor::new();
         let expert = XorExpert::new();
         for seed in 0..20 {
-            let obs = env.reset(seed);
+            let obs = env.reset(seed).unwrap();
             let (picture, previous) = decode(obs[0] as usize);
             assert_eq!(previous, 0);
             assert_eq!(expert.act(&obs), Action::Discrete(picture));
-            assert_eq!(env.step(&Action::Discrete(picture)).reward, 1.0);
+            assert_eq!(env.step(&Action::Discrete(picture)).unwrap().reward, 1.0);
         }
     }
 }

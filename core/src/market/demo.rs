@@ -67,6 +67,9 @@ pub enum DemoError {
         /// Why the action is not in the space.
         source: crate::space::SpaceError,
     },
+    /// The environment failed during the rollout (nothing of the request may be charged).
+    #[error(transparent)]
+    Env(#[from] crate::env::EnvFault),
     /// The demonstration would deliver more than the buyer can pay for; the rollout stopped there.
     #[error("the demonstration delivers more than the {affordable} states that can be paid for")]
     Unaffordable {
@@ -117,7 +120,7 @@ pub fn roll_out_demonstration(
     let over = |delivered: u64| affordable.is_some_and(|n| delivered > n);
     for episode in 0..episodes {
         let env_seed = demo_episode_seed(seed, episode);
-        let mut obs = env.reset(env_seed);
+        let mut obs = env.reset(env_seed)?;
         let mut steps = Vec::new();
         let mut episode_return = 0.0;
         let cap = max_steps.clamp(1, u32::MAX as usize) as u32;
@@ -126,7 +129,7 @@ pub fn roll_out_demonstration(
             env.action_space()
                 .check_action(&action)
                 .map_err(|source| DemoError::InvalidAction { episode, t, source })?;
-            let step = env.step(&action);
+            let step = env.step(&action)?;
             episode_return += step.reward;
             let done = step.done();
             steps.push(DemoStep {

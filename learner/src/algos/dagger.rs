@@ -64,7 +64,7 @@ fn consider(
 
 /// One rollout of the mixture; returns how many states were bought.
 fn mixture_round(s: &mut Session<'_>, beta: f64) -> Result<u64, LearnerError> {
-    let (episode, mut obs) = s.reset_episode();
+    let (episode, mut obs) = s.reset_episode()?;
     let mut pending = Vec::new();
     let mut bought = 0u64;
     for t in 0..s.horizon() as u32 {
@@ -81,7 +81,7 @@ fn mixture_round(s: &mut Session<'_>, beta: f64) -> Result<u64, LearnerError> {
             pending.push((obs.clone(), t, episode));
             s.policy_act(&obs)
         };
-        let step = s.env_step(&action);
+        let step = s.env_step(&action)?;
         if step.done() {
             break;
         }

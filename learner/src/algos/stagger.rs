@@ -17,7 +17,7 @@ pub fn run(s: &mut Session<'_>) -> Result<(), LearnerError> {
             s.stop(StopReason::BudgetSpent);
             break;
         }
-        let (state, t, episode) = draw_state(s);
+        let (state, t, episode) = draw_state(s)?;
         match s.annotate(vec![(state, t, episode)])? {
             Some(_) => s.learn(1)?,
             None => break,
@@ -29,14 +29,14 @@ pub fn run(s: &mut Session<'_>) -> Result<(), LearnerError> {
 /// The state at a uniformly drawn step `t` of a fresh rollout of the current policy, with its time
 /// index (0-based) and episode. Episodes that end before `t` are discarded and redrawn; `t = 1` (the
 /// reset state) always exists, so this terminates.
-pub fn draw_state(s: &mut Session<'_>) -> (Vec<f32>, u32, u64) {
+pub fn draw_state(s: &mut Session<'_>) -> Result<(Vec<f32>, u32, u64), LearnerError> {
     loop {
         let t = s.draw_step();
-        let (episode, mut obs) = s.reset_episode();
+        let (episode, mut obs) = s.reset_episode()?;
         let mut reached = true;
         for _ in 1..t {
             let action = s.policy_act(&obs);
-            let step = s.env_step(&action);
+            let step = s.env_step(&action)?;
             if step.done() {
                 reached = false;
                 break;
@@ -44,7 +44,7 @@ pub fn draw_state(s: &mut Session<'_>) -> (Vec<f32>, u32, u64) {
             obs = step.obs;
         }
         if reached {
-            return (obs, (t - 1) as u32, episode);
+            return Ok((obs, (t - 1) as u32, episode));
         }
     }
 }

@@ -5,7 +5,9 @@ use std::collections::HashMap;
 use std::sync::Arc;
 
 use rand::{Rng, RngCore};
-use stagger_core::{Action, Dataset, Env, Expert, FitError, FitReport, Model, Policy, Space, Step};
+use stagger_core::{
+    Action, Dataset, Env, EnvFault, Expert, FitError, FitReport, Model, Policy, Space, Step,
+};
 
 use crate::annotator::{Annotator, Prices, RunSpec};
 use crate::config::{EvalConfig, RefitConfig};
@@ -47,23 +49,23 @@ impl Env for Corridor {
     fn action_space(&self) -> &Space {
         &self.act_space
     }
-    fn reset(&mut self, seed: u64) -> Vec<f32> {
+    fn reset(&mut self, seed: u64) -> Result<Vec<f32>, EnvFault> {
         self.s = (seed % 4) as usize;
         self.t = 0;
-        vec![self.s as f32]
+        Ok(vec![self.s as f32])
     }
-    fn step(&mut self, action: &Action) -> Step {
+    fn step(&mut self, action: &Action) -> Result<Step, EnvFault> {
         self.t += 1;
         let ok = action.index() == correct(self.s);
         if ok {
             self.s = (self.s + 1) % N;
         }
-        Step {
+        Ok(Step {
             obs: vec![self.s as f32],
             reward: if ok { 1.0 } else { 0.0 },
             terminated: !ok,
             truncated: ok && self.t >= H,
-        }
+        })
     }
 }
 
@@ -157,7 +159,7 @@ pub fn run_with(
         annotator,
         run,
         env: Box::new(Corridor::new()),
-        eval_env: Box::new(Corridor::new()),
+        eval_envs: vec![Box::new(Corridor::new())],
         horizon: H,
         model: Box::new(Memo::default()),
         budget,

@@ -2,7 +2,7 @@
 //! ([`stagger_core::roll_out_demonstration`]). The same (seed, episode, mode) always gives the same
 //! trajectory, which is how replays regenerate a demonstration without storing it.
 
-use stagger_core::{DemoError, DemoSpec, Expert};
+use stagger_core::{DemoError, DemoSpec, EnvFault, Expert, FaultKind};
 
 use super::idempotency::Left;
 use super::types::TrajectoryView;
@@ -21,9 +21,7 @@ pub(super) fn roll_out(
     price: u64,
     left: Option<Left>,
 ) -> Result<Vec<TrajectoryView>, ServiceError> {
-    let mut instance = (env.factory)().map_err(|e| {
-        ServiceError::Internal(format!("cannot make environment {}: {e}", env.name))
-    })?;
+    let mut instance = (env.factory)().map_err(env_fault)?;
     let affordable = left.and_then(|l| l.credits.checked_div(price));
     // The environment is time-limited; the cap only guards against a broken wrapper.
     stagger_core::roll_out_demonstration(
@@ -41,8 +39,20 @@ pub(super) fn roll_out(
             // The least the demonstration costs: one state more than can be paid for.
             requested: affordable.saturating_add(1).saturating_mul(price),
         },
+        (DemoError::Env(fault), _) => env_fault(fault),
         (e, _) => ServiceError::Internal(e.to_string()),
     })
+}
+
+/// An environment that cannot start or stopped answering is the service being unavailable (the
+/// request may succeed later, and nothing was charged); anything else it does wrong is internal.
+fn env_fault(fault: EnvFault) -> ServiceError {
+    match fault.kind {
+        FaultKind::Unavailable | FaultKind::Died | FaultKind::Timeout => {
+            ServiceError::Unavailable(fault.to_string())
+        }
+        FaultKind::Malformed | FaultKind::Failed => ServiceError::Internal(fault.to_string()),
+    }
 }
 
 #[cfg(test)]
