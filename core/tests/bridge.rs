@@ -233,7 +233,7 @@ fn malformed_observations_are_refused() {
     let mut env = fault_env("FaultShort-v0", Duration::from_secs(10));
     let fault = third_step(&mut env).unwrap_err();
     assert_eq!(fault.kind, FaultKind::Malformed, "{fault}");
-    assert!(fault.to_string().contains("expected 3"), "{fault}");
+    assert!(fault.to_string().contains("expected 4"), "{fault}");
 }
 
 #[test]
@@ -244,7 +244,7 @@ fn an_exception_in_the_environment_is_an_error_that_leaves_it_usable() {
     assert_eq!(fault.kind, FaultKind::Failed, "{fault}");
     assert!(fault.to_string().contains("refusing step 3"), "{fault}");
     // A new episode works.
-    assert_eq!(env.reset(2).unwrap().len(), 3);
+    assert_eq!(env.reset(2).unwrap().len(), 4);
     assert!(env.step(&Action::Discrete(1)).is_ok());
 }
 

@@ -30,6 +30,8 @@ pub struct EmbeddedConfig {
     pub offline_price: Option<u64>,
     /// Per-account interactive price (default: the server's, 1).
     pub interactive_price: Option<u64>,
+    /// `gym:` environments the server should demonstrate in besides its built-in ones.
+    pub environments: Vec<String>,
 }
 
 fn setup(what: &str, e: impl std::fmt::Display) -> LearnerError {
@@ -60,7 +62,10 @@ impl EmbeddedServer {
             }
         };
         let server = rt
-            .block_on(LocalServer::start(ServerConfig::with_data_dir(&data_dir)))
+            .block_on(LocalServer::start(ServerConfig {
+                environments: config.environments.clone(),
+                ..ServerConfig::with_data_dir(&data_dir)
+            }))
             .map_err(|e| setup("cannot start", e))?;
         let url = server.grpc_url();
         let admin_key = server.admin_key().to_string();

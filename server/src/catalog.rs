@@ -209,6 +209,30 @@ impl Catalog {
 }
 
 impl Catalog {
+    /// The built-in catalogue ([`Catalog::builtin`]) plus the `gym:` environments of the
+    /// configuration, each started once now to read its spaces (an unknown id fails here).
+    pub fn configured(
+        only: Option<&[String]>,
+        environments: &[String],
+    ) -> Result<Self, CatalogError> {
+        let mut catalog = Self::builtin(only)?;
+        for name in environments {
+            if !name.starts_with("gym:") {
+                return Err(CatalogError::Environment {
+                    name: name.clone(),
+                    message: "extra environments are Gymnasium ids: gym:<id>".into(),
+                });
+            }
+            let entry =
+                stagger_core::registry::env_entry(name).map_err(|e| CatalogError::Environment {
+                    name: name.clone(),
+                    message: e.to_string(),
+                })?;
+            catalog = catalog.with_env(EnvSpec::from_registry(entry));
+        }
+        Ok(catalog)
+    }
+
     /// The built-in environments and experts of `stagger_core::registry`; `only` keeps the named
     /// experts (and every environment), and an unknown name is an error listing the valid ones.
     pub fn builtin(only: Option<&[String]>) -> Result<Self, CatalogError> {

@@ -150,6 +150,11 @@ pub struct ServerConfig {
     pub limits: Limits,
     /// Experts to serve, by name; `None` serves every built-in expert.
     pub experts: Option<Vec<String>>,
+    /// More environments to demonstrate in, beyond the built-in ones: Gymnasium ids through the
+    /// environment bridge (`gym:CartPole-v1`, `gym:LunarLander-v3{"continuous": true}`). Each is
+    /// started once when the server starts, so an unknown id is an error then. Clients cannot name
+    /// other `gym:` ids: a Gymnasium id may import a Python module, which is the operator's call.
+    pub environments: Vec<String>,
     /// `GET /metrics` without a key (the Prometheus convention). Default true: the metrics hold
     /// request counts and totals, no account's data; set false to require the admin key.
     pub public_metrics: bool,
@@ -167,6 +172,7 @@ impl Default for ServerConfig {
             prices: PriceConfig::default(),
             limits: Limits::default(),
             experts: None,
+            environments: Vec::new(),
             public_metrics: true,
             network: NetworkConfig::default(),
         }
@@ -283,6 +289,9 @@ pub struct CliArgs {
         value_parser = clap::builder::PossibleValuesParser::new(stagger_core::registry::expert_names())
     )]
     pub experts: Option<Vec<String>>,
+    /// Extra environment to demonstrate in through the bridge (repeatable): gym:<Gymnasium id>.
+    #[arg(long = "environment")]
+    pub environments: Vec<String>,
     /// PEM certificate chain: serve TLS on both listeners (with --tls-key).
     #[arg(long, requires = "tls_key")]
     pub tls_cert: Option<PathBuf>,
@@ -310,6 +319,7 @@ impl CliArgs {
                 ..RawLimits::default()
             },
             experts: self.experts.clone(),
+            environments: (!self.environments.is_empty()).then(|| self.environments.clone()),
             public_metrics: None,
             network: RawNetwork {
                 tls_cert: self.tls_cert.clone(),
@@ -340,6 +350,8 @@ pub struct RawConfig {
     pub limits: RawLimits,
     /// See [`ServerConfig::experts`].
     pub experts: Option<Vec<String>>,
+    /// See [`ServerConfig::environments`].
+    pub environments: Option<Vec<String>>,
     /// See [`ServerConfig::public_metrics`].
     pub public_metrics: Option<bool>,
     /// See [`ServerConfig::network`].
@@ -435,6 +447,16 @@ impl RawConfig {
                     raw.limits.max_demos_per_account = Some(parse(&name, &value)?)
                 }
                 "STAGGER_MAX_ROLLOUTS" => raw.limits.max_rollouts = Some(parse(&name, &value)?),
+                "STAGGER_ENVIRONMENTS" => {
+                    // Semicolon-separated: a gym: name's keyword arguments may hold commas.
+                    raw.environments = Some(
+                        value
+                            .split(';')
+                            .map(|s| s.trim().to_owned())
+                            .filter(|s| !s.is_empty())
+                            .collect(),
+                    )
+                }
                 "STAGGER_EXPERTS" => {
                     raw.experts = Some(
                         value
@@ -487,6 +509,7 @@ impl RawConfig {
         );
         over(&mut self.limits.max_rollouts, other.limits.max_rollouts);
         over(&mut self.experts, other.experts);
+        over(&mut self.environments, other.environments);
         over(&mut self.public_metrics, other.public_metrics);
         self.network.merge(other.network);
     }
@@ -525,6 +548,7 @@ impl RawConfig {
                 max_rollouts: self.limits.max_rollouts.unwrap_or(dl.max_rollouts),
             },
             experts: self.experts,
+            environments: self.environments.unwrap_or_default(),
             public_metrics: self.public_metrics.unwrap_or(d.public_metrics),
             network: self.network.into_config(),
         }

@@ -217,7 +217,7 @@ pub async fn run(
     http: TcpListener,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServerError> {
-    let catalog = Catalog::builtin(config.experts.as_deref())?;
+    let catalog = Catalog::configured(config.experts.as_deref(), &config.environments)?;
     let prepared = prepare(config, catalog)?;
     serve(prepared.service, grpc, http, shutdown).await
 }
@@ -239,7 +239,7 @@ pub struct LocalServer {
 impl LocalServer {
     /// Starts with the built-in catalogue (filtered by `config.experts`).
     pub async fn start(config: ServerConfig) -> Result<Self, ServerError> {
-        let catalog = Catalog::builtin(config.experts.as_deref())?;
+        let catalog = Catalog::configured(config.experts.as_deref(), &config.environments)?;
         Self::start_with_catalog(config, catalog).await
     }
 

@@ -163,6 +163,12 @@ const ALONE: &str = "STAGGER_TEST_ALONE";
 /// true in the parent, after the child passed (panics with its output otherwise), and false in the
 /// child, which then does the work.
 pub fn rerun_alone(test: &str) -> bool {
+    rerun_alone_with(test, &[])
+}
+
+/// [`rerun_alone`] with environment variables of the child's own (for what a test may not change
+/// in a process whose other threads read the environment).
+pub fn rerun_alone_with(test: &str, vars: &[(&str, &str)]) -> bool {
     if std::env::var(ALONE).as_deref() == Ok(test) {
         return false;
     }
@@ -170,6 +176,7 @@ pub fn rerun_alone(test: &str) -> bool {
     let out = std::process::Command::new(exe)
         .args([test, "--exact", "--nocapture", "--test-threads", "1"])
         .env(ALONE, test)
+        .envs(vars.iter().copied())
         .output()
         .expect("the test binary runs");
     let (stdout, stderr) = (

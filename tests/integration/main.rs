@@ -1,6 +1,7 @@
 //! Workspace integration tests.
 
 mod admission;
+mod bridged;
 mod connections;
 mod faults;
 mod harness;

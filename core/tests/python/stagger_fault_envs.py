@@ -16,18 +16,18 @@ import numpy as np
 class Faulty(gymnasium.Env):
     def __init__(self, fault):
         self.fault = fault
-        self.observation_space = gymnasium.spaces.Box(-10.0, 10.0, shape=(3,), dtype=np.float32)
+        self.observation_space = gymnasium.spaces.Box(-10.0, 10.0, shape=(4,), dtype=np.float32)
         self.action_space = gymnasium.spaces.Discrete(2)
         self.t = 0
 
     def reset(self, seed=None, options=None):
         super().reset(seed=seed)
         self.t = 0
-        return self.np_random.uniform(-1, 1, size=3).astype(np.float32), {}
+        return self.np_random.uniform(-0.05, 0.05, size=4).astype(np.float32), {}
 
     def step(self, action):
         self.t += 1
-        obs = np.full(3, float(self.t), dtype=np.float32)
+        obs = np.full(4, 0.01 * self.t, dtype=np.float32)
         if self.t >= 3:
             if self.fault == "hang":
                 time.sleep(3600)
@@ -37,7 +37,7 @@ class Faulty(gymnasium.Env):
             elif self.fault == "nan":
                 obs[1] = np.nan
             elif self.fault == "short":
-                obs = obs[:2]
+                obs = obs[:3]
             elif self.fault == "raise":
                 raise RuntimeError("refusing step 3 on purpose")
         return obs, 1.0, False, False, {}

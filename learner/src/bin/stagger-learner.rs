@@ -7,6 +7,7 @@ use anyhow::Result;
 use clap::builder::{PossibleValuesParser, TypedValueParser};
 use clap::{Args, Parser, Subcommand};
 use indicatif::MultiProgress;
+use stagger_core::registry::BRIDGED_ENVIRONMENTS;
 use stagger_core::registry::ENVIRONMENTS;
 use stagger_core::{LossKind, PolicyClass};
 use stagger_learner::compare::{CompareConfig, compare};
@@ -82,9 +83,14 @@ struct CompareArgs {
 
 #[derive(Args, Clone)]
 struct Common {
-    /// Environment (and expert).
-    #[arg(long, default_value = "cartpole", value_parser = PossibleValuesParser::new(ENVIRONMENTS))]
+    /// Environment: a native one, a bridged one (hopper-bullet, half-cheetah-bullet, walker2d-bullet,
+    /// ant-bullet, lunar-lander, lunar-lander-continuous; they need scripts/python-env), or any
+    /// Gymnasium id as gym:<id> (with --expert).
+    #[arg(long, default_value = "cartpole", value_parser = parse_env_name)]
     env: String,
+    /// Expert to buy labels from (default: the one named like --env).
+    #[arg(long)]
+    expert: Option<String>,
     /// Policy class (default: tabular for discrete states, mlp otherwise).
     #[arg(long, value_parser = PossibleValuesParser::new(PolicyClass::NAMES))]
     policy: Option<String>,
@@ -152,6 +158,7 @@ impl Common {
             .clone()
             .unwrap_or_else(|| experiment::default_policy(&entry).to_string());
         let mut c = RunConfig::new(algo, &self.env, &policy, self.budget, seed);
+        c.expert = self.expert.clone();
         c.eval.every = self.eval_every;
         c.eval.episodes = self.eval_episodes;
         c.warm_start = match self.offline_episodes {
@@ -181,6 +188,12 @@ impl Common {
                     budget,
                     offline_price: self.offline_price,
                     interactive_price: self.interactive_price,
+                    environments: self
+                        .env
+                        .starts_with("gym:")
+                        .then(|| self.env.clone())
+                        .into_iter()
+                        .collect(),
                 })?;
                 let label = format!("embedded server at {}", server.url());
                 (
@@ -200,6 +213,21 @@ impl Common {
             server,
             label,
         })
+    }
+}
+
+/// A known environment name or a `gym:` id (checked when the run starts).
+fn parse_env_name(s: &str) -> Result<String, String> {
+    let known = ENVIRONMENTS
+        .iter()
+        .chain(BRIDGED_ENVIRONMENTS.iter().map(|t| &t.name));
+    if s.starts_with("gym:") || known.clone().any(|n| *n == s) {
+        Ok(s.to_owned())
+    } else {
+        Err(format!(
+            "unknown environment; known: {}, or gym:<Gymnasium id>",
+            known.copied().collect::<Vec<_>>().join(", ")
+        ))
     }
 }
 

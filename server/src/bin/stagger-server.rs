@@ -37,7 +37,8 @@ async fn main() -> anyhow::Result<()> {
     }
 
     let config = ServerConfig::load(&cli.args, std::env::vars()).context("configuration")?;
-    let catalog = Catalog::builtin(config.experts.as_deref()).context("loading experts")?;
+    let catalog = Catalog::configured(config.experts.as_deref(), &config.environments)
+        .context("loading experts")?;
     let grpc = tokio::net::TcpListener::bind(config.grpc_addr)
         .await
         .with_context(|| format!("binding gRPC on {}", config.grpc_addr))?;

@@ -1,0 +1,287 @@
+//! Bridged environments against the real server: the papers' PyBullet Hopper with its expert,
+//! learners end to end over gRPC with the ledger reconciled, determinism, demonstrations in the
+//! server's bridged environments, and environment faults on both sides charging nothing they did not
+//! deliver. They need the project's Python environment (`scripts/python-env`).
+
+use futures::StreamExt;
+use stagger_learner::experiment::{self, RunResult};
+use stagger_learner::{
+    Algo, GrpcAnnotator, GrpcConfig, LearnerError, NoProgress, RunConfig, StopReason, WarmStart,
+    outputs,
+};
+use stagger_proto::v1 as pb;
+
+use crate::harness::{Client, TestServer, rerun_alone_with};
+
+fn require_python() {
+    if let Err(e) = stagger_core::bridge::python() {
+        panic!("the bridged tests need the bridge's Python environment: {e}");
+    }
+}
+
+/// The folder of the fault-injecting Gymnasium environments (`stagger_fault_envs`).
+fn fault_envs_dir() -> String {
+    concat!(env!("CARGO_MANIFEST_DIR"), "/../core/tests/python").to_string()
+}
+
+async fn learn(url: String, key: String, config: RunConfig) -> Result<RunResult, LearnerError> {
+    tokio::task::spawn_blocking(move || {
+        let mut ann = GrpcAnnotator::connect(GrpcConfig::new(url, key))?;
+        experiment::execute(&config, &mut ann, &mut NoProgress)
+    })
+    .await
+    .expect("learner thread")
+}
+
+fn hopper(algo: Algo, budget: u64, seed: u64) -> RunConfig {
+    let mut c = RunConfig::new(algo, "hopper-bullet", "mlp", budget, seed);
+    c.eval.every = 10;
+    c.eval.episodes = 2;
+    c
+}
+
+async fn usage(c: &mut Client, run: &str) -> pb::Usage {
+    c.get_usage(pb::GetUsageRequest { run_id: run.into() })
+        .await
+        .expect("usage")
+        .into_inner()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stagger_bc_and_warm_stagger_learn_on_hopper_bullet_and_reconcile_with_the_ledger() {
+    require_python();
+    let ts = TestServer::start_with(|c| {
+        c.prices.offline = 1;
+        c.prices.interactive = 2;
+    })
+    .await;
+    let (_, key) = ts.account("hopper", 100_000).await;
+    let url = ts.server().grpc_url();
+    let mut client = ts.client(Some(&key)).await;
+
+    // Stagger: one interactive state per rollout, 20 of them at 2 credits.
+    let r = learn(url.clone(), key.clone(), hopper(Algo::Stagger, 40, 1))
+        .await
+        .unwrap();
+    r.check_usage().unwrap();
+    assert_eq!((r.tally.interactive, r.tally.offline), (20, 0));
+    assert_eq!(r.stop, StopReason::BudgetSpent);
+    let u = usage(&mut client, &r.run_id).await;
+    assert_eq!(
+        (u.interactive_count, u.interactive_cost, u.spent),
+        (20, 40, 40)
+    );
+    // The catalogue publishes the expert's verified return for a bridged environment.
+    assert_eq!(r.expert_return, Some(2510.94));
+    assert!(r.curve.len() >= 2, "{:?}", r.curve);
+
+    // The same seed gives the same curve, over the network and through the bridge.
+    let again = learn(url.clone(), key.clone(), hopper(Algo::Stagger, 40, 1))
+        .await
+        .unwrap();
+    let means = |r: &RunResult| r.curve.iter().map(|p| p.eval_mean).collect::<Vec<_>>();
+    assert_eq!(means(&r), means(&again));
+    assert_eq!(r.final_eval, again.final_eval);
+
+    // BC: one full expert trajectory of Hopper (the expert lasts the 1000 steps) at 1 credit a state.
+    let mut c = hopper(Algo::Bc, 1000, 2);
+    c.eval.every = 500;
+    let bc = learn(url.clone(), key.clone(), c).await.unwrap();
+    bc.check_usage().unwrap();
+    let u = usage(&mut client, &bc.run_id).await;
+    assert_eq!(
+        (u.offline_count, u.offline_cost, u.interactive_count),
+        (1000, 1000, 0)
+    );
+    assert!(
+        (bc.expert_return.unwrap() - 2510.94).abs() < 1.0,
+        "{:?}",
+        bc.expert_return
+    );
+    // A thousand expert states teach something: better than the first Stagger policies.
+    assert!(
+        bc.final_eval.mean > r.curve[0].eval_mean,
+        "bc {} vs untrained {}",
+        bc.final_eval.mean,
+        r.curve[0].eval_mean
+    );
+
+    // Warm-Stagger: the same trajectory offline, then 10 queries at 2.
+    let mut c = hopper(Algo::WarmStagger, 1020, 3);
+    c.warm_start = WarmStart::Episodes { episodes: 1 };
+    c.eval.every = 1000;
+    let w = learn(url, key.clone(), c).await.unwrap();
+    w.check_usage().unwrap();
+    let u = usage(&mut client, &w.run_id).await;
+    assert_eq!((u.offline_count, u.offline_cost), (1000, 1000));
+    assert_eq!((u.interactive_count, u.interactive_cost), (10, 20));
+    assert_eq!(u.spent, 1020);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_server_demonstrates_each_bridged_task_with_its_expert() {
+    require_python();
+    let ts = TestServer::start().await;
+    let (_, key) = ts.account("demos", 100_000).await;
+    let mut c = ts.client(Some(&key)).await;
+    for (expert, at_least) in [
+        ("hopper-bullet", 2000.0),
+        ("lunar-lander-continuous", 100.0),
+    ] {
+        let run = c
+            .open_run(pb::OpenRunRequest {
+                expert: expert.into(),
+                environment: String::new(),
+                budget_cap: None,
+                label: "demo".into(),
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let mut stream = c
+            .demonstrate(pb::DemonstrateRequest {
+                run_id: run.run_id.clone(),
+                idempotency_key: format!("demo-{expert}"),
+                episodes: 1,
+                seed: 5,
+                mode: pb::DemonstrationMode::Full as i32,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let mut states = 0u64;
+        let mut total = 0.0;
+        while let Some(t) = stream.next().await {
+            let t = t.unwrap();
+            states += t.steps.len() as u64;
+            total += t.episode_return;
+        }
+        assert!(total >= at_least, "{expert}: return {total}");
+        let u = usage(&mut c, &run.run_id).await;
+        assert_eq!((u.offline_count, u.spent), (states, states), "{expert}");
+    }
+}
+
+/// Runs a demonstration in `environment` (a fault-injecting Gymnasium environment the server was
+/// configured with) and returns the status, checking that nothing was charged.
+async fn demo_in_faulty(ts: &TestServer, key: &str, environment: &str) -> tonic::Status {
+    let mut c = ts.client(Some(key)).await;
+    let run = c
+        .open_run(pb::OpenRunRequest {
+            expert: "cartpole".into(),
+            environment: environment.into(),
+            budget_cap: None,
+            label: "faulty".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let status = match c
+        .demonstrate(pb::DemonstrateRequest {
+            run_id: run.run_id.clone(),
+            idempotency_key: "d1".into(),
+            episodes: 1,
+            seed: 1,
+            mode: pb::DemonstrationMode::Full as i32,
+        })
+        .await
+    {
+        Err(s) => s,
+        Ok(r) => r
+            .into_inner()
+            .next()
+            .await
+            .expect("a status")
+            .expect_err("the demonstration must fail"),
+    };
+    let u = usage(&mut c, &run.run_id).await;
+    assert_eq!(
+        (u.spent, u.offline_count),
+        (0, 0),
+        "{environment}: {status:?}"
+    );
+    status
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn environment_faults_refuse_the_demonstration_and_charge_nothing() {
+    let test = "bridged::environment_faults_refuse_the_demonstration_and_charge_nothing";
+    let dir = fault_envs_dir();
+    if rerun_alone_with(
+        test,
+        &[("PYTHONPATH", &dir), ("STAGGER_BRIDGE_TIMEOUT_MS", "1500")],
+    ) {
+        return;
+    }
+    require_python();
+    let envs = ["Die", "Hang", "Nan", "Raise"]
+        .map(|f| format!("gym:stagger_fault_envs:Fault{f}-v0"))
+        .to_vec();
+    let configured = envs.clone();
+    let ts = TestServer::start_with(move |c| c.environments = configured).await;
+    let (account, key) = ts.account("faulty", 1_000).await;
+    for (env, code, words) in [
+        (&envs[0], tonic::Code::Unavailable, "died"),
+        (&envs[1], tonic::Code::Unavailable, "timed out"),
+        (&envs[2], tonic::Code::Internal, "not finite"),
+        (&envs[3], tonic::Code::Internal, "refusing step 3"),
+    ] {
+        let status = demo_in_faulty(&ts, &key, env).await;
+        assert_eq!(status.code(), code, "{env}: {status:?}");
+        assert!(status.message().contains(words), "{env}: {status:?}");
+    }
+    // Nothing left the account.
+    let accounts = ts
+        .admin()
+        .await
+        .list_accounts(pb::ListAccountsRequest::default())
+        .await
+        .unwrap()
+        .into_inner();
+    let a = accounts
+        .accounts
+        .iter()
+        .find(|a| a.account_id == account)
+        .unwrap();
+    assert_eq!(a.spent, 0);
+    // An unknown configured id stops the server at start, with the id in the error.
+    let dir2 = tempfile::tempdir().unwrap();
+    let mut config = stagger_server::ServerConfig::with_data_dir(dir2.path());
+    config.environments = vec!["gym:NoSuchEnvironment-v9".into()];
+    let err = stagger_server::LocalServer::start(config)
+        .await
+        .err()
+        .expect("an unknown environment id is refused")
+        .to_string();
+    assert!(err.contains("NoSuchEnvironment"), "{err}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_learner_whose_environment_dies_ends_its_run_with_its_results_written() {
+    let test = "bridged::a_learner_whose_environment_dies_ends_its_run_with_its_results_written";
+    let dir = fault_envs_dir();
+    if rerun_alone_with(test, &[("PYTHONPATH", &dir)]) {
+        return;
+    }
+    require_python();
+    let env = "gym:stagger_fault_envs:FaultDie-v0";
+    let ts = TestServer::start_with(|c| c.environments = vec![env.into()]).await;
+    let (_, key) = ts.account("learner", 1_000).await;
+    let mut c = RunConfig::new(Algo::Stagger, env, "mlp", 100, 0);
+    c.expert = Some("cartpole".into());
+    c.eval.every = 1;
+    c.eval.episodes = 1;
+    let r = learn(ts.server().grpc_url(), key.clone(), c).await.unwrap();
+    assert!(
+        matches!(&r.stop, StopReason::EnvironmentFailed { message } if message.contains("died")),
+        "{:?}",
+        r.stop
+    );
+    // What it bought is exactly what the ledger holds, and it is written out.
+    r.check_usage().unwrap();
+    assert!(r.tally.interactive < 100);
+    let out = tempfile::tempdir().unwrap();
+    outputs::write_run(out.path(), &r, "test").unwrap();
+    let summary = std::fs::read_to_string(out.path().join("summary.json")).unwrap();
+    assert!(summary.contains("environment_failed"), "{summary}");
+}
