@@ -285,3 +285,51 @@ async fn a_learner_whose_environment_dies_ends_its_run_with_its_results_written(
     let summary = std::fs::read_to_string(out.path().join("summary.json")).unwrap();
     assert!(summary.contains("environment_failed"), "{summary}");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn without_the_python_environment_a_bridged_demonstration_says_what_to_run() {
+    let test = "bridged::without_the_python_environment_a_bridged_demonstration_says_what_to_run";
+    if rerun_alone_with(test, &[("STAGGER_PYTHON", "/nonexistent/python3")]) {
+        return;
+    }
+    let ts = TestServer::start().await;
+    let (_, key) = ts.account("no-python", 10_000).await;
+    let mut c = ts.client(Some(&key)).await;
+    let run = c
+        .open_run(pb::OpenRunRequest {
+            expert: "hopper-bullet".into(),
+            environment: String::new(),
+            budget_cap: None,
+            label: "no python".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let status = match c
+        .demonstrate(pb::DemonstrateRequest {
+            run_id: run.run_id.clone(),
+            idempotency_key: "d".into(),
+            episodes: 1,
+            seed: 0,
+            mode: pb::DemonstrationMode::Full as i32,
+        })
+        .await
+    {
+        Err(s) => s,
+        Ok(r) => r.into_inner().next().await.expect("a status").unwrap_err(),
+    };
+    assert_eq!(status.code(), tonic::Code::Unavailable, "{status:?}");
+    assert!(status.message().contains("scripts/python-env"), "{status:?}");
+    assert_eq!(usage(&mut c, &run.run_id).await.spent, 0);
+    // Interactive labels of the same expert need no environment and still work.
+    let labels = c
+        .annotate(pb::AnnotateRequest {
+            run_id: run.run_id.clone(),
+            idempotency_key: "a".into(),
+            states: vec![pb::State { values: vec![0.0; 15] }],
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(labels.actions.len(), 1);
+}

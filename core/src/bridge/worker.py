@@ -33,6 +33,10 @@ import time
 import types
 
 
+# How long a worker waits for the next request by polling before it sleeps.
+SPIN_SECONDS = 100e-6
+
+
 def _protocol_streams():
     out_fd = os.dup(1)
     os.dup2(2, 1)
@@ -170,19 +174,32 @@ def main():
     _watch_parent()
     import numpy as np
 
+    fd = rd.fileno()
+    os.set_blocking(fd, False)
+    import select
+
     def read_exact(n):
-        buf = bytearray(n)
-        view = memoryview(buf)
-        got = 0
-        while got < n:
-            k = rd.readinto(view[got:])
-            if not k:
+        # The next request usually follows within microseconds (the caller only computes an
+        # action), so spin for a moment before sleeping in select: waking a sleeping process costs
+        # more than the spin on a virtual machine.
+        chunks = []
+        while n:
+            spin_until = time.perf_counter() + SPIN_SECONDS
+            while True:
+                try:
+                    chunk = os.read(fd, n)
+                    break
+                except BlockingIOError:
+                    if time.perf_counter() > spin_until:
+                        select.select([fd], [], [])
+            if not chunk:
                 sys.exit(0)
-            got += k
-        return bytes(buf)
+            chunks.append(chunk)
+            n -= len(chunk)
+        return b"".join(chunks)
 
     def send(status, payload=b""):
-        wr.write(struct.pack("<IB", len(payload) + 1, status) + payload)
+        wr.write(b"".join((struct.pack("<IB", len(payload) + 1, status), payload)))
 
     env = None
     discrete = False
@@ -219,8 +236,9 @@ def main():
                 else:
                     action = np.frombuffer(body, dtype="<f4").copy()
                 obs, reward, terminated, truncated = env.step(action)
-                head = struct.pack("<dBB", float(reward), terminated, truncated)
-                send(0, head + np.asarray(obs, dtype="<f4").reshape(-1).tobytes())
+                body = np.asarray(obs, dtype="<f4").tobytes()
+                head = struct.pack("<IBdBB", len(body) + 11, 0, float(reward), terminated, truncated)
+                wr.write(b"".join((head, body)))
             elif op == b"Q":
                 send(0)
                 return

@@ -1,18 +1,19 @@
 //! One worker process: a Python interpreter running `worker.py` with one environment, spoken to over
 //! its stdin and stdout, with a deadline on every reply.
 //!
-//! A reader thread moves the reply frames from the pipe to a channel, so that waiting for a reply can
-//! time out. Whatever goes wrong (the process exits, a reply is late or malformed) kills the process,
+//! Replies are read in the calling thread with `poll(2)` and a deadline, so that waiting can time out
+//! without a reader thread (a thread hand-off per step costs two more context switches: measured in
+//! `BENCHMARKS.md`). Whatever goes wrong (the process exits, a reply is late or malformed) kills the process,
 //! and every later call returns the same fault. Dropping the worker kills the process too; the script
 //! also exits by itself when its parent goes away (its stdin closes, and a watchdog thread notices a
 //! new parent process id even in the middle of a step).
 
 use std::collections::VecDeque;
 use std::io::{BufRead, BufReader, Read, Write};
-use std::process::{Child, ChildStdin, Command, Stdio};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, channel};
+use std::os::fd::AsRawFd;
+use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use super::protocol::{self, MAX_FRAME};
 use crate::env::{EnvFault, FaultKind};
@@ -27,7 +28,7 @@ pub(super) struct Worker {
     name: String,
     child: Child,
     stdin: ChildStdin,
-    replies: Receiver<std::io::Result<Vec<u8>>>,
+    stdout: ChildStdout,
     stderr: Arc<Mutex<VecDeque<String>>>,
     broken: Option<EnvFault>,
 }
@@ -70,21 +71,8 @@ impl Worker {
                 )
             })?;
         let stdin = child.stdin.take().expect("piped stdin");
-        let mut stdout = child.stdout.take().expect("piped stdout");
+        let stdout = child.stdout.take().expect("piped stdout");
         let stderr_pipe = child.stderr.take().expect("piped stderr");
-        let (tx, replies) = channel();
-        std::thread::Builder::new()
-            .name("bridge-reader".into())
-            .spawn(move || {
-                loop {
-                    let r = read_frame(&mut stdout);
-                    let end = r.is_err();
-                    if tx.send(r).is_err() || end {
-                        break;
-                    }
-                }
-            })
-            .map_err(|e| EnvFault::new(name, FaultKind::Unavailable, e.to_string()))?;
         let stderr = Arc::new(Mutex::new(VecDeque::new()));
         let tail = stderr.clone();
         std::thread::Builder::new()
@@ -108,7 +96,7 @@ impl Worker {
             name: name.to_owned(),
             child,
             stdin,
-            replies,
+            stdout,
             stderr,
             broken: None,
         })
@@ -128,22 +116,18 @@ impl Worker {
         if let Err(e) = self.stdin.write_all(frame).and_then(|_| self.stdin.flush()) {
             return Err(self.died(format!("cannot write to it: {e}")));
         }
-        let reply = match self.replies.recv_timeout(timeout) {
-            Ok(Ok(reply)) => reply,
-            Ok(Err(e)) if e.kind() == std::io::ErrorKind::InvalidData => {
+        let reply = match read_frame(&mut self.stdout, Instant::now() + timeout) {
+            Ok(reply) => reply,
+            Err(e) if e.kind() == std::io::ErrorKind::InvalidData => {
                 return Err(self.fail(FaultKind::Malformed, e.to_string()));
             }
-            Ok(Err(e)) => return Err(self.died(format!("its output ended: {e}"))),
-            Err(RecvTimeoutError::Disconnected) => return Err(self.died("its output ended".into())),
-            Err(RecvTimeoutError::Timeout) => {
+            Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {
                 return Err(self.fail(
                     FaultKind::Timeout,
-                    format!(
-                        "no reply within {} ms; its process was killed",
-                        timeout.as_millis()
-                    ),
+                    format!("no reply within {} ms; its process was killed", timeout.as_millis()),
                 ));
             }
+            Err(e) => return Err(self.died(format!("its output ended: {e}"))),
         };
         match protocol::split_reply(&reply) {
             Ok(Ok(_)) => {
@@ -210,9 +194,11 @@ impl Drop for Worker {
     }
 }
 
-fn read_frame(r: &mut impl Read) -> std::io::Result<Vec<u8>> {
+/// One reply frame, read by `deadline` (`TimedOut` past it, `InvalidData` for a bad length,
+/// `UnexpectedEof` when the pipe closes).
+fn read_frame(r: &mut ChildStdout, deadline: Instant) -> std::io::Result<Vec<u8>> {
     let mut len = [0u8; 4];
-    r.read_exact(&mut len)?;
+    read_exact_by(r, &mut len, deadline)?;
     let len = u32::from_le_bytes(len) as usize;
     if len == 0 || len > MAX_FRAME {
         return Err(std::io::Error::new(
@@ -221,6 +207,49 @@ fn read_frame(r: &mut impl Read) -> std::io::Result<Vec<u8>> {
         ));
     }
     let mut buf = vec![0u8; len];
-    r.read_exact(&mut buf)?;
+    read_exact_by(r, &mut buf, deadline)?;
     Ok(buf)
+}
+
+fn read_exact_by(r: &mut ChildStdout, buf: &mut [u8], deadline: Instant) -> std::io::Result<()> {
+    let mut got = 0;
+    while got < buf.len() {
+        wait_readable(r, deadline)?;
+        match r.read(&mut buf[got..]) {
+            Ok(0) => return Err(std::io::ErrorKind::UnexpectedEof.into()),
+            Ok(n) => got += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(())
+}
+
+/// Waits until the pipe has bytes (or is closed), or fails with `TimedOut` at `deadline`.
+#[allow(unsafe_code)]
+fn wait_readable(r: &ChildStdout, deadline: Instant) -> std::io::Result<()> {
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Err(std::io::ErrorKind::TimedOut.into());
+        }
+        let mut fd = libc::pollfd {
+            fd: r.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let ms = left.as_millis().clamp(1, i32::MAX as u128) as libc::c_int;
+        // SAFETY: one valid pollfd for a descriptor this process owns, for the duration of the call.
+        let n = unsafe { libc::poll(&mut fd, 1, ms) };
+        if n > 0 {
+            // Readable, or hung up / in error: the read that follows reports which.
+            return Ok(());
+        }
+        if n < 0 {
+            let e = std::io::Error::last_os_error();
+            if e.kind() != std::io::ErrorKind::Interrupted {
+                return Err(e);
+            }
+        }
+    }
 }

@@ -1,8 +1,10 @@
 //! Tests that start the real `stagger-server` binary and try to break it: SIGKILL under load
-//! (`crash`) and a bounded soak with memory and ledger checks (`soak`). `STAGGER_FULL=1` runs the
+//! (`crash`), a bounded soak with memory and ledger checks (`soak`), and the bridge's workers
+//! dying with a killed server (`workers`). `STAGGER_FULL=1` runs the
 //! long form of each.
 
 mod common;
 mod crash;
 
 mod soak;
+mod workers;
