@@ -51,7 +51,11 @@ fn raw_seconds(python: &std::path::Path, spec: &BridgeSpec, steps: usize) -> f64
         .args([kind, &spec.id, &steps.to_string()])
         .output()
         .expect("python runs");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     String::from_utf8_lossy(&out.stdout)
         .trim()
         .lines()

@@ -428,13 +428,19 @@ fn registry_lists_and_makes_every_expert() {
             }
         }
     }
-    let without: Vec<_> = entries
+    // Every expert has an environment now: the PyBullet and Box2D ones through the bridge (this
+    // test starts them too, so it needs scripts/python-env like the bridge's own tests).
+    assert!(entries.iter().all(|e| e.environment.is_some()));
+    let bridged: Vec<_> = entries
         .iter()
-        .filter(|e| e.environment.is_none())
+        .filter(|e| {
+            e.environment
+                .is_some_and(stagger_core::registry::is_bridged)
+        })
         .map(|e| e.name)
         .collect();
     assert_eq!(
-        without,
+        bridged,
         [
             "lunar-lander",
             "lunar-lander-continuous",

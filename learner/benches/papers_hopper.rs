@@ -112,7 +112,5 @@ fn main() {
             r.tally.annotations()
         );
     }
-    println!(
-        "papers (i9 with four RTX 2080 Ti, same runs): BC 442 s, DAgger 498 s, about 1.4 GB"
-    );
+    println!("papers (i9 with four RTX 2080 Ti, same runs): BC 442 s, DAgger 498 s, about 1.4 GB");
 }

@@ -13,7 +13,7 @@ use crate::error::LearnerError;
 use crate::evaluation::EvalSummary;
 use crate::progress::Progress;
 use crate::report::CurvePoint;
-use crate::run_loop::{Session, SessionParts, StopReason, Tally};
+use crate::run_loop::{EnvMaker, Session, SessionParts, StopReason, Tally};
 use crate::seeds::{derive_seed, stream};
 
 /// The registry entry of an environment (a `gym:` id is started once to read its spaces); an
@@ -179,16 +179,15 @@ pub fn execute(
     progress: &mut dyn Progress,
 ) -> Result<RunResult, LearnerError> {
     let (entry, class) = check(config)?;
-    let make_env = || {
-        registry::make_env(&config.env).map_err(|e| match e {
+    let name = config.env.clone();
+    let make_env: EnvMaker = Box::new(move || {
+        registry::make_env(&name).map_err(|e| match e {
             registry::RegistryError::Bridge(fault) => LearnerError::Environment(fault),
             e => LearnerError::Setup(e.to_string()),
         })
-    };
-    let env = make_env()?;
-    let eval_envs = (0..eval_workers(&config.env))
-        .map(|_| make_env())
-        .collect::<Result<Vec<_>, _>>()?;
+    });
+    // Made once now, so that an environment that cannot start fails the run before it opens.
+    drop(make_env()?);
     let model = class.build(
         &entry.observation_space,
         &entry.action_space,
@@ -209,8 +208,8 @@ pub fn execute(
         progress,
         SessionInputs {
             run,
-            env,
-            eval_envs,
+            make_env,
+            eval_workers: eval_workers(&config.env),
             horizon: entry.horizon,
             model,
         },
@@ -258,8 +257,8 @@ pub fn execute(
 
 struct SessionInputs {
     run: crate::annotator::RunInfo,
-    env: Box<dyn stagger_core::Env>,
-    eval_envs: Vec<Box<dyn stagger_core::Env>>,
+    make_env: EnvMaker,
+    eval_workers: usize,
     horizon: usize,
     model: Box<dyn Model>,
 }
@@ -283,8 +282,8 @@ fn run_session(
     let mut s = Session::new(SessionParts {
         annotator,
         run: inputs.run,
-        env: inputs.env,
-        eval_envs: inputs.eval_envs,
+        make_env: inputs.make_env,
+        eval_workers: inputs.eval_workers,
         horizon: inputs.horizon,
         model: inputs.model,
         budget: config.budget,

@@ -125,16 +125,20 @@ pub struct SessionOutcome {
     pub demo_returns: Vec<f64>,
 }
 
+/// Makes a fresh instance of the learner's environment. A bridged environment's instance comes from
+/// the bridge's pool of idle worker processes, so making one per rollout or evaluation is cheap.
+pub type EnvMaker = Box<dyn Fn() -> Result<Box<dyn Env>, LearnerError> + Send>;
+
 /// The fixed parts a session is built from.
 pub struct SessionParts<'a> {
     /// The seller of labels, with its run already open.
     pub annotator: &'a mut dyn Annotator,
     /// The opened run.
     pub run: RunInfo,
-    /// The learner's own copy of the environment (rollouts while learning).
-    pub env: Box<dyn Env>,
-    /// Copies for evaluation and validation rollouts, stepped in parallel (at least one).
-    pub eval_envs: Vec<Box<dyn Env>>,
+    /// Makes an instance of the learner's environment.
+    pub make_env: EnvMaker,
+    /// Environments an evaluation steps in parallel (at least one).
+    pub eval_workers: usize,
     /// Time limit H of an episode.
     pub horizon: usize,
     /// The policy being learned.
@@ -157,8 +161,12 @@ pub struct SessionParts<'a> {
 pub struct Session<'a> {
     annotator: &'a mut dyn Annotator,
     run: RunInfo,
-    env: Box<dyn Env>,
-    eval_envs: Vec<Box<dyn Env>>,
+    make_env: EnvMaker,
+    /// The training environment while an episode may be open; evaluations drop it (every algorithm
+    /// starts a rollout with `reset_episode` and evaluates only between rollouts), so a bridged
+    /// environment's worker serves the evaluation too instead of idling beside it.
+    env: Option<Box<dyn Env>>,
+    eval_workers: usize,
     horizon: usize,
     model: Box<dyn Model>,
     data: Dataset,
@@ -188,8 +196,9 @@ impl<'a> Session<'a> {
         Self {
             annotator: parts.annotator,
             run: parts.run,
-            env: parts.env,
-            eval_envs: parts.eval_envs,
+            make_env: parts.make_env,
+            env: None,
+            eval_workers: parts.eval_workers.max(1),
             horizon: parts.horizon,
             model: parts.model,
             data: Dataset::new(),
@@ -272,9 +281,11 @@ impl<'a> Session<'a> {
     pub fn reset_episode(&mut self) -> Result<(u64, Vec<f32>), LearnerError> {
         let episode = self.episodes;
         self.episodes += 1;
-        let obs = self
-            .env
-            .reset(derive_seed(self.seed, stream::TRAIN_EPISODES, episode))?;
+        let env = match &mut self.env {
+            Some(env) => env,
+            none => none.insert((self.make_env)()?),
+        };
+        let obs = env.reset(derive_seed(self.seed, stream::TRAIN_EPISODES, episode))?;
         Ok((episode, obs))
     }
 
@@ -285,7 +296,19 @@ impl<'a> Session<'a> {
 
     /// One step of the learner's environment.
     pub fn env_step(&mut self, action: &Action) -> Result<stagger_core::Step, LearnerError> {
-        Ok(self.env.step(action)?)
+        let env = self.env.as_mut().ok_or_else(|| {
+            LearnerError::Setup(
+                "a step outside an episode (after an evaluation, reset first)".into(),
+            )
+        })?;
+        Ok(env.step(action)?)
+    }
+
+    /// The environments of an evaluation: the training environment is given back first (its
+    /// episode ends), then `eval_workers` instances are made (the caller drops them after).
+    fn eval_envs(&mut self) -> Result<Vec<Box<dyn Env>>, LearnerError> {
+        self.env = None;
+        (0..self.eval_workers).map(|_| (self.make_env)()).collect()
     }
 
     /// Buys `episodes` expert demonstrations and adds every delivered state to the aggregate as
@@ -409,18 +432,18 @@ impl<'a> Session<'a> {
         episodes: usize,
         seed: u64,
     ) -> Result<EvalSummary, LearnerError> {
-        evaluate_policy(&mut self.eval_envs, policy, episodes, seed)
+        evaluate_policy(&mut self.eval_envs()?, policy, episodes, seed)
     }
 
     /// Return of `policy` on held-out validation episodes (distinct from the evaluation episodes).
     pub fn validate(&mut self, policy: &dyn Policy, episodes: usize) -> Result<f64, LearnerError> {
         let seed = derive_seed(self.seed, stream::VALIDATION, 0);
-        Ok(evaluate_policy(&mut self.eval_envs, policy, episodes, seed)?.mean)
+        Ok(evaluate_policy(&mut self.eval_envs()?, policy, episodes, seed)?.mean)
     }
 
     fn evaluate_now(&mut self) -> Result<(), LearnerError> {
         let eval = evaluate_policy(
-            &mut self.eval_envs,
+            &mut self.eval_envs()?,
             self.model.as_ref(),
             self.eval.episodes,
             self.eval.seed,
@@ -465,7 +488,7 @@ impl<'a> Session<'a> {
             self.evaluate_now()?;
         }
         let final_eval = evaluate_policy(
-            &mut self.eval_envs,
+            &mut self.eval_envs()?,
             self.model.as_ref(),
             self.eval.episodes,
             self.eval.seed,

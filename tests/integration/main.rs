@@ -1,7 +1,6 @@
 //! Workspace integration tests.
 
 mod admission;
-mod bridged;
 mod connections;
 mod faults;
 mod harness;

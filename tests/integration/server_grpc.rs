@@ -109,21 +109,30 @@ async fn charges_equal_states_served_by_kind_and_price() {
     let p = cp.default_prices.unwrap();
     assert_eq!((p.offline, p.interactive), (1, 2));
     assert!(catalog.environments.iter().any(|e| e.name == "cartpole"));
-    // Each expert with an environment comes with its reference return, computed as core computes
-    // it (the real CartPole expert scores 500 on every episode); experts without one have none.
+    // Each expert with a native environment comes with its reference return, computed as core
+    // computes it (the real CartPole expert scores 500 on every episode); one in a bridged
+    // environment (Python) publishes its verified return instead of rolling 20 episodes out.
+    let verified: std::collections::HashMap<_, _> = registry::experts()
+        .into_iter()
+        .map(|e| (e.name, e.verified_return))
+        .collect();
     for e in &catalog.experts {
-        let expected = (!e.environment.is_empty()).then(|| {
-            let mut env = registry::make_env(&e.environment).unwrap();
-            let expert = registry::make_expert(&e.name).unwrap();
-            stagger_core::expert_reference(env.as_mut(), expert.as_ref())
-                .unwrap()
-                .mean
-        });
+        let expected = if registry::is_bridged(&e.environment) {
+            verified[e.name.as_str()]
+        } else {
+            (!e.environment.is_empty()).then(|| {
+                let mut env = registry::make_env(&e.environment).unwrap();
+                let expert = registry::make_expert(&e.name).unwrap();
+                stagger_core::expert_reference(env.as_mut(), expert.as_ref())
+                    .unwrap()
+                    .mean
+            })
+        };
         assert_eq!(e.reference_return, expected, "{}", e.name);
     }
     assert_eq!(cp.reference_return, Some(500.0));
     let ll = catalog.experts.iter().find(|e| e.name == "lunar-lander");
-    assert_eq!(ll.map(|e| e.reference_return), Some(None));
+    assert_eq!(ll.map(|e| e.reference_return), Some(Some(149.44)));
 
     let run = open(&mut c, "cartpole", None).await;
     assert_eq!(run.environment, "cartpole");
@@ -371,12 +380,8 @@ async fn each_bad_input_gets_its_code_and_charges_nothing() {
             .unwrap_err();
         assert_eq!(e.code(), Code::NotFound, "{expert}/{env}: {e:?}");
     }
-    // An expert without an environment cannot demonstrate.
-    let ll = open(&mut c, "lunar-lander", None).await;
-    let e = demonstrate(&mut c, &ll.run_id, "ll", 1, 0, pb::DemonstrationMode::Full)
-        .await
-        .unwrap_err();
-    assert_eq!(e.code(), Code::InvalidArgument, "{e:?}");
+    // (An expert without an environment cannot demonstrate: every built-in one has an environment
+    // now, so that refusal is tested on a service of its own, in server/src/service/tests.rs.)
 
     let u = usage(&mut c, "").await;
     assert_eq!((u.spent, u.interactive_count, u.offline_count), (0, 0, 0));

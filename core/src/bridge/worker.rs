@@ -124,7 +124,10 @@ impl Worker {
             Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {
                 return Err(self.fail(
                     FaultKind::Timeout,
-                    format!("no reply within {} ms; its process was killed", timeout.as_millis()),
+                    format!(
+                        "no reply within {} ms; its process was killed",
+                        timeout.as_millis()
+                    ),
                 ));
             }
             Err(e) => return Err(self.died(format!("its output ended: {e}"))),

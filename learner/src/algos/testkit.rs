@@ -158,8 +158,8 @@ pub fn run_with(
     let mut s = Session::new(SessionParts {
         annotator,
         run,
-        env: Box::new(Corridor::new()),
-        eval_envs: vec![Box::new(Corridor::new())],
+        make_env: Box::new(|| Ok(Box::new(Corridor::new()))),
+        eval_workers: 1,
         horizon: H,
         model: Box::new(Memo::default()),
         budget,

@@ -667,3 +667,49 @@ async fn the_runs_of_an_account_come_in_pages() {
     let sum = s.account_summary(&alice, &alice_id).await.unwrap();
     assert_eq!((sum.run_count, sum.open_runs), (5, 5));
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_expert_without_an_environment_cannot_demonstrate_and_charges_nothing() {
+    // Every built-in expert has an environment now; one served without (a file the operator loaded,
+    // say) labels submitted states only.
+    let dir = tempfile::tempdir().unwrap();
+    let config = ServerConfig::with_data_dir(dir.path());
+    let expert = stagger_core::registry::make_expert("cartpole").unwrap();
+    let catalog = Catalog::new().with_expert(crate::catalog::ExpertSpec::new(
+        "solo",
+        None,
+        "an expert with no environment",
+        expert,
+    ));
+    let ledger = Arc::new(SqliteLedger::open(&config.ledger_path(), 64).unwrap());
+    let s = Service::new(config, catalog, ledger, "admin-key-for-tests");
+    let (caller, _) = account(&s, "a", 100).await;
+    let run = s
+        .open_run(
+            &caller,
+            OpenRun {
+                expert: "solo".into(),
+                ..Default::default()
+            },
+        )
+        .await
+        .unwrap();
+    let e = s
+        .demonstrate(
+            &caller,
+            DemonstrateParams {
+                run_id: run.run_id.clone(),
+                idempotency_key: "d".into(),
+                episodes: 1,
+                seed: 0,
+                mode: DemoMode::Full,
+            },
+        )
+        .await
+        .unwrap_err();
+    assert!(
+        matches!(&e, ServiceError::InvalidArgument(m) if m.contains("no environment")),
+        "{e:?}"
+    );
+    assert_eq!(s.usage(&caller, None).await.unwrap().spent, 0);
+}

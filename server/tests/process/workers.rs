@@ -21,7 +21,10 @@ fn bridge_workers_of(parent: u32) -> Vec<u32> {
         };
         // pid (comm) state ppid ...: the fields after the last ')'.
         let after = stat.rsplit_once(')').map_or("", |(_, rest)| rest);
-        let ppid = after.split_whitespace().nth(1).and_then(|p| p.parse::<u32>().ok());
+        let ppid = after
+            .split_whitespace()
+            .nth(1)
+            .and_then(|p| p.parse::<u32>().ok());
         let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
         if ppid == Some(parent)
             && String::from_utf8_lossy(&cmdline).contains("stagger environment bridge")
@@ -33,8 +36,11 @@ fn bridge_workers_of(parent: u32) -> Vec<u32> {
 }
 
 fn alive(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .is_ok_and(|s| s.rsplit_once(')').and_then(|(_, r)| r.split_whitespace().next()) != Some("Z"))
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
+        s.rsplit_once(')')
+            .and_then(|(_, r)| r.split_whitespace().next())
+            != Some("Z")
+    })
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -47,7 +53,11 @@ async fn bridge_workers_die_with_a_killed_server() {
     let http = Http::new(&server.http_url);
     let (_, key) = http.account("bridge", 10_000).await;
     let run = http
-        .ok_post("/v1/runs", &key, &json!({"expert": "hopper-bullet", "label": "w"}))
+        .ok_post(
+            "/v1/runs",
+            &key,
+            &json!({"expert": "hopper-bullet", "label": "w"}),
+        )
         .await;
     let run_id = str_of(&run["run_id"]);
     let demo = http

@@ -2,6 +2,15 @@
 //! learners end to end over gRPC with the ledger reconciled, determinism, demonstrations in the
 //! server's bridged environments, and environment faults on both sides charging nothing they did not
 //! deliver. They need the project's Python environment (`scripts/python-env`).
+//!
+//! A test binary of its own: these tests keep both cores busy with Python workers, and cargo runs
+//! test binaries one after the other, so they never share the machine with the integration tests
+//! whose assertions depend on timing (request timeouts, injected network faults).
+
+// The shared harness of the integration tests; this binary uses part of it.
+#[allow(dead_code)]
+#[path = "../integration/harness.rs"]
+mod harness;
 
 use futures::StreamExt;
 use stagger_learner::experiment::{self, RunResult};
@@ -11,7 +20,7 @@ use stagger_learner::{
 };
 use stagger_proto::v1 as pb;
 
-use crate::harness::{Client, TestServer, rerun_alone_with};
+use harness::{Client, TestServer, rerun_alone_with};
 
 fn require_python() {
     if let Err(e) = stagger_core::bridge::python() {
@@ -205,7 +214,7 @@ async fn demo_in_faulty(ts: &TestServer, key: &str, environment: &str) -> tonic:
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn environment_faults_refuse_the_demonstration_and_charge_nothing() {
-    let test = "bridged::environment_faults_refuse_the_demonstration_and_charge_nothing";
+    let test = "environment_faults_refuse_the_demonstration_and_charge_nothing";
     let dir = fault_envs_dir();
     if rerun_alone_with(
         test,
@@ -258,7 +267,7 @@ async fn environment_faults_refuse_the_demonstration_and_charge_nothing() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_learner_whose_environment_dies_ends_its_run_with_its_results_written() {
-    let test = "bridged::a_learner_whose_environment_dies_ends_its_run_with_its_results_written";
+    let test = "a_learner_whose_environment_dies_ends_its_run_with_its_results_written";
     let dir = fault_envs_dir();
     if rerun_alone_with(test, &[("PYTHONPATH", &dir)]) {
         return;
@@ -288,7 +297,7 @@ async fn a_learner_whose_environment_dies_ends_its_run_with_its_results_written(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn without_the_python_environment_a_bridged_demonstration_says_what_to_run() {
-    let test = "bridged::without_the_python_environment_a_bridged_demonstration_says_what_to_run";
+    let test = "without_the_python_environment_a_bridged_demonstration_says_what_to_run";
     if rerun_alone_with(test, &[("STAGGER_PYTHON", "/nonexistent/python3")]) {
         return;
     }
@@ -319,14 +328,19 @@ async fn without_the_python_environment_a_bridged_demonstration_says_what_to_run
         Ok(r) => r.into_inner().next().await.expect("a status").unwrap_err(),
     };
     assert_eq!(status.code(), tonic::Code::Unavailable, "{status:?}");
-    assert!(status.message().contains("scripts/python-env"), "{status:?}");
+    assert!(
+        status.message().contains("scripts/python-env"),
+        "{status:?}"
+    );
     assert_eq!(usage(&mut c, &run.run_id).await.spent, 0);
     // Interactive labels of the same expert need no environment and still work.
     let labels = c
         .annotate(pb::AnnotateRequest {
             run_id: run.run_id.clone(),
             idempotency_key: "a".into(),
-            states: vec![pb::State { values: vec![0.0; 15] }],
+            states: vec![pb::State {
+                values: vec![0.0; 15],
+            }],
         })
         .await
         .unwrap()
