@@ -113,39 +113,39 @@ pub fn evaluate_parallel(
         [env] => return evaluate(env.as_mut(), policy, episodes, seed),
         _ => {}
     }
+    type Episode = Result<(f64, usize), EvalError>;
     let next = AtomicUsize::new(0);
-    let mut results: Vec<Option<Result<(f64, usize), EvalError>>> = vec![None; episodes];
-    let per_thread: Vec<Vec<(usize, Result<(f64, usize), EvalError>)>> =
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = envs
-                .iter_mut()
-                .take(episodes)
-                .map(|env| {
-                    let next = &next;
-                    scope.spawn(move || {
-                        let mut done = Vec::new();
-                        loop {
-                            let i = next.fetch_add(1, Ordering::Relaxed);
-                            if i >= episodes {
-                                break done;
-                            }
-                            let r = eval_episode(env.as_mut(), policy, seed, i);
-                            let failed = r.is_err();
-                            done.push((i, r));
-                            if failed {
-                                // Stop handing out episodes: the evaluation has failed anyway.
-                                next.store(episodes, Ordering::Relaxed);
-                                break done;
-                            }
+    let mut results: Vec<Option<Episode>> = vec![None; episodes];
+    let per_thread: Vec<Vec<(usize, Episode)>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = envs
+            .iter_mut()
+            .take(episodes)
+            .map(|env| {
+                let next = &next;
+                scope.spawn(move || {
+                    let mut done = Vec::new();
+                    loop {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        if i >= episodes {
+                            break done;
                         }
-                    })
+                        let r = eval_episode(env.as_mut(), policy, seed, i);
+                        let failed = r.is_err();
+                        done.push((i, r));
+                        if failed {
+                            // Stop handing out episodes: the evaluation has failed anyway.
+                            next.store(episodes, Ordering::Relaxed);
+                            break done;
+                        }
+                    }
                 })
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().expect("an evaluation thread panicked"))
-                .collect()
-        });
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("an evaluation thread panicked"))
+            .collect()
+    });
     for (i, r) in per_thread.into_iter().flatten() {
         results[i] = Some(r);
     }

@@ -437,11 +437,11 @@ pub fn env_entry(name: &str) -> Result<EnvEntry, RegistryError> {
     if let Some(e) = bridged_environments().into_iter().find(|e| e.name == name) {
         return Ok(e);
     }
-    if name.starts_with("gym:") {
+    if let Some(id) = name.strip_prefix("gym:") {
         let (env, horizon) = make_bridged_gym(name)?;
         return Ok(EnvEntry {
             name: name.to_owned(),
-            description: format!("Gymnasium {} through the environment bridge", &name[4..]),
+            description: format!("Gymnasium {id} through the environment bridge"),
             horizon,
             observation_space: env.observation_space().clone(),
             action_space: env.action_space().clone(),

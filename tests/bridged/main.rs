@@ -257,11 +257,10 @@ async fn environment_faults_refuse_the_demonstration_and_charge_nothing() {
     let dir2 = tempfile::tempdir().unwrap();
     let mut config = stagger_server::ServerConfig::with_data_dir(dir2.path());
     config.environments = vec!["gym:NoSuchEnvironment-v9".into()];
-    let err = stagger_server::LocalServer::start(config)
-        .await
-        .err()
-        .expect("an unknown environment id is refused")
-        .to_string();
+    let err = match stagger_server::LocalServer::start(config).await {
+        Ok(_) => panic!("an unknown environment id must be refused at start"),
+        Err(e) => e.to_string(),
+    };
     assert!(err.contains("NoSuchEnvironment"), "{err}");
 }
 
