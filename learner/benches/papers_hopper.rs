@@ -5,7 +5,8 @@
 //! server and the learner, plus every Python worker it started), beside the papers' figures.
 //!
 //! `cargo bench -p stagger-learner --bench papers_hopper` (needs `scripts/python-env`).
-//! `PAPERS_BENCH_ALGOS=stagger` runs only some of them; `PAPERS_BENCH_BUDGET` changes the budget.
+//! `PAPERS_BENCH_ALGOS=stagger` runs only some of them; `PAPERS_BENCH_BUDGET` changes the budget;
+//! `PAPERS_BENCH_EVAL=EVERY,EPISODES` the evaluation (to see what the evaluations cost).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -63,10 +64,17 @@ fn main() {
         .split(',')
         .map(|a| Algo::parse(a.trim()).expect("an algorithm"))
         .collect();
+    let (every, episodes) = std::env::var("PAPERS_BENCH_EVAL")
+        .ok()
+        .and_then(|v| {
+            let (a, b) = v.split_once(',')?;
+            Some((a.trim().parse().ok()?, b.trim().parse().ok()?))
+        })
+        .unwrap_or((50u64, 25usize));
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     println!(
-        "Hopper (hopper-bullet), {budget} annotations, evaluation every 50 over 25 episodes, MLP 2x64 \
-         learner, embedded server over gRPC, {cores} cores"
+        "Hopper (hopper-bullet), {budget} annotations, evaluation every {every} over {episodes} \
+         episodes, MLP 2x64 learner, embedded server over gRPC, {cores} cores"
     );
     println!(
         "{:<10} {:>9} {:>13} {:>13} {:>12} {:>10}",
@@ -93,8 +101,8 @@ fn main() {
         let mut ann = GrpcAnnotator::connect(GrpcConfig::new(server.url(), server.api_key()))
             .expect("connect");
         let mut config = RunConfig::new(algo, "hopper-bullet", "mlp", budget, 0);
-        config.eval.every = 50;
-        config.eval.episodes = 25;
+        config.eval.every = every;
+        config.eval.episodes = episodes;
         let r = experiment::execute(&config, &mut ann, &mut NoProgress).expect("the run");
         r.check_usage().expect("the ledger agrees");
         drop(ann);

@@ -13,14 +13,11 @@
 mod harness;
 
 use futures::StreamExt;
-use stagger_learner::experiment::{self, RunResult};
-use stagger_learner::{
-    Algo, GrpcAnnotator, GrpcConfig, LearnerError, NoProgress, RunConfig, StopReason, WarmStart,
-    outputs,
-};
+use stagger_learner::experiment::RunResult;
+use stagger_learner::{Algo, RunConfig, StopReason, WarmStart, outputs};
 use stagger_proto::v1 as pb;
 
-use harness::{Client, TestServer, rerun_alone_with};
+use harness::{Client, TestServer, learn, rerun_alone_with};
 
 fn require_python() {
     if let Err(e) = stagger_core::bridge::python() {
@@ -31,15 +28,6 @@ fn require_python() {
 /// The folder of the fault-injecting Gymnasium environments (`stagger_fault_envs`).
 fn fault_envs_dir() -> String {
     concat!(env!("CARGO_MANIFEST_DIR"), "/../core/tests/python").to_string()
-}
-
-async fn learn(url: String, key: String, config: RunConfig) -> Result<RunResult, LearnerError> {
-    tokio::task::spawn_blocking(move || {
-        let mut ann = GrpcAnnotator::connect(GrpcConfig::new(url, key))?;
-        experiment::execute(&config, &mut ann, &mut NoProgress)
-    })
-    .await
-    .expect("learner thread")
 }
 
 fn hopper(algo: Algo, budget: u64, seed: u64) -> RunConfig {
@@ -171,16 +159,15 @@ async fn the_server_demonstrates_each_bridged_task_with_its_expert() {
     }
 }
 
-/// Runs a demonstration in `environment` (a fault-injecting Gymnasium environment the server was
-/// configured with) and returns the status, checking that nothing was charged.
-async fn demo_in_faulty(ts: &TestServer, key: &str, environment: &str) -> tonic::Status {
-    let mut c = ts.client(Some(key)).await;
+/// Opens a run of `expert` in `environment` (empty: the expert's own) and asks for one
+/// demonstration that must fail; returns the status, after checking that nothing was charged.
+async fn failed_demo(c: &mut Client, expert: &str, environment: &str) -> tonic::Status {
     let run = c
         .open_run(pb::OpenRunRequest {
-            expert: "cartpole".into(),
+            expert: expert.into(),
             environment: environment.into(),
             budget_cap: None,
-            label: "faulty".into(),
+            label: "failing".into(),
         })
         .await
         .unwrap()
@@ -188,7 +175,7 @@ async fn demo_in_faulty(ts: &TestServer, key: &str, environment: &str) -> tonic:
     let status = match c
         .demonstrate(pb::DemonstrateRequest {
             run_id: run.run_id.clone(),
-            idempotency_key: "d1".into(),
+            idempotency_key: format!("d-{environment}"),
             episodes: 1,
             seed: 1,
             mode: pb::DemonstrationMode::Full as i32,
@@ -203,7 +190,7 @@ async fn demo_in_faulty(ts: &TestServer, key: &str, environment: &str) -> tonic:
             .expect("a status")
             .expect_err("the demonstration must fail"),
     };
-    let u = usage(&mut c, &run.run_id).await;
+    let u = usage(c, &run.run_id).await;
     assert_eq!(
         (u.spent, u.offline_count),
         (0, 0),
@@ -235,7 +222,7 @@ async fn environment_faults_refuse_the_demonstration_and_charge_nothing() {
         (&envs[2], tonic::Code::Internal, "not finite"),
         (&envs[3], tonic::Code::Internal, "refusing step 3"),
     ] {
-        let status = demo_in_faulty(&ts, &key, env).await;
+        let status = failed_demo(&mut ts.client(Some(&key)).await, "cartpole", env).await;
         assert_eq!(status.code(), code, "{env}: {status:?}");
         assert!(status.message().contains(words), "{env}: {status:?}");
     }
@@ -303,35 +290,22 @@ async fn without_the_python_environment_a_bridged_demonstration_says_what_to_run
     let ts = TestServer::start().await;
     let (_, key) = ts.account("no-python", 10_000).await;
     let mut c = ts.client(Some(&key)).await;
-    let run = c
-        .open_run(pb::OpenRunRequest {
-            expert: "hopper-bullet".into(),
-            environment: String::new(),
-            budget_cap: None,
-            label: "no python".into(),
-        })
-        .await
-        .unwrap()
-        .into_inner();
-    let status = match c
-        .demonstrate(pb::DemonstrateRequest {
-            run_id: run.run_id.clone(),
-            idempotency_key: "d".into(),
-            episodes: 1,
-            seed: 0,
-            mode: pb::DemonstrationMode::Full as i32,
-        })
-        .await
-    {
-        Err(s) => s,
-        Ok(r) => r.into_inner().next().await.expect("a status").unwrap_err(),
-    };
+    let status = failed_demo(&mut c, "hopper-bullet", "").await;
     assert_eq!(status.code(), tonic::Code::Unavailable, "{status:?}");
     assert!(
         status.message().contains("scripts/python-env"),
         "{status:?}"
     );
-    assert_eq!(usage(&mut c, &run.run_id).await.spent, 0);
+    let run = c
+        .open_run(pb::OpenRunRequest {
+            expert: "hopper-bullet".into(),
+            environment: String::new(),
+            budget_cap: None,
+            label: "labels".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
     // Interactive labels of the same expert need no environment and still work.
     let labels = c
         .annotate(pb::AnnotateRequest {

@@ -349,10 +349,17 @@ async fn a_request_cut_by_the_request_timeout_is_charged_at_most_once_and_replay
     let http = format!("http://{}", t.server().http_addr());
     let client = reqwest::Client::new();
     let auth = format!("Bearer {key}");
-    let states = cartpole_states(64, 2);
+    // 2048 states a request: labelling them alone takes the expert about 2 ms, so every request
+    // outlasts the 1 ms timeout at some point of its work whatever the disk's speed.
+    const STATES: usize = 2048;
+    let states = cartpole_states(STATES, 2);
     let body = serde_json::json!({"idempotency_key": "", "states": states});
     let mut cut = 0;
-    for i in 0..20 {
+    // At least 20 requests, and more (up to 100) until one is cut.
+    let mut sent = 0;
+    while sent < 20 || (cut == 0 && sent < 100) {
+        let i = sent;
+        sent += 1;
         let mut b = body.clone();
         b["idempotency_key"] = format!("t{i}").into();
         let r = client
@@ -376,7 +383,7 @@ async fn a_request_cut_by_the_request_timeout_is_charged_at_most_once_and_replay
     t.restart().await;
     let http = format!("http://{}", t.server().http_addr());
     let mut replayed = 0;
-    for i in 0..20 {
+    for i in 0..sent {
         let mut b = body.clone();
         b["idempotency_key"] = format!("t{i}").into();
         let r: serde_json::Value = client
@@ -389,12 +396,15 @@ async fn a_request_cut_by_the_request_timeout_is_charged_at_most_once_and_replay
             .json()
             .await
             .unwrap();
-        assert_eq!(r["actions"].as_array().map(Vec::len), Some(64), "{r}");
+        assert_eq!(r["actions"].as_array().map(Vec::len), Some(STATES), "{r}");
         if r["replayed"] == true {
             replayed += 1;
         }
     }
-    assert!(replayed >= 20 - cut, "{replayed} replays, {cut} cut");
+    assert!(
+        replayed >= sent - cut,
+        "{replayed} replays, {cut} cut of {sent}"
+    );
     let usage: serde_json::Value = client
         .get(format!("{http}/v1/runs/{run_id}/usage"))
         .header("authorization", &auth)
@@ -404,5 +414,5 @@ async fn a_request_cut_by_the_request_timeout_is_charged_at_most_once_and_replay
         .json()
         .await
         .unwrap();
-    assert_eq!(usage["interactive_count"], 20 * 64, "{usage}");
+    assert_eq!(usage["interactive_count"], sent * STATES, "{usage}");
 }

@@ -382,7 +382,15 @@ async fn a_learner_run_through_a_faulty_network_never_pays_twice_and_its_totals_
         assert_eq!(u.spent, 240, "the whole budget was spent, once");
         assert_eq!((r.tally.offline, r.tally.interactive), (60, 90));
         assert!(st.faults() > 0, "no fault was injected: {}", show(st));
-        assert!(retries > 0, "no request was retried: {}", show(st));
+        // A cut right after a whole response is retried when the next request finds the closed
+        // connection first, and reconnected without an error when the client notices the close
+        // first: which one happens is a race, so either counts here (the retry path itself is
+        // proven by the cuts in the middle of responses below).
+        assert!(
+            retries > 0 || st.connections.load(Ordering::SeqCst) > 1,
+            "no request was retried or reconnected: {}",
+            show(st)
+        );
         let (spent, sum, entries, keys) = ledger(&ts, &account_id).await;
         assert_eq!(
             (spent, entries),

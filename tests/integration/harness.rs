@@ -155,6 +155,22 @@ pub fn cartpole_states(n: usize, seed: u64) -> Vec<Vec<f32>> {
         .collect()
 }
 
+/// Runs `config` as the account with `key` on `url`, on a blocking thread (the learner's gRPC
+/// client drives a runtime of its own).
+pub async fn learn(
+    url: String,
+    key: String,
+    config: stagger_learner::RunConfig,
+) -> Result<stagger_learner::experiment::RunResult, stagger_learner::LearnerError> {
+    tokio::task::spawn_blocking(move || {
+        let mut ann =
+            stagger_learner::GrpcAnnotator::connect(stagger_learner::GrpcConfig::new(url, key))?;
+        stagger_learner::experiment::execute(&config, &mut ann, &mut stagger_learner::NoProgress)
+    })
+    .await
+    .expect("learner thread")
+}
+
 /// The environment variable that tells a test it runs in the child process [`rerun_alone`] started.
 const ALONE: &str = "STAGGER_TEST_ALONE";
 

@@ -5,24 +5,13 @@
 //! The learner is blocking (its gRPC client drives its own runtime), so each run happens on a
 //! blocking thread while the server runs on the test's runtime.
 
-use stagger_learner::experiment::{self, RunResult};
 use stagger_learner::{
-    Algo, AnnotatorError, GrpcAnnotator, GrpcConfig, LearnerError, NoProgress, RunConfig,
-    StopReason, WarmStart, outputs,
+    Algo, AnnotatorError, GrpcAnnotator, GrpcConfig, LearnerError, RunConfig, StopReason,
+    WarmStart, outputs,
 };
 use stagger_proto::v1 as pb;
 
-use crate::harness::TestServer;
-
-/// Runs `config` as the account with `key` on `url`, on a blocking thread.
-async fn learn(url: String, key: String, config: RunConfig) -> Result<RunResult, LearnerError> {
-    tokio::task::spawn_blocking(move || {
-        let mut ann = GrpcAnnotator::connect(GrpcConfig::new(url, key))?;
-        experiment::execute(&config, &mut ann, &mut NoProgress)
-    })
-    .await
-    .expect("learner thread")
-}
+use crate::harness::{TestServer, learn};
 
 /// The run's usage as the server reports it to a separate client.
 async fn server_usage(ts: &TestServer, key: &str, run_id: &str) -> pb::Usage {

@@ -366,18 +366,3 @@ fn pool_put(idle: Idle) {
         list.push(idle);
     }
 }
-
-/// Stops every idle worker (they also stop when this process exits).
-pub fn shutdown_idle_workers() {
-    pool().lock().unwrap_or_else(|e| e.into_inner()).clear();
-}
-
-/// How many idle workers the pool holds (all specs).
-pub fn idle_workers() -> usize {
-    pool()
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .values()
-        .map(Vec::len)
-        .sum()
-}

@@ -18,10 +18,18 @@ pub(super) fn service_with(
     experts: &[&str],
     tune: impl FnOnce(&mut ServerConfig),
 ) -> Service {
+    let names: Vec<String> = experts.iter().map(|e| e.to_string()).collect();
+    service_over(dir, Catalog::builtin(Some(&names)).unwrap(), tune)
+}
+
+/// A service over `catalog` and the ledger in `dir`, with a tuned configuration.
+pub(super) fn service_over(
+    dir: &std::path::Path,
+    catalog: Catalog,
+    tune: impl FnOnce(&mut ServerConfig),
+) -> Service {
     let mut config = ServerConfig::with_data_dir(dir);
     tune(&mut config);
-    let names: Vec<String> = experts.iter().map(|e| e.to_string()).collect();
-    let catalog = Catalog::builtin(Some(&names)).unwrap();
     let ledger = Arc::new(SqliteLedger::open(&config.ledger_path(), 64).unwrap());
     Service::new(config, catalog, ledger, "admin-key-for-tests")
 }
@@ -221,10 +229,7 @@ async fn dashboard_queries_come_from_the_ledger_and_respect_ownership() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_label_that_is_not_an_action_is_refused_and_never_charged() {
     let dir = tempfile::tempdir().unwrap();
-    let config = ServerConfig::with_data_dir(dir.path());
-    let catalog = Catalog::builtin(Some(&["ant-bullet".to_string()])).unwrap();
-    let ledger = Arc::new(SqliteLedger::open(&config.ledger_path(), 64).unwrap());
-    let s = Service::new(config, catalog, ledger, "admin-key-for-tests");
+    let s = service_with(dir.path(), &["ant-bullet"], |_| {});
     let expert = s.catalog_ref().expert("ant-bullet").unwrap().expert.clone();
     let (low, high) = match expert.observation_space() {
         stagger_core::Space::Box { low, high } => (low.clone(), high.clone()),
@@ -673,7 +678,6 @@ async fn an_expert_without_an_environment_cannot_demonstrate_and_charges_nothing
     // Every built-in expert has an environment now; one served without (a file the operator loaded,
     // say) labels submitted states only.
     let dir = tempfile::tempdir().unwrap();
-    let config = ServerConfig::with_data_dir(dir.path());
     let expert = stagger_core::registry::make_expert("cartpole").unwrap();
     let catalog = Catalog::new().with_expert(crate::catalog::ExpertSpec::new(
         "solo",
@@ -681,8 +685,7 @@ async fn an_expert_without_an_environment_cannot_demonstrate_and_charges_nothing
         "an expert with no environment",
         expert,
     ));
-    let ledger = Arc::new(SqliteLedger::open(&config.ledger_path(), 64).unwrap());
-    let s = Service::new(config, catalog, ledger, "admin-key-for-tests");
+    let s = service_over(dir.path(), catalog, |_| {});
     let (caller, _) = account(&s, "a", 100).await;
     let run = s
         .open_run(
