@@ -150,10 +150,17 @@ mod tests {
             first
         );
         let keys = s.list_keys(&Caller::Admin, &id).await.unwrap();
+        // Listed by creation time, then id: two keys made in one millisecond come in id order.
         let ids: Vec<&str> = keys.iter().map(|k| k.key_id.as_str()).collect();
-        assert_eq!(ids, vec![alice.key_id.as_str(), ci.key.key_id.as_str()]);
-        assert_eq!(keys[0].label, "initial");
-        assert_eq!(keys[0].created_at_ms, alice.account.created_at_ms);
+        let mut expected = vec![
+            (alice.account.created_at_ms, alice.key_id.as_str()),
+            (ci.key.created_at_ms, ci.key.key_id.as_str()),
+        ];
+        expected.sort();
+        assert_eq!(ids, expected.iter().map(|e| e.1).collect::<Vec<_>>());
+        let initial = keys.iter().find(|k| k.key_id == alice.key_id).unwrap();
+        assert_eq!(initial.label, "initial");
+        assert_eq!(initial.created_at_ms, alice.account.created_at_ms);
 
         // Revoking: refused at once (the key was cached), with a message saying why; idempotent.
         let revoked = s
