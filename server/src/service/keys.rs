@@ -152,7 +152,7 @@ mod tests {
         let keys = s.list_keys(&Caller::Admin, &id).await.unwrap();
         // Listed by creation time, then id: two keys made in one millisecond come in id order.
         let ids: Vec<&str> = keys.iter().map(|k| k.key_id.as_str()).collect();
-        let mut expected = vec![
+        let mut expected = [
             (alice.account.created_at_ms, alice.key_id.as_str()),
             (ci.key.created_at_ms, ci.key.key_id.as_str()),
         ];
