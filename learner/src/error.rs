@@ -60,3 +60,21 @@ pub enum LearnerError {
         message: String,
     },
 }
+
+impl From<stagger_core::RegistryError> for LearnerError {
+    /// An unknown environment lists the valid names, a bridged one that cannot start is an
+    /// [`LearnerError::Environment`] fault, anything else a set-up error.
+    fn from(e: stagger_core::RegistryError) -> Self {
+        match e {
+            stagger_core::RegistryError::UnknownEnvironment { name, known } => {
+                LearnerError::UnknownName {
+                    what: "environment",
+                    name,
+                    valid: known,
+                }
+            }
+            stagger_core::RegistryError::Bridge(fault) => LearnerError::Environment(fault),
+            e => LearnerError::Setup(e.to_string()),
+        }
+    }
+}

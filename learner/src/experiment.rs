@@ -19,15 +19,7 @@ use crate::seeds::{derive_seed, stream};
 /// The registry entry of an environment (a `gym:` id is started once to read its spaces); an
 /// unknown name is refused with the list of valid ones.
 pub fn env_entry(name: &str) -> Result<EnvEntry, LearnerError> {
-    registry::env_entry(name).map_err(|e| match e {
-        registry::RegistryError::UnknownEnvironment { name, known } => LearnerError::UnknownName {
-            what: "environment",
-            name,
-            valid: known,
-        },
-        registry::RegistryError::Bridge(fault) => LearnerError::Environment(fault),
-        e => LearnerError::Setup(e.to_string()),
-    })
+    Ok(registry::env_entry(name)?)
 }
 
 /// How many environments evaluate in parallel: one per core for a bridged environment (each is a
@@ -180,12 +172,7 @@ pub fn execute(
 ) -> Result<RunResult, LearnerError> {
     let (entry, class) = check(config)?;
     let name = config.env.clone();
-    let make_env: EnvMaker = Box::new(move || {
-        registry::make_env(&name).map_err(|e| match e {
-            registry::RegistryError::Bridge(fault) => LearnerError::Environment(fault),
-            e => LearnerError::Setup(e.to_string()),
-        })
-    });
+    let make_env: EnvMaker = Box::new(move || Ok(registry::make_env(&name)?));
     // Made once now, so that an environment that cannot start fails the run before it opens.
     drop(make_env()?);
     let model = class.build(

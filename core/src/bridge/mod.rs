@@ -187,9 +187,8 @@ impl BridgedEnv {
     pub fn with_options(spec: &BridgeSpec, options: &BridgeOptions) -> Result<Self, EnvFault> {
         let step_timeout = options.step_timeout.unwrap_or_else(step_timeout);
         if options.python.is_none()
-            && let Some(mut env) = pool_take(spec)
+            && let Some(env) = pool_take(spec, step_timeout)
         {
-            env.step_timeout = step_timeout;
             return Ok(env);
         }
         let python = match &options.python {
@@ -243,26 +242,16 @@ impl BridgedEnv {
             .expect("a bridged environment has its worker until dropped")
     }
 
+    /// The trait's callers check actions already; a bridged environment checks again because a bad
+    /// action would otherwise surface as an exception in another process.
     fn check_action(&self, action: &Action) -> Result<(), EnvFault> {
-        let ok = match (&self.action_space, action) {
-            (Space::Discrete { n }, Action::Discrete(i)) => i < n,
-            (Space::Box { low, .. }, Action::Continuous(v)) => {
-                v.len() == low.len() && v.iter().all(|x| x.is_finite())
-            }
-            _ => false,
-        };
-        if ok {
-            Ok(())
-        } else {
-            Err(EnvFault::new(
+        self.action_space.check_action(action).map_err(|e| {
+            EnvFault::new(
                 &self.spec.name,
                 FaultKind::Failed,
-                format!(
-                    "action {action:?} does not fit its action space {:?}",
-                    self.action_space
-                ),
-            ))
-        }
+                format!("action {action:?} does not fit its action space: {e}"),
+            )
+        })
     }
 
     fn obs_dim(&self) -> usize {
@@ -306,20 +295,21 @@ impl Drop for BridgedEnv {
         if let Some(worker) = self.worker.take()
             && worker.broken().is_none()
         {
-            pool_put(Idle {
-                spec: self.spec.clone(),
-                worker,
-                observation_space: self.observation_space.clone(),
-                action_space: self.action_space.clone(),
-                max_episode_steps: self.max_episode_steps,
-            });
+            pool_put(
+                &self.spec,
+                Idle {
+                    worker,
+                    observation_space: self.observation_space.clone(),
+                    action_space: self.action_space.clone(),
+                    max_episode_steps: self.max_episode_steps,
+                },
+            );
         }
     }
 }
 
 /// An idle worker with what its make reply said.
 struct Idle {
-    spec: BridgeSpec,
     worker: Worker,
     observation_space: Space,
     action_space: Space,
@@ -346,22 +336,22 @@ fn pool_key(spec: &BridgeSpec) -> String {
     )
 }
 
-fn pool_take(spec: &BridgeSpec) -> Option<BridgedEnv> {
+fn pool_take(spec: &BridgeSpec, step_timeout: Duration) -> Option<BridgedEnv> {
     let mut pool = pool().lock().unwrap_or_else(|e| e.into_inner());
     let idle = pool.get_mut(&pool_key(spec))?.pop()?;
     Some(BridgedEnv {
         spec: spec.clone(),
         worker: Some(idle.worker),
-        step_timeout: step_timeout(),
+        step_timeout,
         observation_space: idle.observation_space,
         action_space: idle.action_space,
         max_episode_steps: idle.max_episode_steps,
     })
 }
 
-fn pool_put(idle: Idle) {
+fn pool_put(spec: &BridgeSpec, idle: Idle) {
     let mut pool = pool().lock().unwrap_or_else(|e| e.into_inner());
-    let list = pool.entry(pool_key(&idle.spec)).or_default();
+    let list = pool.entry(pool_key(spec)).or_default();
     if list.len() < pool_capacity() {
         list.push(idle);
     }

@@ -198,8 +198,10 @@ def main():
             n -= len(chunk)
         return b"".join(chunks)
 
-    def send(status, payload=b""):
-        wr.write(b"".join((struct.pack("<IB", len(payload) + 1, status), payload)))
+    def send(status, *parts):
+        # One write per reply: the frame header, then the payload's parts.
+        length = 1 + sum(len(p) for p in parts)
+        wr.write(b"".join((struct.pack("<IB", length, status), *parts)))
 
     env = None
     discrete = False
@@ -236,9 +238,8 @@ def main():
                 else:
                     action = np.frombuffer(body, dtype="<f4").copy()
                 obs, reward, terminated, truncated = env.step(action)
-                body = np.asarray(obs, dtype="<f4").tobytes()
-                head = struct.pack("<IBdBB", len(body) + 11, 0, float(reward), terminated, truncated)
-                wr.write(b"".join((head, body)))
+                head = struct.pack("<dBB", float(reward), terminated, truncated)
+                send(0, head, np.asarray(obs, dtype="<f4").tobytes())
             elif op == b"Q":
                 send(0)
                 return
