@@ -16,6 +16,19 @@ pub trait Policy: Send + Sync {
     fn sample(&self, obs: &[f32], rng: &mut dyn RngCore) -> Action {
         self.act(obs, rng)
     }
+    /// The action at time step `t` (0-based) of an episode. Stationary policies (the default) ignore
+    /// `t`; a non-stationary one (Forward Training's `pi_1..pi_H`) acts with its policy of step `t`.
+    fn act_at(&self, t: usize, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        let _ = t;
+        self.act(obs, rng)
+    }
+    /// The policy that acts for a whole episode, drawn when the episode starts. A mixture over
+    /// episodes (the uniform mixture of Stagger's iterates) draws its component here; every other
+    /// policy acts itself (`None`, the default, draws nothing from `rng`).
+    fn episode_policy(&self, rng: &mut dyn RngCore) -> Option<&dyn Policy> {
+        let _ = rng;
+        None
+    }
 }
 
 impl<P: Policy + ?Sized> Policy for Box<P> {
@@ -24,6 +37,12 @@ impl<P: Policy + ?Sized> Policy for Box<P> {
     }
     fn sample(&self, obs: &[f32], rng: &mut dyn RngCore) -> Action {
         (**self).sample(obs, rng)
+    }
+    fn act_at(&self, t: usize, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        (**self).act_at(t, obs, rng)
+    }
+    fn episode_policy(&self, rng: &mut dyn RngCore) -> Option<&dyn Policy> {
+        (**self).episode_policy(rng)
     }
 }
 
@@ -34,6 +53,12 @@ impl<P: Policy + ?Sized> Policy for &P {
     fn sample(&self, obs: &[f32], rng: &mut dyn RngCore) -> Action {
         (**self).sample(obs, rng)
     }
+    fn act_at(&self, t: usize, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        (**self).act_at(t, obs, rng)
+    }
+    fn episode_policy(&self, rng: &mut dyn RngCore) -> Option<&dyn Policy> {
+        (**self).episode_policy(rng)
+    }
 }
 
 impl<P: Policy + ?Sized> Policy for std::sync::Arc<P> {
@@ -42,6 +67,12 @@ impl<P: Policy + ?Sized> Policy for std::sync::Arc<P> {
     }
     fn sample(&self, obs: &[f32], rng: &mut dyn RngCore) -> Action {
         (**self).sample(obs, rng)
+    }
+    fn act_at(&self, t: usize, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        (**self).act_at(t, obs, rng)
+    }
+    fn episode_policy(&self, rng: &mut dyn RngCore) -> Option<&dyn Policy> {
+        (**self).episode_policy(rng)
     }
 }
 

@@ -40,6 +40,7 @@ pub fn rollout_with(
     options: RolloutOptions,
 ) -> Result<Trajectory, EnvFault> {
     let mut obs = env.reset(seed)?;
+    let policy = policy.episode_policy(rng).unwrap_or(policy);
     let mut steps = Vec::new();
     loop {
         if options.max_steps.is_some_and(|m| steps.len() >= m) {
@@ -52,7 +53,7 @@ pub fn rollout_with(
         let action = if options.sample {
             policy.sample(&obs, rng)
         } else {
-            policy.act(&obs, rng)
+            policy.act_at(steps.len(), &obs, rng)
         };
         let step = env.step(&action)?;
         let done = step.done();

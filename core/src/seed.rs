@@ -36,14 +36,16 @@ pub mod stream {
     pub const TRAIN_EPISODES: u64 = 1;
     /// Evaluation episodes.
     pub const EVAL: u64 = 2;
-    /// Validation rollouts (best-policy selection).
-    pub const VALIDATION: u64 = 3;
+    /// Which bought labels are held out for model selection (the 80/20 split).
+    pub const HOLDOUT: u64 = 3;
     /// Demonstration requests.
     pub const DEMOS: u64 = 4;
     /// The learner's own decisions (time steps, mixture coins).
     pub const DECISIONS: u64 = 5;
     /// Policy initialisation.
     pub const MODEL: u64 = 6;
+    /// Ensemble resampling: bootstrap counts and perturbation sets, per member.
+    pub const ENSEMBLE: u64 = 7;
 }
 
 /// The reset seed of episode `i` of an evaluation seeded with `seed` (see

@@ -1,5 +1,7 @@
-//! Several algorithms over several seeds on one environment: every run in its own directory, then
-//! the pooled curves, the plot with 80% bootstrap bands over seeds, and the summary table.
+//! Several algorithms, or several variants of one (Warm-Stagger with 200, 800 and 3200 offline
+//! labels, WSD (1/2), (1/4), (1/8)), over several seeds on one environment: every run in its own
+//! directory, then the pooled curves, the plot with 80% bootstrap bands over seeds, and the summary
+//! table, each variant under its own name.
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -15,17 +17,64 @@ use crate::outputs::{self, files};
 use crate::progress::Progress;
 use crate::report::{self, BandOptions, CurvePoint, SummaryRow};
 
-/// A comparison: `base` is the configuration of every run, with its algorithm and seed replaced.
+/// A comparison: every variant is a whole run configuration (its seed replaced), named in the
+/// table, the plot and the run directories by its [`RunConfig::display_name`].
 #[derive(Debug, Clone, Serialize)]
 pub struct CompareConfig {
-    /// Algorithms, in table order.
-    pub algos: Vec<Algo>,
+    /// The variants, in table order (one environment, distinct names).
+    pub variants: Vec<RunConfig>,
     /// Seeds `first_seed .. first_seed + seeds`.
     pub seeds: u64,
     /// First seed.
     pub first_seed: u64,
-    /// The settings shared by every run.
-    pub base: RunConfig,
+}
+
+impl CompareConfig {
+    /// `algos` with the settings of `base`.
+    pub fn of_algos(algos: &[Algo], base: &RunConfig, seeds: u64, first_seed: u64) -> Self {
+        Self {
+            variants: algos
+                .iter()
+                .map(|&algo| RunConfig {
+                    algo,
+                    ..base.clone()
+                })
+                .collect(),
+            seeds,
+            first_seed,
+        }
+    }
+
+    fn check(&self) -> Result<(), LearnerError> {
+        let Some(first) = self.variants.first() else {
+            return Err(LearnerError::Config(
+                "a comparison needs at least one algorithm and one seed".into(),
+            ));
+        };
+        if self.seeds == 0 {
+            return Err(LearnerError::Config(
+                "a comparison needs at least one algorithm and one seed".into(),
+            ));
+        }
+        let mut names = std::collections::BTreeSet::new();
+        for v in &self.variants {
+            if v.env != first.env {
+                return Err(LearnerError::Config(format!(
+                    "a comparison runs on one environment: {} and {}",
+                    first.env, v.env
+                )));
+            }
+            if !names.insert(v.display_name()) {
+                return Err(LearnerError::Config(format!(
+                    "two variants are named {:?}: give each its own label",
+                    v.display_name()
+                )));
+            }
+            // Every configuration is checked before the first run buys anything.
+            experiment::check(v)?;
+        }
+        Ok(())
+    }
 }
 
 /// What a comparison produced.
@@ -59,30 +108,15 @@ pub fn compare(
     server: &str,
     progress: &ProgressFactory<'_>,
 ) -> Result<CompareResult, LearnerError> {
-    if config.algos.is_empty() || config.seeds == 0 {
-        return Err(LearnerError::Config(
-            "a comparison needs at least one algorithm and one seed".into(),
-        ));
-    }
-    // Check every configuration before the first run buys anything.
-    for &algo in &config.algos {
-        experiment::check(&RunConfig {
-            algo,
-            ..config.base.clone()
-        })?;
-    }
+    config.check()?;
     outputs::create_dir(out)?;
     outputs::write_json(&out.join(files::CONFIG), config)?;
     let tasks: Vec<RunConfig> = config
-        .algos
+        .variants
         .iter()
-        .flat_map(|&algo| {
-            (config.first_seed..config.first_seed + config.seeds).map(move |seed| (algo, seed))
-        })
-        .map(|(algo, seed)| RunConfig {
-            algo,
-            seed,
-            ..config.base.clone()
+        .flat_map(|v| {
+            (config.first_seed..config.first_seed + config.seeds)
+                .map(move |seed| RunConfig { seed, ..v.clone() })
         })
         .collect();
     let next = AtomicUsize::new(0);
@@ -109,7 +143,10 @@ pub fn compare(
                         break;
                     }
                     let rc = &tasks[i];
-                    let mut sink = progress(&format!("{} seed {}", rc.algo, rc.seed), rc.budget);
+                    let mut sink = progress(
+                        &format!("{} seed {}", rc.display_name(), rc.seed),
+                        rc.budget,
+                    );
                     let r = run_one(rc, annotator.as_mut(), sink.as_mut(), out, server);
                     if r.is_err() {
                         failed.store(true, Ordering::SeqCst);
@@ -152,17 +189,18 @@ pub fn compare(
         .map_err(|e| err(&csv, e))?;
     let table = report::summary_table(&rows);
     let plot = out.join(files::PLOT);
+    let first = &config.variants[0];
     let title = format!(
         "{} on {}, {} seed(s), budget {}",
         config
-            .algos
+            .variants
             .iter()
-            .map(|a| a.name())
+            .map(RunConfig::display_name)
             .collect::<Vec<_>>()
             .join(" / "),
-        config.base.env,
+        first.env,
         config.seeds,
-        config.base.budget
+        first.budget
     );
     report::plot_curves(&plot, &title, &curve, expert_return).map_err(|e| err(&plot, e))?;
     #[derive(Serialize)]
@@ -207,7 +245,7 @@ fn run_one(
 ) -> Result<RunDone, LearnerError> {
     let result = experiment::execute(rc, annotator, progress)?;
     outputs::write_run(
-        &out.join(rc.algo.name()).join(format!("seed-{}", rc.seed)),
+        &out.join(rc.dir_name()).join(format!("seed-{}", rc.seed)),
         &result,
         server,
     )?;
@@ -244,12 +282,7 @@ mod tests {
         let mut base = RunConfig::new(Algo::Stagger, "hybrid-toy", "tabular", 300, 0);
         base.eval.every = 100;
         base.eval.episodes = 3;
-        let config = CompareConfig {
-            algos: vec![Algo::BcSampled, Algo::WarmStagger],
-            seeds: 2,
-            first_seed: 3,
-            base,
-        };
+        let config = CompareConfig::of_algos(&[Algo::BcSampled, Algo::WarmStagger], &base, 2, 3);
         let progress = |_: &str, _: u64| -> Box<dyn Progress + Send> { Box::new(NoProgress) };
         compare(&config, &toy, jobs, out, "in-process", &progress).unwrap()
     }
@@ -282,9 +315,47 @@ mod tests {
         ] {
             assert!(a.path().join(d).join("model.safetensors").is_file(), "{d}");
         }
-        // bc-sampled spends all 300; warm-stagger 75 offline + 112 queries at 2 = 299.
+        // bc-sampled spends all 300; warm-stagger (1/4 of the annotations offline at C = 2):
+        // 300 / 7 = 42 offline + 129 queries at 2 = 300.
         assert!(one.runs.iter().all(|r| r.usage_matches), "{:?}", one.runs);
         let costs: Vec<u64> = one.runs.iter().map(|r| r.cost).collect();
-        assert_eq!(costs, vec![300, 300, 299, 299]);
+        assert_eq!(costs, vec![300, 300, 300, 300]);
+    }
+
+    #[test]
+    fn variants_of_one_algorithm_run_side_by_side_under_their_names() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut base = RunConfig::new(Algo::WarmStagger, "hybrid-toy", "tabular", 300, 0);
+        base.eval.every = 100;
+        base.eval.episodes = 2;
+        let variant = |k: u32| {
+            let mut c = base.clone();
+            c.warm_start = crate::config::WarmStart::Fraction { k };
+            c.label = Some(format!("wsd-1/{k}"));
+            c
+        };
+        let config = CompareConfig {
+            variants: vec![variant(2), variant(8)],
+            seeds: 1,
+            first_seed: 0,
+        };
+        let progress = |_: &str, _: u64| -> Box<dyn Progress + Send> { Box::new(NoProgress) };
+        let r = compare(&config, &toy, 1, dir.path(), "in-process", &progress).unwrap();
+        assert!(
+            r.table.contains("wsd-1/2") && r.table.contains("wsd-1/8"),
+            "{}",
+            r.table
+        );
+        assert_eq!(r.rows.len(), 2);
+        // 1/2: 300 / (1 + 2) = 100 offline; 1/8: 300 / (1 + 7 * 2) = 20 offline.
+        let offline: Vec<u64> = r.runs.iter().map(|s| s.tally.offline).collect();
+        assert_eq!(offline, vec![100, 20]);
+        assert!(dir.path().join("wsd-1-2/seed-0/summary.json").is_file());
+        let mut same = config.clone();
+        same.variants[1].label = Some("wsd-1/2".into());
+        let e = compare(&same, &toy, 1, dir.path(), "in-process", &progress)
+            .err()
+            .unwrap();
+        assert!(e.to_string().contains("wsd-1/2"), "{e}");
     }
 }

@@ -14,23 +14,38 @@ pub enum Algo {
     BcSampled,
     /// Behaviour cloning with the log loss on a stochastic policy.
     LoglossBc,
-    /// DAgger: label every visited state of mixture rollouts.
+    /// DAgger: label every visited state of the previous policy's rollouts (seed 003, Algorithm 1).
     Dagger,
+    /// DAgger updated with the log loss.
+    LoglossDagger,
     /// Stagger: one interactive state per rollout at a uniformly drawn step.
     Stagger,
     /// Offline demonstrations first, then Stagger on the union.
     WarmStagger,
+    /// Bootstrap-DAgger (BD-K): an ensemble of K policies on bootstrap resamples of the aggregate.
+    BootstrapDagger,
+    /// MFTPL-P (MP-K(m)): an ensemble of K policies, each on the aggregate plus Poisson(m) pool states.
+    Mftpl,
+    /// Forward Training: one policy per time step, step t trained at iteration t.
+    Forward,
+    /// SMILe: a mixture of per-iteration policies, the expert's share dropped at the end.
+    Smile,
 }
 
 impl Algo {
     /// Every algorithm, in the order they are listed to users.
-    pub const ALL: [Algo; 6] = [
+    pub const ALL: [Algo; 11] = [
         Algo::Bc,
         Algo::BcSampled,
         Algo::LoglossBc,
         Algo::Dagger,
+        Algo::LoglossDagger,
         Algo::Stagger,
         Algo::WarmStagger,
+        Algo::BootstrapDagger,
+        Algo::Mftpl,
+        Algo::Forward,
+        Algo::Smile,
     ];
 
     /// The command-line name.
@@ -40,9 +55,24 @@ impl Algo {
             Algo::BcSampled => "bc-sampled",
             Algo::LoglossBc => "logloss-bc",
             Algo::Dagger => "dagger",
+            Algo::LoglossDagger => "logloss-dagger",
             Algo::Stagger => "stagger",
             Algo::WarmStagger => "warm-stagger",
+            Algo::BootstrapDagger => "bootstrap-dagger",
+            Algo::Mftpl => "mftpl",
+            Algo::Forward => "forward",
+            Algo::Smile => "smile",
         }
+    }
+
+    /// True for the algorithms that always train with the log loss.
+    pub fn forces_log_loss(self) -> bool {
+        matches!(self, Algo::LoglossBc | Algo::LoglossDagger)
+    }
+
+    /// True for the ensemble algorithms (Bootstrap-DAgger, MFTPL-P).
+    pub fn is_ensemble(self) -> bool {
+        matches!(self, Algo::BootstrapDagger | Algo::Mftpl)
     }
 
     /// Parses a command-line name; an unknown one is refused with the list of valid names.
@@ -82,9 +112,11 @@ pub struct EvalConfig {
     pub every: u64,
     /// Episodes per evaluation (default 10).
     pub episodes: usize,
-    /// Seed of the evaluation episodes, the same for every run so runs are compared on the same
-    /// episodes (default 1_000_003).
-    pub seed: u64,
+    /// Seed of the evaluation episodes. `None` (the default) derives them from the run's seed, so
+    /// every seed of a comparison is evaluated on its own episodes and the band over seeds includes
+    /// the episode-sampling noise; a fixed seed evaluates every run on the same episodes.
+    #[serde(default)]
+    pub seed: Option<u64>,
 }
 
 impl Default for EvalConfig {
@@ -92,8 +124,16 @@ impl Default for EvalConfig {
         Self {
             every: 50,
             episodes: 10,
-            seed: 1_000_003,
+            seed: None,
         }
+    }
+}
+
+impl EvalConfig {
+    /// The seed of the evaluation episodes of a run seeded with `run_seed`.
+    pub fn episodes_seed(&self, run_seed: u64) -> u64 {
+        self.seed
+            .unwrap_or_else(|| crate::seeds::derive_seed(run_seed, crate::seeds::stream::EVAL, 0))
     }
 }
 
@@ -156,6 +196,9 @@ impl Default for RefitConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case")]
 pub enum BetaSchedule {
+    /// `beta_j = 0`: every round rolls out the previous policy alone (seed 003, Algorithm 1; the
+    /// default).
+    None,
     /// `beta_1 = 1`, then 0.
     FirstRound,
     /// `beta_j = p^(j-1)`.
@@ -175,6 +218,7 @@ impl BetaSchedule {
     pub fn beta(&self, j: u32) -> f64 {
         let j = j.max(1);
         match *self {
+            BetaSchedule::None => 0.0,
             BetaSchedule::FirstRound => {
                 if j == 1 {
                     1.0
@@ -189,14 +233,15 @@ impl BetaSchedule {
         }
     }
 
-    /// Parses `first`, `exp:P` or `linear:R`.
+    /// Parses `none`, `first`, `exp:P` or `linear:R`.
     pub fn parse(s: &str) -> Result<Self, LearnerError> {
         let bad = || {
             LearnerError::Config(format!(
-                "unknown beta schedule {s:?}: use first, exp:P (0 <= P <= 1) or linear:R (R >= 1)"
+                "unknown beta schedule {s:?}: use none, first, exp:P (0 <= P <= 1) or linear:R (R >= 1)"
             ))
         };
         match s.split_once(':') {
+            None if s == "none" => Ok(BetaSchedule::None),
             None if s == "first" => Ok(BetaSchedule::FirstRound),
             Some(("exp", p)) => {
                 let p: f64 = p.parse().map_err(|_| bad())?;
@@ -228,13 +273,15 @@ impl std::str::FromStr for BetaSchedule {
     }
 }
 
-/// Which DAgger policy is returned (`--dagger-select last|best`).
+/// Which policy a run returns (`--select last|best`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum Selection {
-    /// The policy after the last round.
+    /// The policy after the last update.
     Last,
-    /// The round's policy with the best return on held-out validation rollouts.
+    /// The checkpoint with the smallest imitation loss on held-out labelled states (the papers'
+    /// 80/20 split): the learner never sees reward, so it selects on labels it bought and did not
+    /// train on. Checkpoints are taken at every evaluation point.
     #[value(name = "best")]
     BestOnValidation,
 }
@@ -242,25 +289,144 @@ pub enum Selection {
 /// DAgger's settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DaggerConfig {
-    /// Mixing schedule (default `beta_1 = 1` then 0).
+    /// Mixing schedule (default none: round `j` rolls out `pi_{j-1}` alone, seed 003's Algorithm
+    /// 1). With offline round 0, round 0 is the schedule's first round (`beta_1 = 1`, the expert's
+    /// own trajectories), so the first interactive round uses `beta_2`.
     pub schedule: BetaSchedule,
     /// Full expert trajectories bought offline in round 0 (default 1; 0 skips round 0).
     pub initial_demos: u32,
-    /// Returned policy (default the last).
-    pub selection: Selection,
-    /// Validation episodes per round for [`Selection::BestOnValidation`] (default 5).
-    pub validation_episodes: usize,
+    /// Rollouts per round, labelled together before the refit (the `m` of Algorithm 1; default 1).
+    pub rollouts: u32,
 }
 
 impl Default for DaggerConfig {
     fn default() -> Self {
         Self {
-            schedule: BetaSchedule::FirstRound,
+            schedule: BetaSchedule::None,
             initial_demos: 1,
-            selection: Selection::Last,
-            validation_episodes: 5,
+            rollouts: 1,
         }
     }
+}
+
+/// Where MFTPL-P's perturbation states come from.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+pub enum PoolSource {
+    /// A labelled-state file written by an earlier run (`labels.jsonl` of its run directory).
+    File {
+        /// Path of the file.
+        path: std::path::PathBuf,
+    },
+    /// This many full expert trajectories bought at the start, at the offline price, used as the
+    /// pool only.
+    Demos {
+        /// Number of trajectories.
+        episodes: u32,
+    },
+}
+
+impl std::str::FromStr for PoolSource {
+    type Err = LearnerError;
+
+    /// Parses `demos:N` or a file path (the `--pool` flag).
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.strip_prefix("demos:") {
+            Some(n) => match n.parse() {
+                Ok(episodes) if episodes > 0 => Ok(PoolSource::Demos { episodes }),
+                _ => Err(LearnerError::Config(format!(
+                    "--pool {s:?}: demos:N needs N >= 1 expert trajectories"
+                ))),
+            },
+            None if s.is_empty() => Err(LearnerError::Config("--pool needs a file".into())),
+            None => Ok(PoolSource::File { path: s.into() }),
+        }
+    }
+}
+
+/// Bootstrap-DAgger's and MFTPL-P's settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EnsembleConfig {
+    /// Members K (default 5; the papers use 1, 5 and 25).
+    pub members: usize,
+    /// Label one state every this many steps of a rollout, from a uniformly drawn offset. `None`
+    /// (the default) scales the papers' 50 labels per 1000-step rollout to the horizon: every
+    /// `max(1, H / 50)` steps.
+    pub label_every: Option<usize>,
+    /// MFTPL-P: mean size `m` of each member's Poisson(m) perturbation set (default 100).
+    pub perturbation: f64,
+    /// MFTPL-P: where the perturbation states come from (required for mftpl).
+    pub pool: Option<PoolSource>,
+}
+
+impl Default for EnsembleConfig {
+    fn default() -> Self {
+        Self {
+            members: 5,
+            label_every: None,
+            perturbation: 100.0,
+            pool: None,
+        }
+    }
+}
+
+impl EnsembleConfig {
+    /// The labelling interval for horizon `h`.
+    pub fn interval(&self, h: usize) -> usize {
+        self.label_every.unwrap_or(h / 50).max(1)
+    }
+}
+
+/// Stagger's returned policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum StaggerOutput {
+    /// The last refit, as in the papers' code (the default).
+    #[default]
+    Last,
+    /// The theory's output: the uniform mixture of every iterate `pi_1..pi_N`, one drawn per
+    /// episode.
+    Mixture,
+}
+
+/// Forward Training's and SMILe's settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IterativeConfig {
+    /// Rollouts per iteration (default 1).
+    pub rollouts: u32,
+    /// SMILe's mixing weight alpha in (0, 1] (default 0.1).
+    pub alpha: f64,
+}
+
+impl Default for IterativeConfig {
+    fn default() -> Self {
+        Self {
+            rollouts: 1,
+            alpha: 0.1,
+        }
+    }
+}
+
+/// Hyper-parameters of the learner's policy class given on the command line (the MLP's widths;
+/// learning rate, batch size and epochs of the MLP and linear classes).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct LearnerSettings {
+    /// Start from the papers' learner (2x64 tanh, Adam lr 2.5e-4, batch 100); `hidden` then gives
+    /// the papers' narrow learner.
+    #[serde(default)]
+    pub papers: bool,
+    /// Hidden layer widths of the MLP (for example `[8]` for one tanh layer of 8 units).
+    #[serde(default)]
+    pub hidden: Option<Vec<usize>>,
+    /// Adam learning rate.
+    #[serde(default)]
+    pub lr: Option<f64>,
+    /// Minibatch size.
+    #[serde(default)]
+    pub batch_size: Option<usize>,
+    /// Passes over the data in a from-scratch fit.
+    #[serde(default)]
+    pub epochs: Option<usize>,
 }
 
 /// Warm-Stagger's offline start.
@@ -272,8 +438,16 @@ pub enum WarmStart {
         /// Number of trajectories.
         episodes: u32,
     },
-    /// "WSD (1/k)": the first 1/k of the budget buys offline states, one per expert trajectory.
+    /// "WSD (1/k)": the first 1/k of the run's annotations are offline states, one per expert
+    /// trajectory, the rest interactive (the papers' meaning, and what the plots use). With prices
+    /// `c_off`, `c_int` and budget `B` that is `floor(B / (c_off + (k - 1) c_int))` offline states.
     Fraction {
+        /// The k of 1/k (>= 1).
+        k: u32,
+    },
+    /// The first 1/k of the budget's credits buys offline states, one per expert trajectory (at
+    /// `C = c_int / c_off = 2` the offline share of annotations is then `2 / (k + 1)`).
+    CreditFraction {
         /// The k of 1/k (>= 1).
         k: u32,
     },
@@ -290,6 +464,10 @@ impl Default for WarmStart {
 pub struct RunConfig {
     /// Algorithm.
     pub algo: Algo,
+    /// The run's name in tables and plots (default the algorithm's name; a comparison of variants
+    /// of one algorithm names each).
+    #[serde(default)]
+    pub label: Option<String>,
     /// Environment name.
     pub env: String,
     /// Expert to buy labels from (default: the one named like the environment; a `gym:` environment
@@ -319,6 +497,23 @@ pub struct RunConfig {
     pub loss: Option<stagger_core::LossKind>,
     /// Gradient steps of one warm refit (default: the class's own).
     pub refit_steps: Option<usize>,
+    /// The policy class's hyper-parameters given on the command line.
+    #[serde(default)]
+    pub learner: LearnerSettings,
+    /// Which policy the run returns (default the last; DAgger, Stagger and Warm-Stagger can select
+    /// the best on held-out labels).
+    pub selection: Selection,
+    /// Share of bought labels held out for [`Selection::BestOnValidation`] (default 0.2).
+    pub holdout: f64,
+    /// Stagger's (and Warm-Stagger's) returned policy.
+    #[serde(default)]
+    pub stagger_output: StaggerOutput,
+    /// Bootstrap-DAgger's and MFTPL-P's settings.
+    #[serde(default)]
+    pub ensemble: EnsembleConfig,
+    /// Forward Training's and SMILe's settings.
+    #[serde(default)]
+    pub iterative: IterativeConfig,
 }
 
 impl RunConfig {
@@ -326,6 +521,7 @@ impl RunConfig {
     pub fn new(algo: Algo, env: &str, policy: &str, budget: u64, seed: u64) -> Self {
         Self {
             algo,
+            label: None,
             env: env.to_string(),
             expert: None,
             policy: policy.to_string(),
@@ -339,7 +535,34 @@ impl RunConfig {
             max_batch: 256,
             loss: None,
             refit_steps: None,
+            learner: LearnerSettings::default(),
+            selection: Selection::Last,
+            holdout: 0.2,
+            stagger_output: StaggerOutput::Last,
+            ensemble: EnsembleConfig::default(),
+            iterative: IterativeConfig::default(),
         }
+    }
+
+    /// The run's name: its label, else the algorithm's name.
+    pub fn display_name(&self) -> String {
+        self.label
+            .clone()
+            .unwrap_or_else(|| self.algo.name().to_string())
+    }
+
+    /// [`RunConfig::display_name`] as a directory name (`/` and spaces become `-`).
+    pub fn dir_name(&self) -> String {
+        self.display_name()
+            .chars()
+            .map(|c| {
+                if c == '/' || c.is_whitespace() {
+                    '-'
+                } else {
+                    c
+                }
+            })
+            .collect()
     }
 
     /// The expert of the run: [`RunConfig::expert`], else the environment's name.
@@ -368,8 +591,46 @@ impl RunConfig {
         if self.max_batch == 0 || self.bc_episodes_per_request == 0 {
             return bad("batch sizes must be at least 1");
         }
+        if self.dagger.rollouts == 0 || self.iterative.rollouts == 0 {
+            return bad("rollouts per round must be at least 1");
+        }
+        if self.selection == Selection::BestOnValidation {
+            if !matches!(
+                self.algo,
+                Algo::Dagger | Algo::LoglossDagger | Algo::Stagger | Algo::WarmStagger
+            ) {
+                return bad(
+                    "--select best is for dagger, logloss-dagger, stagger and warm-stagger",
+                );
+            }
+            if !(self.holdout > 0.0 && self.holdout < 1.0) {
+                return bad("--holdout must be strictly between 0 and 1");
+            }
+        }
+        if self.algo.is_ensemble() {
+            if self.ensemble.members == 0 {
+                return bad("--ensemble K must be at least 1 member");
+            }
+            if self.ensemble.label_every == Some(0) {
+                return bad("--label-every must be at least 1 step");
+            }
+        }
+        if self.algo == Algo::Mftpl {
+            if self.ensemble.pool.is_none() {
+                return bad("mftpl needs a perturbation pool: --pool FILE or --pool demos:N");
+            }
+            if !(self.ensemble.perturbation.is_finite() && self.ensemble.perturbation > 0.0) {
+                return bad("--perturbation m must be a positive number");
+            }
+        }
+        if self.algo == Algo::Smile && !(self.iterative.alpha > 0.0 && self.iterative.alpha <= 1.0)
+        {
+            return bad("--smile-alpha must be in (0, 1]");
+        }
         match self.warm_start {
-            WarmStart::Fraction { k: 0 } => bad("--offline-fraction k must be at least 1"),
+            WarmStart::Fraction { k: 0 } | WarmStart::CreditFraction { k: 0 } => {
+                bad("--offline-fraction k must be at least 1")
+            }
             WarmStart::Episodes { episodes: 0 } if self.algo == Algo::WarmStagger => {
                 bad("--offline-episodes must be at least 1 for warm-stagger")
             }
@@ -440,5 +701,35 @@ mod tests {
         let mut c = RunConfig::new(Algo::WarmStagger, "cartpole", "mlp", 100, 0);
         c.warm_start = WarmStart::Fraction { k: 0 };
         assert!(c.validate().is_err());
+    }
+
+    #[test]
+    fn evaluation_episodes_follow_the_run_seed_unless_fixed() {
+        let e = EvalConfig::default();
+        assert_ne!(e.episodes_seed(1), e.episodes_seed(2));
+        assert_eq!(e.episodes_seed(1), e.episodes_seed(1));
+        let fixed = EvalConfig {
+            seed: Some(7),
+            ..EvalConfig::default()
+        };
+        assert_eq!((fixed.episodes_seed(1), fixed.episodes_seed(2)), (7, 7));
+    }
+
+    #[test]
+    fn ensemble_interval_scales_the_papers_fifty_labels_per_rollout() {
+        let c = EnsembleConfig::default();
+        assert_eq!(c.interval(1000), 20);
+        assert_eq!(c.interval(500), 10);
+        assert_eq!(c.interval(20), 1);
+        let c = EnsembleConfig {
+            label_every: Some(7),
+            ..EnsembleConfig::default()
+        };
+        assert_eq!(c.interval(1000), 7);
+        assert!("demos:0".parse::<PoolSource>().is_err());
+        assert_eq!(
+            "demos:3".parse::<PoolSource>().unwrap(),
+            PoolSource::Demos { episodes: 3 }
+        );
     }
 }

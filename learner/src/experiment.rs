@@ -4,13 +4,16 @@
 
 use serde::Serialize;
 use stagger_core::registry::{self, EnvEntry};
-use stagger_core::{LossKind, Model, PolicyClass, Space};
+use std::sync::Arc;
+
+use stagger_core::{Dataset, LossKind, Model, PolicyClass, Space};
 
 use crate::algos;
 use crate::annotator::{Annotator, Prices, RunSpec, Usage};
-use crate::config::{Algo, RunConfig};
+use crate::config::{Algo, FullFit, PoolSource, RunConfig, Selection, StaggerOutput};
 use crate::error::LearnerError;
 use crate::evaluation::EvalSummary;
+use crate::policies::{Combine, Ensemble, PerStep, Resample};
 use crate::progress::Progress;
 use crate::report::CurvePoint;
 use crate::run_loop::{EnvMaker, Session, SessionParts, StopReason, Tally};
@@ -40,14 +43,59 @@ pub fn default_policy(env: &EnvEntry) -> &'static str {
     }
 }
 
-/// The policy class of a run, with its loss and refit settings.
+/// The policy class of a run, with its hyper-parameters, loss and refit settings.
 pub fn policy_class(config: &RunConfig) -> Result<PolicyClass, LearnerError> {
     let mut class = PolicyClass::parse(&config.policy).map_err(|_| LearnerError::UnknownName {
         what: "policy class",
         name: config.policy.clone(),
         valid: PolicyClass::NAMES.iter().map(|s| s.to_string()).collect(),
     })?;
-    if config.algo == Algo::LoglossBc {
+    let l = &config.learner;
+    let only = |what: &str, classes: &str| {
+        Err(LearnerError::Config(format!(
+            "{what} applies to the {classes} class, not {}",
+            config.policy
+        )))
+    };
+    match &mut class {
+        PolicyClass::Mlp(c) => {
+            if l.papers {
+                *c = stagger_core::MlpConfig::papers();
+            }
+            if let Some(hidden) = &l.hidden {
+                c.hidden = hidden.clone();
+            }
+            if let Some(lr) = l.lr {
+                c.lr = lr;
+            }
+            if let Some(b) = l.batch_size {
+                c.batch_size = b;
+            }
+            if let Some(e) = l.epochs {
+                c.fit_epochs = e;
+            }
+        }
+        PolicyClass::Linear(c) => {
+            if l.papers || l.hidden.is_some() {
+                return only("--hidden / --papers-learner", "mlp");
+            }
+            if let Some(lr) = l.lr {
+                c.lr = lr;
+            }
+            if let Some(b) = l.batch_size {
+                c.batch_size = b;
+            }
+            if let Some(e) = l.epochs {
+                c.fit_epochs = e;
+            }
+        }
+        _ => {
+            if l != &crate::config::LearnerSettings::default() {
+                return only("--hidden, --lr, --batch-size, --epochs", "mlp and linear");
+            }
+        }
+    }
+    if config.algo.forces_log_loss() {
         class = class.with_loss(LossKind::Log);
     } else if let Some(loss) = config.loss {
         class = class.with_loss(loss);
@@ -87,6 +135,8 @@ pub struct RunResult {
     pub model: Box<dyn Model>,
     /// Labelled states in the aggregate.
     pub dataset_size: usize,
+    /// The aggregate the policy was trained on.
+    pub data: Dataset,
 }
 
 /// The machine-readable summary of a run (`summary.json`).
@@ -153,14 +203,87 @@ impl RunResult {
     }
 }
 
-/// Checks names and settings without contacting the server.
+/// Checks names and settings without contacting the server (an MFTPL-P pool file is read and
+/// checked against the environment's spaces here).
 pub fn check(config: &RunConfig) -> Result<(EnvEntry, PolicyClass), LearnerError> {
     config.validate()?;
     let entry = env_entry(&config.env)?;
     let class = policy_class(config)?;
     // Builds one model now so a class that does not fit the spaces is refused before any run opens.
     class.build(&entry.observation_space, &entry.action_space, 0)?;
+    if let Some(PoolSource::File { path }) = &config.ensemble.pool
+        && config.algo == Algo::Mftpl
+    {
+        read_pool(path, &entry)?;
+    }
     Ok((entry, class))
+}
+
+/// An MFTPL-P pool file (a `labels.jsonl` of an earlier run), checked against the spaces.
+pub fn read_pool(path: &std::path::Path, entry: &EnvEntry) -> Result<Dataset, LearnerError> {
+    let bad = |m: String| LearnerError::Config(format!("pool {}: {m}", path.display()));
+    let file = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
+    let pool =
+        Dataset::read_jsonl(std::io::BufReader::new(file)).map_err(|e| bad(e.to_string()))?;
+    if pool.is_empty() {
+        return Err(bad("holds no labelled state".into()));
+    }
+    for (i, item) in pool.items.iter().enumerate() {
+        let dim = match &entry.observation_space {
+            Space::Discrete { .. } => 1,
+            Space::Box { low, .. } => low.len(),
+        };
+        if item.state.len() != dim {
+            return Err(bad(format!(
+                "state {i} has {} numbers, {} observes {dim}",
+                item.state.len(),
+                entry.name
+            )));
+        }
+        entry
+            .action_space
+            .check_action(&item.action)
+            .map_err(|e| bad(format!("action {i} does not fit {}: {e}", entry.name)))?;
+    }
+    Ok(pool)
+}
+
+/// The model a run starts from: one of the class, an ensemble of K of them (Bootstrap-DAgger,
+/// MFTPL-P) or one per time step (Forward Training). `pool` is MFTPL-P's perturbation pool.
+pub fn build_model(
+    config: &RunConfig,
+    class: &PolicyClass,
+    entry: &EnvEntry,
+    pool: Option<Arc<Dataset>>,
+) -> Result<Box<dyn Model>, LearnerError> {
+    let one = |index: u64| {
+        class.build(
+            &entry.observation_space,
+            &entry.action_space,
+            derive_seed(config.seed, stream::MODEL, index),
+        )
+    };
+    Ok(match config.algo {
+        Algo::BootstrapDagger | Algo::Mftpl => {
+            let members = (0..config.ensemble.members as u64)
+                .map(one)
+                .collect::<Result<Vec<_>, _>>()?;
+            let (resample, combine) = match pool {
+                Some(pool) => (
+                    Resample::Perturb {
+                        pool,
+                        m: config.ensemble.perturbation,
+                    },
+                    Combine::Mixture,
+                ),
+                None => (Resample::Bootstrap, Combine::Mean),
+            };
+            let seed = derive_seed(config.seed, stream::ENSEMBLE, u64::MAX);
+            Box::new(Ensemble::new(members, resample, combine, seed)?)
+        }
+        Algo::Forward => Box::new(PerStep::new(one(0)?, entry.horizon)),
+        _ => one(0)?,
+    })
 }
 
 /// Runs one configuration against `annotator`: opens a run (budget cap = the budget), learns, reads
@@ -171,20 +294,25 @@ pub fn execute(
     progress: &mut dyn Progress,
 ) -> Result<RunResult, LearnerError> {
     let (entry, class) = check(config)?;
+    let pool = match (&config.ensemble.pool, config.algo) {
+        (Some(PoolSource::File { path }), Algo::Mftpl) => Some(Arc::new(read_pool(path, &entry)?)),
+        _ => None,
+    };
     let name = config.env.clone();
     let make_env: EnvMaker = Box::new(move || Ok(registry::make_env(&name)?));
     // Made once now, so that an environment that cannot start fails the run before it opens.
     drop(make_env()?);
-    let model = class.build(
-        &entry.observation_space,
-        &entry.action_space,
-        derive_seed(config.seed, stream::MODEL, 0),
-    )?;
+    // Bought first when MFTPL-P's pool is demonstrations, so the model is made in the session.
+    let pool_demos = match (&config.ensemble.pool, config.algo) {
+        (Some(PoolSource::Demos { episodes }), Algo::Mftpl) => Some(*episodes),
+        _ => None,
+    };
+    let model = build_model(config, &class, &entry, pool.clone())?;
     let run = annotator.open_run(&RunSpec {
         expert: config.expert_name().to_owned(),
         environment: config.env.clone(),
         budget_cap: Some(config.budget),
-        label: format!("{} seed {}", config.algo, config.seed),
+        label: format!("{} seed {}", config.display_name(), config.seed),
     })?;
     let run_id = run.run_id.clone();
     let prices = run.prices;
@@ -199,6 +327,9 @@ pub fn execute(
             eval_workers: eval_workers(&config.env),
             horizon: entry.horizon,
             model,
+            class: &class,
+            entry: &entry,
+            pool_demos,
         },
     );
     let outcome = match result {
@@ -215,7 +346,7 @@ pub fn execute(
         .curve
         .iter()
         .map(|p| CurvePoint {
-            algo: config.algo.name().to_string(),
+            algo: config.display_name(),
             seed: config.seed,
             offline: p.offline,
             interactive: p.interactive,
@@ -239,22 +370,26 @@ pub fn execute(
         stop: outcome.stop,
         model: outcome.model,
         dataset_size: outcome.data.len(),
+        data: outcome.data,
     })
 }
 
-struct SessionInputs {
+struct SessionInputs<'a> {
     run: crate::annotator::RunInfo,
     make_env: EnvMaker,
     eval_workers: usize,
     horizon: usize,
     model: Box<dyn Model>,
+    class: &'a PolicyClass,
+    entry: &'a EnvEntry,
+    pool_demos: Option<u32>,
 }
 
 fn run_session(
     config: &RunConfig,
     annotator: &mut dyn Annotator,
     progress: &mut dyn Progress,
-    inputs: SessionInputs,
+    inputs: SessionInputs<'_>,
 ) -> Result<crate::run_loop::SessionOutcome, LearnerError> {
     let chunk = config.eval.every.min(config.max_batch as u64).max(1);
     if config.algo == Algo::WarmStagger {
@@ -266,6 +401,25 @@ fn run_session(
             inputs.horizon,
         )?;
     }
+    if let Some(episodes) = inputs.pool_demos {
+        let needed = u64::from(episodes) * inputs.horizon as u64 * inputs.run.prices.offline;
+        if needed >= config.budget {
+            return Err(LearnerError::BudgetTooSmall {
+                what: format!(
+                    "a pool of {episodes} expert trajectories of up to {} states, and labels after",
+                    inputs.horizon
+                ),
+                needed: needed + 1,
+                budget: config.budget,
+            });
+        }
+    }
+    let mut refit = config.refit.clone();
+    if config.algo == Algo::Forward {
+        // Each step's policy is refitted from scratch when its own labels change; a periodic
+        // full fit would only refit every step on the same labels again.
+        refit.full_fit = FullFit::Never;
+    }
     let mut s = Session::new(SessionParts {
         annotator,
         run: inputs.run,
@@ -276,8 +430,11 @@ fn run_session(
         budget: config.budget,
         seed: config.seed,
         eval: config.eval.clone(),
-        refit: config.refit.clone(),
+        refit,
         max_batch: config.max_batch,
+        holdout: (config.selection == Selection::BestOnValidation).then_some(config.holdout),
+        mixture_of_iterates: config.stagger_output == StaggerOutput::Mixture
+            && matches!(config.algo, Algo::Stagger | Algo::WarmStagger),
         progress,
     });
     let ran = match config.algo {
@@ -285,8 +442,36 @@ fn run_session(
         Algo::LoglossBc => algos::logloss_bc::run(&mut s, config.bc_episodes_per_request),
         Algo::BcSampled => algos::bc_sampled::run(&mut s, chunk),
         Algo::Dagger => algos::dagger::run(&mut s, &config.dagger),
+        Algo::LoglossDagger => algos::logloss_dagger::run(&mut s, &config.dagger),
         Algo::Stagger => algos::stagger::run(&mut s),
         Algo::WarmStagger => algos::warm_stagger::run(&mut s, config.warm_start, chunk),
+        Algo::BootstrapDagger => {
+            algos::ensemble_dagger::run(&mut s, config.ensemble.interval(inputs.horizon))
+        }
+        Algo::Mftpl => match inputs.pool_demos {
+            Some(episodes) => match s.demonstrate_pool(episodes) {
+                Ok(Some(pool)) => {
+                    let model =
+                        build_model(config, inputs.class, inputs.entry, Some(Arc::new(pool)))?;
+                    s.replace_unfitted(model);
+                    algos::ensemble_dagger::run(&mut s, config.ensemble.interval(inputs.horizon))
+                }
+                Ok(None) => Ok(()),
+                Err(e) => Err(e),
+            },
+            None => algos::ensemble_dagger::run(&mut s, config.ensemble.interval(inputs.horizon)),
+        },
+        Algo::Forward => algos::forward::run(&mut s, config.iterative.rollouts),
+        Algo::Smile => {
+            let make = |i: u64| -> Result<Box<dyn Model>, LearnerError> {
+                Ok(inputs.class.build(
+                    &inputs.entry.observation_space,
+                    &inputs.entry.action_space,
+                    derive_seed(config.seed, stream::MODEL, i),
+                )?)
+            };
+            algos::smile::run(&mut s, &config.iterative, &make)
+        }
     };
     match ran {
         Ok(()) => {}

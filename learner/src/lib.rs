@@ -12,6 +12,7 @@
 //! - [`run_loop`]: [`Session`], the loop every algorithm shares (budget, aggregate, refits, evaluation,
 //!   the learner's tally).
 //! - [`algos`]: one module per algorithm.
+//! - [`policies`]: policies built from models of one class (ensembles, mixtures, one per step).
 //! - [`compare`]: several algorithms over several seeds, pooled into one plot and table.
 //! - [`outputs`]: the files of a run directory.
 //! - [`experiment`]: one run from configuration to checked results.
@@ -33,6 +34,7 @@ pub mod experiment;
 pub mod grpc_annotator;
 pub mod in_process;
 pub mod outputs;
+pub mod policies;
 pub mod progress;
 pub mod report;
 pub mod run_loop;
@@ -43,8 +45,8 @@ pub use annotator::{
     RunInfo, RunSpec, Usage,
 };
 pub use config::{
-    Algo, BetaSchedule, DaggerConfig, EvalConfig, FullFit, RefitConfig, RunConfig, Selection,
-    WarmStart,
+    Algo, BetaSchedule, DaggerConfig, EnsembleConfig, EvalConfig, FullFit, IterativeConfig,
+    LearnerSettings, PoolSource, RefitConfig, RunConfig, Selection, StaggerOutput, WarmStart,
 };
 pub use error::LearnerError;
 pub use evaluation::{EvalSummary, evaluate_policy};

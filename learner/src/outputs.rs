@@ -1,5 +1,5 @@
 //! The output directory of a run: resolved config (JSON), curve (CSV and JSON lines), summary (JSON),
-//! final policy (`model.safetensors`) and a plot.
+//! final policy (`model.safetensors`), the labelled states (`labels.jsonl`) and a plot.
 
 use std::path::Path;
 
@@ -23,6 +23,9 @@ pub mod files {
     pub const MODEL: &str = "model.safetensors";
     /// Plot of return vs cost.
     pub const PLOT: &str = "plot.png";
+    /// The labelled states the policy was trained on, one JSON object per line (usable as
+    /// MFTPL-P's `--pool`).
+    pub const LABELS: &str = "labels.jsonl";
 }
 
 fn io_err(path: &Path, e: impl std::fmt::Display) -> LearnerError {
@@ -70,6 +73,12 @@ pub fn write_run(dir: &Path, result: &RunResult, server: &str) -> Result<(), Lea
     let jsonl = dir.join(files::CURVE_JSONL);
     report::write_curve_jsonl(&jsonl, &result.curve).map_err(|e| io_err(&jsonl, e))?;
     write_json(&dir.join(files::SUMMARY), &result.summary())?;
+    let labels = dir.join(files::LABELS);
+    let file = std::fs::File::create(&labels).map_err(|e| io_err(&labels, e))?;
+    result
+        .data
+        .write_jsonl(std::io::BufWriter::new(file))
+        .map_err(|e| io_err(&labels, e))?;
     let model = dir.join(files::MODEL);
     let bytes = result.model.to_safetensors()?;
     std::fs::write(&model, bytes).map_err(|e| io_err(&model, e))?;

@@ -4,12 +4,15 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+
 use stagger_core::{Action, AnnotationKind, Dataset, Env, LabeledState, Model, Policy, Totals};
 
 use crate::annotator::{Annotator, AnnotatorError, DemoMode, DemoTrajectory, RunInfo, Usage};
 use crate::config::{EvalConfig, FullFit, RefitConfig};
 use crate::error::LearnerError;
 use crate::evaluation::{EvalSummary, evaluate_policy};
+use crate::policies::Mixture;
 use crate::progress::Progress;
 use crate::seeds::{derive_seed, stream};
 
@@ -153,8 +156,22 @@ pub struct SessionParts<'a> {
     pub refit: RefitConfig,
     /// Largest number of states in one request.
     pub max_batch: usize,
+    /// Model selection: `Some(share)` holds out that share of the bought labels and returns the
+    /// checkpoint with the smallest imitation loss on them; `None` returns the last policy.
+    pub holdout: Option<f64>,
+    /// Keep every iterate and evaluate and return their uniform mixture (one drawn per episode),
+    /// Stagger's theoretical output.
+    pub mixture_of_iterates: bool,
     /// Where progress is shown.
     pub progress: &'a mut dyn Progress,
+}
+
+/// Model selection on held-out labels: which bought labels are held out, and the best checkpoint.
+struct Selector {
+    share: f64,
+    rng: ChaCha8Rng,
+    held_out: Dataset,
+    best: Option<(f64, Box<dyn Model>)>,
 }
 
 /// A learner run in progress: the state every algorithm works on.
@@ -174,9 +191,12 @@ pub struct Session<'a> {
     budget: u64,
     seed: u64,
     eval: EvalConfig,
+    eval_seed: u64,
     refit: RefitConfig,
     max_batch: usize,
     progress: &'a mut dyn Progress,
+    selection: Option<Selector>,
+    iterates: Option<Vec<Arc<dyn Model>>>,
     tally: Tally,
     curve: Vec<EvalPoint>,
     fitted: bool,
@@ -205,10 +225,18 @@ impl<'a> Session<'a> {
             rng: ChaCha8Rng::seed_from_u64(derive_seed(parts.seed, stream::DECISIONS, 0)),
             budget: parts.budget,
             seed: parts.seed,
+            eval_seed: parts.eval.episodes_seed(parts.seed),
             eval: parts.eval,
             refit: parts.refit,
             max_batch: parts.max_batch,
             progress: parts.progress,
+            selection: parts.holdout.map(|share| Selector {
+                share,
+                rng: ChaCha8Rng::seed_from_u64(derive_seed(parts.seed, stream::HOLDOUT, 0)),
+                held_out: Dataset::new(),
+                best: None,
+            }),
+            iterates: parts.mixture_of_iterates.then(Vec::new),
             tally: Tally::default(),
             curve: Vec::new(),
             fitted: false,
@@ -242,17 +270,35 @@ impl<'a> Session<'a> {
     pub fn tally(&self) -> Tally {
         self.tally
     }
-    /// The aggregate of labelled states.
+    /// The aggregate of labelled states (without the held-out ones, when the run selects on them).
     pub fn data(&self) -> &Dataset {
         &self.data
+    }
+    /// The labels held out for model selection (empty unless the run selects on them).
+    pub fn held_out(&self) -> Option<&Dataset> {
+        self.selection.as_ref().map(|s| &s.held_out)
+    }
+    /// The seed of the evaluation episodes.
+    pub fn eval_seed(&self) -> u64 {
+        self.eval_seed
     }
     /// The policy being learned.
     pub fn model(&self) -> &dyn Model {
         self.model.as_ref()
     }
-    /// Replaces the policy (e.g. with a validation checkpoint before finishing).
-    pub fn set_model(&mut self, model: Box<dyn Model>) {
+    /// Replaces the policy before anything was fitted (MFTPL-P's ensemble once its bought pool is
+    /// known).
+    pub fn replace_unfitted(&mut self, model: Box<dyn Model>) {
+        debug_assert!(!self.fitted);
         self.model = model;
+    }
+
+    /// Replaces the policy with one the algorithm fitted itself (SMILe's mixture), then evaluates
+    /// when a multiple of K annotations was crossed, as [`Session::learn`] does.
+    pub fn adopt(&mut self, model: Box<dyn Model>) -> Result<(), LearnerError> {
+        self.model = model;
+        self.fitted = true;
+        self.maybe_evaluate()
     }
     /// The learner's random decisions (time steps, mixture coins).
     pub fn rng(&mut self) -> &mut ChaCha8Rng {
@@ -289,9 +335,15 @@ impl<'a> Session<'a> {
         Ok((episode, obs))
     }
 
-    /// The current policy's action.
-    pub fn policy_act(&mut self, obs: &[f32]) -> Action {
-        self.model.act(obs, &mut self.rng)
+    /// The current policy's action at step `t` of an episode.
+    pub fn policy_act(&mut self, t: usize, obs: &[f32]) -> Action {
+        self.model.act_at(t, obs, &mut self.rng)
+    }
+
+    /// A sample of the current policy's action distribution (an ensemble acts with a uniformly drawn
+    /// member).
+    pub fn policy_sample(&mut self, obs: &[f32]) -> Action {
+        self.model.sample(obs, &mut self.rng)
     }
 
     /// One step of the learner's environment.
@@ -318,6 +370,37 @@ impl<'a> Session<'a> {
         episodes: u32,
         mode: DemoMode,
     ) -> Result<Option<Vec<DemoTrajectory>>, LearnerError> {
+        self.buy_demonstrations(episodes, mode, true)
+    }
+
+    /// Buys `episodes` full expert demonstrations (charged offline like any other) that are not
+    /// added to the aggregate: MFTPL-P's perturbation pool. `Ok(None)` as for
+    /// [`Session::demonstrate`].
+    pub fn demonstrate_pool(&mut self, episodes: u32) -> Result<Option<Dataset>, LearnerError> {
+        let Some(trajectories) = self.buy_demonstrations(episodes, DemoMode::Full, false)? else {
+            return Ok(None);
+        };
+        let mut pool = Dataset::new();
+        for (episode, traj) in trajectories.iter().enumerate() {
+            for s in &traj.steps {
+                pool.push(LabeledState {
+                    state: s.state.clone(),
+                    action: s.action.clone(),
+                    kind: AnnotationKind::Offline,
+                    t: s.t,
+                    episode: episode as u64,
+                });
+            }
+        }
+        Ok(Some(pool))
+    }
+
+    fn buy_demonstrations(
+        &mut self,
+        episodes: u32,
+        mode: DemoMode,
+        aggregate: bool,
+    ) -> Result<Option<Vec<DemoTrajectory>>, LearnerError> {
         let seed = derive_seed(self.seed, stream::DEMOS, self.demo_requests);
         self.demo_requests += 1;
         let demo = match self.annotator.demonstrate(episodes, seed, mode) {
@@ -331,12 +414,12 @@ impl<'a> Session<'a> {
         let states = demo.states();
         self.tally.offline += states;
         self.tally.offline_cost += demo.charged;
-        for traj in &demo.trajectories {
+        for traj in demo.trajectories.iter().filter(|_| aggregate) {
             self.demo_returns.push(traj.episode_return);
             let episode = self.episodes;
             self.episodes += 1;
             for s in &traj.steps {
-                self.data.push(LabeledState {
+                self.add(LabeledState {
                     state: s.state.clone(),
                     action: s.action.clone(),
                     kind: AnnotationKind::Offline,
@@ -374,7 +457,7 @@ impl<'a> Session<'a> {
             self.tally.interactive += chunk.len() as u64;
             self.tally.interactive_cost += labels.charged;
             for ((state, t, episode), action) in chunk.iter().cloned().zip(labels.actions) {
-                self.data.push(LabeledState {
+                self.add(LabeledState {
                     state,
                     action: action.clone(),
                     kind: AnnotationKind::Interactive,
@@ -386,6 +469,17 @@ impl<'a> Session<'a> {
         }
         self.report_progress();
         Ok(Some(actions))
+    }
+
+    /// Adds a bought label to the aggregate, or to the held-out labels (with the run's share).
+    fn add(&mut self, item: LabeledState) {
+        if let Some(sel) = &mut self.selection
+            && sel.rng.random::<f64>() < sel.share
+        {
+            sel.held_out.push(item);
+        } else {
+            self.data.push(item);
+        }
     }
 
     /// Updates the policy after `new` annotations were added: the first fit and the periodic full
@@ -413,6 +507,9 @@ impl<'a> Session<'a> {
                 self.unrefitted -= self.refit.refit_every;
             }
         }
+        if let Some(iterates) = &mut self.iterates {
+            iterates.push(Arc::from(self.model.boxed_clone()));
+        }
         self.maybe_evaluate()
     }
 
@@ -425,29 +522,47 @@ impl<'a> Session<'a> {
         Ok(())
     }
 
-    /// Evaluates `policy` on the fixed evaluation episodes (environment reward only).
+    /// Evaluates `policy` on the run's evaluation episodes (environment reward only).
     pub fn evaluate_policy(
         &mut self,
         policy: &dyn Policy,
         episodes: usize,
-        seed: u64,
     ) -> Result<EvalSummary, LearnerError> {
+        let seed = self.eval_seed;
         evaluate_policy(&mut self.eval_envs()?, policy, episodes, seed)
     }
 
-    /// Return of `policy` on held-out validation episodes (distinct from the evaluation episodes).
-    pub fn validate(&mut self, policy: &dyn Policy, episodes: usize) -> Result<f64, LearnerError> {
-        let seed = derive_seed(self.seed, stream::VALIDATION, 0);
-        Ok(evaluate_policy(&mut self.eval_envs()?, policy, episodes, seed)?.mean)
+    /// The policy the run would return now: the current one, or the mixture of the iterates so far.
+    fn output(&self) -> Box<dyn Model> {
+        match &self.iterates {
+            Some(iterates) if !iterates.is_empty() => {
+                Box::new(Mixture::uniform_per_episode(iterates.clone()))
+            }
+            _ => self.model.boxed_clone(),
+        }
+    }
+
+    /// With model selection, scores the policy the run would return now on the held-out labels and
+    /// keeps it when it is the best so far (every evaluation point does this; DAgger also after
+    /// every round). Without, does nothing.
+    pub fn checkpoint(&mut self) -> Result<(), LearnerError> {
+        if self.selection.is_none() || !self.fitted {
+            return Ok(());
+        }
+        let output = self.output();
+        if let Some(sel) = &mut self.selection {
+            let loss = held_out_loss(output.as_ref(), &sel.held_out)?;
+            if sel.best.as_ref().is_none_or(|(b, _)| loss < *b) {
+                sel.best = Some((loss, output));
+            }
+        }
+        Ok(())
     }
 
     fn evaluate_now(&mut self) -> Result<(), LearnerError> {
-        let eval = evaluate_policy(
-            &mut self.eval_envs()?,
-            self.model.as_ref(),
-            self.eval.episodes,
-            self.eval.seed,
-        )?;
+        self.checkpoint()?;
+        let output = self.output();
+        let eval = self.evaluate_policy(output.as_ref(), self.eval.episodes)?;
         self.progress.evaluated(eval.mean);
         self.curve.push(EvalPoint {
             offline: self.tally.offline,
@@ -487,12 +602,12 @@ impl<'a> Session<'a> {
         if last != Some(n) && n > 0 {
             self.evaluate_now()?;
         }
-        let final_eval = evaluate_policy(
-            &mut self.eval_envs()?,
-            self.model.as_ref(),
-            self.eval.episodes,
-            self.eval.seed,
-        )?;
+        self.model = self.output();
+        if let Some((_, best)) = self.selection.as_mut().and_then(|s| s.best.take()) {
+            self.model = best;
+        }
+        let model = self.model.boxed_clone();
+        let final_eval = self.evaluate_policy(model.as_ref(), self.eval.episodes)?;
         Ok(self.into_outcome(final_eval))
     }
 
@@ -507,4 +622,18 @@ impl<'a> Session<'a> {
             demo_returns: self.demo_returns,
         }
     }
+}
+
+/// The imitation loss of `policy` on held-out labels: the 0-1 loss for discrete actions, the mean
+/// squared error for continuous ones (infinite with no held-out label, so any later checkpoint
+/// with labels wins).
+fn held_out_loss(policy: &dyn Policy, held_out: &Dataset) -> Result<f64, LearnerError> {
+    let Some(first) = held_out.items.first() else {
+        return Ok(f64::INFINITY);
+    };
+    Ok(match first.action {
+        Action::Discrete(_) => stagger_core::zero_one_loss(policy, held_out),
+        Action::Continuous(_) => stagger_core::squared_error(policy, held_out)
+            .map_err(|e| LearnerError::Setup(format!("held-out loss: {e}")))?,
+    })
 }

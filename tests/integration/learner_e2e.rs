@@ -6,8 +6,8 @@
 //! blocking thread while the server runs on the test's runtime.
 
 use stagger_learner::{
-    Algo, AnnotatorError, GrpcAnnotator, GrpcConfig, LearnerError, RunConfig, StopReason,
-    WarmStart, outputs,
+    Algo, AnnotatorError, GrpcAnnotator, GrpcConfig, LearnerError, PoolSource, RunConfig,
+    StopReason, WarmStart, outputs,
 };
 use stagger_proto::v1 as pb;
 
@@ -162,6 +162,7 @@ async fn every_algorithm_runs_end_to_end_on_hybrid_toy_with_the_tabular_learner(
         let mut c = RunConfig::new(algo, "hybrid-toy", "tabular", 400, 5);
         c.eval.every = 100;
         c.eval.episodes = 5;
+        c.ensemble.pool = Some(PoolSource::Demos { episodes: 1 });
         let r = learn(url.clone(), key.clone(), c).await.unwrap();
         r.check_usage().unwrap();
         let u = server_usage(&ts, &key, &r.run_id).await;
@@ -173,8 +174,17 @@ async fn every_algorithm_runs_end_to_end_on_hybrid_toy_with_the_tabular_learner(
             Algo::Bc | Algo::LoglossBc => assert_eq!((off % 100, int), (0, 0), "{algo}"),
             Algo::BcSampled => assert_eq!((off, int), (400, 0)),
             Algo::Stagger => assert_eq!((off, int), (0, 200)),
-            Algo::WarmStagger => assert_eq!((off, int), (100, 150)),
-            Algo::Dagger => assert!(off == 100 && int > 0, "{off} {int}"),
+            // A quarter of the annotations offline at C = 2: 400 / (1 + 3 * 2) = 57 offline.
+            Algo::WarmStagger => assert_eq!((off, int), (57, 171)),
+            Algo::Dagger | Algo::LoglossDagger => assert!(off == 100 && int > 0, "{off} {int}"),
+            // One label every H / 50 = 2 steps of each rollout until the budget is spent.
+            Algo::BootstrapDagger => assert_eq!((off, int), (0, 200)),
+            // The pool (one expert trajectory) is bought offline first.
+            Algo::Mftpl => assert_eq!((off, int), (100, 150)),
+            // One label per step, H = 100 iterations (the toy never ends an episode early).
+            Algo::Forward => assert_eq!((off, int), (0, 100)),
+            // Every visited state, the first iteration's as the expert acts.
+            Algo::Smile => assert_eq!((off, int), (0, 200)),
         }
     }
 }

@@ -7,24 +7,32 @@
 //! visited state is paid exactly once.
 
 use rand::Rng;
-use stagger_core::{AnnotationKind, Model};
+use stagger_core::AnnotationKind;
 
+use super::labelled_rollout::{Actor, labelled_rollout};
 use crate::annotator::DemoMode;
-use crate::config::{DaggerConfig, Selection};
+use crate::config::DaggerConfig;
 use crate::error::LearnerError;
 use crate::run_loop::{Session, StopReason};
 
-/// Runs DAgger rounds until the budget is spent; returns (through the session) the last policy or
-/// the best one on validation rollouts.
+/// Runs DAgger rounds until the budget is spent: round 0 buys `initial_demos` expert trajectories
+/// offline, round `j >= 1` rolls out the mixture `beta * expert + (1 - beta) * pi_{j-1}`
+/// `rollouts` times, buys a label for every visited state and refits. With round 0, round 0 is the
+/// schedule's first round (the expert's own trajectories, `beta_1 = 1`), so round `j` uses
+/// `beta_{j+1}`; the default schedule (`none`) never mixes: seed 003's Algorithm 1.
 pub fn run(s: &mut Session<'_>, cfg: &DaggerConfig) -> Result<(), LearnerError> {
-    let mut best: Option<(f64, Box<dyn Model>)> = None;
-    if cfg.initial_demos > 0
-        && let Some(trajectories) = s.demonstrate(cfg.initial_demos, DemoMode::Full)?
-    {
-        let new: usize = trajectories.iter().map(|t| t.steps.len()).sum();
-        s.learn(new as u64)?;
-        consider(s, cfg, &mut best)?;
-    }
+    let offset = if cfg.initial_demos > 0 {
+        match s.demonstrate(cfg.initial_demos, DemoMode::Full)? {
+            Some(trajectories) => {
+                let new: usize = trajectories.iter().map(|t| t.steps.len()).sum();
+                s.learn(new as u64)?;
+            }
+            None => return Ok(()),
+        }
+        1
+    } else {
+        0
+    };
     let mut round = 0u32;
     while !s.stopped() {
         if s.affordable(AnnotationKind::Interactive) == 0 {
@@ -32,72 +40,35 @@ pub fn run(s: &mut Session<'_>, cfg: &DaggerConfig) -> Result<(), LearnerError> 
             break;
         }
         round += 1;
-        let beta = cfg.schedule.beta(round);
-        let new = mixture_round(s, beta)?;
+        let beta = cfg.schedule.beta(round + offset);
+        let mut new = 0;
+        for _ in 0..cfg.rollouts {
+            if s.stopped() {
+                break;
+            }
+            new += mixture_rollout(s, beta)?;
+        }
         if new > 0 {
             s.learn(new)?;
-            consider(s, cfg, &mut best)?;
+            s.checkpoint()?;
         }
     }
-    if let Some((_, model)) = best {
-        s.set_model(model);
-    }
     Ok(())
 }
 
-/// Keeps a checkpoint of the current policy when it is the best on validation so far.
-fn consider(
-    s: &mut Session<'_>,
-    cfg: &DaggerConfig,
-    best: &mut Option<(f64, Box<dyn Model>)>,
-) -> Result<(), LearnerError> {
-    if cfg.selection != Selection::BestOnValidation {
-        return Ok(());
-    }
-    let candidate = s.model().boxed_clone();
-    let score = s.validate(candidate.as_ref(), cfg.validation_episodes)?;
-    if best.as_ref().is_none_or(|(b, _)| score > *b) {
-        *best = Some((score, candidate));
-    }
-    Ok(())
-}
-
-/// One rollout of the mixture; returns how many states were bought.
-fn mixture_round(s: &mut Session<'_>, beta: f64) -> Result<u64, LearnerError> {
-    let (episode, mut obs) = s.reset_episode()?;
-    let mut pending = Vec::new();
-    let mut bought = 0u64;
-    for t in 0..s.horizon() as u32 {
-        let expert_acts = beta >= 1.0 || (beta > 0.0 && s.rng().random::<f64>() < beta);
-        let action = if expert_acts {
-            match s.annotate(vec![(obs.clone(), t, episode)])? {
-                Some(mut a) => {
-                    bought += 1;
-                    a.remove(0)
-                }
-                None => return Ok(bought),
+/// One rollout of the mixture, every visited state labelled; returns how many states were bought.
+fn mixture_rollout(s: &mut Session<'_>, beta: f64) -> Result<u64, LearnerError> {
+    labelled_rollout(
+        s,
+        |s, t, obs| {
+            if beta >= 1.0 || (beta > 0.0 && s.rng().random::<f64>() < beta) {
+                Actor::Expert
+            } else {
+                Actor::Learner(s.policy_act(t, obs))
             }
-        } else {
-            pending.push((obs.clone(), t, episode));
-            s.policy_act(&obs)
-        };
-        let step = s.env_step(&action)?;
-        if step.done() {
-            break;
-        }
-        obs = step.obs;
-    }
-    let affordable = s.affordable(AnnotationKind::Interactive) as usize;
-    let truncated = pending.len() > affordable;
-    pending.truncate(affordable);
-    let n = pending.len() as u64;
-    if n > 0 && s.annotate(pending)?.is_some() {
-        bought += n;
-    }
-    if truncated {
-        s.stop(StopReason::BudgetSpent);
-    }
-    Ok(bought)
+        },
+        |_| true,
+    )
 }
 
 #[cfg(test)]
@@ -108,7 +79,7 @@ mod tests {
 
     use super::super::testkit::{self, H, UNIT};
     use crate::annotator::Annotator;
-    use crate::config::{BetaSchedule, DaggerConfig, Selection};
+    use crate::config::{BetaSchedule, DaggerConfig};
 
     fn steps_per_episode(data: &stagger_core::Dataset) -> BTreeMap<u64, Vec<u32>> {
         let mut m: BTreeMap<u64, Vec<u32>> = BTreeMap::new();
@@ -131,7 +102,8 @@ mod tests {
         assert_eq!(out.tally.interactive as usize, out.data.len());
         assert!(out.tally.matches(&ann.usage().unwrap()));
         let per = steps_per_episode(&out.data);
-        // Round 1 is the expert's own rollout: all H states, each bought when the expert acted.
+        // Without round 0, round 1 is the expert's own rollout: all H states, each bought when the
+        // expert acted.
         assert_eq!(
             per.values().next().unwrap(),
             &(0..H as u32).collect::<Vec<_>>()
@@ -148,13 +120,50 @@ mod tests {
         );
     }
 
+    /// Requests a run makes: one per demonstration, and per interactive rollout one per state the
+    /// expert acted at plus the batches (of at most 4 in the testkit) of the learner's states.
+    fn learner_rollout_requests(data: &stagger_core::Dataset) -> u64 {
+        steps_per_episode(&stagger_core::Dataset {
+            items: data
+                .items
+                .iter()
+                .filter(|i| i.kind == AnnotationKind::Interactive)
+                .cloned()
+                .collect(),
+        })
+        .values()
+        .map(|ts| ts.len().div_ceil(4) as u64)
+        .sum()
+    }
+
     #[test]
-    fn round_zero_is_offline_and_best_on_validation_returns_a_policy() {
+    fn by_default_the_first_interactive_round_rolls_out_the_learner() {
+        // Seed 003's Algorithm 1: round 0 offline, then rollouts of the previous policy with no
+        // mixing, so no state of round 1 is labelled as the expert acts (that would be a second
+        // expert trajectory, bought interactively).
+        let mut ann = testkit::annotator(UNIT, 1_000);
+        let cfg = DaggerConfig::default();
+        let out = testkit::run_with(&mut ann, 2 * H as u64, 4, |s| super::run(s, &cfg)).unwrap();
+        assert_eq!(out.tally.offline, H as u64);
+        assert!(out.tally.interactive > 0);
+        assert_eq!(ann.requests(), 1 + learner_rollout_requests(&out.data));
+        // The old behaviour: schedule `first` counted from round 1 made round 1 the expert's.
+        let mut ann = testkit::annotator(UNIT, 1_000);
+        let cfg = DaggerConfig {
+            schedule: BetaSchedule::Exponential { p: 0.0 },
+            ..DaggerConfig::default()
+        };
+        let out = testkit::run_with(&mut ann, 2 * H as u64, 4, |s| super::run(s, &cfg)).unwrap();
+        // exp:0 gives beta_1 = 1, beta_2 = 0: with round 0 as the first round, round 1 is the learner's.
+        assert_eq!(ann.requests(), 1 + learner_rollout_requests(&out.data));
+    }
+
+    #[test]
+    fn round_zero_is_offline_then_rounds_of_several_rollouts() {
         let cfg = DaggerConfig {
             initial_demos: 2,
             schedule: BetaSchedule::Exponential { p: 0.5 },
-            selection: Selection::BestOnValidation,
-            validation_episodes: 3,
+            rollouts: 3,
         };
         let mut ann = testkit::annotator(UNIT, 1_000);
         let out = testkit::run_with(&mut ann, 50, 4, |s| super::run(s, &cfg)).unwrap();

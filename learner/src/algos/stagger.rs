@@ -2,8 +2,9 @@
 //! to step `t` (if the episode ends first, draw a fresh episode and `t`: nothing is bought), buy the
 //! expert's label of that one state, aggregate and refit.
 //!
-//! The returned policy is the last refit, as in the papers' code (the theory's uniform mixture of
-//! `pi_1..pi_N` is not built).
+//! The returned policy is the last refit, as in the papers' code, or (`--stagger-output mixture`) the
+//! theory's uniform mixture of the iterates `pi_1..pi_N`, one drawn per episode, which the session
+//! keeps and evaluates (see [`SessionParts::mixture_of_iterates`](crate::run_loop::SessionParts)).
 
 use stagger_core::AnnotationKind;
 
@@ -34,8 +35,8 @@ pub fn draw_state(s: &mut Session<'_>) -> Result<(Vec<f32>, u32, u64), LearnerEr
         let t = s.draw_step();
         let (episode, mut obs) = s.reset_episode()?;
         let mut reached = true;
-        for _ in 1..t {
-            let action = s.policy_act(&obs);
+        for step in 0..t - 1 {
+            let action = s.policy_act(step, &obs);
             let step = s.env_step(&action)?;
             if step.done() {
                 reached = false;
@@ -101,5 +102,20 @@ mod tests {
         };
         assert_eq!(run(3), run(3));
         assert_ne!(run(3).1, run(4).1);
+    }
+
+    #[test]
+    fn selection_holds_out_labels_it_never_trains_on() {
+        let mut ann = testkit::annotator(UNIT, 1_000);
+        let out = testkit::run_selecting(&mut ann, 40, 5, 0.25, super::run).unwrap();
+        // Every label is paid for; about a quarter is held out of the aggregate.
+        assert_eq!(out.tally.interactive, 40);
+        assert!(out.tally.matches(&ann.usage().unwrap()));
+        let held_out = 40 - out.data.len();
+        assert!((3..=18).contains(&held_out), "{held_out}");
+        // Without selection every label is trained on.
+        let mut ann = testkit::annotator(UNIT, 1_000);
+        let out = testkit::run_with(&mut ann, 40, 5, super::run).unwrap();
+        assert_eq!(out.data.len(), 40);
     }
 }

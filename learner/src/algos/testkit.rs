@@ -86,19 +86,22 @@ impl Expert for CorridorExpert {
     }
 }
 
-/// Memorises labels; unseen states act uniformly at random.
+/// Memorises labels; unseen states act uniformly at random. `bias` makes members of an ensemble
+/// distinguishable: an unseen state acts `bias` when it is set.
 #[derive(Clone, Default)]
 pub struct Memo {
-    table: HashMap<usize, usize>,
+    pub bias: Option<usize>,
+    pub table: HashMap<usize, usize>,
     pub fits: usize,
     pub refits: usize,
 }
 
 impl Policy for Memo {
     fn act(&self, obs: &[f32], rng: &mut dyn RngCore) -> Action {
-        match self.table.get(&(obs[0] as usize)) {
-            Some(&a) => Action::Discrete(a),
-            None => Action::Discrete(rng.random_range(0..3)),
+        match (self.table.get(&(obs[0] as usize)), self.bias) {
+            (Some(&a), _) => Action::Discrete(a),
+            (None, Some(b)) => Action::Discrete(b),
+            (None, None) => Action::Discrete(rng.random_range(0..3)),
         }
     }
 }
@@ -141,11 +144,51 @@ pub fn annotator(prices: Prices, budget: u64) -> InProcessAnnotator {
     )
 }
 
-/// Opens a run on `annotator` and runs `algo` in a fresh session.
+/// Opens a run on `annotator` and runs `algo` in a fresh session with a [`Memo`] model.
 pub fn run_with(
     annotator: &mut InProcessAnnotator,
     budget: u64,
     seed: u64,
+    algo: impl FnOnce(&mut Session<'_>) -> Result<(), crate::error::LearnerError>,
+) -> Result<SessionOutcome, crate::error::LearnerError> {
+    run_with_model(annotator, budget, seed, Box::new(Memo::default()), algo)
+}
+
+/// [`run_with`] with the given model.
+pub fn run_with_model(
+    annotator: &mut InProcessAnnotator,
+    budget: u64,
+    seed: u64,
+    model: Box<dyn Model>,
+    algo: impl FnOnce(&mut Session<'_>) -> Result<(), crate::error::LearnerError>,
+) -> Result<SessionOutcome, crate::error::LearnerError> {
+    run_full(annotator, budget, seed, model, None, algo)
+}
+
+/// [`run_with`] selecting the returned policy on `holdout` of the labels.
+pub fn run_selecting(
+    annotator: &mut InProcessAnnotator,
+    budget: u64,
+    seed: u64,
+    holdout: f64,
+    algo: impl FnOnce(&mut Session<'_>) -> Result<(), crate::error::LearnerError>,
+) -> Result<SessionOutcome, crate::error::LearnerError> {
+    run_full(
+        annotator,
+        budget,
+        seed,
+        Box::new(Memo::default()),
+        Some(holdout),
+        algo,
+    )
+}
+
+fn run_full(
+    annotator: &mut InProcessAnnotator,
+    budget: u64,
+    seed: u64,
+    model: Box<dyn Model>,
+    holdout: Option<f64>,
     algo: impl FnOnce(&mut Session<'_>) -> Result<(), crate::error::LearnerError>,
 ) -> Result<SessionOutcome, crate::error::LearnerError> {
     let run = annotator.open_run(&RunSpec {
@@ -161,16 +204,18 @@ pub fn run_with(
         make_env: Box::new(|| Ok(Box::new(Corridor::new()))),
         eval_workers: 1,
         horizon: H,
-        model: Box::new(Memo::default()),
+        model,
         budget,
         seed,
         eval: EvalConfig {
             every: 5,
             episodes: 4,
-            seed: 99,
+            seed: Some(99),
         },
         refit: RefitConfig::default(),
         max_batch: 4,
+        holdout,
+        mixture_of_iterates: false,
         progress: &mut progress,
     });
     algo(&mut s)?;

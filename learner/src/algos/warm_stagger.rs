@@ -1,7 +1,8 @@
 //! Warm-Stagger (WSD): offline expert demonstrations first, then Stagger on the union.
 //!
 //! The offline part is either a number of full trajectories, or "WSD (1/k)": the first `1/k` of the
-//! budget buys offline states, one uniformly drawn state per expert trajectory.
+//! run's annotations are offline states, one uniformly drawn state per expert trajectory (the
+//! papers' meaning), or, as an option, the first `1/k` of the budget's credits.
 
 use crate::annotator::{DemoMode, Prices};
 use crate::config::WarmStart;
@@ -32,8 +33,8 @@ pub fn check_budget(
                 });
             }
         }
-        WarmStart::Fraction { k } => {
-            if offline_states(budget, k, prices) == 0 {
+        WarmStart::Fraction { k } | WarmStart::CreditFraction { k } => {
+            if offline_states(start, budget, prices) == 0 {
                 return Err(LearnerError::BudgetTooSmall {
                     what: format!(
                         "1/{k} of the budget in offline states at {} credits",
@@ -48,8 +49,18 @@ pub fn check_budget(
     Ok(())
 }
 
-fn offline_states(budget: u64, k: u32, prices: Prices) -> u64 {
-    (budget / u64::from(k.max(1))) / prices.offline.max(1)
+/// Offline states of a fractional start: with `N` annotations in all, `N / k` offline and the rest
+/// interactive within budget `B`, `N / k = floor(B / (c_off + (k - 1) c_int))`; by credits, the first
+/// `B / k` credits at the offline price.
+fn offline_states(start: WarmStart, budget: u64, prices: Prices) -> u64 {
+    match start {
+        WarmStart::Fraction { k } => {
+            let per_offline = prices.offline + u64::from(k.max(1) - 1) * prices.interactive;
+            budget / per_offline.max(1)
+        }
+        WarmStart::CreditFraction { k } => (budget / u64::from(k.max(1))) / prices.offline.max(1),
+        WarmStart::Episodes { .. } => 0,
+    }
 }
 
 /// Buys the offline part, then runs Stagger on the union.
@@ -61,8 +72,8 @@ pub fn run(s: &mut Session<'_>, start: WarmStart, chunk: u64) -> Result<(), Lear
             DemoMode::Full,
             MAX_EPISODES_PER_REQUEST,
         ),
-        WarmStart::Fraction { k } => (
-            offline_states(s.budget(), k, s.prices()),
+        WarmStart::Fraction { .. } | WarmStart::CreditFraction { .. } => (
+            offline_states(start, s.budget(), s.prices()),
             DemoMode::OneStatePerEpisode,
             chunk.clamp(1, MAX_EPISODES_PER_REQUEST),
         ),
@@ -117,10 +128,31 @@ mod tests {
     }
 
     #[test]
-    fn fraction_spends_one_kth_offline_one_state_per_trajectory() {
+    fn fraction_makes_one_kth_of_the_annotations_offline() {
+        // WSD (1/2) at C = 2 with 60 credits: 20 offline + 20 interactive annotations (half of
+        // the 40), not 30 offline credits (30 offline + 15 interactive, 2/3 of them offline).
+        let mut ann = testkit::annotator(C2, 1_000);
+        let out = testkit::run_with(&mut ann, 60, 8, |s| {
+            super::run(s, WarmStart::Fraction { k: 2 }, 5)
+        })
+        .unwrap();
+        assert_eq!((out.tally.offline, out.tally.interactive), (20, 20));
+        assert_eq!(out.tally.cost(), 60);
+        // WSD (1/4): 48 credits = 8 offline + 24 interactive annotations, a quarter offline.
+        let mut ann = testkit::annotator(C2, 1_000);
+        let out = testkit::run_with(&mut ann, 56, 8, |s| {
+            super::run(s, WarmStart::Fraction { k: 4 }, 5)
+        })
+        .unwrap();
+        assert_eq!((out.tally.offline, out.tally.interactive), (8, 24));
+        assert_eq!(out.tally.cost(), 56);
+    }
+
+    #[test]
+    fn credit_fraction_spends_one_kth_of_the_credits_offline() {
         let mut ann = testkit::annotator(C2, 1_000);
         let out = testkit::run_with(&mut ann, 40, 8, |s| {
-            super::run(s, WarmStart::Fraction { k: 4 }, 5)
+            super::run(s, WarmStart::CreditFraction { k: 4 }, 5)
         })
         .unwrap();
         assert_eq!(out.tally.offline, 10);

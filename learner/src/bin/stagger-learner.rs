@@ -16,15 +16,17 @@ use stagger_learner::experiment::{self, env_entry};
 use stagger_learner::outputs;
 use stagger_learner::report::{BandOptions, summarize_curves, summary_table};
 use stagger_learner::{
-    Algo, Annotator, BarProgress, BetaSchedule, FullFit, GrpcAnnotator, GrpcConfig, LearnerError,
-    Progress, RunConfig, Selection, WarmStart,
+    Algo, Annotator, BarProgress, BetaSchedule, EnsembleConfig, FullFit, GrpcAnnotator, GrpcConfig,
+    IterativeConfig, LearnerError, LearnerSettings, PoolSource, Progress, RunConfig, Selection,
+    StaggerOutput, WarmStart,
 };
 
 #[derive(Parser)]
 #[command(
     name = "stagger-learner",
     version,
-    about = "Stagger, Warm-Stagger, BC and DAgger against the annotation server. Without a command: \
+    about = "Stagger, Warm-Stagger, BC, DAgger, Bootstrap-DAgger, MFTPL-P, Forward Training and SMILe \
+             against the annotation server. Without a command: \
              a short comparison of bc, stagger and warm-stagger on cartpole with an embedded server."
 )]
 struct Cli {
@@ -65,6 +67,11 @@ struct CompareArgs {
         value_delimiter = ','
     )]
     algos: Vec<Algo>,
+    /// A variant, repeatable: 'LABEL=ALGO [FLAGS]' runs ALGO with the shared flags and FLAGS on
+    /// top, named LABEL (for example --variant 'wsd-1/2=warm-stagger --offline-fraction 2'
+    /// --variant 'wsd-1/8=warm-stagger --offline-fraction 8'). Replaces --algos.
+    #[arg(long = "variant", conflicts_with = "algos")]
+    variants: Vec<String>,
     /// Number of seeds per algorithm.
     #[arg(long, default_value_t = 3)]
     seeds: u64,
@@ -115,18 +122,70 @@ struct Common {
     /// Warm-Stagger: this many full offline trajectories first.
     #[arg(long, conflicts_with = "offline_fraction")]
     offline_episodes: Option<u32>,
-    /// Warm-Stagger "WSD (1/k)": the first 1/k of the budget offline, one state per trajectory.
+    /// Warm-Stagger "WSD (1/k)": the first 1/k of the annotations offline, one state per
+    /// trajectory.
     #[arg(long, default_value_t = 4)]
     offline_fraction: u32,
-    /// DAgger's beta schedule: first, exp:P or linear:R.
-    #[arg(long, default_value = "first")]
+    /// Warm-Stagger: the first 1/k of the budget's credits offline instead (one state per
+    /// trajectory).
+    #[arg(long, conflicts_with = "offline_episodes")]
+    offline_credit_fraction: Option<u32>,
+    /// DAgger's beta schedule: none (Algorithm 1: the previous policy alone), first, exp:P or
+    /// linear:R; with round 0, round 0 is the schedule's first round.
+    #[arg(long, default_value = "none")]
     dagger_schedule: BetaSchedule,
     /// DAgger's offline expert trajectories in round 0.
     #[arg(long, default_value_t = 1)]
     dagger_initial_demos: u32,
-    /// DAgger's returned policy.
+    /// DAgger's rollouts per round (all labelled before the refit).
+    #[arg(long, default_value_t = 1)]
+    dagger_rollouts: u32,
+    /// Returned policy: last, or best on held-out labels (dagger, logloss-dagger, stagger,
+    /// warm-stagger).
+    #[arg(long, alias = "dagger-select", value_enum, default_value = "last")]
+    select: Selection,
+    /// Share of bought labels held out for --select best.
+    #[arg(long, default_value_t = 0.2)]
+    holdout: f64,
+    /// Stagger's returned policy: the last iterate, or the uniform mixture of all iterates.
     #[arg(long, value_enum, default_value = "last")]
-    dagger_select: Selection,
+    stagger_output: StaggerOutput,
+    /// bootstrap-dagger, mftpl: ensemble members K.
+    #[arg(long, default_value_t = 5)]
+    ensemble: usize,
+    /// bootstrap-dagger, mftpl: label one state every this many steps (default H/50: 50 labels per
+    /// full rollout).
+    #[arg(long)]
+    label_every: Option<usize>,
+    /// mftpl: mean size m of each member's Poisson(m) perturbation set.
+    #[arg(long, default_value_t = 100.0)]
+    perturbation: f64,
+    /// mftpl: perturbation pool, a labels.jsonl file of an earlier run or demos:N (N expert
+    /// trajectories bought offline first).
+    #[arg(long)]
+    pool: Option<PoolSource>,
+    /// forward, smile: rollouts per iteration.
+    #[arg(long, default_value_t = 1)]
+    iteration_rollouts: u32,
+    /// smile: mixing weight alpha in (0, 1].
+    #[arg(long, default_value_t = 0.1)]
+    smile_alpha: f64,
+    /// MLP hidden layer widths, comma-separated (for example 8 for one tanh layer of 8 units).
+    #[arg(long, value_delimiter = ',')]
+    hidden: Option<Vec<usize>>,
+    /// Start the MLP from the papers' learner (2x64 tanh, lr 2.5e-4, batch 100); with --hidden W,
+    /// the papers' narrow learner.
+    #[arg(long)]
+    papers_learner: bool,
+    /// Adam learning rate of the MLP or linear class.
+    #[arg(long)]
+    lr: Option<f64>,
+    /// Minibatch size of the MLP or linear class.
+    #[arg(long)]
+    batch_size: Option<usize>,
+    /// Passes over the data in a from-scratch fit (MLP or linear class).
+    #[arg(long)]
+    epochs: Option<usize>,
     /// Training loss (logloss-bc always uses log).
     #[arg(
         long,
@@ -161,15 +220,36 @@ impl Common {
         c.expert = self.expert.clone();
         c.eval.every = self.eval_every;
         c.eval.episodes = self.eval_episodes;
-        c.warm_start = match self.offline_episodes {
-            Some(episodes) => WarmStart::Episodes { episodes },
-            None => WarmStart::Fraction {
+        c.warm_start = match (self.offline_episodes, self.offline_credit_fraction) {
+            (Some(episodes), _) => WarmStart::Episodes { episodes },
+            (None, Some(k)) => WarmStart::CreditFraction { k },
+            (None, None) => WarmStart::Fraction {
                 k: self.offline_fraction,
             },
         };
         c.dagger.schedule = self.dagger_schedule;
         c.dagger.initial_demos = self.dagger_initial_demos;
-        c.dagger.selection = self.dagger_select;
+        c.dagger.rollouts = self.dagger_rollouts;
+        c.selection = self.select;
+        c.holdout = self.holdout;
+        c.stagger_output = self.stagger_output;
+        c.ensemble = EnsembleConfig {
+            members: self.ensemble,
+            label_every: self.label_every,
+            perturbation: self.perturbation,
+            pool: self.pool.clone(),
+        };
+        c.iterative = IterativeConfig {
+            rollouts: self.iteration_rollouts,
+            alpha: self.smile_alpha,
+        };
+        c.learner = LearnerSettings {
+            papers: self.papers_learner,
+            hidden: self.hidden.clone(),
+            lr: self.lr,
+            batch_size: self.batch_size,
+            epochs: self.epochs,
+        };
         c.loss = self.loss;
         c.refit_steps = self.refit_steps;
         c.refit.full_fit = self.full_fit;
@@ -214,6 +294,41 @@ impl Common {
             label,
         })
     }
+}
+
+/// The run flags of a comparison variant, parsed on their own (without defaults or environment
+/// variables, so that only the flags the variant gives replace the shared ones).
+#[derive(Parser)]
+struct VariantFlags {
+    #[command(flatten)]
+    common: Common,
+}
+
+/// The configuration of a `--variant 'LABEL=ALGO [FLAGS]'`: `base`'s flags with the variant's on top.
+fn variant_config(base: &Common, spec: &str, seed: u64) -> Result<RunConfig> {
+    use clap::{CommandFactory, FromArgMatches};
+    let bad = |m: &str| anyhow::anyhow!("--variant {spec:?}: {m}");
+    let (label, rest) = spec
+        .split_once('=')
+        .ok_or_else(|| bad("write it as LABEL=ALGO [FLAGS]"))?;
+    let label = label.trim();
+    if label.is_empty() {
+        return Err(bad("the label is empty"));
+    }
+    let mut words = rest.split_whitespace();
+    let algo = Algo::parse(words.next().ok_or_else(|| bad("no algorithm"))?)?;
+    let matches = VariantFlags::command()
+        .no_binary_name(true)
+        .mut_args(|a| a.default_value(None).env(None))
+        .try_get_matches_from(words)
+        .map_err(|e| bad(&e.to_string()))?;
+    let mut common = base.clone();
+    common.update_from_arg_matches(&matches)?;
+    // A flag without a value always has one in the matches (false when absent): keep the base's.
+    common.papers_learner |= base.papers_learner;
+    let mut config = common.config(algo, seed)?;
+    config.label = Some(label.to_owned());
+    Ok(config)
 }
 
 /// A known environment name or a `gym:` id (checked when the run starts).
@@ -319,30 +434,26 @@ fn run(args: RunArgs) -> Result<()> {
 }
 
 fn run_compare(args: CompareArgs) -> Result<()> {
-    let algos = args.algos;
-    let base = args.common.config(algos[0], args.first_seed)?;
-    let config = CompareConfig {
-        algos: algos.clone(),
-        seeds: args.seeds,
-        first_seed: args.first_seed,
-        base,
-    };
+    let config = compare_config(&args)?;
+    let first = &config.variants[0];
     let out = args
         .out
-        .unwrap_or_else(|| PathBuf::from(format!("runs/compare-{}", config.base.env)));
-    let runs = algos.len() as u64 * args.seeds;
-    let endpoint = args.common.endpoint(config.base.budget * runs)?;
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("runs/compare-{}", first.env)));
+    let budget: u64 = config.variants.iter().map(|v| v.budget).sum::<u64>() * args.seeds;
+    let endpoint = args.common.endpoint(budget)?;
     let where_ = endpoint.label.clone();
     eprintln!(
         "comparing {} on {} over {} seed(s), budget {} each, labels from {where_}",
-        algos
+        config
+            .variants
             .iter()
-            .map(|a| a.name())
+            .map(RunConfig::display_name)
             .collect::<Vec<_>>()
             .join(", "),
-        config.base.env,
+        first.env,
         args.seeds,
-        config.base.budget
+        first.budget
     );
     let multi = MultiProgress::new();
     let make = |label: &str, budget: u64| -> Box<dyn Progress + Send> {
@@ -359,6 +470,26 @@ fn run_compare(args: CompareArgs) -> Result<()> {
     );
     endpoint.close();
     Ok(())
+}
+
+/// The comparison's variants: `--variant`s, else one per `--algos` entry with the shared flags.
+fn compare_config(args: &CompareArgs) -> Result<CompareConfig> {
+    let variants = if args.variants.is_empty() {
+        args.algos
+            .iter()
+            .map(|&algo| args.common.config(algo, args.first_seed))
+            .collect::<Result<Vec<_>>>()?
+    } else {
+        args.variants
+            .iter()
+            .map(|spec| variant_config(&args.common, spec, args.first_seed))
+            .collect::<Result<Vec<_>>>()?
+    };
+    Ok(CompareConfig {
+        variants,
+        seeds: args.seeds,
+        first_seed: args.first_seed,
+    })
 }
 
 /// A bar that marks itself finished when its run is dropped.
@@ -425,6 +556,105 @@ mod tests {
     #[test]
     fn the_command_line_is_consistent() {
         Cli::command().debug_assert();
+        VariantFlags::command().debug_assert();
+    }
+
+    fn compare_args(args: &[&str]) -> CompareArgs {
+        let argv = ["stagger-learner", "compare"].iter().chain(args);
+        match Cli::try_parse_from(argv).unwrap().command {
+            Some(Command::Compare(a)) => a,
+            _ => panic!("not a compare"),
+        }
+    }
+
+    #[test]
+    fn variants_take_the_shared_flags_and_override_their_own() {
+        let args = compare_args(&[
+            "--env",
+            "hybrid-toy",
+            "--budget",
+            "300",
+            "--offline-fraction",
+            "4",
+            "--variant",
+            "wsd-1/2=warm-stagger --offline-fraction 2",
+            "--variant",
+            "wsd-200=warm-stagger --offline-episodes 2 --budget 400",
+            "--variant",
+            "plain=stagger",
+        ]);
+        let c = compare_config(&args).unwrap();
+        let names: Vec<String> = c.variants.iter().map(RunConfig::display_name).collect();
+        assert_eq!(names, ["wsd-1/2", "wsd-200", "plain"]);
+        assert_eq!(c.variants[0].warm_start, WarmStart::Fraction { k: 2 });
+        assert_eq!(c.variants[0].budget, 300);
+        assert_eq!(
+            c.variants[1].warm_start,
+            WarmStart::Episodes { episodes: 2 }
+        );
+        assert_eq!(c.variants[1].budget, 400);
+        assert_eq!(c.variants[2].algo, Algo::Stagger);
+        assert!(c.variants.iter().all(|v| v.env == "hybrid-toy"));
+        for bad in ["nolabel", "x=dager", "x=stagger --nope 3", "=stagger"] {
+            let args = compare_args(&["--variant", bad]);
+            assert!(compare_config(&args).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn the_new_algorithms_and_learner_flags_parse() {
+        let a = run_args(&[
+            "--algo",
+            "bootstrap-dagger",
+            "--ensemble",
+            "25",
+            "--label-every",
+            "20",
+            "--hidden",
+            "8",
+            "--lr",
+            "0.00025",
+            "--batch-size",
+            "100",
+            "--epochs",
+            "7",
+        ]);
+        let c = a.common.config(a.algo, 0).unwrap();
+        assert_eq!(c.algo, Algo::BootstrapDagger);
+        assert_eq!((c.ensemble.members, c.ensemble.label_every), (25, Some(20)));
+        assert_eq!(c.learner.hidden, Some(vec![8]));
+        let class = stagger_learner::experiment::policy_class(&c).unwrap();
+        match class {
+            PolicyClass::Mlp(m) => {
+                assert_eq!(m.hidden, vec![8]);
+                assert_eq!((m.lr, m.batch_size, m.fit_epochs), (0.00025, 100, 7));
+            }
+            other => panic!("{other:?}"),
+        }
+        let a = run_args(&["--papers-learner", "--hidden", "4"]);
+        let c = a.common.config(a.algo, 0).unwrap();
+        match stagger_learner::experiment::policy_class(&c).unwrap() {
+            PolicyClass::Mlp(m) => assert_eq!(m, stagger_core::MlpConfig::papers_narrow(4)),
+            other => panic!("{other:?}"),
+        }
+        for (args, needle) in [
+            (
+                vec!["--algo", "bootstrap-dagger", "--ensemble", "0"],
+                "at least 1 member",
+            ),
+            (vec!["--hidden", "0"], "positive"),
+            (vec!["--algo", "mftpl"], "pool"),
+            (
+                vec!["--algo", "mftpl", "--pool", "/nonexistent/labels.jsonl"],
+                "nonexistent",
+            ),
+            (vec!["--policy", "linear", "--hidden", "8"], "mlp"),
+            (vec!["--algo", "bc", "--select", "best"], "--select best"),
+        ] {
+            let a = run_args(&args);
+            let e = a.common.config(a.algo, 0).unwrap_err().to_string();
+            assert!(e.contains(needle), "{args:?}: {e}");
+        }
     }
 
     #[test]
@@ -458,8 +688,8 @@ mod tests {
         let a = run_args(&[]);
         assert_eq!(a.algo, Algo::Stagger);
         assert_eq!(a.common.env, "cartpole");
-        assert_eq!(a.common.dagger_select, Selection::Last);
-        assert_eq!(a.common.dagger_schedule, BetaSchedule::FirstRound);
+        assert_eq!(a.common.select, Selection::Last);
+        assert_eq!(a.common.dagger_schedule, BetaSchedule::None);
         assert_eq!(a.common.full_fit, FullFit::Doubling);
         assert_eq!(a.common.loss, None);
         let a = run_args(&[
@@ -481,7 +711,7 @@ mod tests {
         assert_eq!(a.algo, Algo::WarmStagger);
         assert_eq!(a.common.env, "hybrid-toy");
         assert_eq!(a.common.policy.as_deref(), Some("linear"));
-        assert_eq!(a.common.dagger_select, Selection::BestOnValidation);
+        assert_eq!(a.common.select, Selection::BestOnValidation);
         assert_eq!(
             a.common.dagger_schedule,
             BetaSchedule::Exponential { p: 0.5 }

@@ -1,0 +1,19 @@
+//! Policies the algorithms compose from models of one class: ensembles (Bootstrap-DAgger,
+//! MFTPL-P), mixtures (SMILe's output, the uniform mixture of Stagger's iterates) and Forward
+//! Training's one-policy-per-step. Each is a [`Model`](stagger_core::Model), so the run loop, the
+//! evaluation and the run directory treat them like any other policy.
+//!
+//! - `ensemble`: [`Ensemble`], K members fitted in parallel on their own resamples.
+//! - `mixture`: [`Mixture`], a weighted mixture drawn per step or per episode.
+//! - `per_step`: [`PerStep`], one policy per time step.
+//! - `bundle`: several models' safetensors files as one, each under its own prefix.
+
+mod bundle;
+mod ensemble;
+mod mixture;
+mod per_step;
+
+pub use bundle::bundle_safetensors;
+pub use ensemble::{Combine, Ensemble, Resample};
+pub use mixture::{Draw, Mixture};
+pub use per_step::PerStep;
