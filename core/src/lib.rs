@@ -9,7 +9,8 @@
 //!   demonstrations ([`DemoMode`], [`DemoStep`], [`DemoTrajectory`]).
 //! - [`policy`]: the [`Policy`] and [`Model`] (fitting oracle) traits.
 //! - [`policy_class`]: the policy classes by name, building a [`Model`] for a pair of spaces.
-//! - [`tabular`], [`linear`], [`mlp`]: the three classes (linear and MLP share the candle code).
+//! - [`tabular`], [`linear`], [`mlp`], [`tree`]: the four classes (linear and MLP share the candle
+//!   code; decision trees are `smartcore`'s CART trees).
 //! - [`trajectory`]: seeded episodes with JSON-lines save/load.
 //! - [`rollout`](mod@rollout): running a policy in an environment; an expert as a policy.
 //! - [`evaluate`](mod@evaluate): returns with mean, std and bootstrap interval; plain losses on datasets.
@@ -43,6 +44,7 @@ pub mod tabular;
 pub mod time_feature;
 pub mod time_limit;
 pub mod trajectory;
+pub mod tree;
 
 pub use dataset::{AnnotationKind, Dataset, DatasetError, LabeledState};
 pub use env::{Env, EnvFault, FaultKind, Step};
@@ -69,3 +71,4 @@ pub use tabular::{TabularConfig, TabularModel};
 pub use time_feature::TimeFeature;
 pub use time_limit::TimeLimit;
 pub use trajectory::{Trajectory, TrajectoryStep};
+pub use tree::{TreeConfig, TreeModel};

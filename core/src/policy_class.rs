@@ -10,6 +10,7 @@ use crate::mlp::{MlpConfig, MlpModel};
 use crate::policy::{FitError, LossKind, Model};
 use crate::space::Space;
 use crate::tabular::{TabularConfig, TabularModel};
+use crate::tree::{TreeConfig, TreeModel};
 
 /// A policy class and its hyper-parameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -21,11 +22,13 @@ pub enum PolicyClass {
     Linear(LinearConfig),
     /// Multi-layer perceptron with tanh hidden layers.
     Mlp(MlpConfig),
+    /// Decision trees (CART): a classification tree, or one regression tree per action dimension.
+    Tree(TreeConfig),
 }
 
 /// A policy class name that is not one of [`PolicyClass::NAMES`].
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("unknown policy class {name:?}; valid classes: tabular, linear, mlp")]
+#[error("unknown policy class {name:?}; valid classes: tabular, linear, mlp, tree")]
 pub struct UnknownPolicyClass {
     /// The name given.
     pub name: String,
@@ -33,7 +36,7 @@ pub struct UnknownPolicyClass {
 
 impl PolicyClass {
     /// The valid names.
-    pub const NAMES: [&'static str; 3] = ["tabular", "linear", "mlp"];
+    pub const NAMES: [&'static str; 4] = ["tabular", "linear", "mlp", "tree"];
 
     /// The class of this name with default hyper-parameters.
     pub fn parse(name: &str) -> Result<Self, UnknownPolicyClass> {
@@ -41,6 +44,7 @@ impl PolicyClass {
             "tabular" => Ok(PolicyClass::Tabular(TabularConfig::default())),
             "linear" => Ok(PolicyClass::Linear(LinearConfig::default())),
             "mlp" => Ok(PolicyClass::Mlp(MlpConfig::default())),
+            "tree" => Ok(PolicyClass::Tree(TreeConfig::default())),
             _ => Err(UnknownPolicyClass {
                 name: name.to_string(),
             }),
@@ -53,23 +57,26 @@ impl PolicyClass {
             PolicyClass::Tabular(_) => "tabular",
             PolicyClass::Linear(_) => "linear",
             PolicyClass::Mlp(_) => "mlp",
+            PolicyClass::Tree(_) => "tree",
         }
     }
 
-    /// The same class trained with another loss (the tabular class has none and is unchanged).
+    /// The same class trained with another loss (the tabular and tree classes have no choice of
+    /// loss and are unchanged).
     pub fn with_loss(mut self, loss: LossKind) -> Self {
         match &mut self {
-            PolicyClass::Tabular(_) => {}
+            PolicyClass::Tabular(_) | PolicyClass::Tree(_) => {}
             PolicyClass::Linear(c) => c.loss = loss,
             PolicyClass::Mlp(c) => c.loss = loss,
         }
         self
     }
 
-    /// The same class with another number of warm-refit gradient steps (no effect on tabular).
+    /// The same class with another number of warm-refit gradient steps (no effect on tabular and
+    /// tree, which take no gradient steps).
     pub fn with_refit_steps(mut self, steps: usize) -> Self {
         match &mut self {
-            PolicyClass::Tabular(_) => {}
+            PolicyClass::Tabular(_) | PolicyClass::Tree(_) => {}
             PolicyClass::Linear(c) => c.refit_steps = steps,
             PolicyClass::Mlp(c) => c.refit_steps = steps,
         }
@@ -77,7 +84,8 @@ impl PolicyClass {
     }
 
     /// A fresh, unfitted model of this class for these spaces; `seed` fixes its initialisation and
-    /// minibatches. The tabular class needs discrete observation and action spaces.
+    /// minibatches (and the order in which trees consider features). The tabular class needs
+    /// discrete observation and action spaces.
     pub fn build(
         &self,
         obs_space: &Space,
@@ -91,6 +99,9 @@ impl PolicyClass {
             PolicyClass::Linear(c) => Box::new(linear_model(c, obs_space, action_space, seed)?),
             PolicyClass::Mlp(c) => {
                 Box::new(MlpModel::new(c.clone(), obs_space, action_space, seed)?)
+            }
+            PolicyClass::Tree(c) => {
+                Box::new(TreeModel::new(c.clone(), obs_space, action_space, seed)?)
             }
         })
     }
@@ -138,7 +149,7 @@ mod tests {
             err.to_string().contains("discrete observation space"),
             "{err}"
         );
-        for name in ["linear", "mlp"] {
+        for name in ["linear", "mlp", "tree"] {
             assert!(
                 PolicyClass::parse(name)
                     .unwrap()
@@ -148,6 +159,36 @@ mod tests {
         }
         let tab = PolicyClass::parse("tabular").unwrap();
         assert!(tab.build(&Space::Discrete { n: 5 }, &act, 0).is_ok());
+    }
+
+    #[test]
+    fn tree_builds_for_box_and_discrete_observations() {
+        let tree = PolicyClass::parse("tree").unwrap();
+        assert_eq!(tree, PolicyClass::Tree(TreeConfig::default()));
+        assert_eq!(tree.to_string(), "tree");
+        for obs in [Space::uniform_box(4, -1.0, 1.0), Space::Discrete { n: 5 }] {
+            for act in [Space::Discrete { n: 2 }, Space::uniform_box(2, -1.0, 1.0)] {
+                let m = tree.build(&obs, &act, 3).unwrap();
+                let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
+                let obs0 = vec![0.0; obs.dim()];
+                assert!(act.check_action(&m.act(&obs0, &mut rng)).is_ok());
+            }
+        }
+        // Loss and refit steps do not apply to trees.
+        assert_eq!(
+            tree.clone()
+                .with_loss(LossKind::Squared)
+                .with_refit_steps(3),
+            tree
+        );
+        let bad = PolicyClass::Tree(TreeConfig {
+            min_samples_leaf: 0,
+            ..TreeConfig::default()
+        });
+        assert!(matches!(
+            bad.build(&Space::Discrete { n: 5 }, &Space::Discrete { n: 2 }, 0),
+            Err(FitError::Config(_))
+        ));
     }
 
     #[test]
@@ -166,5 +207,18 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
+        let tree: PolicyClass =
+            serde_json::from_str(r#"{"class":"tree","max_depth":null,"refit_growth":0.5}"#)
+                .unwrap();
+        match &tree {
+            PolicyClass::Tree(t) => {
+                assert_eq!(t.max_depth, None);
+                assert_eq!(t.refit_growth, 0.5);
+                assert_eq!(t.min_samples_leaf, TreeConfig::default().min_samples_leaf);
+            }
+            other => panic!("{other:?}"),
+        }
+        let s = serde_json::to_string(&tree).unwrap();
+        assert_eq!(serde_json::from_str::<PolicyClass>(&s).unwrap(), tree);
     }
 }

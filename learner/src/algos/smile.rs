@@ -125,6 +125,10 @@ mod tests {
             .iter()
             .filter(|i| out.model.act(&i.state, &mut rng) == i.action)
             .count();
-        assert!(agree * 5 > out.data.len() * 2, "{agree} of {}", out.data.len());
+        assert!(
+            agree * 5 > out.data.len() * 2,
+            "{agree} of {}",
+            out.data.len()
+        );
     }
 }

@@ -170,14 +170,13 @@ impl Ensemble {
         f: impl Fn(&mut dyn Model, &Dataset) -> Result<FitReport, FitError> + Sync,
     ) -> Result<FitReport, FitError> {
         let threads = self.threads;
-        let mut slots: Vec<(&mut Box<dyn Model>, &Dataset)> =
-            self.members.iter_mut().zip(self.data.iter()).collect();
+        let mut slots: Vec<Slot<'_>> = self.members.iter_mut().zip(self.data.iter()).collect();
         let reports: Vec<Result<FitReport, FitError>> = if threads <= 1 {
             slots.into_iter().map(|(m, d)| fit_one(&f, m, d)).collect()
         } else {
             // Member i goes to thread i % threads, so the work is balanced and each member's fit
             // depends only on its own data and seed (the result does not depend on `threads`).
-            let mut groups: Vec<Vec<(usize, (&mut Box<dyn Model>, &Dataset))>> =
+            let mut groups: Vec<Vec<(usize, Slot<'_>)>> =
                 (0..threads).map(|_| Vec::new()).collect();
             for (i, slot) in slots.drain(..).enumerate() {
                 groups[i % threads].push((i, slot));
@@ -213,6 +212,9 @@ impl Ensemble {
         Ok(total)
     }
 }
+
+/// A member and its training data, as one training thread takes them.
+type Slot<'a> = (&'a mut Box<dyn Model>, &'a Dataset);
 
 fn fit_one(
     f: &(impl Fn(&mut dyn Model, &Dataset) -> Result<FitReport, FitError> + Sync),
