@@ -79,14 +79,15 @@ async fn warm_stagger_pays_the_offline_price_per_demo_state_and_the_interactive_
     assert_eq!(u.spent, 560);
     assert_eq!(r.prices.interactive, 2 * r.prices.offline);
 
-    // "WSD (1/4)": 50 credits of one-state-per-trajectory demonstrations, then 75 queries at 2.
+    // "WSD (1/4)": a quarter of the annotations are one-state-per-trajectory demonstrations:
+    // 200 / (1 + 3 * 2) = 28 offline, then 86 queries at 2.
     let mut c = cartpole(Algo::WarmStagger, 200, 3);
     c.warm_start = WarmStart::Fraction { k: 4 };
     let r = learn(url, key.clone(), c).await.unwrap();
     r.check_usage().unwrap();
     let u = server_usage(&ts, &key, &r.run_id).await;
-    assert_eq!((u.offline_count, u.offline_cost), (50, 50));
-    assert_eq!((u.interactive_count, u.interactive_cost), (75, 150));
+    assert_eq!((u.offline_count, u.offline_cost), (28, 28));
+    assert_eq!((u.interactive_count, u.interactive_cost), (86, 172));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -280,4 +281,167 @@ async fn a_retry_after_a_lost_response_replays_and_never_pays_twice() {
     assert_eq!((u.interactive_count, u.interactive_cost), (2, 4));
     assert_eq!((u.offline_count, u.offline_cost), (2, 2));
     assert_eq!(u.spent, 6);
+}
+
+/// Labelled time steps per episode of a run's aggregate.
+fn steps_per_episode(data: &stagger_core::Dataset) -> std::collections::BTreeMap<u64, Vec<u32>> {
+    let mut m: std::collections::BTreeMap<u64, Vec<u32>> = Default::default();
+    for i in &data.items {
+        m.entry(i.episode).or_default().push(i.t);
+    }
+    m
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bootstrap_dagger_and_mftpl_with_a_narrow_learner_charge_their_labels_per_rollout() {
+    let ts = TestServer::start().await;
+    let (_, key) = ts.account("ensembles", 10_000).await;
+    let url = ts.server().grpc_url();
+    // BD-3 with the non-realizable one-layer learner of width 8 learning from the 2x64 expert.
+    let mut c = cartpole(Algo::BootstrapDagger, 120, 3);
+    c.ensemble.members = 3;
+    c.learner.hidden = Some(vec![8]);
+    c.eval.every = 60;
+    c.eval.episodes = 3;
+    let r = learn(url.clone(), key.clone(), c.clone()).await.unwrap();
+    r.check_usage().unwrap();
+    assert_eq!((r.tally.offline, r.tally.interactive), (0, 120));
+    let u = server_usage(&ts, &key, &r.run_id).await;
+    assert_eq!((u.spent, u.interactive_count), (120, 120));
+    // H = 500: one label every 500 / 50 = 10 steps of each rollout, from the rollout's offset.
+    for ts in steps_per_episode(&r.data).values() {
+        assert!(ts[0] < 10, "{ts:?}");
+        assert!(ts.windows(2).all(|w| w[1] == w[0] + 10), "{ts:?}");
+    }
+    // The same seed gives the same run.
+    let again = learn(url.clone(), key.clone(), c).await.unwrap();
+    assert_eq!(again.curve, r.curve);
+    assert!(again.model.to_safetensors().unwrap() == r.model.to_safetensors().unwrap());
+
+    // MFTPL-P with the BD run's labels (its run directory's labels.jsonl) as the pool.
+    let dir = tempfile::tempdir().unwrap();
+    outputs::write_run(dir.path(), &r, "test").unwrap();
+    let pool = dir.path().join(outputs::files::LABELS);
+    let mut m = cartpole(Algo::Mftpl, 60, 4);
+    m.ensemble.members = 2;
+    m.ensemble.perturbation = 30.0;
+    m.ensemble.pool = Some(PoolSource::File { path: pool });
+    m.learner.hidden = Some(vec![8]);
+    m.eval.every = 60;
+    m.eval.episodes = 2;
+    let r = learn(url.clone(), key.clone(), m).await.unwrap();
+    r.check_usage().unwrap();
+    assert_eq!((r.tally.offline, r.tally.interactive), (0, 60));
+
+    // MFTPL-P buying its pool: two expert trajectories offline, used only as the pool.
+    let mut m = cartpole(Algo::Mftpl, 1_040, 4);
+    m.ensemble.members = 2;
+    m.ensemble.pool = Some(PoolSource::Demos { episodes: 2 });
+    m.learner.hidden = Some(vec![4]);
+    m.eval.every = 1_000;
+    m.eval.episodes = 2;
+    let r = learn(url, key, m).await.unwrap();
+    r.check_usage().unwrap();
+    assert_eq!((r.tally.offline, r.tally.interactive), (1_000, 40));
+    assert_eq!(r.data.len(), 40, "the pool is not in the aggregate");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_ensemble_and_learner_settings_are_refused_before_any_charge() {
+    let ts = TestServer::start().await;
+    let (_, key) = ts.account("refused", 1_000).await;
+    let url = ts.server().grpc_url();
+    let dir = tempfile::tempdir().unwrap();
+    // A pool from another environment: three numbers per state, cartpole observes four.
+    let wrong = dir.path().join("pendulum-labels.jsonl");
+    let mut d = stagger_core::Dataset::new();
+    d.push(stagger_core::LabeledState {
+        state: vec![1.0, 0.0, 0.5],
+        action: stagger_core::Action::Continuous(vec![0.3]),
+        kind: stagger_core::AnnotationKind::Interactive,
+        t: 0,
+        episode: 0,
+    });
+    d.write_jsonl(std::fs::File::create(&wrong).unwrap())
+        .unwrap();
+    let cases: Vec<(RunConfig, &str)> = vec![
+        {
+            let mut c = cartpole(Algo::BootstrapDagger, 100, 0);
+            c.ensemble.members = 0;
+            (c, "at least 1 member")
+        },
+        {
+            let mut c = cartpole(Algo::Stagger, 100, 0);
+            c.learner.hidden = Some(vec![0]);
+            (c, "positive")
+        },
+        {
+            let mut c = cartpole(Algo::Mftpl, 100, 0);
+            c.ensemble.pool = Some(PoolSource::File {
+                path: dir.path().join("missing.jsonl"),
+            });
+            (c, "missing.jsonl")
+        },
+        {
+            let mut c = cartpole(Algo::Mftpl, 100, 0);
+            c.ensemble.pool = Some(PoolSource::File { path: wrong });
+            (c, "observes 4")
+        },
+        {
+            let mut c = cartpole(Algo::Mftpl, 100, 0);
+            c.ensemble.pool = Some(PoolSource::Demos { episodes: 1 });
+            (c, "pool of 1 expert trajectories")
+        },
+    ];
+    for (c, needle) in cases {
+        let e = learn(url.clone(), key.clone(), c)
+            .await
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains(needle), "{needle}: {e}");
+    }
+    assert_eq!(server_usage(&ts, &key, "").await.spent, 0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn forward_smile_and_trees_run_over_the_network() {
+    let ts = TestServer::start().await;
+    let (_, key) = ts.account("iterative", 10_000).await;
+    let url = ts.server().grpc_url();
+    // DAgger with a decision tree, Algorithm 1: one expert trajectory, then the tree's rollouts.
+    let mut c = RunConfig::new(Algo::Dagger, "cartpole", "tree", 1_500, 2);
+    c.eval.every = 500;
+    c.eval.episodes = 3;
+    let r = learn(url.clone(), key.clone(), c).await.unwrap();
+    r.check_usage().unwrap();
+    assert_eq!(r.tally.offline, 500);
+    assert_eq!(r.tally.cost(), 1_500);
+    assert!(r.final_eval.mean > 100.0, "{:?}", r.curve);
+    // Forward Training on the XOR buttons (H = 10): one policy per step, one label per step.
+    let mut f = RunConfig::new(Algo::Forward, "xor", "tabular", 100, 1);
+    f.iterative.rollouts = 4;
+    f.eval.every = 20;
+    f.eval.episodes = 10;
+    let r = learn(url.clone(), key.clone(), f).await.unwrap();
+    r.check_usage().unwrap();
+    let ts_: Vec<u32> = r.data.items.iter().map(|i| i.t).collect();
+    let h = ts_.iter().max().unwrap() + 1;
+    assert_eq!(r.tally.interactive, 4 * u64::from(h));
+    assert_eq!(
+        ts_,
+        (0..h).flat_map(|t| [t; 4]).collect::<Vec<_>>(),
+        "iteration t labels step t"
+    );
+    assert_eq!(r.stop, StopReason::Finished);
+    // SMILe on cartpole: the first iteration is the expert's rollout, every state labelled.
+    let mut s = cartpole(Algo::Smile, 700, 1);
+    s.iterative.alpha = 0.5;
+    s.eval.every = 500;
+    s.eval.episodes = 2;
+    let r = learn(url, key, s).await.unwrap();
+    r.check_usage().unwrap();
+    assert_eq!((r.tally.offline, r.tally.interactive), (0, 700));
+    let first: Vec<u32> = r.data.items[..500].iter().map(|i| i.t).collect();
+    assert_eq!(first, (0..500).collect::<Vec<_>>());
 }

@@ -1,40 +1,76 @@
 //! Several models' safetensors files as one file: every tensor of part `name` is stored as
-//! `name/<tensor>`, and each part's metadata as a JSON object under the metadata key `name`.
+//! `name/<tensor>`, and each part's metadata as a JSON object under the metadata key `name`. The
+//! header is written in sorted order (not with `safetensors::serialize`, whose header follows a
+//! `HashMap`'s random order), so the same models always give the same bytes.
 
-use std::collections::HashMap;
+use std::collections::BTreeMap;
 
 use safetensors::SafeTensors;
-use safetensors::tensor::TensorView;
+use serde_json::{Map, Value, json};
 use stagger_core::FitError;
 
 /// One file holding every part (`(name, safetensors bytes)`), with `format` in its metadata.
 pub fn bundle_safetensors(format: &str, parts: &[(String, Vec<u8>)]) -> Result<Vec<u8>, FitError> {
     let bad = |e: safetensors::SafeTensorError| FitError::Backend(format!("safetensors: {e}"));
-    let parsed: Vec<(&str, SafeTensors<'_>, HashMap<String, String>)> = parts
-        .iter()
-        .map(|(name, bytes)| {
-            let (_, meta) = SafeTensors::read_metadata(bytes).map_err(bad)?;
-            let meta = meta.metadata().clone().unwrap_or_default();
-            Ok((
-                name.as_str(),
-                SafeTensors::deserialize(bytes).map_err(bad)?,
-                meta,
-            ))
-        })
-        .collect::<Result<_, FitError>>()?;
-    let mut views: Vec<(String, TensorView<'_>)> = Vec::new();
-    let mut metadata = HashMap::new();
+    let mut metadata = BTreeMap::new();
     metadata.insert("format".to_string(), format.to_string());
     metadata.insert("parts".to_string(), parts.len().to_string());
-    for (name, tensors, meta) in &parsed {
-        for (tensor, view) in tensors.tensors() {
-            let view =
-                TensorView::new(view.dtype(), view.shape().to_vec(), view.data()).map_err(bad)?;
-            views.push((format!("{name}/{tensor}"), view));
+    // (name, dtype, shape, bytes), sorted by name.
+    let mut tensors: BTreeMap<String, (String, Vec<usize>, &[u8])> = BTreeMap::new();
+    for (name, bytes) in parts {
+        let (_, meta) = SafeTensors::read_metadata(bytes).map_err(bad)?;
+        let part_meta: BTreeMap<String, String> = meta
+            .metadata()
+            .clone()
+            .unwrap_or_default()
+            .into_iter()
+            .collect();
+        let part_meta =
+            serde_json::to_string(&part_meta).map_err(|e| FitError::Backend(e.to_string()))?;
+        metadata.insert(name.clone(), part_meta);
+        let file = SafeTensors::deserialize(bytes).map_err(bad)?;
+        for (tensor, view) in file.tensors() {
+            tensors.insert(
+                format!("{name}/{tensor}"),
+                (
+                    format!("{:?}", view.dtype()),
+                    view.shape().to_vec(),
+                    view.data(),
+                ),
+            );
         }
-        let meta = serde_json::to_string(meta).map_err(|e| FitError::Backend(e.to_string()))?;
-        metadata.insert((*name).to_string(), meta);
     }
-    views.sort_by(|a, b| a.0.cmp(&b.0));
-    safetensors::serialize(views, Some(metadata)).map_err(bad)
+    let mut header = Map::new();
+    header.insert(
+        "__metadata__".into(),
+        Value::Object(
+            metadata
+                .into_iter()
+                .map(|(k, v)| (k, Value::String(v)))
+                .collect(),
+        ),
+    );
+    let mut offset = 0usize;
+    for (name, (dtype, shape, data)) in &tensors {
+        let end = offset + data.len();
+        header.insert(
+            name.clone(),
+            json!({"dtype": dtype, "shape": shape, "data_offsets": [offset, end]}),
+        );
+        offset = end;
+    }
+    let mut head =
+        serde_json::to_vec(&Value::Object(header)).map_err(|e| FitError::Backend(e.to_string()))?;
+    while head.len() % 8 != 0 {
+        head.push(b' ');
+    }
+    let mut out = Vec::with_capacity(8 + head.len() + offset);
+    out.extend_from_slice(&(head.len() as u64).to_le_bytes());
+    out.extend_from_slice(&head);
+    for (_, _, data) in tensors.values() {
+        out.extend_from_slice(data);
+    }
+    // The file must read back as safetensors.
+    SafeTensors::deserialize(&out).map_err(bad)?;
+    Ok(out)
 }
