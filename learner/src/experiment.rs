@@ -95,6 +95,12 @@ pub fn policy_class(config: &RunConfig) -> Result<PolicyClass, LearnerError> {
             }
         }
     }
+    if config.loss.is_some() && matches!(class, PolicyClass::Tabular(_) | PolicyClass::Tree(_)) {
+        return Err(LearnerError::Config(format!(
+            "--loss applies to the mlp and linear classes; {} has no training loss to choose",
+            config.policy
+        )));
+    }
     if config.algo.forces_log_loss() {
         class = class.with_loss(LossKind::Log);
     } else if let Some(loss) = config.loss {

@@ -118,4 +118,18 @@ mod tests {
         let out = testkit::run_with(&mut ann, 40, 5, super::run).unwrap();
         assert_eq!(out.data.len(), 40);
     }
+
+    #[test]
+    fn the_mixture_output_plays_one_iterate_per_episode() {
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let mut ann = testkit::annotator(UNIT, 1_000);
+        let last = testkit::run_with(&mut ann, 12, 5, super::run).unwrap();
+        assert!(last.model.episode_policy(&mut rng).is_none());
+        let mut ann = testkit::annotator(UNIT, 1_000);
+        let mixed = testkit::run_mixture(&mut ann, 12, 5, super::run).unwrap();
+        // The same labels were bought; the returned policy draws an iterate per episode.
+        assert_eq!(mixed.data, last.data);
+        assert!(mixed.model.episode_policy(&mut rng).is_some());
+    }
 }

@@ -162,7 +162,25 @@ pub fn run_with_model(
     model: Box<dyn Model>,
     algo: impl FnOnce(&mut Session<'_>) -> Result<(), crate::error::LearnerError>,
 ) -> Result<SessionOutcome, crate::error::LearnerError> {
-    run_full(annotator, budget, seed, model, None, algo)
+    run_full(annotator, budget, seed, model, None, false, algo)
+}
+
+/// [`run_with`] keeping every iterate and returning their uniform mixture.
+pub fn run_mixture(
+    annotator: &mut InProcessAnnotator,
+    budget: u64,
+    seed: u64,
+    algo: impl FnOnce(&mut Session<'_>) -> Result<(), crate::error::LearnerError>,
+) -> Result<SessionOutcome, crate::error::LearnerError> {
+    run_full(
+        annotator,
+        budget,
+        seed,
+        Box::new(Memo::default()),
+        None,
+        true,
+        algo,
+    )
 }
 
 /// [`run_with`] selecting the returned policy on `holdout` of the labels.
@@ -179,6 +197,7 @@ pub fn run_selecting(
         seed,
         Box::new(Memo::default()),
         Some(holdout),
+        false,
         algo,
     )
 }
@@ -189,6 +208,7 @@ fn run_full(
     seed: u64,
     model: Box<dyn Model>,
     holdout: Option<f64>,
+    mixture_of_iterates: bool,
     algo: impl FnOnce(&mut Session<'_>) -> Result<(), crate::error::LearnerError>,
 ) -> Result<SessionOutcome, crate::error::LearnerError> {
     let run = annotator.open_run(&RunSpec {
@@ -215,7 +235,7 @@ fn run_full(
         refit: RefitConfig::default(),
         max_batch: 4,
         holdout,
-        mixture_of_iterates: false,
+        mixture_of_iterates,
         progress: &mut progress,
     });
     algo(&mut s)?;

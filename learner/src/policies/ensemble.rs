@@ -93,8 +93,13 @@ impl Ensemble {
 
     /// Trains the members on this many threads at most (default: the machine's cores).
     pub fn with_threads(mut self, threads: usize) -> Self {
-        self.threads = threads.clamp(1, self.members.len());
+        self.set_threads(threads);
         self
+    }
+
+    /// See [`Ensemble::with_threads`].
+    pub fn set_threads(&mut self, threads: usize) {
+        self.threads = threads.clamp(1, self.members.len());
     }
 
     /// The members.
@@ -228,6 +233,21 @@ fn fit_one(
     f(m.as_mut(), d)
 }
 
+impl Clone for Ensemble {
+    fn clone(&self) -> Self {
+        Ensemble {
+            members: self.members.iter().map(|m| m.boxed_clone()).collect(),
+            data: self.data.clone(),
+            seen: self.seen,
+            resample: self.resample.clone(),
+            combine: self.combine,
+            seed: self.seed,
+            full_fits: self.full_fits,
+            threads: self.threads,
+        }
+    }
+}
+
 impl Policy for Ensemble {
     fn act(&self, obs: &[f32], rng: &mut dyn RngCore) -> Action {
         match self.combine {
@@ -288,16 +308,7 @@ impl Model for Ensemble {
         self.train(|m, d| m.refit(d))
     }
     fn boxed_clone(&self) -> Box<dyn Model> {
-        Box::new(Ensemble {
-            members: self.members.iter().map(|m| m.boxed_clone()).collect(),
-            data: self.data.clone(),
-            seen: self.seen,
-            resample: self.resample.clone(),
-            combine: self.combine,
-            seed: self.seed,
-            full_fits: self.full_fits,
-            threads: self.threads,
-        })
+        Box::new(self.clone())
     }
     /// Every member under `member.<k>`.
     fn to_safetensors(&self) -> Result<Vec<u8>, FitError> {
