@@ -380,7 +380,8 @@ async fn a_learner_run_through_a_faulty_network_never_pays_twice_and_its_totals_
             (r.tally.offline_cost, r.tally.interactive_cost)
         );
         assert_eq!(u.spent, 240, "the whole budget was spent, once");
-        assert_eq!((r.tally.offline, r.tally.interactive), (60, 90));
+        // WSD (1/4) at C = 2: a quarter of the annotations offline, 240 / (1 + 3 * 2) = 34.
+        assert_eq!((r.tally.offline, r.tally.interactive), (34, 103));
         assert!(st.faults() > 0, "no fault was injected: {}", show(st));
         // A cut right after a whole response is retried when the next request finds the closed
         // connection first, and reconnected without an error when the client notices the close
