@@ -18,48 +18,16 @@ use std::time::Instant;
 
 use rand::RngCore;
 use stagger_core::registry;
-use stagger_core::{
-    Action, AnnotationKind, Dataset, FitError, FitReport, LabeledState, Model, Policy, PolicyClass,
-};
+use stagger_core::{Action, Dataset, FitError, FitReport, Model, Policy, PolicyClass};
 use stagger_learner::policies::{Combine, Ensemble, Resample};
+
+mod common;
+use common::dataset;
 use stagger_learner::run_loop::{Session, SessionParts};
 use stagger_learner::{
     Algo, Annotator, EvalConfig, InProcessAnnotator, NoProgress, Prices, RefitConfig, RunConfig,
     RunSpec, experiment,
 };
-
-/// Expert-labelled cartpole states from noisy expert rollouts (every 7th action wrong).
-fn dataset(n: usize) -> Dataset {
-    let mut env = registry::make_env("cartpole").expect("cartpole");
-    let expert = registry::make_expert("cartpole").expect("expert");
-    let mut data = Dataset::new();
-    let mut episode = 0u64;
-    while data.len() < n {
-        let mut obs = env.reset(episode).unwrap();
-        for t in 0.. {
-            let a = expert.act(&obs);
-            data.push(LabeledState {
-                state: obs.clone(),
-                action: a.clone(),
-                kind: AnnotationKind::Interactive,
-                t,
-                episode,
-            });
-            let act = if t % 7 == 3 {
-                Action::Discrete(1 - a.index())
-            } else {
-                a
-            };
-            let step = env.step(&act).unwrap();
-            if step.done() || data.len() >= n {
-                break;
-            }
-            obs = step.obs;
-        }
-        episode += 1;
-    }
-    data
-}
 
 fn members(class: &PolicyClass, k: usize) -> Vec<Box<dyn Model>> {
     let entry = registry::env_entry("cartpole").expect("cartpole");

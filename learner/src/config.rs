@@ -429,6 +429,21 @@ pub struct LearnerSettings {
     pub epochs: Option<usize>,
 }
 
+impl LearnerSettings {
+    /// Overrides a class's learning rate, batch size and epochs with the ones given.
+    pub fn apply_optimiser(&self, lr: &mut f64, batch_size: &mut usize, epochs: &mut usize) {
+        if let Some(v) = self.lr {
+            *lr = v;
+        }
+        if let Some(v) = self.batch_size {
+            *batch_size = v;
+        }
+        if let Some(v) = self.epochs {
+            *epochs = v;
+        }
+    }
+}
+
 /// Warm-Stagger's offline start.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case")]

@@ -65,29 +65,13 @@ pub fn policy_class(config: &RunConfig) -> Result<PolicyClass, LearnerError> {
             if let Some(hidden) = &l.hidden {
                 c.hidden = hidden.clone();
             }
-            if let Some(lr) = l.lr {
-                c.lr = lr;
-            }
-            if let Some(b) = l.batch_size {
-                c.batch_size = b;
-            }
-            if let Some(e) = l.epochs {
-                c.fit_epochs = e;
-            }
+            l.apply_optimiser(&mut c.lr, &mut c.batch_size, &mut c.fit_epochs);
         }
         PolicyClass::Linear(c) => {
             if l.papers || l.hidden.is_some() {
                 return only("--hidden / --papers-learner", "mlp");
             }
-            if let Some(lr) = l.lr {
-                c.lr = lr;
-            }
-            if let Some(b) = l.batch_size {
-                c.batch_size = b;
-            }
-            if let Some(e) = l.epochs {
-                c.fit_epochs = e;
-            }
+            l.apply_optimiser(&mut c.lr, &mut c.batch_size, &mut c.fit_epochs);
         }
         _ => {
             if l != &crate::config::LearnerSettings::default() {

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 
 use safetensors::SafeTensors;
 use serde_json::{Map, Value, json};
-use stagger_core::FitError;
+use stagger_core::{FitError, Model};
 
 /// One file holding every part (`(name, safetensors bytes)`), with `format` in its metadata.
 pub fn bundle_safetensors(format: &str, parts: &[(String, Vec<u8>)]) -> Result<Vec<u8>, FitError> {
@@ -73,4 +73,17 @@ pub fn bundle_safetensors(format: &str, parts: &[(String, Vec<u8>)]) -> Result<V
     // The file must read back as safetensors.
     SafeTensors::deserialize(&out).map_err(bad)?;
     Ok(out)
+}
+
+/// The models' files as one, model `i` under `{prefix}.{i}`.
+pub fn bundle_models<'a>(
+    format: &str,
+    prefix: &str,
+    models: impl IntoIterator<Item = (usize, &'a dyn Model)>,
+) -> Result<Vec<u8>, FitError> {
+    let parts = models
+        .into_iter()
+        .map(|(i, m)| Ok((format!("{prefix}.{i}"), m.to_safetensors()?)))
+        .collect::<Result<Vec<_>, FitError>>()?;
+    bundle_safetensors(format, &parts)
 }

@@ -22,7 +22,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Poisson};
 use stagger_core::{Action, Dataset, FitError, FitReport, Model, Policy};
 
-use super::bundle_safetensors;
+use super::bundle_models;
 use crate::seeds::{derive_seed, stream};
 
 /// How each member's training data is drawn from the aggregate.
@@ -312,22 +312,18 @@ impl Model for Ensemble {
     }
     /// Every member under `member.<k>`.
     fn to_safetensors(&self) -> Result<Vec<u8>, FitError> {
-        let parts = self
-            .members
-            .iter()
-            .enumerate()
-            .map(|(k, m)| Ok((format!("member.{k}"), m.to_safetensors()?)))
-            .collect::<Result<Vec<_>, FitError>>()?;
         let kind = match self.resample {
             Resample::Bootstrap => "bootstrap",
             Resample::Perturb { .. } => "perturb",
         };
-        bundle_safetensors(
-            &format!(
-                "stagger-ensemble/v1 resample={kind} combine={:?}",
-                self.combine
-            ),
-            &parts,
+        let format = format!(
+            "stagger-ensemble/v1 resample={kind} combine={:?}",
+            self.combine
+        );
+        bundle_models(
+            &format,
+            "member",
+            self.members.iter().map(|m| m.as_ref()).enumerate(),
         )
     }
 }

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use rand::{Rng, RngCore};
 use stagger_core::{Action, Dataset, FitError, FitReport, Model, Policy};
 
-use super::bundle_safetensors;
+use super::bundle_models;
 
 /// When the mixture draws its component.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -119,18 +119,16 @@ impl Model for Mixture {
     }
     /// Every member under `member.<i>`, with the weights in the metadata of the parts' order.
     fn to_safetensors(&self) -> Result<Vec<u8>, FitError> {
-        let parts = self
-            .members
-            .iter()
-            .enumerate()
-            .map(|(i, m)| Ok((format!("member.{i}"), m.to_safetensors()?)))
-            .collect::<Result<Vec<_>, FitError>>()?;
         let format = format!(
             "stagger-mixture/v1 weights={:?} draw={:?}",
             self.weights(),
             self.draw
         );
-        bundle_safetensors(&format, &parts)
+        bundle_models(
+            &format,
+            "member",
+            self.members.iter().map(|m| m.as_ref()).enumerate(),
+        )
     }
 }
 

@@ -13,7 +13,7 @@ mod ensemble;
 mod mixture;
 mod per_step;
 
-pub use bundle::bundle_safetensors;
+pub use bundle::{bundle_models, bundle_safetensors};
 pub use ensemble::{Combine, Ensemble, Resample};
 pub use mixture::{Draw, Mixture};
 pub use per_step::PerStep;

@@ -4,7 +4,7 @@
 use rand::RngCore;
 use stagger_core::{Action, Dataset, FitError, FitReport, Model, Policy};
 
-use super::bundle_safetensors;
+use super::bundle_models;
 
 /// One model per time step `0..H`, all of one class.
 pub struct PerStep {
@@ -104,14 +104,14 @@ impl Model for PerStep {
     }
     /// Every fitted step's model under `step.<t>`.
     fn to_safetensors(&self) -> Result<Vec<u8>, FitError> {
-        let parts = self
-            .steps
-            .iter()
-            .enumerate()
-            .filter_map(|(t, m)| m.as_ref().map(|m| (t, m)))
-            .map(|(t, m)| Ok((format!("step.{t}"), m.to_safetensors()?)))
-            .collect::<Result<Vec<_>, FitError>>()?;
-        bundle_safetensors("stagger-per-step/v1", &parts)
+        bundle_models(
+            "stagger-per-step/v1",
+            "step",
+            self.steps
+                .iter()
+                .enumerate()
+                .filter_map(|(t, m)| m.as_deref().map(|m| (t, m))),
+        )
     }
 }
 
