@@ -15,6 +15,7 @@
 //! - `encoding`: states to network inputs (one-hot, standardisation statistics).
 //! - `head`: network outputs to actions and per-item losses.
 //! - `network`: the plain-Rust inference network shared with the experts.
+//! - `kernel`: its dense-layer kernel (AVX-512, AVX2 or portable, chosen at run time).
 //! - `train`: candle variables, initialisation, optimiser, fits and refits.
 //! - `model`: [`MlpModel`] and its `Policy` and `Model` implementations.
 //! - `export`: saving in the experts' safetensors format.
@@ -23,6 +24,7 @@ mod config;
 mod encoding;
 mod export;
 mod head;
+mod kernel;
 mod model;
 pub(crate) mod network;
 mod train;

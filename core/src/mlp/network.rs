@@ -2,11 +2,14 @@
 //! the trained policy's snapshot ([`super::MlpModel`]) and the loaded experts
 //! ([`crate::sb2::MlpExpert`]), so that a learned policy and its exported file act alike.
 //!
-//! Every weight matrix is row-major `[out, in]` in `f32`, as stored in the files, so one layer over a
-//! batch is a sequence of contiguous dot products; scratch buffers are thread-local so that
-//! labelling does not allocate once warmed up. A state's output does not depend on the batch it is
-//! computed in nor on its position there: expert labels must be reproducible however they are
-//! batched.
+//! Weight matrices are stored as in the files, row-major `[out, in]`, and kept a second time
+//! in blocks of [`LANES`] outputs, `[block][in][lane]`: a layer then computes [`LANES`] outputs of
+//! several states at once, `acc[o] = bias[o]`, then `acc[o] = fma(x[i], w[o][i], acc[o])` for `i = 0,
+//! 1, ...`, in vector registers across the outputs. Each output is summed sequentially over its
+//! inputs with fused multiply-adds, each correctly rounded, so a state's output is the same bits
+//! whatever the batch it is computed in, its position there, and the instruction set the kernel runs
+//! with (see [`super::kernel`]). Scratch buffers are thread-local, so labelling does not allocate
+//! once warmed up.
 
 use std::cell::RefCell;
 
@@ -51,12 +54,19 @@ impl ObsNorm {
     }
 }
 
+use super::kernel::{self, Isa, LANES};
+
 /// One dense layer, weights row-major `[out, in]`.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct Dense {
     weight: Vec<f32>,
     bias: Vec<f32>,
     input: usize,
+    /// The weights by blocks of [`LANES`] outputs: block `k` holds `w[o][i]` for `o` in
+    /// `16k..16k+16` at `[k][i][o - 16k]`, zero beyond the last output.
+    blocks: Vec<f32>,
+    /// `bias` padded with zeros to whole blocks.
+    bias_padded: Vec<f32>,
 }
 
 impl Dense {
@@ -65,10 +75,23 @@ impl Dense {
     /// Panics if the lengths do not match (callers check shapes when loading).
     pub(crate) fn new(weight: Vec<f32>, bias: Vec<f32>, input: usize) -> Self {
         assert_eq!(weight.len(), input * bias.len(), "weight shape");
+        let out = bias.len();
+        let padded = out.div_ceil(LANES) * LANES;
+        let mut blocks = vec![0.0; input * padded];
+        for o in 0..out {
+            let (k, lane) = (o / LANES, o % LANES);
+            for i in 0..input {
+                blocks[(k * input + i) * LANES + lane] = weight[o * input + i];
+            }
+        }
+        let mut bias_padded = bias.clone();
+        bias_padded.resize(padded, 0.0);
         Self {
             weight,
             bias,
             input,
+            blocks,
+            bias_padded,
         }
     }
 
@@ -92,34 +115,21 @@ impl Dense {
         self.bias.len()
     }
 
-    /// `out[b, o] = act(W[o, :] . x[b, :] + bias[o])` for every row `b` of the batch.
+    /// `out[b, o] = act(bias[o] + sum_i x[b, i] * W[o, i])` for every row `b` of the batch, with
+    /// the best kernel this CPU runs.
     fn apply(&self, x: &[f32], batch: usize, out: &mut [f32], tanh: bool) {
-        let (n_in, n_out) = (self.input, self.output());
-        let mut bi = 0;
-        // Four batch rows at a time: each weight row is loaded once for four dot products.
-        while bi + 4 <= batch {
-            let rows: [&[f32]; 4] = std::array::from_fn(|k| &x[(bi + k) * n_in..][..n_in]);
-            for (o, (wr, bias)) in self.weight.chunks_exact(n_in).zip(&self.bias).enumerate() {
-                let d = dot4(wr, rows);
-                for (k, v) in d.iter().enumerate() {
-                    out[(bi + k) * n_out + o] = v + bias;
-                }
-            }
-            bi += 4;
-        }
-        for bi in bi..batch {
-            let xr = &x[bi * n_in..(bi + 1) * n_in];
-            let orow = &mut out[bi * n_out..(bi + 1) * n_out];
-            for (o, (wr, bias)) in self.weight.chunks_exact(n_in).zip(&self.bias).enumerate() {
-                orow[o] = dot(wr, xr) + bias;
-            }
-        }
-        if tanh {
-            // A separate pass over the whole batch so that the rational tanh vectorises.
-            for v in out[..batch * n_out].iter_mut() {
-                *v = fast_tanh(*v);
-            }
-        }
+        self.apply_with(Isa::best(), x, batch, out, tanh);
+    }
+
+    /// [`Dense::apply`] with a given kernel.
+    fn apply_with(&self, isa: Isa, x: &[f32], batch: usize, out: &mut [f32], tanh: bool) {
+        let layer = kernel::Layer {
+            blocks: &self.blocks,
+            bias: &self.bias_padded,
+            input: self.input,
+            output: self.output(),
+        };
+        kernel::dense(isa, &layer, x, batch, out, tanh);
     }
 }
 
@@ -200,37 +210,6 @@ impl Network {
     }
 }
 
-/// Four dot products of `w` with four rows, with the same summation order as [`dot`] so that a
-/// state's label does not depend on its position in a batch.
-#[inline]
-fn dot4(w: &[f32], rows: [&[f32]; 4]) -> [f32; 4] {
-    let mut acc = [[0.0f32; 8]; 4];
-    let [r0, r1, r2, r3] = rows;
-    let chunks = w
-        .chunks_exact(8)
-        .zip(r0.chunks_exact(8))
-        .zip(r1.chunks_exact(8))
-        .zip(r2.chunks_exact(8))
-        .zip(r3.chunks_exact(8));
-    for ((((wc, c0), c1), c2), c3) in chunks {
-        for k in 0..8 {
-            acc[0][k] += wc[k] * c0[k];
-            acc[1][k] += wc[k] * c1[k];
-            acc[2][k] += wc[k] * c2[k];
-            acc[3][k] += wc[k] * c3[k];
-        }
-    }
-    let n = w.len() / 8 * 8;
-    std::array::from_fn(|j| {
-        let a = &acc[j];
-        let mut s = ((a[0] + a[4]) + (a[1] + a[5])) + ((a[2] + a[6]) + (a[3] + a[7]));
-        for (x, y) in w[n..].iter().zip(&rows[j][n..]) {
-            s += x * y;
-        }
-        s
-    })
-}
-
 /// `tanh` for f32 as a clamped rational function (the minimax approximation Eigen uses for
 /// `tanh` on floats): a few ulp from the exact value, branch-free, so a loop over it vectorises.
 /// libm's `tanhf` was most of the cost of a label.
@@ -266,25 +245,6 @@ pub fn fast_tanh(x: f32) -> f32 {
     if tiny { x } else { p / q }
 }
 
-/// Dot product with eight independent accumulators so that the compiler can vectorise it.
-#[inline]
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let ca = a.chunks_exact(8);
-    let cb = b.chunks_exact(8);
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for k in 0..8 {
-            acc[k] += x[k] * y[k];
-        }
-    }
-    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
-    for (x, y) in ra.iter().zip(rb) {
-        s += x * y;
-    }
-    s
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -304,28 +264,46 @@ mod tests {
         assert!(worst < 1e-6, "max error {worst}");
     }
 
-    #[test]
-    fn dot4_sums_like_dot() {
-        let w: Vec<f32> = (0..70).map(|i| (i as f32 * 0.37).cos()).collect();
-        let rows: Vec<Vec<f32>> = (0..4)
-            .map(|r| {
-                (0..70)
-                    .map(|i| ((i * (r + 2)) as f32 * 0.11).sin())
-                    .collect()
+    /// The reference: each output summed in input order with fused multiply-adds, as the kernel
+    /// does, one scalar at a time.
+    fn naive(layer: &Dense, x: &[f32]) -> Vec<f32> {
+        (0..layer.output())
+            .map(|o| {
+                let row = &layer.weight()[o * layer.input()..][..layer.input()];
+                row.iter()
+                    .zip(x)
+                    .fold(layer.bias()[o], |acc, (w, xi)| xi.mul_add(*w, acc))
             })
-            .collect();
-        let d = dot4(&w, std::array::from_fn(|k| rows[k].as_slice()));
-        for k in 0..4 {
-            assert_eq!(d[k].to_bits(), dot(&w, &rows[k]).to_bits());
-        }
+            .collect()
     }
 
     #[test]
-    fn dot_matches_naive_sum() {
-        let a: Vec<f32> = (0..19).map(|i| i as f32 * 0.5 - 3.0).collect();
-        let b: Vec<f32> = (0..19).map(|i| (i as f32).sin()).collect();
-        let naive: f32 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
-        assert!((dot(&a, &b) - naive).abs() < 1e-4);
+    fn the_kernel_computes_the_sequential_sums_bit_for_bit() {
+        let values = |n: usize, k: f32| (0..n).map(|i| (i as f32 * k).sin()).collect::<Vec<_>>();
+        for (n_in, n_out) in [(4, 64), (28, 64), (64, 2), (3, 17), (1, 1), (64, 33)] {
+            let layer = Dense::new(values(n_in * n_out, 0.37), values(n_out, 0.71), n_in);
+            for batch in [1, 3, 8, 9, 17] {
+                let x = values(batch * n_in, 1.9);
+                for isa in Isa::available() {
+                    let mut out = vec![0.0; batch * n_out];
+                    layer.apply_with(isa, &x, batch, &mut out, false);
+                    for (row, got) in x.chunks_exact(n_in).zip(out.chunks_exact(n_out)) {
+                        let want = naive(&layer, row);
+                        let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+                        assert_eq!(
+                            bits(got),
+                            bits(&want),
+                            "{isa:?} {n_in}x{n_out} batch {batch}"
+                        );
+                    }
+                    let mut tanh = vec![0.0; batch * n_out];
+                    layer.apply_with(isa, &x, batch, &mut tanh, true);
+                    let want: Vec<u32> = out.iter().map(|v| fast_tanh(*v).to_bits()).collect();
+                    let got: Vec<u32> = tanh.iter().map(|v| v.to_bits()).collect();
+                    assert_eq!(got, want, "{isa:?} tanh");
+                }
+            }
+        }
     }
 
     #[test]
@@ -339,7 +317,7 @@ mod tests {
             ],
             Some(ObsNorm::new(values(n_in, 0.2), vec![0.5; n_in], 1e-8, 5.0)),
         );
-        let batch = 7;
+        let batch = 19;
         let inputs: Vec<f32> = values(batch * n_in, 1.3).iter().map(|v| v * 4.0).collect();
         let mut out = vec![0.0; batch * 2];
         net.forward_batch_into(&inputs, batch, &mut out);

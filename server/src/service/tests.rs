@@ -226,35 +226,67 @@ async fn dashboard_queries_come_from_the_ledger_and_respect_ownership() {
     ));
 }
 
+/// Ant's real expert, except that it answers a non-finite torque on states whose first number is
+/// at least 1e30. The built-in MLP experts cannot give such an answer on a finite state any more
+/// (their fixed-order fused multiply-adds never form `inf - inf`, and tanh bounds what follows);
+/// an expert of another kind can, and the server must refuse its answer.
+struct NonFiniteOnHugeStates(Arc<dyn stagger_core::Expert>);
+
+impl stagger_core::Expert for NonFiniteOnHugeStates {
+    fn observation_space(&self) -> &stagger_core::Space {
+        self.0.observation_space()
+    }
+    fn action_space(&self) -> &stagger_core::Space {
+        self.0.action_space()
+    }
+    fn act(&self, obs: &[f32]) -> stagger_core::Action {
+        match self.0.act(obs) {
+            stagger_core::Action::Continuous(mut v) if obs[0] >= 1e30 => {
+                v[0] = f32::NAN;
+                stagger_core::Action::Continuous(v)
+            }
+            a => a,
+        }
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_label_that_is_not_an_action_is_refused_and_never_charged() {
     let dir = tempfile::tempdir().unwrap();
-    let s = service_with(dir.path(), &["ant-bullet"], |_| {});
-    let expert = s.catalog_ref().expert("ant-bullet").unwrap().expert.clone();
+    let real = stagger_core::registry::make_expert("ant-bullet").unwrap();
+    let expert: Arc<dyn stagger_core::Expert> = Arc::new(NonFiniteOnHugeStates(real.clone()));
+    let catalog = Catalog::new().with_expert(crate::catalog::ExpertSpec::new(
+        "ant-bullet",
+        None,
+        "ant's expert, non-finite on huge states",
+        expert.clone(),
+    ));
+    let s = service_over(dir.path(), catalog, |_| {});
     let (low, high) = match expert.observation_space() {
         stagger_core::Space::Box { low, high } => (low.clone(), high.clone()),
         other => panic!("ant-bullet observes a box, not {other:?}"),
     };
     let dim = low.len();
-    // Most of its observation space is unbounded, so states of magnitude near f32::MAX there are
-    // valid inputs; on some of them the network's answer is not finite.
     let bounded = |j: usize| low[j].is_finite() && high[j].is_finite();
-    let extreme: Vec<Vec<f32>> = (0..32u32)
-        .map(|i| {
-            (0..dim)
-                .map(|j| match (bounded(j), (i >> (j % 5)) & 1 == 1) {
-                    (true, _) => (low[j] + high[j]) / 2.0,
-                    (false, true) => 3.4e38,
-                    (false, false) => -3.4e38,
-                })
-                .collect()
+    assert!(!bounded(0), "ant's first observation is unbounded");
+    // A valid, huge state: the real expert still answers an action on it (the new kernel's answer
+    // stays finite), the faulty one does not.
+    let bad: Vec<f32> = (0..dim)
+        .map(|j| {
+            if bounded(j) {
+                (low[j] + high[j]) / 2.0
+            } else {
+                3.4e38
+            }
         })
         .collect();
-    let bad = extreme
-        .iter()
-        .find(|x| expert.action_space().check_action(&expert.act(x)).is_err())
-        .expect("some extreme state gives an invalid action")
-        .clone();
+    assert!(real.action_space().check_action(&real.act(&bad)).is_ok());
+    assert!(
+        expert
+            .action_space()
+            .check_action(&expert.act(&bad))
+            .is_err()
+    );
     let good: Vec<f32> = (0..dim)
         .map(|j| {
             if bounded(j) {
