@@ -2,7 +2,7 @@
 //! refit at 1k, 5k and 20k labelled states (it must not grow with the dataset), and `act`.
 //!
 //! Run with `cargo bench -p stagger-core --bench fit` (add `-- --quick` for a short run). Tiny matmuls
-//! are much cheaper single-threaded in candle: compare with `RAYON_NUM_THREADS=1`.
+//! are measured beside candle by `--bench train`.
 
 use std::hint::black_box;
 

@@ -9,8 +9,8 @@
 //!   demonstrations ([`DemoMode`], [`DemoStep`], [`DemoTrajectory`]).
 //! - [`policy`]: the [`Policy`] and [`Model`] (fitting oracle) traits.
 //! - [`policy_class`]: the policy classes by name, building a [`Model`] for a pair of spaces.
-//! - [`tabular`], [`linear`], [`mlp`], [`tree`]: the four classes (linear and MLP share the candle
-//!   code; decision trees are `smartcore`'s CART trees).
+//! - [`tabular`], [`linear`], [`mlp`], [`tree`]: the four classes (linear and MLP share one training
+//!   path; decision trees are `smartcore`'s CART trees).
 //! - [`trajectory`]: seeded episodes with JSON-lines save/load.
 //! - [`rollout`](mod@rollout): running a policy in an environment; an expert as a policy.
 //! - [`evaluate`](mod@evaluate): returns with mean, std and bootstrap interval; plain losses on datasets.

@@ -149,9 +149,3 @@ pub enum FitError {
     #[error("invalid policy configuration: {0}")]
     Config(String),
 }
-
-impl From<candle_core::Error> for FitError {
-    fn from(e: candle_core::Error) -> Self {
-        FitError::Backend(e.to_string())
-    }
-}

@@ -1,4 +1,4 @@
-//! The MLP policy class (tanh hidden layers, Adam), trained with candle on the CPU.
+//! The MLP policy class (tanh hidden layers, Adam), trained on the CPU by hand-written passes.
 //!
 //! The linear class is this model without hidden layers (see [`crate::linear`]). Discrete actions use a
 //! categorical head; continuous actions a Gaussian head with a state-independent log-std, trained by
@@ -6,9 +6,9 @@
 //! are one-hot encoded; box observations are standardised with statistics taken at the first
 //! (from-scratch) fit and kept through warm refits, so a warm refit never moves the input scale.
 //!
-//! Training runs in candle; `act` runs a plain-Rust copy of the parameters taken after every fit, since
-//! a single state through candle costs several tensor allocations per layer. That copy is the same
-//! network type, in the same layout, as the loaded experts ([`crate::sb2`]), so a policy saved with
+//! Training runs its own forward and backward passes over a flat parameter vector (see `train`);
+//! `act` runs the inference network built from a copy of the parameters taken after every fit. That
+//! copy is the same network type, in the same layout, as the loaded experts ([`crate::sb2`]), so a policy saved with
 //! `to_safetensors` and loaded as an expert gives the same outputs bit for bit.
 //!
 //! - `config`: [`MlpConfig`] and [`Normalization`].
@@ -16,7 +16,7 @@
 //! - `head`: network outputs to actions and per-item losses.
 //! - `network`: the plain-Rust inference network shared with the experts.
 //! - `kernel`: its dense-layer kernel (AVX-512, AVX2 or portable, chosen at run time).
-//! - `train`: candle variables, initialisation, optimiser, fits and refits.
+//! - `train`: parameters, initialisation, forward and backward passes, AdamW, fits and refits.
 //! - `model`: [`MlpModel`] and its `Policy` and `Model` implementations.
 //! - `export`: saving in the experts' safetensors format.
 

@@ -1,6 +1,5 @@
 //! The MLP model: its spaces, parameters and snapshot, and the [`Policy`] and [`Model`] interfaces.
 
-use candle_nn::AdamW;
 use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -8,7 +7,7 @@ use super::config::MlpConfig;
 use super::encoding::{Encoding, identity_norm};
 use super::head::{Head, softmax};
 use super::network::{Network, ObsNorm};
-use super::train::Params;
+use super::train::{Adam, Params};
 use crate::dataset::{Dataset, LabeledState};
 use crate::policy::{FitError, FitReport, Model, Policy};
 use crate::seed::model_batch_seed;
@@ -34,7 +33,7 @@ pub struct MlpModel {
     /// Box input standardisation, set by a from-scratch fit and kept by warm refits.
     pub(super) norm: ObsNorm,
     pub(super) params: Params,
-    pub(super) opt: AdamW,
+    pub(super) opt: Adam,
     /// Minibatch sampler; reseeded by `fit`, continued by `refit`.
     pub(super) rng: ChaCha8Rng,
     pub(super) snapshot: Snapshot,
@@ -79,8 +78,8 @@ impl MlpModel {
         };
         let norm = identity_norm(encoding.width());
         let params = Params::init(&config, &encoding, &head, seed)?;
-        let opt = params.optimizer(&config)?;
-        let snapshot = params.snapshot()?;
+        let opt = Adam::new(params.values.len(), &config);
+        let snapshot = params.snapshot();
         Ok(Self {
             config,
             obs_space: obs_space.clone(),
@@ -180,10 +179,10 @@ impl MlpModel {
         Ok(())
     }
 
-    /// A deep copy whose Adam moments start afresh (candle's optimiser does not expose them).
+    /// A deep copy, Adam moments included.
     fn deep_clone(&self) -> Result<Self, FitError> {
-        let params = self.params.deep_copy()?;
-        let opt = params.optimizer(&self.config)?;
+        let params = self.params.clone();
+        let opt = self.opt.clone();
         Ok(Self {
             config: self.config.clone(),
             obs_space: self.obs_space.clone(),
@@ -230,11 +229,9 @@ impl Model for MlpModel {
         self.train_warm(data)
     }
 
-    /// A deep copy of the parameters, normaliser and minibatch generator. The Adam moments start
-    /// afresh in the copy (candle's optimiser does not expose them).
+    /// A deep copy of the parameters, Adam moments, normaliser and minibatch generator.
     fn boxed_clone(&self) -> Box<dyn Model> {
-        // Copying CPU tensors of a shape that already exists cannot fail.
-        Box::new(self.deep_clone().expect("copying CPU tensors"))
+        Box::new(self.deep_clone().expect("copying vectors"))
     }
 
     /// The parameters in the experts' `sb2-mlp-actor/v1` layout (`layers.{i}.weight` `[out, in]`,

@@ -381,7 +381,6 @@ impl Endpoint {
 }
 
 fn main() -> Result<()> {
-    single_threaded_matmul_by_default();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -507,17 +506,6 @@ impl Progress for FinishingBar {
 impl Drop for FinishingBar {
     fn drop(&mut self) {
         self.0.finish("done");
-    }
-}
-
-/// Candle's matmul reads `RAYON_NUM_THREADS`; for the learner's tiny models one thread is about twice
-/// as fast as two (see `.cargo/config.toml`). Set it for an installed binary too, unless the user did.
-#[allow(unsafe_code)]
-fn single_threaded_matmul_by_default() {
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        // SAFETY: called first thing in `main`, before any other thread exists, so nothing can read
-        // the environment concurrently.
-        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
     }
 }
 
