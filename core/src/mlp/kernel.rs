@@ -14,6 +14,20 @@ use super::network::fast_tanh;
 /// Outputs per block: one AVX-512 register, two AVX2 registers.
 pub(crate) const LANES: usize = 16;
 
+/// The `[block][inner][LANES]` layout of an `outer x inner` matrix given by `w(o, i)`, zero beyond
+/// the last row `o`.
+pub(crate) fn blocks(outer: usize, inner: usize, w: impl Fn(usize, usize) -> f32) -> Vec<f32> {
+    let padded = outer.div_ceil(LANES) * LANES;
+    let mut blocks = vec![0.0f32; inner * padded];
+    for o in 0..outer {
+        let (k, lane) = (o / LANES, o % LANES);
+        for i in 0..inner {
+            blocks[(k * inner + i) * LANES + lane] = w(o, i);
+        }
+    }
+    blocks
+}
+
 /// A layer as the kernel reads it.
 pub(crate) struct Layer<'a> {
     /// `[block][input][LANES]`, zero beyond the last output.

@@ -77,13 +77,7 @@ impl Dense {
         assert_eq!(weight.len(), input * bias.len(), "weight shape");
         let out = bias.len();
         let padded = out.div_ceil(LANES) * LANES;
-        let mut blocks = vec![0.0; input * padded];
-        for o in 0..out {
-            let (k, lane) = (o / LANES, o % LANES);
-            for i in 0..input {
-                blocks[(k * input + i) * LANES + lane] = weight[o * input + i];
-            }
-        }
+        let blocks = kernel::blocks(out, input, |o, i| weight[o * input + i]);
         let mut bias_padded = bias.clone();
         bias_padded.resize(padded, 0.0);
         Self {

@@ -261,13 +261,7 @@ fn matmul(
     out: &mut [f32],
 ) {
     let padded = outer.div_ceil(LANES) * LANES;
-    let mut blocks = vec![0.0f32; inner * padded];
-    for o in 0..outer {
-        let (k, lane) = (o / LANES, o % LANES);
-        for i in 0..inner {
-            blocks[(k * inner + i) * LANES + lane] = w(o, i);
-        }
-    }
+    let blocks = kernel::blocks(outer, inner, w);
     let mut b = vec![0.0f32; padded];
     if let Some(bias) = bias {
         b[..outer].copy_from_slice(bias);
