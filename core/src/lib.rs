@@ -11,6 +11,7 @@
 //! - [`policy_class`]: the policy classes by name, building a [`Model`] for a pair of spaces.
 //! - [`tabular`], [`linear`], [`mlp`], [`tree`]: the four classes (linear and MLP share one training
 //!   path; decision trees are `smartcore`'s CART trees).
+//! - [`tensor_file`]: canonical safetensors files (the same values give the same bytes).
 //! - [`trajectory`]: seeded episodes with JSON-lines save/load.
 //! - [`rollout`](mod@rollout): running a policy in an environment; an expert as a policy.
 //! - [`evaluate`](mod@evaluate): returns with mean, std and bootstrap interval; plain losses on datasets.
@@ -41,6 +42,7 @@ pub mod sb2;
 pub mod seed;
 pub mod space;
 pub mod tabular;
+pub mod tensor_file;
 pub mod time_feature;
 pub mod time_limit;
 pub mod trajectory;

@@ -486,37 +486,23 @@ impl Model for TreeModel {
 /// The `format` of [`TreeModel::to_safetensors`]'s document and metadata.
 const FORMAT: &str = "stagger-tree/v1";
 
-/// A safetensors file of one U8 tensor and string metadata, with a canonical header (sorted metadata,
-/// fixed key order) so that the same trees give the same bytes.
+/// A safetensors file of one U8 tensor and string metadata, canonical (see [`crate::tensor_file`]).
 fn u8_safetensors(
     name: &str,
     bytes: &[u8],
     meta: &BTreeMap<&str, String>,
 ) -> Result<Vec<u8>, FitError> {
-    use serde_json::{Map, Value, json};
-    let mut header = Map::new();
-    header.insert(
-        "__metadata__".into(),
-        Value::Object(
-            meta.iter()
-                .map(|(k, v)| (k.to_string(), Value::String(v.clone())))
-                .collect(),
-        ),
-    );
-    header.insert(
-        name.into(),
-        json!({"dtype": "U8", "shape": [bytes.len()], "data_offsets": [0, bytes.len()]}),
-    );
-    let mut head =
-        serde_json::to_vec(&Value::Object(header)).map_err(|e| FitError::Backend(e.to_string()))?;
-    while head.len() % 8 != 0 {
-        head.push(b' ');
-    }
-    let mut out = Vec::with_capacity(8 + head.len() + bytes.len());
-    out.extend_from_slice(&(head.len() as u64).to_le_bytes());
-    out.extend_from_slice(&head);
-    out.extend_from_slice(bytes);
-    Ok(out)
+    let tensor = crate::tensor_file::RawTensor {
+        name: name.to_string(),
+        dtype: "U8",
+        shape: vec![bytes.len()],
+        data: bytes.into(),
+    };
+    let meta = meta
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.clone()))
+        .collect();
+    crate::tensor_file::canonical_safetensors(&[tensor], &meta)
 }
 
 #[cfg(test)]

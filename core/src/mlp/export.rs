@@ -9,6 +9,7 @@ use super::head::Head;
 use super::model::MlpModel;
 use crate::policy::FitError;
 use crate::space::Space;
+use crate::tensor_file::{RawTensor, canonical_safetensors};
 
 impl MlpModel {
     /// The bytes of [`crate::policy::Model::to_safetensors`]: the snapshot's layers as they are
@@ -95,26 +96,12 @@ impl MlpModel {
     }
 }
 
-/// Serialises F32 tensors (name, shape, values) and string metadata to safetensors bytes. Written
-/// here rather than with `safetensors::serialize`, whose header follows a `HashMap`'s random order:
-/// the same parameters must give the same bytes.
+/// F32 tensors (name, shape, values) and string metadata as canonical safetensors bytes.
 pub(crate) fn safetensors_bytes(
     tensors: &[(&str, Vec<usize>, &[f32])],
     meta: HashMap<String, String>,
 ) -> Result<Vec<u8>, FitError> {
-    use serde_json::{Map, Value, json};
-    let mut header = Map::new();
-    header.insert(
-        "__metadata__".into(),
-        Value::Object(
-            meta.into_iter()
-                .collect::<std::collections::BTreeMap<_, _>>()
-                .into_iter()
-                .map(|(k, v)| (k, Value::String(v)))
-                .collect(),
-        ),
-    );
-    let mut offset = 0usize;
+    let mut raw = Vec::with_capacity(tensors.len());
     for (name, shape, values) in tensors {
         if shape.iter().product::<usize>() != values.len() {
             return Err(FitError::Backend(format!(
@@ -122,25 +109,12 @@ pub(crate) fn safetensors_bytes(
                 values.len()
             )));
         }
-        let end = offset + 4 * values.len();
-        header.insert(
-            name.to_string(),
-            json!({"dtype": "F32", "shape": shape, "data_offsets": [offset, end]}),
-        );
-        offset = end;
+        raw.push(RawTensor {
+            name: name.to_string(),
+            dtype: "F32",
+            shape: shape.clone(),
+            data: values.iter().flat_map(|x| x.to_le_bytes()).collect(),
+        });
     }
-    // Keys are inserted in a fixed order, so the header is canonical whether serde_json's map sorts
-    // keys or (with its `preserve_order` feature) keeps insertion order.
-    let mut head =
-        serde_json::to_vec(&Value::Object(header)).map_err(|e| FitError::Backend(e.to_string()))?;
-    while head.len() % 8 != 0 {
-        head.push(b' ');
-    }
-    let mut out = Vec::with_capacity(8 + head.len() + offset);
-    out.extend_from_slice(&(head.len() as u64).to_le_bytes());
-    out.extend_from_slice(&head);
-    for (_, _, values) in tensors {
-        out.extend(values.iter().flat_map(|x| x.to_le_bytes()));
-    }
-    Ok(out)
+    canonical_safetensors(&raw, &meta.into_iter().collect())
 }

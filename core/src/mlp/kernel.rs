@@ -14,30 +14,63 @@ use super::network::fast_tanh;
 /// Outputs per block: one AVX-512 register, two AVX2 registers.
 pub(crate) const LANES: usize = 16;
 
-/// The `[block][inner][LANES]` layout of an `outer x inner` matrix given by `w(o, i)`, zero beyond
-/// the last row `o`.
-pub(crate) fn blocks(outer: usize, inner: usize, w: impl Fn(usize, usize) -> f32) -> Vec<f32> {
-    let padded = outer.div_ceil(LANES) * LANES;
-    let mut blocks = vec![0.0f32; inner * padded];
-    for o in 0..outer {
-        let (k, lane) = (o / LANES, o % LANES);
-        for i in 0..inner {
-            blocks[(k * inner + i) * LANES + lane] = w(o, i);
-        }
-    }
-    blocks
+/// A layer's weights and biases in the kernel's layout: the weights by blocks of [`LANES`]
+/// outputs, `[block][input][lane]`, and the biases padded to whole blocks, zero beyond the last
+/// output.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Blocked {
+    blocks: Vec<f32>,
+    bias: Vec<f32>,
+    input: usize,
+    output: usize,
 }
 
-/// A layer as the kernel reads it.
-pub(crate) struct Layer<'a> {
-    /// `[block][input][LANES]`, zero beyond the last output.
-    pub blocks: &'a [f32],
-    /// Biases padded to whole blocks.
-    pub bias: &'a [f32],
-    /// Inputs.
-    pub input: usize,
-    /// Outputs (without padding).
-    pub output: usize,
+impl Blocked {
+    /// The layer `out[o] = bias[o] + sum_i w(o, i) * x[i]` of `output` outputs over `input` inputs
+    /// (no bias: zero).
+    pub(crate) fn new(
+        output: usize,
+        input: usize,
+        w: impl Fn(usize, usize) -> f32,
+        bias: Option<&[f32]>,
+    ) -> Self {
+        let padded = output.div_ceil(LANES) * LANES;
+        let mut blocks = vec![0.0f32; input * padded];
+        for o in 0..output {
+            let (k, lane) = (o / LANES, o % LANES);
+            for i in 0..input {
+                blocks[(k * input + i) * LANES + lane] = w(o, i);
+            }
+        }
+        let mut padded_bias = vec![0.0f32; padded];
+        if let Some(bias) = bias {
+            padded_bias[..output].copy_from_slice(bias);
+        }
+        Self {
+            blocks,
+            bias: padded_bias,
+            input,
+            output,
+        }
+    }
+
+    /// `batch` states of `x` (row-major, `input` each) through the layer into `out` (`output`
+    /// each), through tanh if asked, with the kernel `isa`.
+    pub(crate) fn apply(&self, isa: Isa, x: &[f32], batch: usize, out: &mut [f32], tanh: bool) {
+        assert!(x.len() >= batch * self.input && out.len() >= batch * self.output);
+        assert!(isa.supported(), "{isa:?} on a CPU without it");
+        match isa {
+            Isa::Portable => portable(self, x, batch, out, tanh),
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the CPU has AVX2 and FMA (checked above); the slices' lengths were checked.
+            #[allow(unsafe_code)]
+            Isa::Avx2 => unsafe { x86::avx2(self, x, batch, out, tanh) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: the CPU has AVX-512F (checked above); the slices' lengths were checked.
+            #[allow(unsafe_code)]
+            Isa::Avx512 => unsafe { x86::avx512(self, x, batch, out, tanh) },
+        }
+    }
 }
 
 /// Which implementation runs.
@@ -54,72 +87,35 @@ pub(crate) enum Isa {
 }
 
 impl Isa {
-    /// The best implementation this CPU runs (detected once).
+    /// True when this CPU runs this implementation.
+    fn supported(self) -> bool {
+        match self {
+            Isa::Portable => true,
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => {
+                std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+            }
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => std::is_x86_feature_detected!("avx512f"),
+        }
+    }
+
+    /// Every implementation this CPU runs, the widest last.
+    pub(crate) fn available() -> Vec<Isa> {
+        let all = [
+            Isa::Portable,
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2,
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512,
+        ];
+        all.into_iter().filter(|isa| isa.supported()).collect()
+    }
+
+    /// The widest implementation this CPU runs (detected once).
     pub(crate) fn best() -> Isa {
         static BEST: std::sync::OnceLock<Isa> = std::sync::OnceLock::new();
-        *BEST.get_or_init(|| {
-            #[cfg(target_arch = "x86_64")]
-            {
-                if std::is_x86_feature_detected!("avx512f") {
-                    return Isa::Avx512;
-                }
-                if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                    return Isa::Avx2;
-                }
-            }
-            Isa::Portable
-        })
-    }
-
-    /// Every implementation this CPU runs (for the tests that compare them).
-    #[cfg(test)]
-    pub(crate) fn available() -> Vec<Isa> {
-        let mut v = vec![Isa::Portable];
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                v.push(Isa::Avx2);
-            }
-            if std::is_x86_feature_detected!("avx512f") {
-                v.push(Isa::Avx512);
-            }
-        }
-        v
-    }
-}
-
-/// `batch` states of `x` (row-major, `input` each) through `layer` into `out` (`output` each).
-pub(crate) fn dense(
-    isa: Isa,
-    layer: &Layer<'_>,
-    x: &[f32],
-    batch: usize,
-    out: &mut [f32],
-    tanh: bool,
-) {
-    assert!(x.len() >= batch * layer.input && out.len() >= batch * layer.output);
-    assert_eq!(layer.blocks.len(), layer.bias.len() * layer.input);
-    assert!(layer.bias.len().is_multiple_of(LANES) && layer.output <= layer.bias.len());
-    match isa {
-        Isa::Portable => portable(layer, x, batch, out, tanh),
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => {
-            assert!(std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma"));
-            // SAFETY: the CPU has AVX2 and FMA (checked above); the slices' lengths were checked.
-            #[allow(unsafe_code)]
-            unsafe {
-                x86::avx2(layer, x, batch, out, tanh)
-            }
-        }
-        #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => {
-            assert!(std::is_x86_feature_detected!("avx512f"));
-            // SAFETY: the CPU has AVX-512F (checked above); the slices' lengths were checked.
-            #[allow(unsafe_code)]
-            unsafe {
-                x86::avx512(layer, x, batch, out, tanh)
-            }
-        }
+        *BEST.get_or_init(|| *Self::available().last().expect("the portable kernel"))
     }
 }
 
@@ -127,7 +123,7 @@ pub(crate) fn dense(
 #[inline(always)]
 fn store(
     mut lanes: [f32; LANES],
-    layer: &Layer<'_>,
+    layer: &Blocked,
     row: usize,
     block: usize,
     out: &mut [f32],
@@ -144,7 +140,7 @@ fn store(
 }
 
 /// The portable kernel: one state and one block at a time, lane by lane.
-fn portable(layer: &Layer<'_>, x: &[f32], batch: usize, out: &mut [f32], tanh: bool) {
+fn portable(layer: &Blocked, x: &[f32], batch: usize, out: &mut [f32], tanh: bool) {
     let input = layer.input;
     for row in 0..batch {
         let xr = &x[row * input..][..input];
@@ -170,7 +166,7 @@ mod x86 {
 
     use std::arch::x86_64::*;
 
-    use super::{LANES, Layer, store};
+    use super::{Blocked, LANES, store};
 
     /// A vector of [`LANES`] floats on one instruction set.
     trait V16: Copy {
@@ -239,7 +235,7 @@ mod x86 {
     /// Tile of `R` states from `row` by `B` blocks from `block`.
     #[inline(always)]
     unsafe fn tile<V: V16, const R: usize, const B: usize>(
-        layer: &Layer<'_>,
+        layer: &Blocked,
         x: &[f32],
         row: usize,
         block: usize,
@@ -271,7 +267,7 @@ mod x86 {
     }
 
     #[inline(always)]
-    unsafe fn run<V: V16>(layer: &Layer<'_>, x: &[f32], batch: usize, out: &mut [f32], tanh: bool) {
+    unsafe fn run<V: V16>(layer: &Blocked, x: &[f32], batch: usize, out: &mut [f32], tanh: bool) {
         let blocks = layer.bias.len() / LANES;
         let mut row = 0;
         unsafe {
@@ -300,7 +296,7 @@ mod x86 {
     /// The CPU must have AVX-512F; `x` holds `batch * input` values, `out` `batch * output`.
     #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn avx512(
-        layer: &Layer<'_>,
+        layer: &Blocked,
         x: &[f32],
         batch: usize,
         out: &mut [f32],
@@ -313,7 +309,7 @@ mod x86 {
     /// The CPU must have AVX2 and FMA; `x` holds `batch * input` values, `out` `batch * output`.
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn avx2(
-        layer: &Layer<'_>,
+        layer: &Blocked,
         x: &[f32],
         batch: usize,
         out: &mut [f32],

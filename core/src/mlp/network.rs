@@ -3,7 +3,7 @@
 //! ([`crate::sb2::MlpExpert`]), so that a learned policy and its exported file act alike.
 //!
 //! Weight matrices are stored as in the files, row-major `[out, in]`, and kept a second time
-//! in blocks of [`LANES`] outputs, `[block][in][lane]`: a layer then computes [`LANES`] outputs of
+//! in blocks of 16 outputs, `[block][in][lane]`: a layer then computes 16 outputs of
 //! several states at once, `acc[o] = bias[o]`, then `acc[o] = fma(x[i], w[o][i], acc[o])` for `i = 0,
 //! 1, ...`, in vector registers across the outputs. Each output is summed sequentially over its
 //! inputs with fused multiply-adds, each correctly rounded, so a state's output is the same bits
@@ -12,6 +12,8 @@
 //! once warmed up.
 
 use std::cell::RefCell;
+
+use super::kernel::{Blocked, Isa};
 
 /// Observation normalisation of VecNormalize: `clamp((o - mean) / sqrt(var + eps), -clip, clip)`.
 #[derive(Debug, Clone, PartialEq)]
@@ -54,19 +56,14 @@ impl ObsNorm {
     }
 }
 
-use super::kernel::{self, Isa, LANES};
-
 /// One dense layer, weights row-major `[out, in]`.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct Dense {
     weight: Vec<f32>,
     bias: Vec<f32>,
     input: usize,
-    /// The weights by blocks of [`LANES`] outputs: block `k` holds `w[o][i]` for `o` in
-    /// `16k..16k+16` at `[k][i][o - 16k]`, zero beyond the last output.
-    blocks: Vec<f32>,
-    /// `bias` padded with zeros to whole blocks.
-    bias_padded: Vec<f32>,
+    /// The same weights and biases in the kernel's layout.
+    blocked: Blocked,
 }
 
 impl Dense {
@@ -75,17 +72,12 @@ impl Dense {
     /// Panics if the lengths do not match (callers check shapes when loading).
     pub(crate) fn new(weight: Vec<f32>, bias: Vec<f32>, input: usize) -> Self {
         assert_eq!(weight.len(), input * bias.len(), "weight shape");
-        let out = bias.len();
-        let padded = out.div_ceil(LANES) * LANES;
-        let blocks = kernel::blocks(out, input, |o, i| weight[o * input + i]);
-        let mut bias_padded = bias.clone();
-        bias_padded.resize(padded, 0.0);
+        let blocked = Blocked::new(bias.len(), input, |o, i| weight[o * input + i], Some(&bias));
         Self {
             weight,
             bias,
             input,
-            blocks,
-            bias_padded,
+            blocked,
         }
     }
 
@@ -117,13 +109,7 @@ impl Dense {
 
     /// [`Dense::apply`] with a given kernel.
     fn apply_with(&self, isa: Isa, x: &[f32], batch: usize, out: &mut [f32], tanh: bool) {
-        let layer = kernel::Layer {
-            blocks: &self.blocks,
-            bias: &self.bias_padded,
-            input: self.input,
-            output: self.output(),
-        };
-        kernel::dense(isa, &layer, x, batch, out, tanh);
+        self.blocked.apply(isa, x, batch, out, tanh);
     }
 }
 

@@ -38,7 +38,7 @@ fn box_data() -> Dataset {
 /// The reference the training code replaced: the same network, losses and AdamW in candle, with
 /// automatic differentiation, on a copy of a model's parameters.
 mod candle_reference {
-    use candle_core::{D, DType, Device, Tensor, Var};
+    use candle_core::{D, Device, Tensor, Var};
     use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 
     use super::super::head::{HALF_LN_2PI, Head};
@@ -166,30 +166,20 @@ mod candle_reference {
         pub fn gradient(&self, m: &MlpModel, data: &Dataset, indices: &[usize]) -> (f32, Vec<f32>) {
             let loss = self.loss(m, data, indices);
             let grads = loss.backward().unwrap();
-            let mut flat = Vec::new();
+            // The model's flat order: per layer the weights, then the biases; then the log-std.
+            let mut vars: Vec<&Var> = Vec::new();
             for (w, b) in self.weights.iter().zip(&self.biases) {
-                for v in [w, b] {
-                    match grads.get(v.as_tensor()) {
-                        Some(g) => flat.extend(g.flatten_all().unwrap().to_vec1::<f32>().unwrap()),
-                        None => flat.extend(vec![0.0; v.as_tensor().elem_count()]),
-                    }
+                vars.extend([w, b]);
+            }
+            vars.extend(&self.log_std);
+            let mut flat = Vec::new();
+            for v in vars {
+                match grads.get(v.as_tensor()) {
+                    Some(g) => flat.extend(g.flatten_all().unwrap().to_vec1::<f32>().unwrap()),
+                    None => flat.extend(vec![0.0; v.as_tensor().elem_count()]),
                 }
             }
-            // The flat order is per layer weights then biases: interleave as the model does.
-            let mut ordered = Vec::new();
-            let mut at = 0;
-            for w in &self.weights {
-                let (nw, nb) = (w.as_tensor().elem_count(), w.as_tensor().dim(0).unwrap());
-                ordered.extend_from_slice(&flat[at..at + nw + nb]);
-                at += nw + nb;
-            }
-            if let Some(ls) = &self.log_std {
-                match grads.get(ls.as_tensor()) {
-                    Some(g) => ordered.extend(g.to_vec1::<f32>().unwrap()),
-                    None => ordered.extend(vec![0.0; ls.as_tensor().elem_count()]),
-                }
-            }
-            (loss.to_scalar::<f32>().unwrap(), ordered)
+            (loss.to_scalar::<f32>().unwrap(), flat)
         }
 
         /// One AdamW step; returns the minibatch loss before it.
@@ -200,9 +190,6 @@ mod candle_reference {
             value
         }
     }
-
-    #[allow(dead_code)]
-    fn unused(_: DType) {}
 }
 
 /// Forty box states with continuous two-dimensional labels.
@@ -253,7 +240,7 @@ fn the_training_forward_pass_matches_the_inference_network() {
             .iter()
             .flat_map(|it| m.encode(&it.state))
             .collect();
-        let acts = m.params.forward(&states, data.len());
+        let acts = m.params.forward(states, data.len());
         let y = acts.last().unwrap();
         for (it, row) in data.items.iter().zip(y.chunks_exact(m.head.width())) {
             let plain = m.output(&it.state);
@@ -270,12 +257,11 @@ fn gradients_match_candles_automatic_differentiation() {
         let reference = candle_reference::Reference::of(&m);
         let indices: Vec<usize> = (0..data.len()).step_by(3).collect();
         let (want_loss, want) = reference.gradient(&m, &data, &indices);
-        let width = m.encoding.width();
         let x: Vec<f32> = indices
             .iter()
             .flat_map(|&i| m.encode(&data.items[i].state))
             .collect();
-        let acts = m.params.forward(&x, indices.len());
+        let acts = m.params.forward(x, indices.len());
         let labels: Vec<&Action> = indices.iter().map(|&i| &data.items[i].action).collect();
         let (loss, d_out, d_ls) = super::train::loss_and_gradient(
             &m.head,
@@ -285,7 +271,6 @@ fn gradients_match_candles_automatic_differentiation() {
             &labels,
         );
         let got = m.params.backward(&acts, indices.len(), d_out, &d_ls);
-        let _ = width;
         assert!(
             (loss - want_loss as f64).abs() < 1e-4 * (1.0 + want_loss.abs() as f64),
             "{:?} {:?}: loss {loss} vs {want_loss}",

@@ -20,7 +20,7 @@ use rand_chacha::ChaCha8Rng;
 use super::config::MlpConfig;
 use super::encoding::{Encoding, data_norm};
 use super::head::{HALF_LN_2PI, Head};
-use super::kernel::{self, Isa, LANES};
+use super::kernel::{Blocked, Isa};
 use super::model::{MlpModel, Snapshot};
 use super::network::{Dense, Network};
 use crate::dataset::Dataset;
@@ -141,8 +141,8 @@ impl Params {
 
     /// The activations of a minibatch: `acts[0]` the inputs, `acts[l + 1]` layer `l`'s outputs
     /// (after tanh for the hidden layers; the last is the network's output), each `[batch, width]`.
-    pub(super) fn forward(&self, x: &[f32], batch: usize) -> Vec<Vec<f32>> {
-        let mut acts = vec![x.to_vec()];
+    pub(super) fn forward(&self, x: Vec<f32>, batch: usize) -> Vec<Vec<f32>> {
+        let mut acts = vec![x];
         let last = self.depth() - 1;
         for l in 0..self.depth() {
             let LayerAt { input, output, .. } = self.layers[l];
@@ -260,19 +260,7 @@ fn matmul(
     tanh: bool,
     out: &mut [f32],
 ) {
-    let padded = outer.div_ceil(LANES) * LANES;
-    let blocks = kernel::blocks(outer, inner, w);
-    let mut b = vec![0.0f32; padded];
-    if let Some(bias) = bias {
-        b[..outer].copy_from_slice(bias);
-    }
-    let layer = kernel::Layer {
-        blocks: &blocks,
-        bias: &b,
-        input: inner,
-        output: outer,
-    };
-    kernel::dense(Isa::best(), &layer, x, rows, out, tanh);
+    Blocked::new(outer, inner, w, bias).apply(Isa::best(), x, rows, out, tanh);
 }
 
 /// Adam with decoupled weight decay (AdamW), as candle's `AdamW`: betas 0.9 and 0.999, epsilon 1e-8.
@@ -485,7 +473,7 @@ impl MlpModel {
             x.extend(self.encode(&data.items[i].state));
             labels.push(&data.items[i].action);
         }
-        let acts = self.params.forward(&x, b);
+        let acts = self.params.forward(x, b);
         let out = acts.last().expect("an output layer");
         let kind = self.config.loss;
         let (loss, d_out, d_ls) =

@@ -1,12 +1,11 @@
 //! Several models' safetensors files as one file: every tensor of part `name` is stored as
-//! `name/<tensor>`, and each part's metadata as a JSON object under the metadata key `name`. The
-//! header is written in sorted order (not with `safetensors::serialize`, whose header follows a
-//! `HashMap`'s random order), so the same models always give the same bytes.
+//! `name/<tensor>`, and each part's metadata as a JSON object under the metadata key `name`,
+//! written canonically ([`stagger_core::tensor_file`]): the same models give the same bytes.
 
 use std::collections::BTreeMap;
 
 use safetensors::SafeTensors;
-use serde_json::{Map, Value, json};
+use stagger_core::tensor_file::{RawTensor, canonical_safetensors};
 use stagger_core::{FitError, Model};
 
 /// One file holding every part (`(name, safetensors bytes)`), with `format` in its metadata.
@@ -16,7 +15,7 @@ pub fn bundle_safetensors(format: &str, parts: &[(String, Vec<u8>)]) -> Result<V
     metadata.insert("format".to_string(), format.to_string());
     metadata.insert("parts".to_string(), parts.len().to_string());
     // (name, dtype, shape, bytes), sorted by name.
-    let mut tensors: BTreeMap<String, (String, Vec<usize>, &[u8])> = BTreeMap::new();
+    let mut tensors: BTreeMap<String, (&str, Vec<usize>, &[u8])> = BTreeMap::new();
     for (name, bytes) in parts {
         let (_, meta) = SafeTensors::read_metadata(bytes).map_err(bad)?;
         let part_meta: BTreeMap<String, String> = meta
@@ -33,43 +32,23 @@ pub fn bundle_safetensors(format: &str, parts: &[(String, Vec<u8>)]) -> Result<V
             tensors.insert(
                 format!("{name}/{tensor}"),
                 (
-                    format!("{:?}", view.dtype()),
+                    dtype_name(view.dtype())?,
                     view.shape().to_vec(),
                     view.data(),
                 ),
             );
         }
     }
-    let mut header = Map::new();
-    header.insert(
-        "__metadata__".into(),
-        Value::Object(
-            metadata
-                .into_iter()
-                .map(|(k, v)| (k, Value::String(v)))
-                .collect(),
-        ),
-    );
-    let mut offset = 0usize;
-    for (name, (dtype, shape, data)) in &tensors {
-        let end = offset + data.len();
-        header.insert(
-            name.clone(),
-            json!({"dtype": dtype, "shape": shape, "data_offsets": [offset, end]}),
-        );
-        offset = end;
-    }
-    let mut head =
-        serde_json::to_vec(&Value::Object(header)).map_err(|e| FitError::Backend(e.to_string()))?;
-    while head.len() % 8 != 0 {
-        head.push(b' ');
-    }
-    let mut out = Vec::with_capacity(8 + head.len() + offset);
-    out.extend_from_slice(&(head.len() as u64).to_le_bytes());
-    out.extend_from_slice(&head);
-    for (_, _, data) in tensors.values() {
-        out.extend_from_slice(data);
-    }
+    let tensors: Vec<RawTensor<'_>> = tensors
+        .into_iter()
+        .map(|(name, (dtype, shape, data))| RawTensor {
+            name,
+            dtype,
+            shape,
+            data: data.into(),
+        })
+        .collect();
+    let out = canonical_safetensors(&tensors, &metadata)?;
     // The file must read back as safetensors.
     SafeTensors::deserialize(&out).map_err(bad)?;
     Ok(out)
@@ -86,4 +65,15 @@ pub fn bundle_models<'a>(
         .map(|(i, m)| Ok((format!("{prefix}.{i}"), m.to_safetensors()?)))
         .collect::<Result<Vec<_>, FitError>>()?;
     bundle_safetensors(format, &parts)
+}
+
+/// The safetensors name of the dtypes the models write.
+fn dtype_name(d: safetensors::Dtype) -> Result<&'static str, FitError> {
+    match d {
+        safetensors::Dtype::F32 => Ok("F32"),
+        safetensors::Dtype::U8 => Ok("U8"),
+        other => Err(FitError::Backend(format!(
+            "unexpected dtype {other:?} in a part"
+        ))),
+    }
 }
