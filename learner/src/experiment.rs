@@ -196,17 +196,24 @@ impl RunResult {
 /// Checks names and settings without contacting the server (an MFTPL-P pool file is read and
 /// checked against the environment's spaces here).
 pub fn check(config: &RunConfig) -> Result<(EnvEntry, PolicyClass), LearnerError> {
+    let (entry, class, _) = prepare(config)?;
+    Ok((entry, class))
+}
+
+/// [`check`], keeping the MFTPL-P pool file it read.
+fn prepare(
+    config: &RunConfig,
+) -> Result<(EnvEntry, PolicyClass, Option<Arc<Dataset>>), LearnerError> {
     config.validate()?;
     let entry = env_entry(&config.env)?;
     let class = policy_class(config)?;
     // Builds one model now so a class that does not fit the spaces is refused before any run opens.
     class.build(&entry.observation_space, &entry.action_space, 0)?;
-    if let Some(PoolSource::File { path }) = &config.ensemble.pool
-        && config.algo == Algo::Mftpl
-    {
-        read_pool(path, &entry)?;
-    }
-    Ok((entry, class))
+    let pool = match (&config.ensemble.pool, config.algo) {
+        (Some(PoolSource::File { path }), Algo::Mftpl) => Some(Arc::new(read_pool(path, &entry)?)),
+        _ => None,
+    };
+    Ok((entry, class, pool))
 }
 
 /// An MFTPL-P pool file (a `labels.jsonl` of an earlier run), checked against the spaces.
@@ -218,11 +225,8 @@ pub fn read_pool(path: &std::path::Path, entry: &EnvEntry) -> Result<Dataset, Le
     if pool.is_empty() {
         return Err(bad("holds no labelled state".into()));
     }
+    let dim = entry.observation_space.dim();
     for (i, item) in pool.items.iter().enumerate() {
-        let dim = match &entry.observation_space {
-            Space::Discrete { .. } => 1,
-            Space::Box { low, .. } => low.len(),
-        };
         if item.state.len() != dim {
             return Err(bad(format!(
                 "state {i} has {} numbers, {} observes {dim}",
@@ -246,13 +250,7 @@ pub fn build_model(
     entry: &EnvEntry,
     pool: Option<Arc<Dataset>>,
 ) -> Result<Box<dyn Model>, LearnerError> {
-    let one = |index: u64| {
-        class.build(
-            &entry.observation_space,
-            &entry.action_space,
-            derive_seed(config.seed, stream::MODEL, index),
-        )
-    };
+    let one = |index| member(config, class, entry, index);
     Ok(match config.algo {
         Algo::BootstrapDagger | Algo::Mftpl => {
             let members = (0..config.ensemble.members as u64)
@@ -276,6 +274,20 @@ pub fn build_model(
     })
 }
 
+/// A fresh model of the run's class, the `index`-th the run makes (its own initialisation seed).
+pub fn member(
+    config: &RunConfig,
+    class: &PolicyClass,
+    entry: &EnvEntry,
+    index: u64,
+) -> Result<Box<dyn Model>, LearnerError> {
+    Ok(class.build(
+        &entry.observation_space,
+        &entry.action_space,
+        derive_seed(config.seed, stream::MODEL, index),
+    )?)
+}
+
 /// Runs one configuration against `annotator`: opens a run (budget cap = the budget), learns, reads
 /// the server's usage, closes the run. Budget exhaustion ends the run cleanly with its results.
 pub fn execute(
@@ -283,11 +295,7 @@ pub fn execute(
     annotator: &mut dyn Annotator,
     progress: &mut dyn Progress,
 ) -> Result<RunResult, LearnerError> {
-    let (entry, class) = check(config)?;
-    let pool = match (&config.ensemble.pool, config.algo) {
-        (Some(PoolSource::File { path }), Algo::Mftpl) => Some(Arc::new(read_pool(path, &entry)?)),
-        _ => None,
-    };
+    let (entry, class, pool) = prepare(config)?;
     let name = config.env.clone();
     let make_env: EnvMaker = Box::new(move || Ok(registry::make_env(&name)?));
     // Made once now, so that an environment that cannot start fails the run before it opens.
@@ -297,7 +305,7 @@ pub fn execute(
         (Some(PoolSource::Demos { episodes }), Algo::Mftpl) => Some(*episodes),
         _ => None,
     };
-    let model = build_model(config, &class, &entry, pool.clone())?;
+    let model = build_model(config, &class, &entry, pool)?;
     let run = annotator.open_run(&RunSpec {
         expert: config.expert_name().to_owned(),
         environment: config.env.clone(),
@@ -438,28 +446,16 @@ fn run_session(
         Algo::BootstrapDagger => {
             algos::ensemble_dagger::run(&mut s, config.ensemble.interval(inputs.horizon))
         }
-        Algo::Mftpl => match inputs.pool_demos {
-            Some(episodes) => match s.demonstrate_pool(episodes) {
-                Ok(Some(pool)) => {
-                    let model =
-                        build_model(config, inputs.class, inputs.entry, Some(Arc::new(pool)))?;
-                    s.replace_unfitted(model);
-                    algos::ensemble_dagger::run(&mut s, config.ensemble.interval(inputs.horizon))
-                }
-                Ok(None) => Ok(()),
-                Err(e) => Err(e),
-            },
-            None => algos::ensemble_dagger::run(&mut s, config.ensemble.interval(inputs.horizon)),
-        },
+        Algo::Mftpl => run_mftpl(
+            &mut s,
+            config,
+            inputs.class,
+            inputs.entry,
+            inputs.pool_demos,
+        ),
         Algo::Forward => algos::forward::run(&mut s, config.iterative.rollouts),
         Algo::Smile => {
-            let make = |i: u64| -> Result<Box<dyn Model>, LearnerError> {
-                Ok(inputs.class.build(
-                    &inputs.entry.observation_space,
-                    &inputs.entry.action_space,
-                    derive_seed(config.seed, stream::MODEL, i),
-                )?)
-            };
+            let make = |i| member(config, inputs.class, inputs.entry, i);
             algos::smile::run(&mut s, &config.iterative, &make)
         }
     };
@@ -472,6 +468,24 @@ fn run_session(
         Err(e) => return Err(e),
     }
     s.finish()
+}
+
+/// MFTPL-P: with a bought pool (`demos:N`), buys it first and makes the ensemble over it, then runs
+/// the rounds.
+fn run_mftpl(
+    s: &mut Session<'_>,
+    config: &RunConfig,
+    class: &PolicyClass,
+    entry: &EnvEntry,
+    pool_demos: Option<u32>,
+) -> Result<(), LearnerError> {
+    if let Some(episodes) = pool_demos {
+        let Some(pool) = s.demonstrate_pool(episodes)? else {
+            return Ok(());
+        };
+        s.replace_unfitted(build_model(config, class, entry, Some(Arc::new(pool)))?);
+    }
+    algos::ensemble_dagger::run(s, config.ensemble.interval(entry.horizon))
 }
 
 fn mean(v: &[f64]) -> Option<f64> {

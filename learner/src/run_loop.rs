@@ -274,14 +274,6 @@ impl<'a> Session<'a> {
     pub fn data(&self) -> &Dataset {
         &self.data
     }
-    /// The labels held out for model selection (empty unless the run selects on them).
-    pub fn held_out(&self) -> Option<&Dataset> {
-        self.selection.as_ref().map(|s| &s.held_out)
-    }
-    /// The seed of the evaluation episodes.
-    pub fn eval_seed(&self) -> u64 {
-        self.eval_seed
-    }
     /// The policy being learned.
     pub fn model(&self) -> &dyn Model {
         self.model.as_ref()
@@ -333,6 +325,21 @@ impl<'a> Session<'a> {
         };
         let obs = env.reset(derive_seed(self.seed, stream::TRAIN_EPISODES, episode))?;
         Ok((episode, obs))
+    }
+
+    /// A fresh episode rolled out with the current policy for `t` steps: the state at step `t`
+    /// (0-based) with its episode, or `None` when the episode ends before it (nothing is bought).
+    pub fn roll_to(&mut self, t: usize) -> Result<Option<(Vec<f32>, u64)>, LearnerError> {
+        let (episode, mut obs) = self.reset_episode()?;
+        for step in 0..t {
+            let action = self.policy_act(step, &obs);
+            let next = self.env_step(&action)?;
+            if next.done() {
+                return Ok(None);
+            }
+            obs = next.obs;
+        }
+        Ok(Some((obs, episode)))
     }
 
     /// The current policy's action at step `t` of an episode.
@@ -522,47 +529,50 @@ impl<'a> Session<'a> {
         Ok(())
     }
 
-    /// Evaluates `policy` on the run's evaluation episodes (environment reward only).
-    pub fn evaluate_policy(
-        &mut self,
-        policy: &dyn Policy,
-        episodes: usize,
-    ) -> Result<EvalSummary, LearnerError> {
-        let seed = self.eval_seed;
-        evaluate_policy(&mut self.eval_envs()?, policy, episodes, seed)
-    }
-
-    /// The policy the run would return now: the current one, or the mixture of the iterates so far.
-    fn output(&self) -> Box<dyn Model> {
-        match &self.iterates {
-            Some(iterates) if !iterates.is_empty() => {
-                Box::new(Mixture::uniform_per_episode(iterates.clone()))
-            }
-            _ => self.model.boxed_clone(),
-        }
+    /// The mixture of the iterates so far, when the run returns it (`None`: the current policy).
+    fn mixture(&self) -> Option<Mixture> {
+        self.iterates
+            .as_ref()
+            .filter(|it| !it.is_empty())
+            .map(|it| Mixture::uniform_per_episode(it.clone()))
     }
 
     /// With model selection, scores the policy the run would return now on the held-out labels and
-    /// keeps it when it is the best so far (every evaluation point does this; DAgger also after
-    /// every round). Without, does nothing.
+    /// keeps a copy of it when it is the best so far (every evaluation point does this; DAgger also
+    /// after every round). Without, does nothing.
     pub fn checkpoint(&mut self) -> Result<(), LearnerError> {
         if self.selection.is_none() || !self.fitted {
             return Ok(());
         }
-        let output = self.output();
+        let mixture = self.mixture();
+        let output: &dyn Model = match &mixture {
+            Some(m) => m,
+            None => self.model.as_ref(),
+        };
         if let Some(sel) = &mut self.selection {
-            let loss = held_out_loss(output.as_ref(), &sel.held_out)?;
+            let loss = held_out_loss(output, &sel.held_out)?;
             if sel.best.as_ref().is_none_or(|(b, _)| loss < *b) {
-                sel.best = Some((loss, output));
+                sel.best = Some((loss, output.boxed_clone()));
             }
         }
         Ok(())
     }
 
+    /// Return of the policy the run would return now on the run's evaluation episodes
+    /// (environment reward only).
+    fn evaluate_output(&mut self) -> Result<EvalSummary, LearnerError> {
+        let mut envs = self.eval_envs()?;
+        let mixture = self.mixture();
+        let output: &dyn Policy = match &mixture {
+            Some(m) => m,
+            None => self.model.as_ref(),
+        };
+        evaluate_policy(&mut envs, output, self.eval.episodes, self.eval_seed)
+    }
+
     fn evaluate_now(&mut self) -> Result<(), LearnerError> {
         self.checkpoint()?;
-        let output = self.output();
-        let eval = self.evaluate_policy(output.as_ref(), self.eval.episodes)?;
+        let eval = self.evaluate_output()?;
         self.progress.evaluated(eval.mean);
         self.curve.push(EvalPoint {
             offline: self.tally.offline,
@@ -602,12 +612,15 @@ impl<'a> Session<'a> {
         if last != Some(n) && n > 0 {
             self.evaluate_now()?;
         }
-        self.model = self.output();
+        // The returned policy: the best checkpoint, else the mixture of the iterates, else the last.
+        if let Some(mixture) = self.mixture() {
+            self.model = Box::new(mixture);
+            self.iterates = None;
+        }
         if let Some((_, best)) = self.selection.as_mut().and_then(|s| s.best.take()) {
             self.model = best;
         }
-        let model = self.model.boxed_clone();
-        let final_eval = self.evaluate_policy(model.as_ref(), self.eval.episodes)?;
+        let final_eval = self.evaluate_output()?;
         Ok(self.into_outcome(final_eval))
     }
 

@@ -73,21 +73,11 @@ fn mixture_rollout(s: &mut Session<'_>, beta: f64) -> Result<u64, LearnerError> 
 
 #[cfg(test)]
 mod tests {
-    use std::collections::BTreeMap;
-
     use stagger_core::AnnotationKind;
 
-    use super::super::testkit::{self, H, UNIT};
+    use super::super::testkit::{self, H, UNIT, steps_per_episode};
     use crate::annotator::Annotator;
     use crate::config::{BetaSchedule, DaggerConfig};
-
-    fn steps_per_episode(data: &stagger_core::Dataset) -> BTreeMap<u64, Vec<u32>> {
-        let mut m: BTreeMap<u64, Vec<u32>> = BTreeMap::new();
-        for i in &data.items {
-            m.entry(i.episode).or_default().push(i.t);
-        }
-        m
-    }
 
     #[test]
     fn labels_every_visited_state_and_pays_each_once() {

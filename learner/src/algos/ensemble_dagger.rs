@@ -39,11 +39,9 @@ pub fn run(s: &mut Session<'_>, interval: usize) -> Result<(), LearnerError> {
 
 #[cfg(test)]
 mod tests {
-    use std::collections::BTreeMap;
-
     use stagger_core::{AnnotationKind, Model};
 
-    use super::super::testkit::{self, Memo, UNIT};
+    use super::super::testkit::{self, Memo, Options, UNIT, steps_per_episode};
     use crate::annotator::Annotator;
     use crate::policies::{Combine, Ensemble, Resample};
 
@@ -62,8 +60,10 @@ mod tests {
     #[test]
     fn labels_one_state_every_k_steps_from_an_offset_and_pays_each_once() {
         let mut ann = testkit::annotator(UNIT, 1_000);
-        let out =
-            testkit::run_with_model(&mut ann, 40, 3, ensemble(5), |s| super::run(s, 3)).unwrap();
+        let out = testkit::run_with_options(&mut ann, 40, 3, Options::model(ensemble(5)), |s| {
+            super::run(s, 3)
+        })
+        .unwrap();
         assert_eq!(out.tally.offline, 0);
         assert_eq!(out.tally.interactive, 40);
         assert!(out.tally.matches(&ann.usage().unwrap()));
@@ -73,10 +73,7 @@ mod tests {
                 .iter()
                 .all(|i| i.kind == AnnotationKind::Interactive)
         );
-        let mut per: BTreeMap<u64, Vec<u32>> = BTreeMap::new();
-        for i in &out.data.items {
-            per.entry(i.episode).or_default().push(i.t);
-        }
+        let per = steps_per_episode(&out.data);
         let mut offsets = std::collections::BTreeSet::new();
         for ts in per.values() {
             // One offset per rollout, then every third step.
@@ -99,8 +96,10 @@ mod tests {
         let run = |seed| {
             let mut ann = testkit::annotator(UNIT, 1_000);
             let out =
-                testkit::run_with_model(&mut ann, 30, seed, ensemble(3), |s| super::run(s, 2))
-                    .unwrap();
+                testkit::run_with_options(&mut ann, 30, seed, Options::model(ensemble(3)), |s| {
+                    super::run(s, 2)
+                })
+                .unwrap();
             (out.curve, out.data)
         };
         assert_eq!(run(5), run(5));

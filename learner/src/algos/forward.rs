@@ -50,17 +50,10 @@ pub fn run(s: &mut Session<'_>, rollouts: u32) -> Result<(), LearnerError> {
 /// The state at step `t` (0-based) of a fresh rollout of the policies of steps `0..t`, with its
 /// step and episode; `None` after [`MAX_REDRAWS`] episodes that all ended before it.
 fn reach(s: &mut Session<'_>, t: usize) -> Result<Option<(Vec<f32>, u32, u64)>, LearnerError> {
-    'episodes: for _ in 0..MAX_REDRAWS {
-        let (episode, mut obs) = s.reset_episode()?;
-        for step in 0..t {
-            let action = s.policy_act(step, &obs);
-            let next = s.env_step(&action)?;
-            if next.done() {
-                continue 'episodes;
-            }
-            obs = next.obs;
+    for _ in 0..MAX_REDRAWS {
+        if let Some((obs, episode)) = s.roll_to(t)? {
+            return Ok(Some((obs, t as u32, episode)));
         }
-        return Ok(Some((obs, t as u32, episode)));
     }
     Ok(None)
 }
@@ -69,7 +62,7 @@ fn reach(s: &mut Session<'_>, t: usize) -> Result<Option<(Vec<f32>, u32, u64)>, 
 mod tests {
     use stagger_core::{AnnotationKind, Model};
 
-    use super::super::testkit::{self, H, Memo, UNIT};
+    use super::super::testkit::{self, H, Memo, Options, UNIT};
     use crate::annotator::Annotator;
     use crate::policies::PerStep;
     use crate::run_loop::StopReason;
@@ -81,8 +74,10 @@ mod tests {
     #[test]
     fn iteration_t_buys_the_step_t_states_of_rollouts_of_the_earlier_policies() {
         let mut ann = testkit::annotator(UNIT, 1_000);
-        let out =
-            testkit::run_with_model(&mut ann, 1_000, 2, per_step(), |s| super::run(s, 2)).unwrap();
+        let out = testkit::run_with_options(&mut ann, 1_000, 2, Options::model(per_step()), |s| {
+            super::run(s, 2)
+        })
+        .unwrap();
         // H iterations of 2 rollouts, one label each: 2H interactive labels, then finished.
         assert_eq!(out.stop, StopReason::Finished);
         assert_eq!(out.tally.interactive, 2 * H as u64);
@@ -111,8 +106,10 @@ mod tests {
     #[test]
     fn a_small_budget_stops_after_the_affordable_iterations() {
         let mut ann = testkit::annotator(UNIT, 1_000);
-        let out =
-            testkit::run_with_model(&mut ann, 5, 2, per_step(), |s| super::run(s, 2)).unwrap();
+        let out = testkit::run_with_options(&mut ann, 5, 2, Options::model(per_step()), |s| {
+            super::run(s, 2)
+        })
+        .unwrap();
         assert_eq!(out.tally.interactive, 5);
         assert_eq!(out.stop, StopReason::BudgetSpent);
     }

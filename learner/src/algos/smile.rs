@@ -29,7 +29,6 @@ pub fn run(
     let alpha = cfg.alpha;
     let mut learned: Vec<Arc<dyn Model>> = Vec::new();
     let mut weights: Vec<f64> = Vec::new();
-    let mut expert_share = 1.0f64;
     let mut iteration = 0u64;
     while !s.stopped() {
         if s.affordable(AnnotationKind::Interactive) == 0 {
@@ -37,6 +36,8 @@ pub fn run(
             break;
         }
         iteration += 1;
+        // The expert's share of pi^{i-1}: (1 - alpha)^{i-1}, what the learned weights leave.
+        let expert_share = (1.0 - alpha).powi(learned.len() as i32);
         let start = s.data().len();
         for _ in 0..cfg.rollouts {
             if s.stopped() {
@@ -45,10 +46,7 @@ pub fn run(
             labelled_rollout(
                 s,
                 |s, t, obs| {
-                    if learned.is_empty()
-                        || expert_share >= 1.0
-                        || s.rng().random::<f64>() < expert_share
-                    {
+                    if expert_share >= 1.0 || s.rng().random::<f64>() < expert_share {
                         Actor::Expert
                     } else {
                         Actor::Learner(s.policy_act(t, obs))
@@ -57,8 +55,9 @@ pub fn run(
                 |_| true,
             )?;
         }
-        let mut fresh = Dataset::new();
-        fresh.extend(s.data().items[start..].iter().cloned());
+        let fresh = Dataset {
+            items: s.data().items[start..].to_vec(),
+        };
         if fresh.is_empty() {
             break;
         }
@@ -69,7 +68,6 @@ pub fn run(
         }
         weights.push(alpha);
         learned.push(Arc::from(model));
-        expert_share *= 1.0 - alpha;
         s.adopt(Box::new(Mixture::new(
             learned.clone(),
             &weights,

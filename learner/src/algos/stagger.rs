@@ -33,18 +33,7 @@ pub fn run(s: &mut Session<'_>) -> Result<(), LearnerError> {
 pub fn draw_state(s: &mut Session<'_>) -> Result<(Vec<f32>, u32, u64), LearnerError> {
     loop {
         let t = s.draw_step();
-        let (episode, mut obs) = s.reset_episode()?;
-        let mut reached = true;
-        for step in 0..t - 1 {
-            let action = s.policy_act(step, &obs);
-            let step = s.env_step(&action)?;
-            if step.done() {
-                reached = false;
-                break;
-            }
-            obs = step.obs;
-        }
-        if reached {
+        if let Some((obs, episode)) = s.roll_to(t - 1)? {
             return Ok((obs, (t - 1) as u32, episode));
         }
     }
@@ -107,7 +96,17 @@ mod tests {
     #[test]
     fn selection_holds_out_labels_it_never_trains_on() {
         let mut ann = testkit::annotator(UNIT, 1_000);
-        let out = testkit::run_selecting(&mut ann, 40, 5, 0.25, super::run).unwrap();
+        let out = testkit::run_with_options(
+            &mut ann,
+            40,
+            5,
+            testkit::Options {
+                holdout: Some(0.25),
+                ..Default::default()
+            },
+            super::run,
+        )
+        .unwrap();
         // Every label is paid for; about a quarter is held out of the aggregate.
         assert_eq!(out.tally.interactive, 40);
         assert!(out.tally.matches(&ann.usage().unwrap()));
@@ -127,7 +126,17 @@ mod tests {
         let last = testkit::run_with(&mut ann, 12, 5, super::run).unwrap();
         assert!(last.model.episode_policy(&mut rng).is_none());
         let mut ann = testkit::annotator(UNIT, 1_000);
-        let mixed = testkit::run_mixture(&mut ann, 12, 5, super::run).unwrap();
+        let mixed = testkit::run_with_options(
+            &mut ann,
+            12,
+            5,
+            testkit::Options {
+                mixture_of_iterates: true,
+                ..Default::default()
+            },
+            super::run,
+        )
+        .unwrap();
         // The same labels were bought; the returned policy draws an iterate per episode.
         assert_eq!(mixed.data, last.data);
         assert!(mixed.model.episode_policy(&mut rng).is_some());

@@ -144,6 +144,34 @@ pub fn annotator(prices: Prices, budget: u64) -> InProcessAnnotator {
     )
 }
 
+/// How a test session differs from the plain one: its model, model selection, the mixture of
+/// iterates.
+pub struct Options {
+    pub model: Box<dyn Model>,
+    pub holdout: Option<f64>,
+    pub mixture_of_iterates: bool,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Self {
+            model: Box::new(Memo::default()),
+            holdout: None,
+            mixture_of_iterates: false,
+        }
+    }
+}
+
+impl Options {
+    /// The defaults with this model.
+    pub fn model(model: Box<dyn Model>) -> Self {
+        Self {
+            model,
+            ..Self::default()
+        }
+    }
+}
+
 /// Opens a run on `annotator` and runs `algo` in a fresh session with a [`Memo`] model.
 pub fn run_with(
     annotator: &mut InProcessAnnotator,
@@ -151,64 +179,15 @@ pub fn run_with(
     seed: u64,
     algo: impl FnOnce(&mut Session<'_>) -> Result<(), crate::error::LearnerError>,
 ) -> Result<SessionOutcome, crate::error::LearnerError> {
-    run_with_model(annotator, budget, seed, Box::new(Memo::default()), algo)
+    run_with_options(annotator, budget, seed, Options::default(), algo)
 }
 
-/// [`run_with`] with the given model.
-pub fn run_with_model(
+/// [`run_with`] with these options.
+pub fn run_with_options(
     annotator: &mut InProcessAnnotator,
     budget: u64,
     seed: u64,
-    model: Box<dyn Model>,
-    algo: impl FnOnce(&mut Session<'_>) -> Result<(), crate::error::LearnerError>,
-) -> Result<SessionOutcome, crate::error::LearnerError> {
-    run_full(annotator, budget, seed, model, None, false, algo)
-}
-
-/// [`run_with`] keeping every iterate and returning their uniform mixture.
-pub fn run_mixture(
-    annotator: &mut InProcessAnnotator,
-    budget: u64,
-    seed: u64,
-    algo: impl FnOnce(&mut Session<'_>) -> Result<(), crate::error::LearnerError>,
-) -> Result<SessionOutcome, crate::error::LearnerError> {
-    run_full(
-        annotator,
-        budget,
-        seed,
-        Box::new(Memo::default()),
-        None,
-        true,
-        algo,
-    )
-}
-
-/// [`run_with`] selecting the returned policy on `holdout` of the labels.
-pub fn run_selecting(
-    annotator: &mut InProcessAnnotator,
-    budget: u64,
-    seed: u64,
-    holdout: f64,
-    algo: impl FnOnce(&mut Session<'_>) -> Result<(), crate::error::LearnerError>,
-) -> Result<SessionOutcome, crate::error::LearnerError> {
-    run_full(
-        annotator,
-        budget,
-        seed,
-        Box::new(Memo::default()),
-        Some(holdout),
-        false,
-        algo,
-    )
-}
-
-fn run_full(
-    annotator: &mut InProcessAnnotator,
-    budget: u64,
-    seed: u64,
-    model: Box<dyn Model>,
-    holdout: Option<f64>,
-    mixture_of_iterates: bool,
+    options: Options,
     algo: impl FnOnce(&mut Session<'_>) -> Result<(), crate::error::LearnerError>,
 ) -> Result<SessionOutcome, crate::error::LearnerError> {
     let run = annotator.open_run(&RunSpec {
@@ -224,7 +203,7 @@ fn run_full(
         make_env: Box::new(|| Ok(Box::new(Corridor::new()))),
         eval_workers: 1,
         horizon: H,
-        model,
+        model: options.model,
         budget,
         seed,
         eval: EvalConfig {
@@ -234,8 +213,8 @@ fn run_full(
         },
         refit: RefitConfig::default(),
         max_batch: 4,
-        holdout,
-        mixture_of_iterates,
+        holdout: options.holdout,
+        mixture_of_iterates: options.mixture_of_iterates,
         progress: &mut progress,
     });
     algo(&mut s)?;
@@ -246,3 +225,12 @@ pub const UNIT: Prices = Prices {
     offline: 1,
     interactive: 1,
 };
+
+/// The labelled time steps of each episode of `data`, in order.
+pub fn steps_per_episode(data: &Dataset) -> std::collections::BTreeMap<u64, Vec<u32>> {
+    let mut m: std::collections::BTreeMap<u64, Vec<u32>> = Default::default();
+    for i in &data.items {
+        m.entry(i.episode).or_default().push(i.t);
+    }
+    m
+}

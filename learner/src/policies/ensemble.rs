@@ -115,18 +115,8 @@ impl Ensemble {
     /// Poisson(1) count of aggregate state `index` in member `k`'s bootstrap resample.
     fn bootstrap_count(&self, k: usize, index: usize) -> usize {
         let s = derive_seed(self.seed, stream::ENSEMBLE, (k as u64) << 40 | index as u64);
-        let mut rng = ChaCha8Rng::seed_from_u64(s);
-        let u: f64 = rng.random();
-        // Inverse CDF of Poisson(1): P(0) = P(1) = e^-1, P(c) = e^-1 / c!.
-        let mut c = 0;
-        let mut p = (-1.0f64).exp();
-        let mut cdf = p;
-        while u > cdf && c < 20 {
-            c += 1;
-            p /= c as f64;
-            cdf += p;
-        }
-        c
+        let one = Poisson::new(1.0).expect("a valid rate");
+        one.sample(&mut ChaCha8Rng::seed_from_u64(s)) as usize
     }
 
     /// Gives the aggregate's states from `self.seen` on to every member's resample.
@@ -153,7 +143,7 @@ impl Ensemble {
             *data = Dataset::new();
             if let Resample::Perturb { pool, m } = &self.resample {
                 let s = derive_seed(self.seed, stream::ENSEMBLE, self.full_fits << 32 | k as u64);
-                let mut rng = ChaCha8Rng::seed_from_u64(s ^ 0x5eed_9e27);
+                let mut rng = ChaCha8Rng::seed_from_u64(s);
                 let size = Poisson::new(*m)
                     .map_err(|e| FitError::Config(format!("perturbation size: {e}")))?
                     .sample(&mut rng) as usize;

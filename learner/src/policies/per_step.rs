@@ -44,30 +44,39 @@ impl PerStep {
             .unwrap_or(self.template.as_ref())
     }
 
-    /// Fits the steps whose labels changed since their last fit (all of them when `all`).
+    /// Fits the steps whose labels changed since their last fit (all of them when `all`); only
+    /// those steps' labels are copied out of the aggregate.
     fn fit_steps(&mut self, data: &Dataset, all: bool) -> Result<FitReport, FitError> {
-        let mut by_step: Vec<Dataset> = vec![Dataset::new(); self.steps.len()];
+        let horizon = self.steps.len();
+        let mut counts = vec![0usize; horizon];
         for item in &data.items {
             let t = item.t as usize;
-            if t >= self.steps.len() {
+            if t >= horizon {
                 return Err(FitError::Mismatch(format!(
-                    "a labelled state of step {t} beyond the horizon {}",
-                    self.steps.len()
+                    "a labelled state of step {t} beyond the horizon {horizon}"
                 )));
             }
-            by_step[t].push(item.clone());
+            counts[t] += 1;
         }
         let mut report = FitReport::default();
-        for (t, d) in by_step.iter().enumerate() {
-            if d.is_empty() || (!all && d.len() == self.fitted_on[t]) {
+        for (t, &n) in counts.iter().enumerate() {
+            if n == 0 || (!all && n == self.fitted_on[t]) {
                 continue;
             }
+            let d = Dataset {
+                items: data
+                    .items
+                    .iter()
+                    .filter(|i| i.t as usize == t)
+                    .cloned()
+                    .collect(),
+            };
             let mut model = self.template.boxed_clone();
-            let r = model.fit(d)?;
+            let r = model.fit(&d)?;
             report.steps += r.steps;
             report.loss = r.loss;
             self.steps[t] = Some(model);
-            self.fitted_on[t] = d.len();
+            self.fitted_on[t] = n;
         }
         Ok(report)
     }
