@@ -9,28 +9,12 @@
 use std::hint::black_box;
 use std::path::Path;
 use std::process::Command;
-use std::time::Instant;
 
 use stagger_core::registry;
 
-const BATCHES: [usize; 4] = [1, 64, 256, 4096];
+mod common;
 
-/// States per second of `f` over `batch` states, for at least 0.3 s.
-fn rate(batch: usize, mut f: impl FnMut()) -> f64 {
-    f();
-    let mut iters = 1u64;
-    loop {
-        let t = Instant::now();
-        for _ in 0..iters {
-            f();
-        }
-        let s = t.elapsed().as_secs_f64();
-        if s >= 0.3 {
-            return batch as f64 * iters as f64 / s;
-        }
-        iters *= 2;
-    }
-}
+const BATCHES: [usize; 4] = [1, 64, 256, 4096];
 
 fn numpy(python: &Path, file: &Path) -> Vec<f64> {
     let batches: Vec<String> = BATCHES.iter().map(|b| b.to_string()).collect();
@@ -72,10 +56,11 @@ fn main() {
                 .map(|i| ((i as f32) * 0.618).sin())
                 .collect();
             let mut out = vec![0.0f32; batch * expert.act_dim()];
-            let rust = rate(batch, || {
-                expert.forward_batch_into(black_box(&inputs), batch, &mut out);
-                black_box(&out);
-            });
+            let rust = batch as f64
+                / common::seconds_per_call(0.3, || {
+                    expert.forward_batch_into(black_box(&inputs), batch, &mut out);
+                    black_box(&out);
+                });
             println!(
                 "{name:<12} {batch:>6} {rust:>14.0} {:>14.0} {:>8.2} {:>12.1}",
                 peer[k],

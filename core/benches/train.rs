@@ -7,12 +7,13 @@
 //! `cargo bench -p stagger-core --bench train`.
 
 use std::hint::black_box;
-use std::time::Instant;
 
 use candle_core::{D, Device, Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+
+mod common;
 use stagger_core::{
     Action, AnnotationKind, Dataset, LabeledState, MlpConfig, MlpModel, Model, Space,
 };
@@ -38,23 +39,6 @@ fn data(n: usize, input: usize, actions: &Space) -> Dataset {
                 }
             })
             .collect(),
-    }
-}
-
-/// Seconds per call of `f`, over at least 0.5 s.
-fn per_call(mut f: impl FnMut()) -> f64 {
-    f();
-    let mut iters = 1u64;
-    loop {
-        let t = Instant::now();
-        for _ in 0..iters {
-            f();
-        }
-        let s = t.elapsed().as_secs_f64();
-        if s >= 0.5 {
-            return s / iters as f64;
-        }
-        iters *= 2;
     }
 }
 
@@ -151,7 +135,7 @@ fn main() {
         let mut m = MlpModel::new(config, &Space::uniform_box(input, -10.0, 10.0), &actions, 0)
             .expect("model");
         m.fit(&d).expect("fit");
-        let ours = per_call(|| {
+        let ours = common::seconds_per_call(0.5, || {
             m.refit(black_box(&d)).expect("refit");
         });
         let gaussian = matches!(actions, Space::Box { .. });
@@ -178,7 +162,7 @@ fn main() {
                 .collect();
             Tensor::from_vec(t, batch, &Device::Cpu).unwrap()
         };
-        let theirs = per_call(|| c.step(black_box(&x), &target));
+        let theirs = common::seconds_per_call(0.5, || c.step(black_box(&x), &target));
         println!(
             "{name:<26} {:>12.1} {:>12.1} {:>8.2}",
             ours * 1e6,

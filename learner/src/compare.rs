@@ -46,16 +46,14 @@ impl CompareConfig {
     }
 
     fn check(&self) -> Result<(), LearnerError> {
-        let Some(first) = self.variants.first() else {
-            return Err(LearnerError::Config(
-                "a comparison needs at least one algorithm and one seed".into(),
-            ));
+        let first = match self.variants.first() {
+            Some(first) if self.seeds > 0 => first,
+            _ => {
+                return Err(LearnerError::Config(
+                    "a comparison needs at least one algorithm and one seed".into(),
+                ));
+            }
         };
-        if self.seeds == 0 {
-            return Err(LearnerError::Config(
-                "a comparison needs at least one algorithm and one seed".into(),
-            ));
-        }
         let mut names = std::collections::BTreeSet::new();
         for v in &self.variants {
             if v.env != first.env {

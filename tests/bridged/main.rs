@@ -337,6 +337,14 @@ fn the_bridged_experts_reach_their_verified_returns() {
     // of the original agent) minus two verified standard deviations, or above.
     require_python();
     use stagger_core::{ExpertPolicy, evaluate_parallel, registry};
+    let manifest: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../core/experts/manifest.json"
+        ))
+        .unwrap(),
+    )
+    .unwrap();
     for (name, key) in [
         ("hopper-bullet", "HopperBulletEnv-v0"),
         ("half-cheetah-bullet", "HalfCheetahBulletEnv-v0"),
@@ -344,14 +352,6 @@ fn the_bridged_experts_reach_their_verified_returns() {
         ("ant-bullet", "AntBulletEnv-v0"),
         ("lunar-lander-continuous", "LunarLanderContinuous-v2"),
     ] {
-        let manifest: serde_json::Value = serde_json::from_slice(
-            &std::fs::read(concat!(
-                env!("CARGO_MANIFEST_DIR"),
-                "/../core/experts/manifest.json"
-            ))
-            .unwrap(),
-        )
-        .unwrap();
         let verified = &manifest["experts"][key]["verified_deterministic"];
         let (want, std) = (
             verified["mean"].as_f64().unwrap(),

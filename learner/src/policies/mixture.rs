@@ -57,16 +57,6 @@ impl Mixture {
         Self::new(members, &weights, Draw::PerEpisode)
     }
 
-    /// Number of members.
-    pub fn len(&self) -> usize {
-        self.members.len()
-    }
-
-    /// True when there is no member (never, see [`Mixture::new`]).
-    pub fn is_empty(&self) -> bool {
-        self.members.is_empty()
-    }
-
     /// The normalised weight of each member.
     pub fn weights(&self) -> Vec<f64> {
         let mut prev = 0.0;
