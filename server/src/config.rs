@@ -138,6 +138,11 @@ impl Default for Limits {
 pub struct ServerConfig {
     /// Directory of the ledger database and the generated admin key. Default `./data`.
     pub data_dir: PathBuf,
+    /// Where the ledger is: `None` (the default, or `"sqlite"` in the file, environment or flag)
+    /// for the embedded SQLite ledger in the data directory, which one server process opens; a
+    /// `postgres://user@host:port/database` URL for a PostgreSQL database that any number of
+    /// server replicas share.
+    pub ledger: Option<String>,
     /// gRPC listen address. Default `127.0.0.1:50051`.
     pub grpc_addr: SocketAddr,
     /// HTTP listen address. Default `127.0.0.1:8080`.
@@ -166,6 +171,7 @@ impl Default for ServerConfig {
     fn default() -> Self {
         Self {
             data_dir: PathBuf::from("data"),
+            ledger: None,
             grpc_addr: SocketAddr::from(([127, 0, 0, 1], 50051)),
             http_addr: SocketAddr::from(([127, 0, 0, 1], 8080)),
             admin_key: None,
@@ -232,6 +238,15 @@ impl ServerConfig {
         if self.data_dir.as_os_str().is_empty() {
             return Err(ConfigError::Invalid("data_dir must not be empty".into()));
         }
+        if let Some(url) = &self.ledger {
+            if !(url.starts_with("postgres://") || url.starts_with("postgresql://")) {
+                return Err(ConfigError::Invalid(
+                    "ledger must be \"sqlite\" or a postgres:// URL".into(),
+                ));
+            }
+            crate::ledger::postgres::parse_url(url)
+                .map_err(|e| ConfigError::Invalid(format!("ledger: {e}")))?;
+        }
         self.network.validate()?;
         Ok(self)
     }
@@ -261,6 +276,10 @@ pub struct CliArgs {
     /// Data directory (ledger, generated admin key).
     #[arg(long)]
     pub data_dir: Option<PathBuf>,
+    /// The ledger: "sqlite" (the embedded default, in the data directory) or a PostgreSQL URL,
+    /// postgres://user@host:5432/database, shared by any number of server replicas.
+    #[arg(long)]
+    pub ledger: Option<String>,
     /// gRPC listen address.
     #[arg(long)]
     pub grpc_addr: Option<SocketAddr>,
@@ -304,6 +323,7 @@ impl CliArgs {
     fn to_raw(&self) -> RawConfig {
         RawConfig {
             data_dir: self.data_dir.clone(),
+            ledger: self.ledger.clone(),
             grpc_addr: self.grpc_addr,
             http_addr: self.http_addr,
             admin_key: None,
@@ -336,6 +356,8 @@ impl CliArgs {
 pub struct RawConfig {
     /// See [`ServerConfig::data_dir`].
     pub data_dir: Option<PathBuf>,
+    /// See [`ServerConfig::ledger`].
+    pub ledger: Option<String>,
     /// See [`ServerConfig::grpc_addr`].
     pub grpc_addr: Option<SocketAddr>,
     /// See [`ServerConfig::http_addr`].
@@ -428,6 +450,7 @@ impl RawConfig {
         for (name, value) in env {
             match name.as_str() {
                 "STAGGER_DATA_DIR" => raw.data_dir = Some(PathBuf::from(value)),
+                "STAGGER_LEDGER" => raw.ledger = Some(value),
                 "STAGGER_GRPC_ADDR" => raw.grpc_addr = Some(parse(&name, &value)?),
                 "STAGGER_HTTP_ADDR" => raw.http_addr = Some(parse(&name, &value)?),
                 "STAGGER_ADMIN_KEY" => raw.admin_key = Some(value),
@@ -480,6 +503,7 @@ impl RawConfig {
             }
         }
         over(&mut self.data_dir, other.data_dir);
+        over(&mut self.ledger, other.ledger);
         over(&mut self.grpc_addr, other.grpc_addr);
         over(&mut self.http_addr, other.http_addr);
         over(&mut self.admin_key, other.admin_key);
@@ -520,6 +544,7 @@ impl RawConfig {
         let dl = d.limits;
         ServerConfig {
             data_dir: self.data_dir.unwrap_or(d.data_dir),
+            ledger: self.ledger.filter(|l| l.trim() != "sqlite"),
             grpc_addr: self.grpc_addr.unwrap_or(d.grpc_addr),
             http_addr: self.http_addr.unwrap_or(d.http_addr),
             admin_key: self.admin_key,

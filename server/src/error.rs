@@ -170,6 +170,7 @@ impl From<crate::ledger::LedgerError> for ServiceError {
             L::RunClosed { run_id } => ServiceError::RunClosed { run_id },
             L::Invalid(msg) => ServiceError::InvalidArgument(msg),
             L::Closed => ServiceError::Unavailable("the ledger is shut down".into()),
+            L::Unavailable(msg) => ServiceError::Unavailable(format!("ledger: {msg}")),
             L::Storage(msg) => ServiceError::Internal(format!("ledger: {msg}")),
         }
     }

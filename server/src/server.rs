@@ -15,7 +15,8 @@ use crate::auth::{self, AdminKeySource};
 use crate::catalog::{Catalog, CatalogError};
 use crate::config::{ConfigError, NetworkConfig, ServerConfig};
 use crate::error::ServiceError;
-use crate::ledger::{Ledger, LedgerError, SqliteLedger};
+use crate::ledger::postgres::PostgresOptions;
+use crate::ledger::{Ledger, LedgerError, PostgresLedger, SqliteLedger};
 use crate::net::accept::AcceptSettings;
 use crate::net::limit::ConnectionLimit;
 use crate::net::tls::{Tls, TlsError};
@@ -75,8 +76,28 @@ pub struct Prepared {
     pub admin_key_source: AdminKeySource,
 }
 
+/// Opens the configured ledger: SQLite in the data directory, or the PostgreSQL database.
+pub async fn open_ledger(config: &ServerConfig) -> Result<Arc<dyn Ledger>, ServerError> {
+    Ok(match &config.ledger {
+        None => Arc::new(SqliteLedger::open(
+            &config.ledger_path(),
+            config.limits.max_group_commit,
+        )?),
+        Some(url) => Arc::new(
+            PostgresLedger::connect(
+                url,
+                PostgresOptions {
+                    max_group: config.limits.max_group_commit,
+                    ..PostgresOptions::default()
+                },
+            )
+            .await?,
+        ),
+    })
+}
+
 /// Opens the data directory (ledger, admin key) and builds the service over `catalog`.
-pub fn prepare(config: ServerConfig, catalog: Catalog) -> Result<Prepared, ServerError> {
+pub async fn prepare(config: ServerConfig, catalog: Catalog) -> Result<Prepared, ServerError> {
     let config = config.validate()?;
     // Loaded again by `serve`; checked here so that a bad file stops the start before the ledger
     // is opened.
@@ -92,10 +113,7 @@ pub fn prepare(config: ServerConfig, catalog: Catalog) -> Result<Prepared, Serve
                 context: format!("admin key file {}", config.admin_key_path().display()),
                 source,
             })?;
-    let ledger: Arc<dyn Ledger> = Arc::new(SqliteLedger::open(
-        &config.ledger_path(),
-        config.limits.max_group_commit,
-    )?);
+    let ledger = open_ledger(&config).await?;
     let service = Arc::new(Service::new(config, catalog, ledger, &admin_key));
     Ok(Prepared {
         service,
@@ -218,7 +236,7 @@ pub async fn run(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServerError> {
     let catalog = Catalog::configured(config.experts.as_deref(), &config.environments)?;
-    let prepared = prepare(config, catalog)?;
+    let prepared = prepare(config, catalog).await?;
     serve(prepared.service, grpc, http, shutdown).await
 }
 
@@ -270,7 +288,7 @@ impl LocalServer {
         } else {
             "http"
         };
-        let prepared = prepare(config, catalog)?;
+        let prepared = prepare(config, catalog).await?;
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
         let service = prepared.service.clone();
         let task = tokio::spawn(serve(prepared.service, grpc, http, async move {
@@ -381,7 +399,7 @@ mod tests {
         let config = ServerConfig::with_data_dir(&data);
         let (ledger_path, key_path) = (config.ledger_path(), config.admin_key_path());
         let catalog = Catalog::builtin(Some(&["cartpole".to_string()])).unwrap();
-        let prepared = prepare(config, catalog).unwrap();
+        let prepared = prepare(config, catalog).await.unwrap();
         // A write, so that SQLite has made its WAL file.
         prepared
             .service

@@ -1,5 +1,9 @@
-//! The shared harness: a real [`LocalServer`] on 127.0.0.1:0 with a temporary data directory (a
-//! real SQLite ledger), stopped when the [`TestServer`] is dropped, plus authenticated gRPC clients.
+//! The shared harness: a real [`LocalServer`] on 127.0.0.1:0 with a temporary data directory and a
+//! real ledger, stopped when the [`TestServer`] is dropped, plus authenticated gRPC clients.
+//!
+//! The ledger is SQLite in the data directory, or, when `STAGGER_TEST_LEDGER=postgres`, a fresh
+//! database of its own on the PostgreSQL server of `STAGGER_TEST_POSTGRES`: the same suite runs on
+//! both backends (`scripts/test` runs it twice).
 
 use std::path::Path;
 
@@ -9,6 +13,7 @@ use stagger_core::{ExpertPolicy, registry, rollout};
 use stagger_proto::v1 as pb;
 use stagger_proto::v1::admin_client::AdminClient;
 use stagger_proto::v1::annotation_client::AnnotationClient;
+use stagger_server::ledger::postgres::{ScratchDatabase, tests_use_postgres};
 use stagger_server::{LocalServer, ServerConfig};
 use tonic::service::Interceptor;
 use tonic::service::interceptor::InterceptedService;
@@ -41,6 +46,22 @@ pub struct TestServer {
     /// The temporary data directory (kept alive, and reused by [`TestServer::restart`]).
     #[allow(dead_code)]
     pub dir: tempfile::TempDir,
+    /// The PostgreSQL database of the ledger, when the suite runs on PostgreSQL (dropped after
+    /// the server).
+    pub database: Option<ScratchDatabase>,
+}
+
+/// A fresh scratch database when the suite runs on PostgreSQL.
+pub async fn suite_database() -> Option<ScratchDatabase> {
+    if tests_use_postgres() {
+        Some(
+            ScratchDatabase::for_tests()
+                .await
+                .expect("a scratch database"),
+        )
+    } else {
+        None
+    }
 }
 
 impl TestServer {
@@ -52,7 +73,9 @@ impl TestServer {
     /// Starts a server after `tune` adjusted the default configuration.
     pub async fn start_with(tune: impl FnOnce(&mut ServerConfig)) -> Self {
         let dir = tempfile::tempdir().expect("temp dir");
+        let database = suite_database().await;
         let mut config = ServerConfig::with_data_dir(dir.path());
+        config.ledger = database.as_ref().map(|d| d.url().to_owned());
         tune(&mut config);
         let server = LocalServer::start(config.clone())
             .await
@@ -61,6 +84,7 @@ impl TestServer {
             server: Some(server),
             config,
             dir,
+            database,
         }
     }
 

@@ -53,7 +53,9 @@ async fn main() -> anyhow::Result<()> {
     } else {
         "http"
     };
-    let prepared = stagger_server::prepare(config, catalog).context("opening the data dir")?;
+    let prepared = stagger_server::prepare(config, catalog)
+        .await
+        .context("opening the data dir and the ledger")?;
 
     let experts: Vec<String> = prepared
         .service

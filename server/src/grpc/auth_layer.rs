@@ -123,6 +123,7 @@ mod tests {
             ServerConfig::with_data_dir(dir.path()),
             Catalog::builtin(Some(&["cartpole".to_owned()][..])).unwrap(),
         )
+        .await
         .unwrap();
         let (annotation, admin) = super::super::services(prepared.service.clone());
         let routes = tonic::service::Routes::new(annotation).add_service(admin);

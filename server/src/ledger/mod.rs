@@ -1,14 +1,23 @@
 //! The durable ledger: accounts and their API keys, runs, append-only charges and idempotency
 //! records.
 //!
-//! [`Ledger`] is the storage-neutral trait (no SQLite types in it, so a PostgreSQL backend can follow);
-//! [`SqliteLedger`] is the embedded default in the data directory.
+//! [`Ledger`] is the storage-neutral trait; two backends implement it:
+//! - `sqlite`: [`SqliteLedger`], the embedded default in the data directory (one server process);
+//! - `postgres`: [`PostgresLedger`], a shared PostgreSQL database that any number of server
+//!   replicas use at once.
 //!
 //! The one operation that matters is [`Ledger::charge`]: idempotency check, budget check (account and run
 //! cap) and insert happen atomically, and the returned future resolves only after the charge is durable.
+//! [`Ledger::claim_key`] marks a key in flight for every server on the ledger.
 
+mod claim;
+#[cfg(test)]
+pub(crate) mod fixtures;
+pub mod postgres;
 mod sqlite;
 
+pub use claim::KeyClaim;
+pub use postgres::PostgresLedger;
 pub use sqlite::SqliteLedger;
 /// Counts and costs by kind, what [`Ledger::totals`] sums the charges to.
 pub use stagger_core::market::Totals;
@@ -51,6 +60,11 @@ pub enum LedgerError {
     /// The ledger was shut down.
     #[error("the ledger is shut down")]
     Closed,
+    /// The storage cannot be reached now (a database that is down, restarting or out of
+    /// connections); nothing was written, or (for a charge whose commit was cut off) the outcome is
+    /// unknown and a retry with the same idempotency key settles it.
+    #[error("storage unavailable: {0}")]
+    Unavailable(String),
     /// The storage backend failed.
     #[error("storage: {0}")]
     Storage(String),
@@ -356,6 +370,17 @@ pub trait Ledger: Send + Sync + 'static {
         &self,
         rotation: KeyRotation,
     ) -> BoxFuture<'_, LedgerResult<(ApiKeyRecord, ApiKeyRecord)>>;
+    /// Marks `(account, key)` in flight for every server on this ledger until the returned claim
+    /// is dropped or the key's charge is decided; `None` if another server holds it now. A ledger
+    /// only one process can open (SQLite) needs no shared claim: the service's own in-flight set
+    /// covers it, and this default claims everything.
+    fn claim_key(
+        &self,
+        _account_id: &str,
+        _key: &str,
+    ) -> BoxFuture<'_, LedgerResult<Option<KeyClaim>>> {
+        Box::pin(std::future::ready(Ok(Some(KeyClaim::local()))))
+    }
     /// Stops accepting writes after the pending ones are committed.
     fn shutdown(&self) -> BoxFuture<'_, ()>;
 }

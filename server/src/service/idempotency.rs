@@ -5,7 +5,9 @@
 //! replays the first charge (even on a run closed since, as the key check comes before the run
 //! check), another payload is refused with `IdempotencyMismatch`, and a new key is checked against
 //! the run's state and the budgets; every refusal writes nothing. The protocol adds the in-flight
-//! slot, which refuses a second request with a key still being processed (`InFlight`).
+//! slot, which refuses a second request with a key still being processed (`InFlight`): first in
+//! this process's own set, then in the ledger's claims, which every server on a shared ledger
+//! (PostgreSQL replicas) sees.
 
 use std::collections::HashSet;
 use std::future::Future;
@@ -137,6 +139,12 @@ impl Service {
         F: Future<Output = Result<Work<T>, ServiceError>>,
     {
         let _guard = self.enter_flight(c.account, c.key)?;
+        // Then for every server on the ledger (a no-op on a ledger only this process opens).
+        let Some(claim) = self.ledger.claim_key(c.account, c.key).await? else {
+            return Err(ServiceError::InFlight {
+                key: c.key.to_owned(),
+            });
+        };
         let mut left = None;
         let first = match c.check {
             KeyCheck::InCharge => None,
@@ -191,6 +199,8 @@ impl Service {
                 at_ms: now_ms(),
             })
             .await?;
+        // The ledger decided the key's charge, which released its claim.
+        claim.settled();
         match outcome {
             ChargeOutcome::Charged { amount, .. } => {
                 record_charge(c.kind, count, amount);
@@ -267,13 +277,13 @@ pub(super) fn demonstrate_hash(run_id: &str, p: &DemonstrateParams) -> String {
 #[cfg(test)]
 mod tests {
     use crate::error::ServiceError;
-    use crate::service::tests::{account, cartpole_run, params, service};
+    use crate::service::tests::{TestDir, account, cartpole_run, params, service};
     use crate::service::*;
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_key_in_flight_is_aborted_then_free_again() {
-        let dir = tempfile::tempdir().unwrap();
-        let s = service(dir.path()).await;
+        let dir = TestDir::new().await;
+        let s = service(&dir).await;
         let (caller, account_id) = account(&s, "a", 100).await;
         let run = cartpole_run(&s, &caller).await;
         let guard = s.enter_flight(&account_id, "k").unwrap();
@@ -362,8 +372,8 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn annotate_and_demonstrate_follow_the_same_idempotency_protocol() {
-        let dir = tempfile::tempdir().unwrap();
-        let s = service(dir.path()).await;
+        let dir = TestDir::new().await;
+        let s = service(&dir).await;
         let mut sequences = Vec::new();
         for op in [Op::Annotate, Op::Demonstrate] {
             // Keys are scoped by account: one account per operation lets both use the same keys.

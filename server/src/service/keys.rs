@@ -108,7 +108,7 @@ mod tests {
     use std::sync::Arc;
     use std::time::Duration;
 
-    use super::super::tests::{account, cartpole_run, params, service};
+    use super::super::tests::{TestDir, account, cartpole_run, params, service};
     use super::*;
     use crate::catalog::Catalog;
     use crate::config::ServerConfig;
@@ -133,8 +133,8 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn keys_are_created_listed_revoked_and_rotated() {
-        let dir = tempfile::tempdir().unwrap();
-        let s = service(dir.path()).await;
+        let dir = TestDir::new().await;
+        let s = service(&dir).await;
         let alice = created(&s, "alice").await;
         let id = alice.account.account_id.clone();
         let first = s.authenticate(Some(&bearer(&alice.api_key))).await.unwrap();
@@ -221,8 +221,8 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn only_the_admin_manages_keys_and_unknown_ones_are_not_found() {
-        let dir = tempfile::tempdir().unwrap();
-        let s = service(dir.path()).await;
+        let dir = TestDir::new().await;
+        let s = service(&dir).await;
         let (alice, alice_id) = account(&s, "alice", 10).await;
         let bob = created(&s, "bob").await;
         for e in [
@@ -269,8 +269,8 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_stream_reauthenticates_and_stops_once_its_key_is_revoked() {
-        let dir = tempfile::tempdir().unwrap();
-        let s = service(dir.path()).await;
+        let dir = TestDir::new().await;
+        let s = service(&dir).await;
         let alice = created(&s, "alice").await;
         let header = bearer(&alice.api_key);
         let caller = s.authenticate(Some(&header)).await.unwrap();

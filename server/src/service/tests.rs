@@ -6,31 +6,68 @@ use super::*;
 use crate::catalog::Catalog;
 use crate::config::ServerConfig;
 use crate::error::ServiceError;
-use crate::ledger::SqliteLedger;
+use crate::ledger::postgres::{PostgresOptions, ScratchDatabase, tests_use_postgres};
+use crate::ledger::{Ledger, PostgresLedger, SqliteLedger};
 
-pub(super) async fn service(dir: &std::path::Path) -> Service {
-    service_with(dir, &["cartpole"], |_| {})
+/// Where a test's ledger lives: a temporary data directory, and a fresh PostgreSQL database when
+/// the suite runs on PostgreSQL (`STAGGER_TEST_LEDGER=postgres`). Every service made over one
+/// `TestDir` opens the same ledger, as servers restarted on one data directory or replicas on one
+/// database do; the database is dropped with the `TestDir`.
+pub(super) struct TestDir {
+    dir: tempfile::TempDir,
+    database: Option<ScratchDatabase>,
+}
+
+impl TestDir {
+    pub(super) async fn new() -> Self {
+        let database = match tests_use_postgres() {
+            true => Some(ScratchDatabase::for_tests().await.unwrap()),
+            false => None,
+        };
+        Self {
+            dir: tempfile::tempdir().unwrap(),
+            database,
+        }
+    }
+
+    pub(super) fn path(&self) -> &std::path::Path {
+        self.dir.path()
+    }
+}
+
+/// A service over the test suite's ledger.
+pub(super) async fn service(dir: &TestDir) -> Service {
+    service_with(dir, &["cartpole"], |_| {}).await
 }
 
 /// A service serving `experts`, over the ledger in `dir`, with a tuned configuration.
-pub(super) fn service_with(
-    dir: &std::path::Path,
+pub(super) async fn service_with(
+    dir: &TestDir,
     experts: &[&str],
     tune: impl FnOnce(&mut ServerConfig),
 ) -> Service {
     let names: Vec<String> = experts.iter().map(|e| e.to_string()).collect();
-    service_over(dir, Catalog::builtin(Some(&names)).unwrap(), tune)
+    service_over(dir, Catalog::builtin(Some(&names)).unwrap(), tune).await
 }
 
-/// A service over `catalog` and the ledger in `dir`, with a tuned configuration.
-pub(super) fn service_over(
-    dir: &std::path::Path,
+/// A service over `catalog`, with a tuned configuration, on the ledger of `dir`.
+pub(super) async fn service_over(
+    dir: &TestDir,
     catalog: Catalog,
     tune: impl FnOnce(&mut ServerConfig),
 ) -> Service {
-    let mut config = ServerConfig::with_data_dir(dir);
+    let mut config = ServerConfig::with_data_dir(dir.path());
     tune(&mut config);
-    let ledger = Arc::new(SqliteLedger::open(&config.ledger_path(), 64).unwrap());
+    let ledger: Arc<dyn Ledger> = match &dir.database {
+        Some(db) => {
+            let options = PostgresOptions {
+                max_group: 64,
+                ..PostgresOptions::default()
+            };
+            Arc::new(PostgresLedger::connect(db.url(), options).await.unwrap())
+        }
+        None => Arc::new(SqliteLedger::open(&config.ledger_path(), 64).unwrap()),
+    };
     Service::new(config, catalog, ledger, "admin-key-for-tests")
 }
 
@@ -76,8 +113,8 @@ pub(super) fn params(run_id: &str, key: &str, n: usize) -> AnnotateParams {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dashboard_queries_come_from_the_ledger_and_respect_ownership() {
-    let dir = tempfile::tempdir().unwrap();
-    let s = service(dir.path()).await;
+    let dir = TestDir::new().await;
+    let s = service(&dir).await;
     let (alice, alice_id) = account(&s, "alice", 1_000).await;
     let (bob, bob_id) = account(&s, "bob", 1_000).await;
     let run = s
@@ -252,7 +289,7 @@ impl stagger_core::Expert for NonFiniteOnHugeStates {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_label_that_is_not_an_action_is_refused_and_never_charged() {
-    let dir = tempfile::tempdir().unwrap();
+    let dir = TestDir::new().await;
     let real = stagger_core::registry::make_expert("ant-bullet").unwrap();
     let expert: Arc<dyn stagger_core::Expert> = Arc::new(NonFiniteOnHugeStates(real.clone()));
     let catalog = Catalog::new().with_expert(crate::catalog::ExpertSpec::new(
@@ -261,7 +298,7 @@ async fn a_label_that_is_not_an_action_is_refused_and_never_charged() {
         "ant's expert, non-finite on huge states",
         expert.clone(),
     ));
-    let s = service_over(dir.path(), catalog, |_| {});
+    let s = service_over(&dir, catalog, |_| {}).await;
     let (low, high) = match expert.observation_space() {
         stagger_core::Space::Box { low, high } => (low.clone(), high.clone()),
         other => panic!("ant-bullet observes a box, not {other:?}"),
@@ -345,8 +382,8 @@ async fn a_label_that_is_not_an_action_is_refused_and_never_charged() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_demonstration_the_budget_cannot_pay_is_refused_before_any_rollout() {
-    let dir = tempfile::tempdir().unwrap();
-    let s = service(dir.path()).await;
+    let dir = TestDir::new().await;
+    let s = service(&dir).await;
     let (caller, _) = account(&s, "a", 10).await;
     let run = cartpole_run(&s, &caller).await;
     let demo = |key: &str, episodes: u32, mode: DemoMode| DemonstrateParams {
@@ -397,8 +434,8 @@ async fn a_demonstration_the_budget_cannot_pay_is_refused_before_any_rollout() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_demonstration_stops_as_soon_as_it_delivers_more_than_is_left() {
-    let dir = tempfile::tempdir().unwrap();
-    let s = service(dir.path()).await;
+    let dir = TestDir::new().await;
+    let s = service(&dir).await;
     let (caller, _) = account(&s, "a", 100).await;
     let run = cartpole_run(&s, &caller).await;
     let demo = |key: &str, episodes: u32| DemonstrateParams {
@@ -481,10 +518,8 @@ fn account_id_of(caller: &Caller) -> String {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_account_with_its_demonstration_slots_in_use_is_refused_without_a_charge() {
-    let dir = tempfile::tempdir().unwrap();
-    let s = service_with(dir.path(), &["cartpole"], |c| {
-        c.limits.max_demos_per_account = 1
-    });
+    let dir = TestDir::new().await;
+    let s = service_with(&dir, &["cartpole"], |c| c.limits.max_demos_per_account = 1).await;
     let (caller, account_id) = account(&s, "a", 10_000).await;
     let (other, _) = account(&s, "b", 10_000).await;
     let run = cartpole_run(&s, &caller).await;
@@ -516,11 +551,12 @@ async fn an_account_with_its_demonstration_slots_in_use_is_refused_without_a_cha
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_request_rate_of_an_account_is_limited_and_the_admin_is_not() {
-    let dir = tempfile::tempdir().unwrap();
-    let s = service_with(dir.path(), &["cartpole"], |c| {
+    let dir = TestDir::new().await;
+    let s = service_with(&dir, &["cartpole"], |c| {
         c.limits.rate_per_sec = 1;
         c.limits.rate_burst = 3;
-    });
+    })
+    .await;
     let created = s
         .create_account(
             &Caller::Admin,
@@ -550,8 +586,8 @@ async fn the_request_rate_of_an_account_is_limited_and_the_admin_is_not() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_minus_zero_and_a_zero_are_the_same_payload() {
-    let dir = tempfile::tempdir().unwrap();
-    let s = service(dir.path()).await;
+    let dir = TestDir::new().await;
+    let s = service(&dir).await;
     let (caller, _) = account(&s, "a", 100).await;
     let run = cartpole_run(&s, &caller).await;
     let ask = |x: f32| AnnotateParams {
@@ -572,9 +608,9 @@ async fn a_minus_zero_and_a_zero_are_the_same_payload() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn labels_replay_after_their_expert_is_no_longer_served() {
-    let dir = tempfile::tempdir().unwrap();
+    let dir = TestDir::new().await;
     let (caller, run_id, first) = {
-        let s = service(dir.path()).await;
+        let s = service(&dir).await;
         let (caller, _) = account(&s, "a", 100).await;
         let run = cartpole_run(&s, &caller).await;
         let first = s
@@ -585,7 +621,7 @@ async fn labels_replay_after_their_expert_is_no_longer_served() {
         (caller, run.run_id, first)
     };
     // The same ledger, served by a server without the cartpole expert.
-    let s = service_with(dir.path(), &["acrobot"], |_| {});
+    let s = service_with(&dir, &["acrobot"], |_| {}).await;
     let again = s.annotate(&caller, params(&run_id, "k", 3)).await.unwrap();
     assert_eq!(
         (again.replayed, again.charged, &again.actions),
@@ -625,8 +661,8 @@ async fn labels_replay_after_their_expert_is_no_longer_served() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_top_up_keyed_initial_is_an_ordinary_top_up() {
-    let dir = tempfile::tempdir().unwrap();
-    let s = service(dir.path()).await;
+    let dir = TestDir::new().await;
+    let s = service(&dir).await;
     let (_, account_id) = account(&s, "a", 100).await;
     // The same amount as the initial budget, under the key the initial budget once used.
     let a = s
@@ -648,8 +684,8 @@ async fn a_top_up_keyed_initial_is_an_ordinary_top_up() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_runs_of_an_account_come_in_pages() {
-    let dir = tempfile::tempdir().unwrap();
-    let s = service(dir.path()).await;
+    let dir = TestDir::new().await;
+    let s = service(&dir).await;
     let (alice, alice_id) = account(&s, "alice", 100).await;
     let (bob, bob_id) = account(&s, "bob", 100).await;
     let mut opened = Vec::new();
@@ -709,7 +745,7 @@ async fn the_runs_of_an_account_come_in_pages() {
 async fn an_expert_without_an_environment_cannot_demonstrate_and_charges_nothing() {
     // Every built-in expert has an environment now; one served without (a file the operator loaded,
     // say) labels submitted states only.
-    let dir = tempfile::tempdir().unwrap();
+    let dir = TestDir::new().await;
     let expert = stagger_core::registry::make_expert("cartpole").unwrap();
     let catalog = Catalog::new().with_expert(crate::catalog::ExpertSpec::new(
         "solo",
@@ -717,7 +753,7 @@ async fn an_expert_without_an_environment_cannot_demonstrate_and_charges_nothing
         "an expert with no environment",
         expert,
     ));
-    let s = service_over(dir.path(), catalog, |_| {});
+    let s = service_over(&dir, catalog, |_| {}).await;
     let (caller, _) = account(&s, "a", 100).await;
     let run = s
         .open_run(

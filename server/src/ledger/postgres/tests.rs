@@ -1,0 +1,286 @@
+//! The PostgreSQL ledger against a real server: a fresh scratch database per test.
+
+use std::sync::Arc;
+
+use super::*;
+use crate::ledger::fixtures::{account, charge, run};
+
+async fn fresh() -> (ScratchDatabase, PostgresLedger) {
+    let db = ScratchDatabase::for_tests().await.unwrap();
+    let l = PostgresLedger::connect(db.url(), PostgresOptions::default())
+        .await
+        .unwrap();
+    (db, l)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn charges_are_atomic_idempotent_and_survive_reconnecting() {
+    let (db, l) = fresh().await;
+    l.create_account(account("a", 10)).await.unwrap();
+    l.open_run(run("r", "a", None)).await.unwrap();
+    let out = l.charge(charge("r", "a", "k1", 3, 10)).await.unwrap();
+    assert!(matches!(out, ChargeOutcome::Charged { amount: 6, .. }));
+    match l.charge(charge("r", "a", "k1", 3, 11)).await.unwrap() {
+        ChargeOutcome::Replayed(rec) => {
+            assert_eq!(rec.response, b"resp-k1");
+            assert_eq!(rec.amount, 6);
+        }
+        other => panic!("expected a replay, got {other:?}"),
+    }
+    assert_eq!(
+        l.charge(charge("r", "a", "k1", 2, 12)).await.unwrap_err(),
+        LedgerError::IdempotencyMismatch { key: "k1".into() }
+    );
+    assert_eq!(
+        l.charge(charge("r", "a", "k2", 3, 13)).await.unwrap_err(),
+        LedgerError::BudgetExhausted {
+            scope: "account",
+            remaining: 4,
+            requested: 6
+        }
+    );
+    assert!(l.idempotency("a", "k2").await.unwrap().is_none());
+    assert_eq!(
+        l.charge(charge("nope", "a", "k4", 1, 13))
+            .await
+            .unwrap_err(),
+        LedgerError::NotFound("run nope".into())
+    );
+    l.close_run("r").await.unwrap();
+    assert_eq!(
+        l.charge(charge("r", "a", "k5", 1, 14)).await.unwrap_err(),
+        LedgerError::RunClosed { run_id: "r".into() }
+    );
+    l.shutdown().await;
+    assert_eq!(
+        l.charge(charge("r", "a", "k3", 1, 14)).await.unwrap_err(),
+        LedgerError::Closed
+    );
+    drop(l);
+    let l = PostgresLedger::connect(db.url(), PostgresOptions::default())
+        .await
+        .unwrap();
+    let t = l.totals(Scope::Run("r".into())).await.unwrap();
+    assert_eq!((t.interactive_count, t.interactive_cost), (3, 6));
+    assert_eq!(l.account("a").await.unwrap().unwrap().spent, 6);
+    assert_eq!(l.run("r").await.unwrap().unwrap().spent, 6);
+    // A closed run still replays its keys.
+    assert!(matches!(
+        l.charge(charge("r", "a", "k1", 3, 15)).await.unwrap(),
+        ChargeOutcome::Replayed(_)
+    ));
+    let entries = l.entries("r", 0, 10).await.unwrap();
+    assert_eq!(entries.len(), 1);
+    assert_eq!(entries[0].idempotency_key, "k1");
+    let series = l
+        .series(Scope::Account("a".into()), 5, 0, 100)
+        .await
+        .unwrap();
+    assert_eq!(series.len(), 1);
+    assert_eq!(series[0].start_ms, 10);
+    assert_eq!(series[0].totals.interactive_cost, 6);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn replicas_racing_for_the_last_credits_never_overspend() {
+    let (db, a) = fresh().await;
+    let b = PostgresLedger::connect(db.url(), PostgresOptions::default())
+        .await
+        .unwrap();
+    let replicas = [Arc::new(a), Arc::new(b)];
+    replicas[0]
+        .create_account(account("acc", 1_000))
+        .await
+        .unwrap();
+    replicas[0]
+        .open_run(run("r", "acc", Some(500)))
+        .await
+        .unwrap();
+    replicas[1].open_run(run("r2", "acc", None)).await.unwrap();
+    let mut tasks = Vec::new();
+    for i in 0..600 {
+        let l = replicas[i % 2].clone();
+        let run = if i % 3 == 0 { "r2" } else { "r" };
+        tasks.push(tokio::spawn(async move {
+            l.charge(charge(run, "acc", &format!("k{i}"), 3, i as i64))
+                .await
+        }));
+    }
+    let mut granted = 0;
+    for t in tasks {
+        match t.await.unwrap() {
+            Ok(ChargeOutcome::Charged { amount, .. }) => granted += amount,
+            Err(LedgerError::BudgetExhausted { .. }) => {}
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+    // 6 credits a charge: the account's 1000 leave at most 166 charges (996 credits).
+    assert!(granted <= 1_000 && granted > 1_000 - 6, "granted {granted}");
+    let r = replicas[1].run("r").await.unwrap().unwrap();
+    assert!(r.spent <= 500);
+    let t = replicas[1]
+        .totals(Scope::Account("acc".into()))
+        .await
+        .unwrap();
+    assert_eq!(t.spent(), granted);
+    assert_eq!(
+        replicas[0].account("acc").await.unwrap().unwrap().spent,
+        granted
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_key_is_charged_once_whichever_replicas_race_with_it() {
+    let (db, a) = fresh().await;
+    let b = PostgresLedger::connect(db.url(), PostgresOptions::default())
+        .await
+        .unwrap();
+    let replicas = [Arc::new(a), Arc::new(b)];
+    replicas[0]
+        .create_account(account("acc", 10_000))
+        .await
+        .unwrap();
+    replicas[0].open_run(run("r", "acc", None)).await.unwrap();
+    // Every key sent to both replicas at once, 100 times.
+    let mut tasks = Vec::new();
+    for i in 0..200 {
+        let l = replicas[i % 2].clone();
+        tasks.push(tokio::spawn(async move {
+            l.charge(charge("r", "acc", &format!("k{}", i / 2), 1, 0))
+                .await
+                .unwrap()
+        }));
+    }
+    let mut charged = 0;
+    for t in tasks {
+        if let ChargeOutcome::Charged { .. } = t.await.unwrap() {
+            charged += 1;
+        }
+    }
+    assert_eq!(charged, 100);
+    assert_eq!(
+        replicas[1].account("acc").await.unwrap().unwrap().spent,
+        200
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_claim_holds_a_key_on_every_replica_until_released_or_its_holder_is_gone() {
+    let (db, a) = fresh().await;
+    let b = PostgresLedger::connect(db.url(), PostgresOptions::default())
+        .await
+        .unwrap();
+    let claim = a.claim_key("acc", "k").await.unwrap().expect("free");
+    assert!(b.claim_key("acc", "k").await.unwrap().is_none());
+    // Another account's key of the same name is another key.
+    let other = b.claim_key("acc2", "k").await.unwrap().expect("free");
+    drop(claim);
+    // The release travels on a's claims connection; b sees the key free once it lands.
+    let mut taken = None;
+    for _ in 0..100 {
+        taken = b.claim_key("acc", "k").await.unwrap();
+        if taken.is_some() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let taken = taken.expect("released");
+    assert!(a.claim_key("acc", "k").await.unwrap().is_none());
+    // b goes away without releasing: its claims connection closes, and its claims are stale.
+    std::mem::forget(taken);
+    std::mem::forget(other);
+    b.shutdown().await;
+    drop(b);
+    let mut retaken = None;
+    for _ in 0..200 {
+        retaken = a.claim_key("acc", "k").await.unwrap();
+        if retaken.is_some() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    assert!(retaken.is_some(), "a dead holder's claim is taken over");
+    // A charge releases its key's claim, whatever it decides.
+    a.create_account(account("acc", 10)).await.unwrap();
+    a.open_run(run("r", "acc", None)).await.unwrap();
+    let c = a.claim_key("acc", "k2").await.unwrap().unwrap();
+    a.charge(charge("r", "acc", "k2", 1, 0)).await.unwrap();
+    c.settled();
+    let c = PostgresLedger::connect(db.url(), PostgresOptions::default())
+        .await
+        .unwrap();
+    assert!(c.claim_key("acc", "k2").await.unwrap().is_some());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn replicas_starting_together_migrate_once_and_a_newer_schema_is_refused() {
+    let db = ScratchDatabase::for_tests().await.unwrap();
+    let (a, b, c) = tokio::join!(
+        PostgresLedger::connect(db.url(), PostgresOptions::default()),
+        PostgresLedger::connect(db.url(), PostgresOptions::default()),
+        PostgresLedger::connect(db.url(), PostgresOptions::default()),
+    );
+    let a = a.unwrap();
+    b.unwrap();
+    c.unwrap();
+    let conn = a.conn().await.unwrap();
+    let n: i64 = conn
+        .query_one("SELECT count(*) FROM refinery_schema_history", &[])
+        .await
+        .unwrap()
+        .get(0);
+    assert_eq!(n, VERSION as i64);
+    conn.execute(
+        "INSERT INTO refinery_schema_history (version, name, applied_on, checksum) \
+         VALUES ($1, 'from_the_future', '2030-01-01', '0')",
+        &[&(VERSION + 1)],
+    )
+    .await
+    .unwrap();
+    drop(conn);
+    let e = PostgresLedger::connect(db.url(), PostgresOptions::default())
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains(&format!("schema version {}", VERSION + 1)) && e.contains("newer"),
+        "{e}"
+    );
+}
+
+#[tokio::test]
+async fn bad_urls_and_refused_connections_are_clear_errors_at_start() {
+    let e = PostgresLedger::connect("postgres://", PostgresOptions::default())
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("names no host"), "{e}");
+    let e = PostgresLedger::connect("postgres://host:notaport/db", PostgresOptions::default())
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("not valid"), "{e}");
+    // Nothing listens on port 1.
+    let e = PostgresLedger::connect(
+        "postgres://postgres@127.0.0.1:1/x",
+        PostgresOptions::default(),
+    )
+    .await
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("cannot use the PostgreSQL ledger at 127.0.0.1:1/x"),
+        "{e}"
+    );
+    let server = std::env::var(TEST_SERVER_VAR).unwrap_or_else(|_| DEFAULT_TEST_SERVER.into());
+    let mut missing = parse_url(&server).unwrap();
+    missing.dbname("stagger_no_such_database");
+    let e = PostgresLedger::connect(&to_url(&missing), PostgresOptions::default())
+        .await
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("stagger_no_such_database") && e.contains("does not exist"),
+        "{e}"
+    );
+}
