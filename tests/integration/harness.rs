@@ -48,6 +48,7 @@ pub struct TestServer {
     pub dir: tempfile::TempDir,
     /// The PostgreSQL database of the ledger, when the suite runs on PostgreSQL (dropped after
     /// the server).
+    #[allow(dead_code)] // held, not read: dropped after the server
     pub database: Option<ScratchDatabase>,
 }
 

@@ -8,4 +8,5 @@ mod hostile;
 mod keys;
 mod learner_e2e;
 mod server_grpc;
+mod replicas;
 mod server_http;

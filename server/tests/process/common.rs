@@ -22,6 +22,24 @@ pub const ADMIN_KEY: &str = "process-test-admin-key-0123456789";
 pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// True when `STAGGER_FULL=1` asks for the long form of the tests.
+/// The suite's ledger as server flags: none (SQLite in the data directory), or `--ledger` with a
+/// fresh scratch database when `STAGGER_TEST_LEDGER=postgres` (keep the database while the server
+/// runs).
+pub async fn suite_ledger() -> (
+    Option<stagger_server::ledger::postgres::ScratchDatabase>,
+    Vec<String>,
+) {
+    use stagger_server::ledger::postgres::{ScratchDatabase, tests_use_postgres};
+    if !tests_use_postgres() {
+        return (None, Vec::new());
+    }
+    let db = ScratchDatabase::for_tests()
+        .await
+        .expect("a scratch database");
+    let args = vec!["--ledger".to_owned(), db.url().to_owned()];
+    (Some(db), args)
+}
+
 pub fn full_mode() -> bool {
     std::env::var("STAGGER_FULL").is_ok_and(|v| v == "1")
 }

@@ -1,7 +1,8 @@
 //! Crash safety: the real binary under concurrent annotate load over gRPC and HTTP is killed with
 //! SIGKILL at random moments, restarted on the same data directory, and every idempotency key ever
 //! sent is sent again. A key answered before a kill must replay identically (durable before
-//! delivery), no key may be charged twice, and the budget is never exceeded.
+//! delivery), no key may be charged twice, and the budget is never exceeded. On the suite's
+//! ledger: SQLite, or PostgreSQL with `STAGGER_TEST_LEDGER=postgres`.
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
@@ -270,7 +271,10 @@ async fn crash_test() {
     let started = Instant::now();
 
     let dir = tempfile::tempdir().expect("temp dir");
-    let mut server = ServerProcess::start(dir.path(), &[]);
+    // The suite's ledger: SQLite in the data directory, or a scratch PostgreSQL database.
+    let (_database, ledger) = suite_ledger().await;
+    let ledger: Vec<&str> = ledger.iter().map(String::as_str).collect();
+    let mut server = ServerProcess::start(dir.path(), &ledger);
     let http = Http::new(&server.http_url);
     let (_, key) = http.account("crash", budget).await;
     let runs = Arc::new(vec![
@@ -298,7 +302,7 @@ async fn crash_test() {
             "crash: round {round}: killed after {} ms, {before} requests sent so far",
             at.as_millis()
         );
-        server = ServerProcess::start(dir.path(), &[]);
+        server = ServerProcess::start(dir.path(), &ledger);
         resend_all(&server, &key, &runs, &book).await;
     }
 
@@ -323,7 +327,7 @@ async fn crash_test() {
     }
     // One last kill and restart before the reconciliation: it reads what survived.
     server.kill();
-    let server = ServerProcess::start(dir.path(), &[]);
+    let server = ServerProcess::start(dir.path(), &ledger);
     let http = Http::new(&server.http_url);
     resend_all(&server, &key, &runs, &book).await;
 

@@ -107,6 +107,19 @@ pub fn parse_url(url: &str) -> LedgerResult<tokio_postgres::Config> {
     Ok(config)
 }
 
+/// The TCP host and port a `postgres://` URL names (an error for a Unix socket).
+pub fn host_and_port(url: &str) -> LedgerResult<(String, u16)> {
+    let config = parse_url(url)?;
+    let port = config.get_ports().first().copied().unwrap_or(5432);
+    match config.get_hosts().first() {
+        Some(tokio_postgres::config::Host::Tcp(h)) => Ok((h.clone(), port)),
+        _ => Err(LedgerError::Invalid(format!(
+            "{} names no TCP host",
+            describe(&config)
+        ))),
+    }
+}
+
 /// "host:port/database" of a configuration, for messages (never the password).
 fn describe(config: &tokio_postgres::Config) -> String {
     let host = match config.get_hosts().first() {
