@@ -305,6 +305,28 @@ async fn measure(
     batch: usize,
     secs: f64,
 ) -> anyhow::Result<Row> {
+    measure_replicas(
+        &[server],
+        std::slice::from_ref(base),
+        transport,
+        clients,
+        batch,
+        secs,
+    )
+    .await
+}
+
+/// One row with the clients spread over `servers` (replicas on one ledger; `bases[i]` reaches
+/// `servers[i]`): client `i` talks to replica `i % n`.
+async fn measure_replicas(
+    servers: &[&LocalServer],
+    bases: &[Ctx],
+    transport: Transport,
+    clients: usize,
+    batch: usize,
+    secs: f64,
+) -> anyhow::Result<Row> {
+    let (server, base) = (servers[0], &bases[0]);
     let caller = Caller::Account(account_of(server, &base.key).await?);
     let run = server
         .service()
@@ -317,22 +339,31 @@ async fn measure(
             },
         )
         .await?;
-    let ctx = Arc::new(Ctx {
-        grpc: base.grpc.clone(),
-        bearer: base.bearer.clone(),
-        http: base.http.clone(),
-        http_url: base.http_url.clone(),
-        key: base.key.clone(),
-        server: Some(server.service().clone()),
-        caller: caller.clone(),
-        run_id: run.run_id.clone(),
-        states: base.states.clone(),
-        states_json: base.states_json.clone(),
-    });
+    let ctxs: Vec<Arc<Ctx>> = servers
+        .iter()
+        .zip(bases)
+        .map(|(server, base)| {
+            Arc::new(Ctx {
+                grpc: base.grpc.clone(),
+                bearer: base.bearer.clone(),
+                http: base.http.clone(),
+                http_url: base.http_url.clone(),
+                key: base.key.clone(),
+                server: Some(server.service().clone()),
+                caller: caller.clone(),
+                run_id: run.run_id.clone(),
+                states: base.states.clone(),
+                states_json: base.states_json.clone(),
+            })
+        })
+        .collect();
     let start = Instant::now();
     let deadline = start + Duration::from_secs_f64(secs);
     let tasks: Vec<_> = (0..clients)
-        .map(|id| tokio::spawn(client(ctx.clone(), transport, id, batch, deadline)))
+        .map(|id| {
+            let ctx = ctxs[id % ctxs.len()].clone();
+            tokio::spawn(client(ctx, transport, id, batch, deadline))
+        })
         .collect();
     let mut annotations = 0;
     let mut requests = 0;
@@ -406,6 +437,133 @@ fn expert_rate(states: &[Vec<f32>], secs: f64) -> anyhow::Result<(f64, f64)> {
     Ok((batch_rate, single as f64 / start.elapsed().as_secs_f64()))
 }
 
+/// What the clients of one server share, before a row opens its run.
+async fn base_ctx(
+    server: &LocalServer,
+    key: &str,
+    states: &Arc<Vec<Vec<f32>>>,
+    states_json: &Arc<Vec<String>>,
+) -> anyhow::Result<Ctx> {
+    let mut grpc = Vec::new();
+    for _ in 0..8 {
+        grpc.push(
+            Channel::from_shared(server.grpc_url())?
+                .connect()
+                .await
+                .context("gRPC connect")?,
+        );
+    }
+    Ok(Ctx {
+        grpc,
+        bearer: format!("Bearer {key}").parse()?,
+        http: reqwest::Client::builder()
+            .pool_max_idle_per_host(128)
+            .build()?,
+        http_url: server.http_url(),
+        key: key.to_owned(),
+        server: None,
+        caller: Caller::Admin,
+        run_id: String::new(),
+        states: states.clone(),
+        states_json: states_json.clone(),
+    })
+}
+
+/// The ledgers side by side: SQLite (one server), PostgreSQL with one replica and with two
+/// replicas on one database (in this process, sharing its runtime and the machine's cores with
+/// the clients and the database server), the same rows on each.
+async fn ledger_comparison(
+    opts: &Options,
+    sqlite: (&LocalServer, &Ctx),
+    states: &Arc<Vec<Vec<f32>>>,
+    states_json: &Arc<Vec<String>>,
+) -> anyhow::Result<()> {
+    use stagger_server::ledger::postgres::ScratchDatabase;
+    let db = ScratchDatabase::for_tests()
+        .await
+        .context("the PostgreSQL rows need a server (STAGGER_TEST_POSTGRES)")?;
+    let dirs = [tempfile::tempdir()?, tempfile::tempdir()?];
+    let mut replicas = Vec::new();
+    for dir in &dirs {
+        let mut config = ServerConfig::with_data_dir(dir.path());
+        config.experts = Some(vec![EXPERT.into()]);
+        config.ledger = Some(db.url().to_owned());
+        config.admin_key = Some("bench-admin-key-0123456789".into());
+        replicas.push(LocalServer::start(config).await?);
+    }
+    let (_, key) = replicas[0].create_account("bench", u64::MAX / 4).await?;
+    let mut bases = Vec::new();
+    for r in &replicas {
+        bases.push(base_ctx(r, &key, states, states_json).await?);
+    }
+    // Warm-up: connections, prepared statements.
+    measure_replicas(
+        &[&replicas[0], &replicas[1]],
+        &bases,
+        Transport::GrpcUnary,
+        16,
+        1,
+        0.3,
+    )
+    .await?;
+    let plan = [
+        (Transport::GrpcUnary, 64, 1),
+        (Transport::Http, 64, 1),
+        (Transport::GrpcUnary, 16, BATCH),
+    ];
+    println!();
+    println!("ledgers side by side (PostgreSQL at {}):", db.url());
+    println!(
+        "{:<24} {:<38} {:>12} {:>10} {:>9} {:>9}",
+        "ledger", "row", "annot/s", "requests", "p50 ms", "p99 ms"
+    );
+    for (t, clients, batch) in plan {
+        let label = format!("{} {clients} {batch}", t.name());
+        if let Some(o) = &opts.only
+            && !label.contains(o.as_str())
+        {
+            continue;
+        }
+        let sides: [(&str, Vec<&LocalServer>, &[Ctx]); 3] = [
+            (
+                "SQLite, 1 server",
+                vec![sqlite.0],
+                std::slice::from_ref(sqlite.1),
+            ),
+            ("PostgreSQL, 1 replica", vec![&replicas[0]], &bases[..1]),
+            (
+                "PostgreSQL, 2 replicas",
+                vec![&replicas[0], &replicas[1]],
+                &bases[..],
+            ),
+        ];
+        let mut rates = Vec::new();
+        for (name, servers, ctxs) in sides {
+            let row = measure_replicas(&servers, ctxs, t, clients, batch, opts.secs).await?;
+            println!(
+                "{:<24} {:<38} {:>12.0} {:>10} {:>9.2} {:>9.2}",
+                name,
+                row.label,
+                row.rate(),
+                row.requests,
+                row.percentile_ms(0.5),
+                row.percentile_ms(0.99)
+            );
+            rates.push(row.rate());
+        }
+        println!(
+            "{:<24} {label}: PostgreSQL 2 replicas / SQLite = {:.2}, 1 replica / SQLite = {:.2}",
+            "ratio",
+            rates[2] / rates[0],
+            rates[1] / rates[0]
+        );
+    }
+    for r in replicas {
+        r.shutdown().await;
+    }
+    Ok(())
+}
+
 async fn bench(opts: Options) -> anyhow::Result<()> {
     let root = std::env::var_os("STAGGER_BENCH_DIR")
         .map(std::path::PathBuf::from)
@@ -420,29 +578,9 @@ async fn bench(opts: Options) -> anyhow::Result<()> {
         .iter()
         .map(serde_json::to_string)
         .collect::<Result<Vec<_>, _>>()?;
-    let mut grpc = Vec::new();
-    for _ in 0..8 {
-        grpc.push(
-            Channel::from_shared(server.grpc_url())?
-                .connect()
-                .await
-                .context("gRPC connect")?,
-        );
-    }
-    let base = Ctx {
-        grpc,
-        bearer: format!("Bearer {key}").parse()?,
-        http: reqwest::Client::builder()
-            .pool_max_idle_per_host(128)
-            .build()?,
-        http_url: server.http_url(),
-        key,
-        server: None,
-        caller: Caller::Admin,
-        run_id: String::new(),
-        states: Arc::new(states),
-        states_json: Arc::new(states_json),
-    };
+    let states = Arc::new(states);
+    let states_json = Arc::new(states_json);
+    let base = base_ctx(&server, &key, &states, &states_json).await?;
 
     println!(
         "annotation server throughput: expert {EXPERT}, durable SQLite ledger in {}, {} cores, {:.1} s per row",
@@ -534,6 +672,7 @@ async fn bench(opts: Options) -> anyhow::Result<()> {
             if ratio >= 0.5 { "met" } else { "NOT met" }
         );
     }
+    ledger_comparison(&opts, (&server, &base), &states, &states_json).await?;
     server.shutdown().await;
     Ok(())
 }

@@ -7,6 +7,6 @@ mod harness;
 mod hostile;
 mod keys;
 mod learner_e2e;
-mod server_grpc;
 mod replicas;
+mod server_grpc;
 mod server_http;

@@ -40,7 +40,9 @@ impl Replicas {
     /// `n` servers on a fresh database, reached through `via` (the database's own address if
     /// `None`).
     async fn start(n: usize, via: Option<&Switch>) -> Self {
-        let database = ScratchDatabase::for_tests().await.expect("a scratch database");
+        let database = ScratchDatabase::for_tests()
+            .await
+            .expect("a scratch database");
         let url = match via {
             Some(s) => s.url_for(database.url()),
             None => database.url().to_owned(),
@@ -212,7 +214,11 @@ async fn replicas_share_budgets_keys_and_dashboards_exactly() {
     let mut views = Vec::new();
     for (i, client) in retry_clients.iter_mut().enumerate() {
         let account = usage(client, "").await;
-        assert_eq!((account.spent, account.remaining), (budget, 0), "replica {i}");
+        assert_eq!(
+            (account.spent, account.remaining),
+            (budget, 0),
+            "replica {i}"
+        );
         let mut all = Vec::new();
         for run in runs.iter() {
             all.extend(entries(&r.servers[i], &key, run).await);
@@ -231,10 +237,7 @@ async fn replicas_share_budgets_keys_and_dashboards_exactly() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_key_in_flight_on_one_replica_is_aborted_on_another() {
     let r = Replicas::start(2, None).await;
-    let (_, key) = r.servers[0]
-        .create_account("jay", 1_000_000)
-        .await
-        .unwrap();
+    let (_, key) = r.servers[0].create_account("jay", 1_000_000).await.unwrap();
     let mut a = r.client(0, &key).await;
     let mut b = r.client(1, &key).await;
     let run = open_run(&mut a).await;

@@ -82,19 +82,23 @@ CREATE UNLOGGED TABLE key_claims (
 );
 
 -- Applies a group of charges in array order, in the caller's transaction, and returns one row per
--- charge (i is its 0-based index). Each charge, exactly as the SQLite ledger's:
+-- charge (i is its 0-based index). The caller sorts a group by (account, run). For each charge,
+-- with the same outcomes as the SQLite ledger:
 --   1. a key charged before replays ('replayed', with the first charge's record) or is refused
 --      ('mismatch') when its payload differs;
---   2. the account row, then the run row, are locked (FOR NO KEY UPDATE, which foreign-key checks
---      of concurrent inserts do not wait for); the caller sorts a group by (account, run), so all
---      groups take locks in one global order and cannot deadlock;
---   3. an unknown run or one of another account ('no_run'), a closed run ('closed'), a charge above
+--   2. an unknown run or one of another account ('no_run'), a closed run ('closed'), a charge above
 --      what the account ('account_budget') or the run cap ('run_budget') leaves is refused, with
 --      what is left in `remaining`; p_amount < 0 means "more than any budget";
---   4. the charge is inserted; if another transaction committed the same key meanwhile, the insert
---      does nothing and step 1's answer is given instead; otherwise both balances grow.
--- The key's claim (key_claims) is released whatever the outcome.
--- Refusals write nothing, so a refused charge never aborts the group.
+--   3. otherwise it is inserted; if another transaction committed the same key meanwhile, the
+--      insert does nothing and step 1's answer is given instead. A key repeated within the group
+--      is answered as its first occurrence's retry would be.
+-- The group is set-based where it can be: one statement releases the keys' claims (key_claims),
+-- one finds the keys charged before, two lock every account and then every run of the group (FOR
+-- NO KEY UPDATE, which foreign-key checks of concurrent inserts do not wait for) in sorted order,
+-- so that all groups on all replicas take locks in one global order and cannot deadlock; the
+-- budgets are then checked in memory against the locked rows, one statement inserts the accepted
+-- charges, and two add the group's spending to its accounts and runs. Refusals write nothing, so a
+-- refused charge never aborts the group.
 CREATE FUNCTION stagger_charge(
     p_run text[], p_account text[], p_kind text[], p_count bigint[], p_price bigint[],
     p_amount bigint[], p_key text[], p_hash text[], p_at bigint[], p_response bytea[])
@@ -105,74 +109,144 @@ LANGUAGE plpgsql AS $$
 DECLARE
     n integer := coalesce(array_length(p_run, 1), 0);
     k integer;
+    v_outcome text[] := array_fill(NULL::text, ARRAY[n]);
+    v_remaining bigint[] := array_fill(NULL::bigint, ARRAY[n]);
+    v_entry bigint[] := array_fill(NULL::bigint, ARRAY[n]);
+    v_hash text[] := array_fill(NULL::text, ARRAY[n]);
+    v_response bytea[] := array_fill(NULL::bytea, ARRAY[n]);
+    v_amount bigint[] := array_fill(NULL::bigint, ARRAY[n]);
+    v_accepted integer[] := ARRAY[]::integer[];
+    v_inserted integer[] := ARRAY[]::integer[];
+    v_later integer[] := ARRAY[]::integer[];
     prior record;
-    v_budget bigint;
-    v_account_spent bigint;
-    v_owner text;
-    v_closed boolean;
-    v_cap bigint;
-    v_run_spent bigint;
-    v_id bigint;
+    cur_account text := NULL;
+    account_left bigint;
+    cur_run text := NULL;
+    run_owner text;
+    run_closed boolean;
+    run_left bigint;
 BEGIN
+    IF n = 0 THEN
+        RETURN;
+    END IF;
+    -- Whatever the outcome, a key is no longer in flight once its charge is decided.
+    DELETE FROM key_claims kc USING unnest(p_account, p_key) AS u(a, k)
+        WHERE kc.account_id = u.a AND kc.idempotency_key = u.k;
+    -- Keys charged before.
+    FOR prior IN
+        SELECT u.ord AS j, c.payload_hash AS h, c.response AS r, c.amount AS a
+        FROM unnest(p_account, p_key) WITH ORDINALITY AS u(a, k, ord)
+        JOIN charges c ON c.account_id = u.a AND c.idempotency_key = u.k
+    LOOP
+        IF prior.h = p_hash[prior.j] THEN
+            v_outcome[prior.j] := 'replayed';
+            v_hash[prior.j] := prior.h; v_response[prior.j] := prior.r; v_amount[prior.j] := prior.a;
+        ELSE
+            v_outcome[prior.j] := 'mismatch';
+        END IF;
+    END LOOP;
+    -- A key asked for twice in one group: the later ones are answered after the insert, from the
+    -- first one's row.
+    FOR prior IN
+        SELECT d.ord AS j FROM (
+            SELECT u.ord, row_number() OVER (PARTITION BY u.a, u.k ORDER BY u.ord) AS nth
+            FROM unnest(p_account, p_key) WITH ORDINALITY AS u(a, k, ord)) d
+        WHERE d.nth > 1
+    LOOP
+        IF v_outcome[prior.j] IS NULL THEN
+            v_outcome[prior.j] := 'later';
+            v_later := v_later || prior.j::integer;
+        END IF;
+    END LOOP;
+    -- Every account, then every run, of the group, in sorted order.
+    PERFORM 1 FROM accounts a WHERE a.account_id = ANY (p_account)
+        ORDER BY a.account_id FOR NO KEY UPDATE;
+    PERFORM 1 FROM runs r WHERE r.run_id = ANY (p_run) ORDER BY r.run_id FOR NO KEY UPDATE;
+    -- The budgets, checked in memory against the locked rows (the group is sorted by account,
+    -- then run).
     FOR k IN 1..n LOOP
-        i := k - 1;
-        outcome := NULL; entry_id := NULL; amount := NULL; remaining := NULL;
-        payload_hash := NULL; response := NULL;
-        -- Whatever the outcome, the key is no longer in flight once its charge is decided.
-        DELETE FROM key_claims kc
-            WHERE kc.account_id = p_account[k] AND kc.idempotency_key = p_key[k];
+        CONTINUE WHEN v_outcome[k] IS NOT NULL;
+        IF cur_account IS DISTINCT FROM p_account[k] THEN
+            cur_account := p_account[k];
+            SELECT a.budget - a.spent INTO account_left FROM accounts a
+                WHERE a.account_id = cur_account;
+            cur_run := NULL;
+        END IF;
+        IF cur_run IS DISTINCT FROM p_run[k] THEN
+            cur_run := p_run[k];
+            -- run_left stays NULL for a run without a cap (greatest() would skip the NULL).
+            run_owner := NULL;
+            SELECT r.account_id, r.closed,
+                    CASE WHEN r.budget_cap IS NOT NULL THEN greatest(r.budget_cap - r.spent, 0) END
+                INTO run_owner, run_closed, run_left
+                FROM runs r WHERE r.run_id = cur_run;
+        END IF;
+        IF run_owner IS DISTINCT FROM p_account[k] OR account_left IS NULL THEN
+            v_outcome[k] := 'no_run';
+        ELSIF run_closed THEN
+            v_outcome[k] := 'closed';
+        ELSIF p_amount[k] < 0 OR p_amount[k] > account_left THEN
+            v_outcome[k] := 'account_budget'; v_remaining[k] := account_left;
+        ELSIF run_left IS NOT NULL AND p_amount[k] > run_left THEN
+            v_outcome[k] := 'run_budget'; v_remaining[k] := run_left;
+        ELSE
+            v_accepted := v_accepted || k;
+            account_left := account_left - p_amount[k];
+            run_left := run_left - p_amount[k];
+        END IF;
+    END LOOP;
+    -- One insert for the accepted charges. A key another transaction committed meanwhile inserts
+    -- nothing (the insert waits for that transaction, then skips the row).
+    FOR prior IN
+        WITH src AS (SELECT j FROM unnest(v_accepted) AS j),
+        ins AS (
+            INSERT INTO charges AS c (run_id, account_id, kind, count, unit_price, amount,
+                    idempotency_key, payload_hash, created_at_ms, response)
+            SELECT p_run[j], p_account[j], p_kind[j], p_count[j], p_price[j], p_amount[j],
+                    p_key[j], p_hash[j], p_at[j], p_response[j]
+            FROM src ORDER BY j
+            ON CONFLICT ON CONSTRAINT charges_account_id_idempotency_key_key DO NOTHING
+            RETURNING c.account_id AS a, c.idempotency_key AS k, c.entry_id AS id)
+        SELECT src.j, ins.id FROM ins
+        JOIN src ON p_account[src.j] = ins.a AND p_key[src.j] = ins.k
+    LOOP
+        v_outcome[prior.j] := 'charged'; v_entry[prior.j] := prior.id;
+        v_amount[prior.j] := p_amount[prior.j];
+        v_inserted := v_inserted || prior.j;
+    END LOOP;
+    -- Accepted but not inserted (raced), and the repeats: answered from the row that stands.
+    FOR k IN SELECT x FROM unnest(v_accepted || v_later) AS x LOOP
+        CONTINUE WHEN v_outcome[k] IS NOT NULL AND v_outcome[k] <> 'later';
         SELECT c.payload_hash AS h, c.response AS r, c.amount AS a INTO prior
             FROM charges c WHERE c.account_id = p_account[k] AND c.idempotency_key = p_key[k];
-        IF FOUND THEN
-            IF prior.h = p_hash[k] THEN
-                outcome := 'replayed'; payload_hash := prior.h; response := prior.r;
-                amount := prior.a;
-            ELSE
-                outcome := 'mismatch';
-            END IF;
-            RETURN NEXT;
-            CONTINUE;
+        IF NOT FOUND THEN
+            -- The first of a repeated key was refused: the repeat is refused alike.
+            v_outcome[k] := NULL;
+            FOR prior IN
+                SELECT u.ord AS j FROM unnest(p_account, p_key) WITH ORDINALITY AS u(a, kk, ord)
+                WHERE u.a = p_account[k] AND u.kk = p_key[k] ORDER BY u.ord LIMIT 1
+            LOOP
+                v_outcome[k] := v_outcome[prior.j]; v_remaining[k] := v_remaining[prior.j];
+            END LOOP;
+        ELSIF prior.h = p_hash[k] THEN
+            v_outcome[k] := 'replayed';
+            v_hash[k] := prior.h; v_response[k] := prior.r; v_amount[k] := prior.a;
+        ELSE
+            v_outcome[k] := 'mismatch';
         END IF;
-        SELECT a.budget, a.spent INTO v_budget, v_account_spent
-            FROM accounts a WHERE a.account_id = p_account[k] FOR NO KEY UPDATE;
-        SELECT r.account_id, r.closed, r.budget_cap, r.spent
-            INTO v_owner, v_closed, v_cap, v_run_spent
-            FROM runs r WHERE r.run_id = p_run[k] FOR NO KEY UPDATE;
-        IF NOT FOUND OR v_owner IS DISTINCT FROM p_account[k] OR v_budget IS NULL THEN
-            outcome := 'no_run';
-        ELSIF v_closed THEN
-            outcome := 'closed';
-        ELSIF p_amount[k] < 0 OR p_amount[k] > v_budget - v_account_spent THEN
-            outcome := 'account_budget'; remaining := v_budget - v_account_spent;
-        ELSIF v_cap IS NOT NULL AND p_amount[k] > greatest(v_cap - v_run_spent, 0) THEN
-            outcome := 'run_budget'; remaining := greatest(v_cap - v_run_spent, 0);
-        END IF;
-        IF outcome IS NOT NULL THEN
-            RETURN NEXT;
-            CONTINUE;
-        END IF;
-        v_id := NULL;
-        INSERT INTO charges AS c (run_id, account_id, kind, count, unit_price, amount,
-                idempotency_key, payload_hash, created_at_ms, response)
-            VALUES (p_run[k], p_account[k], p_kind[k], p_count[k], p_price[k], p_amount[k],
-                p_key[k], p_hash[k], p_at[k], p_response[k])
-            ON CONFLICT ON CONSTRAINT charges_account_id_idempotency_key_key DO NOTHING
-            RETURNING c.entry_id INTO v_id;
-        IF v_id IS NULL THEN
-            SELECT c.payload_hash AS h, c.response AS r, c.amount AS a INTO prior
-                FROM charges c WHERE c.account_id = p_account[k] AND c.idempotency_key = p_key[k];
-            IF prior.h = p_hash[k] THEN
-                outcome := 'replayed'; payload_hash := prior.h; response := prior.r;
-                amount := prior.a;
-            ELSE
-                outcome := 'mismatch';
-            END IF;
-            RETURN NEXT;
-            CONTINUE;
-        END IF;
-        UPDATE accounts SET spent = spent + p_amount[k] WHERE account_id = p_account[k];
-        UPDATE runs SET spent = spent + p_amount[k] WHERE run_id = p_run[k];
-        outcome := 'charged'; entry_id := v_id; amount := p_amount[k];
+    END LOOP;
+    -- The group's spending, one row write per account and per run.
+    UPDATE accounts a SET spent = a.spent + s.total
+        FROM (SELECT p_account[j] AS id, sum(p_amount[j]) AS total
+              FROM unnest(v_inserted) AS j GROUP BY 1) s
+        WHERE a.account_id = s.id;
+    UPDATE runs r SET spent = r.spent + s.total
+        FROM (SELECT p_run[j] AS id, sum(p_amount[j]) AS total
+              FROM unnest(v_inserted) AS j GROUP BY 1) s
+        WHERE r.run_id = s.id;
+    FOR k IN 1..n LOOP
+        i := k - 1; outcome := v_outcome[k]; entry_id := v_entry[k]; amount := v_amount[k];
+        remaining := v_remaining[k]; payload_hash := v_hash[k]; response := v_response[k];
         RETURN NEXT;
     END LOOP;
 END;

@@ -88,7 +88,16 @@ impl Claims {
     }
 }
 
-async fn connect(config: &tokio_postgres::Config) -> LedgerResult<Client> {
+/// A claims connection and its identity as a holder.
+struct Holder {
+    client: Client,
+    pid: i32,
+    start: String,
+    claim: tokio_postgres::Statement,
+    release: tokio_postgres::Statement,
+}
+
+async fn connect(config: &tokio_postgres::Config) -> LedgerResult<Holder> {
     let (client, connection) = tokio::time::timeout(CONNECT_TIMEOUT, config.connect(NoTls))
         .await
         .map_err(|_| LedgerError::Unavailable("connecting to the database timed out".into()))?
@@ -98,14 +107,26 @@ async fn connect(config: &tokio_postgres::Config) -> LedgerResult<Client> {
             tracing::debug!(error = %e, "ledger claims connection ended");
         }
     });
-    Ok(client)
+    let me = client.query_one(WHO_AM_I, &[]).await.map_err(pg_error)?;
+    let claim = client.prepare(CLAIM).await.map_err(pg_error)?;
+    let release = client.prepare(RELEASE).await.map_err(pg_error)?;
+    Ok(Holder {
+        pid: me.get(0),
+        start: me.get(1),
+        client,
+        claim,
+        release,
+    })
 }
 
+/// The claims connection's own identity, read once per connection: (pid, backend start).
+const WHO_AM_I: &str = "\
+SELECT pid, backend_start::text FROM pg_stat_activity WHERE pid = pg_backend_pid()";
+
 const CLAIM: &str = "\
-WITH me AS (SELECT pid, backend_start FROM pg_stat_activity WHERE pid = pg_backend_pid())
 INSERT INTO key_claims AS c (account_id, idempotency_key, holder_pid, holder_start, claimed_at)
-SELECT u.a, u.k, me.pid, me.backend_start, now()
-FROM unnest($1::text[], $2::text[]) AS u(a, k), me
+SELECT u.a, u.k, $4, $5::text::timestamptz, now()
+FROM unnest($1::text[], $2::text[]) AS u(a, k)
 ON CONFLICT (account_id, idempotency_key) DO UPDATE
 SET holder_pid = EXCLUDED.holder_pid, holder_start = EXCLUDED.holder_start,
     claimed_at = EXCLUDED.claimed_at
@@ -121,7 +142,7 @@ WHERE c.account_id = u.a AND c.idempotency_key = u.k AND c.holder_pid = pg_backe
 
 async fn claims_loop(
     config: tokio_postgres::Config,
-    mut client: Option<Client>,
+    mut client: Option<Holder>,
     mut rx: mpsc::UnboundedReceiver<Msg>,
 ) {
     while let Some(first) = rx.recv().await {
@@ -181,11 +202,11 @@ async fn claims_loop(
 /// Sends the round's releases, then its claims; the keys claimed.
 async fn round(
     config: &tokio_postgres::Config,
-    client: &mut Option<Client>,
+    client: &mut Option<Holder>,
     releases: &[(String, String)],
     claims: &[(String, String, oneshot::Sender<LedgerResult<bool>>)],
 ) -> LedgerResult<HashSet<(String, String)>> {
-    if client.as_ref().is_none_or(Client::is_closed) {
+    if client.as_ref().is_none_or(|h| h.client.is_closed()) {
         if claims.is_empty() {
             // The releases' claims died with the connection that held them.
             *client = None;
@@ -193,13 +214,16 @@ async fn round(
         }
         *client = Some(connect(config).await?);
     }
-    let c = client.as_ref().expect("connected above");
+    let holder = client.as_ref().expect("connected above");
+    let c = &holder.client;
     if !releases.is_empty() {
         let (a, k): (Vec<&str>, Vec<&str>) = releases
             .iter()
             .map(|(a, k)| (a.as_str(), k.as_str()))
             .unzip();
-        c.execute(RELEASE, &[&a, &k]).await.map_err(pg_error)?;
+        c.execute(&holder.release, &[&a, &k])
+            .await
+            .map_err(pg_error)?;
     }
     if claims.is_empty() {
         return Ok(HashSet::new());
@@ -213,7 +237,10 @@ async fn round(
         .map(|(a, k, _)| (a.as_str(), k.as_str()))
         .unzip();
     let ttl = CLAIM_TTL.as_secs_f64();
-    let rows = c.query(CLAIM, &[&a, &k, &ttl]).await.map_err(pg_error)?;
+    let rows = c
+        .query(&holder.claim, &[&a, &k, &ttl, &holder.pid, &holder.start])
+        .await
+        .map_err(pg_error)?;
     Ok(rows
         .iter()
         .map(|r| (r.get::<_, String>(0), r.get::<_, String>(1)))

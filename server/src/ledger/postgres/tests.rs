@@ -284,3 +284,37 @@ async fn bad_urls_and_refused_connections_are_clear_errors_at_start() {
         "{e}"
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_key_repeated_within_one_group_is_charged_once_and_answered_as_its_retry() {
+    let (_db, l) = fresh().await;
+    l.create_account(account("a", 1_000)).await.unwrap();
+    l.open_run(run("r", "a", Some(8))).await.unwrap();
+    // Sent together, so that they share groups: the same key with its payload and with another
+    // payload, and a key the run's cap pays once.
+    let same = charge("r", "a", "k", 1, 0);
+    let mut other = charge("r", "a", "k", 1, 0);
+    other.payload_hash = "another".into();
+    let big = charge("r", "a", "big", 3, 0);
+    let outcomes = futures::future::join_all(
+        (0..4)
+            .flat_map(|_| [same.clone(), other.clone(), big.clone(), big.clone()])
+            .map(|c| l.charge(c)),
+    )
+    .await;
+    let charged = outcomes
+        .iter()
+        .filter(|o| matches!(o, Ok(ChargeOutcome::Charged { .. })))
+        .count();
+    // "k" once (2 credits) and "big" once (3 states at price 2: the cap's other 6).
+    assert_eq!(charged, 2, "{outcomes:?}");
+    for o in &outcomes {
+        match o {
+            Ok(_) => {}
+            Err(LedgerError::IdempotencyMismatch { key }) => assert_eq!(key, "k"),
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+    assert_eq!(l.run("r").await.unwrap().unwrap().spent, 8);
+    assert_eq!(l.entries("r", 0, 10).await.unwrap().len(), 2);
+}

@@ -16,7 +16,7 @@ use super::rows::{pg_error, pool_error};
 use crate::ledger::{ChargeOutcome, ChargeRequest, IdempotencyRecord, LedgerError, LedgerResult};
 
 /// Groups committing at once.
-const GROUPS_IN_FLIGHT: usize = 2;
+const GROUPS_IN_FLIGHT: usize = 1;
 
 /// A charge waiting for its group, or the request to stop.
 pub(super) enum Job {
