@@ -10,6 +10,9 @@
 //! machine's cores with the server. Every row opens its own run, and at the end of each row the
 //! run's ledger usage must equal the annotations the clients received (the bench fails otherwise).
 //!
+//! The last section runs rows on SQLite, on PostgreSQL with one replica and with two replicas on one
+//! database, side by side (a scratch database on the server `STAGGER_TEST_POSTGRES` names).
+//!
 //! `cargo bench -p stagger-server --bench throughput` (release). Duration per row: `--secs N` or
 //! `STAGGER_BENCH_SECS` (default 3). `--only SUBSTRING` runs the matching rows.
 
@@ -326,23 +329,35 @@ async fn measure_replicas(
     batch: usize,
     secs: f64,
 ) -> anyhow::Result<Row> {
-    let (server, base) = (servers[0], &bases[0]);
-    let caller = Caller::Account(account_of(server, &base.key).await?);
-    let run = server
-        .service()
-        .open_run(
-            &caller,
-            OpenRun {
-                expert: EXPERT.into(),
-                label: format!("bench {} x{clients} b{batch}", transport.name()),
-                ..OpenRun::default()
-            },
-        )
-        .await?;
+    // One run per account among the bases (bases with the same key share it), opened on the
+    // first server.
+    let mut runs: Vec<(String, Caller, String)> = Vec::new();
+    for base in bases {
+        if runs.iter().any(|(k, _, _)| *k == base.key) {
+            continue;
+        }
+        let caller = Caller::Account(account_of(servers[0], &base.key).await?);
+        let run = servers[0]
+            .service()
+            .open_run(
+                &caller,
+                OpenRun {
+                    expert: EXPERT.into(),
+                    label: format!("bench {} x{clients} b{batch}", transport.name()),
+                    ..OpenRun::default()
+                },
+            )
+            .await?;
+        runs.push((base.key.clone(), caller, run.run_id));
+    }
     let ctxs: Vec<Arc<Ctx>> = servers
         .iter()
         .zip(bases)
         .map(|(server, base)| {
+            let (_, caller, run_id) = runs
+                .iter()
+                .find(|(k, _, _)| *k == base.key)
+                .expect("a run per key");
             Arc::new(Ctx {
                 grpc: base.grpc.clone(),
                 bearer: base.bearer.clone(),
@@ -351,7 +366,7 @@ async fn measure_replicas(
                 key: base.key.clone(),
                 server: Some(server.service().clone()),
                 caller: caller.clone(),
-                run_id: run.run_id.clone(),
+                run_id: run_id.clone(),
                 states: base.states.clone(),
                 states_json: base.states_json.clone(),
             })
@@ -377,12 +392,15 @@ async fn measure_replicas(
     let secs = start.elapsed().as_secs_f64();
     latencies_us.sort_unstable();
     // The ledger must hold exactly what the clients received.
-    let usage = server.service().usage(&caller, Some(&run.run_id)).await?;
-    if usage.interactive_count != annotations || usage.spent != annotations {
+    let (mut charged, mut spent) = (0, 0);
+    for (_, caller, run_id) in &runs {
+        let usage = servers[0].service().usage(caller, Some(run_id)).await?;
+        charged += usage.interactive_count;
+        spent += usage.spent;
+    }
+    if charged != annotations || spent != annotations {
         bail!(
-            "ledger mismatch: clients received {annotations} labels, the ledger charged {} states / {} credits",
-            usage.interactive_count,
-            usage.spent
+            "ledger mismatch: clients received {annotations} labels, the ledger charged {charged} states / {spent} credits"
         );
     }
     Ok(Row {
@@ -496,6 +514,17 @@ async fn ledger_comparison(
     for r in &replicas {
         bases.push(base_ctx(r, &key, states, states_json).await?);
     }
+    // The same two replicas with the clients on 8 accounts (4 per replica): no row lock shared.
+    let mut spread_servers = Vec::new();
+    let mut spread = Vec::new();
+    for a in 0..8 {
+        let (_, key) = replicas[0]
+            .create_account(&format!("bench-{a}"), u64::MAX / 64)
+            .await?;
+        let r = &replicas[a % 2];
+        spread_servers.push(r);
+        spread.push(base_ctx(r, &key, states, states_json).await?);
+    }
     // Warm-up: connections, prepared statements.
     measure_replicas(
         &[&replicas[0], &replicas[1]],
@@ -514,7 +543,7 @@ async fn ledger_comparison(
     println!();
     println!("ledgers side by side (PostgreSQL at {}):", db.url());
     println!(
-        "{:<24} {:<38} {:>12} {:>10} {:>9} {:>9}",
+        "{:<28} {:<38} {:>12} {:>10} {:>9} {:>9}",
         "ledger", "row", "annot/s", "requests", "p50 ms", "p99 ms"
     );
     for (t, clients, batch) in plan {
@@ -524,7 +553,7 @@ async fn ledger_comparison(
         {
             continue;
         }
-        let sides: [(&str, Vec<&LocalServer>, &[Ctx]); 3] = [
+        let sides: [(&str, Vec<&LocalServer>, &[Ctx]); 4] = [
             (
                 "SQLite, 1 server",
                 vec![sqlite.0],
@@ -536,12 +565,17 @@ async fn ledger_comparison(
                 vec![&replicas[0], &replicas[1]],
                 &bases[..],
             ),
+            (
+                "PostgreSQL, 2 repl., 8 acc.",
+                spread_servers.clone(),
+                &spread[..],
+            ),
         ];
         let mut rates = Vec::new();
         for (name, servers, ctxs) in sides {
             let row = measure_replicas(&servers, ctxs, t, clients, batch, opts.secs).await?;
             println!(
-                "{:<24} {:<38} {:>12.0} {:>10} {:>9.2} {:>9.2}",
+                "{:<28} {:<38} {:>12.0} {:>10} {:>9.2} {:>9.2}",
                 name,
                 row.label,
                 row.rate(),
@@ -552,9 +586,10 @@ async fn ledger_comparison(
             rates.push(row.rate());
         }
         println!(
-            "{:<24} {label}: PostgreSQL 2 replicas / SQLite = {:.2}, 1 replica / SQLite = {:.2}",
+            "{:<28} {label}: PostgreSQL 2 replicas / SQLite = {:.2} (on 8 accounts {:.2}), 1 replica / SQLite = {:.2}",
             "ratio",
             rates[2] / rates[0],
+            rates[3] / rates[0],
             rates[1] / rates[0]
         );
     }

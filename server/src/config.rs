@@ -586,6 +586,35 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_ledger_is_sqlite_by_default_or_a_postgres_url_from_any_layer() {
+        let load = |args: &CliArgs, env: &[(&str, &str)]| {
+            ServerConfig::load(
+                args,
+                env.iter().map(|(k, v)| (k.to_string(), v.to_string())),
+            )
+        };
+        assert_eq!(load(&CliArgs::default(), &[]).unwrap().ledger, None);
+        let url = "postgres://stagger@db:5432/stagger";
+        let from_env = load(&CliArgs::default(), &[("STAGGER_LEDGER", url)]).unwrap();
+        assert_eq!(from_env.ledger.as_deref(), Some(url));
+        // The flag wins, and "sqlite" names the default.
+        let flag = CliArgs {
+            ledger: Some("sqlite".into()),
+            ..CliArgs::default()
+        };
+        assert_eq!(
+            load(&flag, &[("STAGGER_LEDGER", url)]).unwrap().ledger,
+            None
+        );
+        for bad in ["mysql://db/x", "postgres://db:notaport/x", "ledger.sqlite"] {
+            let e = load(&CliArgs::default(), &[("STAGGER_LEDGER", bad)])
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("ledger"), "{bad}: {e}");
+        }
+    }
+
+    #[test]
     fn interactive_twice_offline_is_one_line() {
         let raw = RawConfig::from_toml("[prices]\ninteractive = 2\n", Path::new("x.toml")).unwrap();
         let c = raw.into_config().unwrap();

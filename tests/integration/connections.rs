@@ -17,7 +17,7 @@ use tokio::net::TcpStream;
 use tonic::Code;
 use tonic::transport::{Certificate, Channel, ClientTlsConfig};
 
-use crate::harness::{Bearer, TestServer, cartpole_states};
+use crate::harness::{Bearer, TestServer, cartpole_states, pb_states};
 
 /// Short timeouts: header 300 ms, idle 600 ms, pings every 150 ms.
 fn short(c: &mut ServerConfig) {
@@ -47,13 +47,6 @@ async fn healthz(addr: SocketAddr) -> bool {
         .await,
         Ok(Ok(r)) if r.status() == 200
     )
-}
-
-fn pb_states(states: &[Vec<f32>]) -> Vec<pb::State> {
-    states
-        .iter()
-        .map(|s| pb::State { values: s.clone() })
-        .collect()
 }
 
 async fn open_run(c: &mut crate::harness::Client) -> String {

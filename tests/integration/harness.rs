@@ -163,6 +163,38 @@ impl TestServer {
     }
 }
 
+/// States as protobuf messages.
+pub fn pb_states(states: &[Vec<f32>]) -> Vec<pb::State> {
+    states
+        .iter()
+        .map(|s| pb::State { values: s.clone() })
+        .collect()
+}
+
+/// One unary annotate request.
+pub async fn annotate(
+    c: &mut Client,
+    run: &str,
+    key: &str,
+    states: &[Vec<f32>],
+) -> Result<pb::AnnotateResponse, tonic::Status> {
+    c.annotate(pb::AnnotateRequest {
+        run_id: run.into(),
+        idempotency_key: key.into(),
+        states: pb_states(states),
+    })
+    .await
+    .map(|r| r.into_inner())
+}
+
+/// The usage of a run (`""`: of the caller's account).
+pub async fn usage(c: &mut Client, run: &str) -> pb::Usage {
+    c.get_usage(pb::GetUsageRequest { run_id: run.into() })
+        .await
+        .expect("usage")
+        .into_inner()
+}
+
 /// `n` states visited by the real CartPole expert in seeded episodes (valid states to annotate).
 pub fn cartpole_states(n: usize, seed: u64) -> Vec<Vec<f32>> {
     let mut env = registry::make_env("cartpole").unwrap();

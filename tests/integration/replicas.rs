@@ -25,7 +25,7 @@ use tokio_stream::StreamExt;
 use tonic::Code;
 use tonic::transport::Channel;
 
-use crate::harness::{Bearer, Client, cartpole_states};
+use crate::harness::{Bearer, Client, annotate, cartpole_states, usage};
 
 const ADMIN_KEY: &str = "replica-admin-key-0123456789";
 
@@ -76,25 +76,6 @@ impl Replicas {
     }
 }
 
-async fn annotate(
-    c: &mut Client,
-    run: &str,
-    key: &str,
-    states: &[Vec<f32>],
-) -> Result<pb::AnnotateResponse, tonic::Status> {
-    let states = states
-        .iter()
-        .map(|s| pb::State { values: s.clone() })
-        .collect();
-    c.annotate(pb::AnnotateRequest {
-        run_id: run.into(),
-        idempotency_key: key.into(),
-        states,
-    })
-    .await
-    .map(|r| r.into_inner())
-}
-
 async fn open_run(c: &mut Client) -> String {
     c.open_run(pb::OpenRunRequest {
         expert: "cartpole".into(),
@@ -106,13 +87,6 @@ async fn open_run(c: &mut Client) -> String {
     .expect("open run")
     .into_inner()
     .run_id
-}
-
-async fn usage(c: &mut Client, run: &str) -> pb::Usage {
-    c.get_usage(pb::GetUsageRequest { run_id: run.into() })
-        .await
-        .expect("usage")
-        .into_inner()
 }
 
 /// Every ledger entry of `run` as one replica's HTTP dashboard pages them: (key, amount).

@@ -10,14 +10,9 @@ use stagger_core::registry;
 use stagger_proto::v1 as pb;
 use tonic::Code;
 
-use crate::harness::{Client, Sample, TestServer, cartpole_states, samples, scrape};
-
-fn pb_states(states: &[Vec<f32>]) -> Vec<pb::State> {
-    states
-        .iter()
-        .map(|s| pb::State { values: s.clone() })
-        .collect()
-}
+use crate::harness::{
+    Client, Sample, TestServer, annotate, cartpole_states, pb_states, samples, scrape, usage,
+};
 
 fn core_action(a: &pb::Action) -> Action {
     match a.kind.as_ref().expect("action kind") {
@@ -36,21 +31,6 @@ async fn open(c: &mut Client, expert: &str, cap: Option<u64>) -> pb::Run {
     .await
     .expect("open run")
     .into_inner()
-}
-
-async fn annotate(
-    c: &mut Client,
-    run: &str,
-    key: &str,
-    states: &[Vec<f32>],
-) -> Result<pb::AnnotateResponse, tonic::Status> {
-    c.annotate(pb::AnnotateRequest {
-        run_id: run.into(),
-        idempotency_key: key.into(),
-        states: pb_states(states),
-    })
-    .await
-    .map(|r| r.into_inner())
 }
 
 async fn demonstrate(
@@ -76,13 +56,6 @@ async fn demonstrate(
         out.push(t?);
     }
     Ok(out)
-}
-
-async fn usage(c: &mut Client, run: &str) -> pb::Usage {
-    c.get_usage(pb::GetUsageRequest { run_id: run.into() })
-        .await
-        .expect("usage")
-        .into_inner()
 }
 
 fn delivered(ts: &[pb::Trajectory]) -> u64 {

@@ -2,7 +2,7 @@
 
 use stagger_core::AnnotationKind;
 
-use super::{ChargeRequest, NewAccount, RunRecord};
+use super::{ChargeOutcome, ChargeRequest, Ledger, LedgerError, NewAccount, RunRecord, Scope};
 
 /// Account `id` with `budget` credits and interactive price 2.
 pub(crate) fn account(id: &str, budget: u64) -> NewAccount {
@@ -48,4 +48,43 @@ pub(crate) fn charge(run: &str, account: &str, key: &str, count: u64, at_ms: i64
         response: format!("resp-{key}").into_bytes(),
         at_ms,
     }
+}
+
+/// What every ledger does with one account of 10 credits and one run: a charge, its replay, a
+/// mismatch, a budget refusal that writes nothing, a shutdown that refuses further charges.
+pub(crate) async fn check_charge_contract(l: &dyn Ledger) {
+    l.create_account(account("a", 10)).await.unwrap();
+    l.open_run(run("r", "a", None)).await.unwrap();
+    let out = l.charge(charge("r", "a", "k1", 3, 10)).await.unwrap();
+    assert!(matches!(out, ChargeOutcome::Charged { amount: 6, .. }));
+    // Same key and payload: replay with the stored response.
+    match l.charge(charge("r", "a", "k1", 3, 11)).await.unwrap() {
+        ChargeOutcome::Replayed(rec) => {
+            assert_eq!(rec.response, b"resp-k1");
+            assert_eq!(rec.amount, 6);
+        }
+        other => panic!("expected a replay, got {other:?}"),
+    }
+    // Same key, other payload.
+    assert_eq!(
+        l.charge(charge("r", "a", "k1", 2, 12)).await.unwrap_err(),
+        LedgerError::IdempotencyMismatch { key: "k1".into() }
+    );
+    // Over budget: 4 left, 6 requested; nothing written.
+    assert_eq!(
+        l.charge(charge("r", "a", "k2", 3, 13)).await.unwrap_err(),
+        LedgerError::BudgetExhausted {
+            scope: "account",
+            remaining: 4,
+            requested: 6
+        }
+    );
+    assert!(l.idempotency("a", "k2").await.unwrap().is_none());
+    let t = l.totals(Scope::Run("r".into())).await.unwrap();
+    assert_eq!((t.interactive_count, t.interactive_cost), (3, 6));
+    l.shutdown().await;
+    assert_eq!(
+        l.charge(charge("r", "a", "k3", 1, 14)).await.unwrap_err(),
+        LedgerError::Closed
+    );
 }

@@ -3,7 +3,7 @@
 use std::sync::Arc;
 
 use super::*;
-use crate::ledger::fixtures::{account, charge, run};
+use crate::ledger::fixtures::{account, charge, check_charge_contract, run};
 
 async fn fresh() -> (ScratchDatabase, PostgresLedger) {
     let db = ScratchDatabase::for_tests().await.unwrap();
@@ -16,30 +16,12 @@ async fn fresh() -> (ScratchDatabase, PostgresLedger) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn charges_are_atomic_idempotent_and_survive_reconnecting() {
     let (db, l) = fresh().await;
-    l.create_account(account("a", 10)).await.unwrap();
-    l.open_run(run("r", "a", None)).await.unwrap();
-    let out = l.charge(charge("r", "a", "k1", 3, 10)).await.unwrap();
-    assert!(matches!(out, ChargeOutcome::Charged { amount: 6, .. }));
-    match l.charge(charge("r", "a", "k1", 3, 11)).await.unwrap() {
-        ChargeOutcome::Replayed(rec) => {
-            assert_eq!(rec.response, b"resp-k1");
-            assert_eq!(rec.amount, 6);
-        }
-        other => panic!("expected a replay, got {other:?}"),
-    }
-    assert_eq!(
-        l.charge(charge("r", "a", "k1", 2, 12)).await.unwrap_err(),
-        LedgerError::IdempotencyMismatch { key: "k1".into() }
-    );
-    assert_eq!(
-        l.charge(charge("r", "a", "k2", 3, 13)).await.unwrap_err(),
-        LedgerError::BudgetExhausted {
-            scope: "account",
-            remaining: 4,
-            requested: 6
-        }
-    );
-    assert!(l.idempotency("a", "k2").await.unwrap().is_none());
+    check_charge_contract(&l).await;
+    drop(l);
+    // The refusals of the PostgreSQL function that the contract does not reach.
+    let l = PostgresLedger::connect(db.url(), PostgresOptions::default())
+        .await
+        .unwrap();
     assert_eq!(
         l.charge(charge("nope", "a", "k4", 1, 13))
             .await
@@ -50,11 +32,6 @@ async fn charges_are_atomic_idempotent_and_survive_reconnecting() {
     assert_eq!(
         l.charge(charge("r", "a", "k5", 1, 14)).await.unwrap_err(),
         LedgerError::RunClosed { run_id: "r".into() }
-    );
-    l.shutdown().await;
-    assert_eq!(
-        l.charge(charge("r", "a", "k3", 1, 14)).await.unwrap_err(),
-        LedgerError::Closed
     );
     drop(l);
     let l = PostgresLedger::connect(db.url(), PostgresOptions::default())

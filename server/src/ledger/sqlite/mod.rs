@@ -704,7 +704,7 @@ pub(super) mod tests {
             .filter(|k| k.revoked_at_ms.is_none())
     }
 
-    use crate::ledger::fixtures::{account, charge, run};
+    use crate::ledger::fixtures::{account, charge, check_charge_contract, run};
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn charges_are_atomic_idempotent_and_survive_reopening() {
@@ -712,38 +712,7 @@ pub(super) mod tests {
         let path = dir.path().join("ledger.sqlite");
         {
             let l = SqliteLedger::open(&path, 64).unwrap();
-            l.create_account(account("a", 10)).await.unwrap();
-            l.open_run(run("r", "a", None)).await.unwrap();
-            let out = l.charge(charge("r", "a", "k1", 3, 10)).await.unwrap();
-            assert!(matches!(out, ChargeOutcome::Charged { amount: 6, .. }));
-            // Same key and payload: replay with the stored response.
-            match l.charge(charge("r", "a", "k1", 3, 11)).await.unwrap() {
-                ChargeOutcome::Replayed(rec) => {
-                    assert_eq!(rec.response, b"resp-k1");
-                    assert_eq!(rec.amount, 6);
-                }
-                other => panic!("expected a replay, got {other:?}"),
-            }
-            // Same key, other payload.
-            assert_eq!(
-                l.charge(charge("r", "a", "k1", 2, 12)).await.unwrap_err(),
-                LedgerError::IdempotencyMismatch { key: "k1".into() }
-            );
-            // Over budget: 4 left, 6 requested; nothing written.
-            assert_eq!(
-                l.charge(charge("r", "a", "k2", 3, 13)).await.unwrap_err(),
-                LedgerError::BudgetExhausted {
-                    scope: "account",
-                    remaining: 4,
-                    requested: 6
-                }
-            );
-            assert!(l.idempotency("a", "k2").await.unwrap().is_none());
-            l.shutdown().await;
-            assert_eq!(
-                l.charge(charge("r", "a", "k3", 1, 14)).await.unwrap_err(),
-                LedgerError::Closed
-            );
+            check_charge_contract(&l).await;
         }
         let l = SqliteLedger::open(&path, 64).unwrap();
         let t = l.totals(Scope::Run("r".into())).await.unwrap();
