@@ -3,7 +3,8 @@
 //! - [`config`]: [`ServerConfig`], validated from TOML, `STAGGER_*` variables and flags.
 //! - [`service`]: the transport-free [`Service`] (validate -> charge -> label) and its serde types,
 //!   including the dashboard queries.
-//! - [`ledger`]: the [`Ledger`] trait and the embedded [`SqliteLedger`] (WAL, group commit).
+//! - [`ledger`]: the [`Ledger`] trait, the embedded [`SqliteLedger`] (WAL, group commit) and the
+//!   [`PostgresLedger`] that several server replicas share.
 //! - [`catalog`]: environments and experts by name ([`Catalog::builtin`] from `stagger_core::registry`).
 //! - [`auth`]: API keys, bearer parsing, the admin key file.
 //! - `error`: [`ServiceError`], one enum with the category of every failure.
