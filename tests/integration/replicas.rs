@@ -349,10 +349,32 @@ async fn the_database_going_away_fails_requests_unavailable_and_retries_converge
             seen
         }));
     }
+    let readyz = format!("{}/readyz", r.servers[0].http_url());
+    let ready = || async {
+        let r = reqwest::get(&readyz).await.expect("readyz answers");
+        (r.status().as_u16(), r.text().await.unwrap())
+    };
+    assert_eq!(ready().await, (200, "ready".to_owned()));
     tokio::time::sleep(Duration::from_millis(400)).await;
     switch.set_down(true);
-    tokio::time::sleep(Duration::from_millis(1_500)).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    // Not ready while the database is away, so that a load balancer stops sending work here.
+    assert_eq!(ready().await, (503, "ledger unavailable".to_owned()));
+    tokio::time::sleep(Duration::from_millis(1_200)).await;
     switch.set_down(false);
+    let mut back = ready().await;
+    for _ in 0..100 {
+        if back.0 == 200 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        back = ready().await;
+    }
+    assert_eq!(
+        back,
+        (200, "ready".to_owned()),
+        "ready again once the database is back"
+    );
     tokio::time::sleep(Duration::from_millis(800)).await;
     stop.store(true, Ordering::SeqCst);
     let mut sent = Vec::new();

@@ -112,17 +112,25 @@ async fn healthz() -> &'static str {
     "ok"
 }
 
-/// Readiness: 200 while the server accepts work, 503 once shutdown began.
+/// Readiness: 200 while the server accepts work and its ledger answers; 503 `draining` once
+/// shutdown began, 503 `ledger unavailable` while the ledger (a PostgreSQL database) does not
+/// answer, so a load balancer sends the work to another replica.
 #[utoipa::path(get, path = "/readyz", tag = "operations",
     responses(
         (status = 200, description = "Ready", body = String, content_type = "text/plain"),
-        (status = 503, description = "Draining", body = String, content_type = "text/plain"),
+        (status = 503, description = "Draining, or the ledger does not answer", body = String,
+            content_type = "text/plain"),
     ))]
 async fn readyz(State(state): State<AppState>) -> (StatusCode, &'static str) {
-    if state.is_ready() {
-        (StatusCode::OK, "ready")
-    } else {
-        (StatusCode::SERVICE_UNAVAILABLE, "draining")
+    if !state.is_ready() {
+        return (StatusCode::SERVICE_UNAVAILABLE, "draining");
+    }
+    match state.service.ledger().ping().await {
+        Ok(()) => (StatusCode::OK, "ready"),
+        Err(e) => {
+            tracing::warn!(error = %e, "not ready: the ledger does not answer");
+            (StatusCode::SERVICE_UNAVAILABLE, "ledger unavailable")
+        }
     }
 }
 

@@ -381,6 +381,11 @@ pub trait Ledger: Send + Sync + 'static {
     ) -> BoxFuture<'_, LedgerResult<Option<KeyClaim>>> {
         Box::pin(std::future::ready(Ok(Some(KeyClaim::local()))))
     }
+    /// Whether the storage answers now (the readiness probe asks). An embedded ledger that opened
+    /// is always there: this default says so.
+    fn ping(&self) -> BoxFuture<'_, LedgerResult<()>> {
+        Box::pin(std::future::ready(Ok(())))
+    }
     /// Stops accepting writes after the pending ones are committed.
     fn shutdown(&self) -> BoxFuture<'_, ()>;
 }

@@ -59,6 +59,9 @@ const POOL_WAIT: Duration = Duration::from_secs(5);
 /// unavailable.
 const OP_TIMEOUT: Duration = Duration::from_secs(10);
 
+/// How long the readiness probe waits for the database.
+const PING_TIMEOUT: Duration = Duration::from_secs(2);
+
 /// Settings of a [`PostgresLedger`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PostgresOptions {
@@ -732,6 +735,23 @@ impl Ledger for PostgresLedger {
         key: &str,
     ) -> BoxFuture<'_, LedgerResult<Option<KeyClaim>>> {
         Box::pin(self.claims.claim(account_id, key))
+    }
+
+    fn ping(&self) -> BoxFuture<'_, LedgerResult<()>> {
+        Box::pin(async move {
+            let probe = async {
+                let conn = self.conn().await?;
+                conn.simple_query("SELECT 1").await.map_err(pg_error)?;
+                Ok(())
+            };
+            tokio::time::timeout(PING_TIMEOUT, probe)
+                .await
+                .unwrap_or_else(|_| {
+                    Err(LedgerError::Unavailable(format!(
+                        "the database did not answer within {PING_TIMEOUT:?}"
+                    )))
+                })
+        })
     }
 
     fn shutdown(&self) -> BoxFuture<'_, ()> {
