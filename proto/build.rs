@@ -4,7 +4,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // SAFETY-free: build scripts are single-threaded, and prost-build reads PROTOC from the environment.
     unsafe_env_set("PROTOC", protoc);
     println!("cargo:rerun-if-changed=annotation/v1/annotation.proto");
+    let descriptors =
+        std::path::PathBuf::from(std::env::var("OUT_DIR")?).join("annotation_descriptor.bin");
     tonic_prost_build::configure()
+        // For server reflection: clients list and call the services without the proto file.
+        .file_descriptor_set_path(descriptors)
         .build_server(true)
         .build_client(true)
         .compile_protos(&["annotation/v1/annotation.proto"], &["."])?;

@@ -18,3 +18,7 @@ pub mod convert;
 
 pub use annotation::v1;
 pub use convert::ConversionError;
+
+/// The encoded `FileDescriptorSet` of `annotation.proto`, which server reflection serves.
+pub const FILE_DESCRIPTOR_SET: &[u8] =
+    include_bytes!(concat!(env!("OUT_DIR"), "/annotation_descriptor.bin"));

@@ -168,6 +168,9 @@ pub async fn serve(
     crate::net::warn_if_cap_exceeds_file_limit(net.max_connections);
 
     let (annotation, admin) = crate::grpc::services(service.clone());
+    let health = crate::grpc::health::health(service.clone(), stop_rx.clone()).await;
+    let (reflection_v1, reflection_v1alpha) = crate::grpc::health::reflection()
+        .map_err(|e| ServerError::Transport(format!("server reflection: {e}")))?;
     // Connections come from the accept loop (`net::accept`): TCP_NODELAY set (without it, Nagle's
     // algorithm holds back the tail of larger responses until the peer's delayed ACK, about 40 ms
     // per unary batch of 256 labels), the cap, the idle timeout, TLS, and a close through
@@ -189,6 +192,9 @@ pub async fn serve(
         .layer(crate::grpc::layers(service.clone()))
         .add_service(annotation)
         .add_service(admin)
+        .add_service(health)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
         .serve_with_incoming_shutdown(incoming, stopped(stop_rx.clone()));
     let on_end = stop_all.clone();
     let grpc_task = tokio::spawn(async move {

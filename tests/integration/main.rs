@@ -3,6 +3,7 @@
 mod admission;
 mod connections;
 mod faults;
+mod grpc_conveniences;
 mod harness;
 mod hostile;
 mod keys;

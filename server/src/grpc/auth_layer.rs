@@ -69,6 +69,9 @@ where
         let mut inner = std::mem::replace(&mut self.inner, clone);
         let service = self.service.clone();
         Box::pin(async move {
+            if super::health::is_open_path(req.uri().path()) {
+                return inner.call(req).await;
+            }
             match caller(&service, req.headers()).await {
                 Ok(caller) => {
                     req.extensions_mut().insert(caller);

@@ -9,6 +9,7 @@
 
 mod auth_layer;
 mod convert;
+pub mod health;
 mod metrics_layer;
 mod status;
 
@@ -50,16 +51,26 @@ pub struct AdminGrpc {
 pub fn services(
     service: Arc<Service>,
 ) -> (AnnotationServer<AnnotationGrpc>, AdminServer<AdminGrpc>) {
+    use tonic::codec::CompressionEncoding::{Gzip, Zstd};
     let max = service.config().limits.max_message_bytes;
+    // Compressed requests are accepted; a response is compressed when the client accepts it.
     (
         AnnotationServer::new(AnnotationGrpc {
             service: service.clone(),
         })
         .max_decoding_message_size(max)
-        .max_encoding_message_size(max),
+        .max_encoding_message_size(max)
+        .accept_compressed(Gzip)
+        .accept_compressed(Zstd)
+        .send_compressed(Gzip)
+        .send_compressed(Zstd),
         AdminServer::new(AdminGrpc { service })
             .max_decoding_message_size(max)
-            .max_encoding_message_size(max),
+            .max_encoding_message_size(max)
+            .accept_compressed(Gzip)
+            .accept_compressed(Zstd)
+            .send_compressed(Gzip)
+            .send_compressed(Zstd),
     )
 }
 
