@@ -5,11 +5,16 @@ use std::sync::Arc;
 use super::*;
 use crate::ledger::fixtures::{account, charge, check_charge_contract, run};
 
+/// Another ledger (a replica) on `db`.
+async fn connect(db: &ScratchDatabase) -> PostgresLedger {
+    PostgresLedger::connect(db.url(), PostgresOptions::default())
+        .await
+        .unwrap()
+}
+
 async fn fresh() -> (ScratchDatabase, PostgresLedger) {
     let db = ScratchDatabase::for_tests().await.unwrap();
-    let l = PostgresLedger::connect(db.url(), PostgresOptions::default())
-        .await
-        .unwrap();
+    let l = connect(&db).await;
     (db, l)
 }
 
@@ -19,9 +24,7 @@ async fn charges_are_atomic_idempotent_and_survive_reconnecting() {
     check_charge_contract(&l).await;
     drop(l);
     // The refusals of the PostgreSQL function that the contract does not reach.
-    let l = PostgresLedger::connect(db.url(), PostgresOptions::default())
-        .await
-        .unwrap();
+    let l = connect(&db).await;
     assert_eq!(
         l.charge(charge("nope", "a", "k4", 1, 13))
             .await
@@ -34,9 +37,7 @@ async fn charges_are_atomic_idempotent_and_survive_reconnecting() {
         LedgerError::RunClosed { run_id: "r".into() }
     );
     drop(l);
-    let l = PostgresLedger::connect(db.url(), PostgresOptions::default())
-        .await
-        .unwrap();
+    let l = connect(&db).await;
     let t = l.totals(Scope::Run("r".into())).await.unwrap();
     assert_eq!((t.interactive_count, t.interactive_cost), (3, 6));
     assert_eq!(l.account("a").await.unwrap().unwrap().spent, 6);
@@ -61,9 +62,7 @@ async fn charges_are_atomic_idempotent_and_survive_reconnecting() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn replicas_racing_for_the_last_credits_never_overspend() {
     let (db, a) = fresh().await;
-    let b = PostgresLedger::connect(db.url(), PostgresOptions::default())
-        .await
-        .unwrap();
+    let b = connect(&db).await;
     let replicas = [Arc::new(a), Arc::new(b)];
     replicas[0]
         .create_account(account("acc", 1_000))
@@ -109,9 +108,7 @@ async fn replicas_racing_for_the_last_credits_never_overspend() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_key_is_charged_once_whichever_replicas_race_with_it() {
     let (db, a) = fresh().await;
-    let b = PostgresLedger::connect(db.url(), PostgresOptions::default())
-        .await
-        .unwrap();
+    let b = connect(&db).await;
     let replicas = [Arc::new(a), Arc::new(b)];
     replicas[0]
         .create_account(account("acc", 10_000))
@@ -144,9 +141,7 @@ async fn a_key_is_charged_once_whichever_replicas_race_with_it() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_claim_holds_a_key_on_every_replica_until_released_or_its_holder_is_gone() {
     let (db, a) = fresh().await;
-    let b = PostgresLedger::connect(db.url(), PostgresOptions::default())
-        .await
-        .unwrap();
+    let b = connect(&db).await;
     let claim = a.claim_key("acc", "k").await.unwrap().expect("free");
     assert!(b.claim_key("acc", "k").await.unwrap().is_none());
     // Another account's key of the same name is another key.
@@ -183,9 +178,7 @@ async fn a_claim_holds_a_key_on_every_replica_until_released_or_its_holder_is_go
     let c = a.claim_key("acc", "k2").await.unwrap().unwrap();
     a.charge(charge("r", "acc", "k2", 1, 0)).await.unwrap();
     c.settled();
-    let c = PostgresLedger::connect(db.url(), PostgresOptions::default())
-        .await
-        .unwrap();
+    let c = connect(&db).await;
     assert!(c.claim_key("acc", "k2").await.unwrap().is_some());
 }
 
