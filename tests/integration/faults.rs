@@ -300,7 +300,7 @@ async fn ledger(ts: &TestServer, account_id: &str) -> (u64, u64, usize, usize) {
     for run in page.runs {
         let page = PageQuery {
             limit: Some(1000),
-            after: None,
+            ..Default::default()
         };
         for e in s
             .ledger_entries(&caller, &run.run_id, page)

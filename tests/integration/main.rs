@@ -2,6 +2,7 @@
 
 mod admission;
 mod connections;
+mod dashboard_page;
 mod faults;
 mod grpc_conveniences;
 mod harness;

@@ -551,6 +551,7 @@ async fn concurrent_clients_never_overspend() {
                 stagger_server::service::PageQuery {
                     after,
                     limit: Some(50),
+                    ..Default::default()
                 },
             )
             .await

@@ -581,6 +581,26 @@ async fn every_error_has_its_status_and_json_body_and_charges_nothing() {
         400,
         "invalid_argument",
     );
+    for bad in ["before=3", "order=newest&after=3"] {
+        assert_error(
+            &h.get(
+                &format!("/v1/dashboard/runs/{run}/entries?{bad}"),
+                Some(&key),
+            )
+            .await,
+            400,
+            "invalid_argument",
+        );
+    }
+    assert_error(
+        &h.get(
+            &format!("/v1/dashboard/runs/{run}/entries?order=sideways"),
+            Some(&key),
+        )
+        .await,
+        400,
+        "malformed_request",
+    );
     assert_eq!(u(&h.usage(&key, &run).await["spent"]), 1);
 }
 
@@ -719,6 +739,32 @@ async fn dashboard_numbers_equal_the_ledger() {
     }
     assert_eq!(seen.len() as u64, charges);
     assert_eq!(pages, charges.div_ceil(4));
+    // Newest first (a dashboard's latest entries), paged back with `before`: every entry once,
+    // ids falling.
+    let mut newest = Vec::new();
+    let mut before: Option<u64> = None;
+    loop {
+        let q = match before {
+            Some(b) => format!("/v1/dashboard/runs/{run}/entries?order=newest&limit=3&before={b}"),
+            None => format!("/v1/dashboard/runs/{run}/entries?order=newest&limit=3"),
+        };
+        let page = h.ok_get(&q, &key).await;
+        assert!(page["next_after"].is_null());
+        newest.extend(
+            page["entries"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|e| u(&e["entry_id"])),
+        );
+        match page["next_before"].as_u64() {
+            Some(b) => before = Some(b),
+            None => break,
+        }
+    }
+    assert_eq!(newest.len() as u64, charges);
+    assert!(newest.windows(2).all(|w| w[0] > w[1]), "{newest:?}");
+    assert_eq!(newest.iter().copied().collect::<HashSet<_>>(), seen);
     assert_eq!((off_sum, int_sum), (offline, interactive));
     assert_eq!(int_count, u(&r["usage"]["interactive_count"]));
 
@@ -917,4 +963,60 @@ async fn openapi_document_parses_and_lists_the_routes() {
     // Health endpoints answer as documented.
     assert_eq!(h.text("/healthz").await, "ok");
     assert_eq!(h.text("/readyz").await, "ready");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_dashboard_page_and_its_files_are_served_without_a_key_under_a_strict_policy() {
+    let t = TestServer::start().await;
+    let base = t.server().http_url();
+    let http = reqwest::Client::new();
+    let page = http.get(format!("{base}/dashboard")).send().await.unwrap();
+    assert_eq!(page.status(), 200);
+    let headers = page.headers().clone();
+    assert_eq!(headers["content-type"], "text/html; charset=utf-8");
+    let csp = headers["content-security-policy"].to_str().unwrap();
+    for directive in [
+        "default-src 'none'",
+        "script-src 'self'",
+        "connect-src 'self'",
+    ] {
+        assert!(csp.contains(directive), "{csp}");
+    }
+    assert_eq!(headers["x-content-type-options"], "nosniff");
+    assert_eq!(headers["referrer-policy"], "no-referrer");
+    let html = page.text().await.unwrap();
+    assert!(html.contains("id=\"sign-in-form\""));
+    // Every file the page names is served, with its type.
+    for (file, kind) in [
+        ("app.js", "text/javascript"),
+        ("app.css", "text/css"),
+        ("uPlot.iife.min.js", "text/javascript"),
+        ("uPlot.min.css", "text/css"),
+        ("uPlot.LICENSE", "text/plain"),
+    ] {
+        let r = http
+            .get(format!("{base}/dashboard/assets/{file}"))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 200, "{file}");
+        let ct = r.headers()["content-type"].to_str().unwrap().to_owned();
+        assert!(ct.starts_with(kind), "{file}: {ct}");
+        assert!(!r.bytes().await.unwrap().is_empty(), "{file}");
+    }
+    let missing = http
+        .get(format!("{base}/dashboard/assets/..%2Fserver.rs"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(missing.status(), 404);
+    let body: Value = missing.json().await.unwrap();
+    assert_eq!(body["error"]["code"], "no_route");
+    // The page holds no data: the API behind it still wants a key.
+    let api = http
+        .get(format!("{base}/v1/dashboard/accounts"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(api.status(), 401);
 }

@@ -12,8 +12,8 @@ use super::error::ApiError;
 use super::extract::{Auth, Path, Query};
 use super::schema::{AccountSummaries, ErrorBody};
 use crate::service::{
-    AccountSummary, Caller, EntriesPage, PageQuery, RunView, RunsPage, RunsQuery, SeriesQuery,
-    SpendingSeries,
+    AccountSummary, Caller, EntriesPage, EntryOrder, PageQuery, RunView, RunsPage, RunsQuery,
+    SeriesQuery, SpendingSeries,
 };
 use crate::state::AppState;
 
@@ -124,11 +124,16 @@ pub async fn run(
 pub struct EntriesParams {
     /// Page size, 1 to 1000 (default 100).
     pub limit: Option<u32>,
-    /// Cursor: the `next_after` of the previous page (entries with a larger `entry_id`).
+    /// `oldest` (default) or `newest` first.
+    pub order: Option<EntryOrder>,
+    /// Oldest first: the `next_after` of the previous page (entries with a larger `entry_id`).
     pub after: Option<u64>,
+    /// Newest first: the `next_before` of the previous page (entries with a smaller `entry_id`).
+    pub before: Option<u64>,
 }
 
-/// One page of a run's ledger entries, oldest first; follow `next_after` until it is `null`.
+/// One page of a run's ledger entries, oldest first (follow `next_after` until it is `null`) or,
+/// with `order=newest`, newest first (follow `next_before`).
 #[utoipa::path(get, path = "/dashboard/runs/{run_id}/entries", tag = "dashboard",
     params(("run_id" = String, Path, description = "Run identifier"), EntriesParams),
     responses(
@@ -147,7 +152,9 @@ pub async fn run_entries(
 ) -> ApiResult<EntriesPage> {
     let page = PageQuery {
         after: q.after,
+        before: q.before,
         limit: q.limit,
+        order: q.order.unwrap_or_default(),
     };
     Ok(Json(
         s.service.ledger_entries(&caller, &run_id, page).await?,

@@ -9,6 +9,7 @@
 //! - `extract`: the bearer-key, JSON, query and path extractors (rejections in the error shape).
 //! - [`error`]: the one mapping of failures to statuses and `{"error": {"code", "message"}}`.
 //! - `openapi`: the document's fixed part and the bearer security scheme.
+//! - `page`: the dashboard page `/dashboard` (HTML, CSS, JavaScript inside the binary).
 //!
 //! Routes are registered with `utoipa-axum`, so the OpenAPI document lists exactly the served
 //! routes. Request metrics are recorded by one middleware, labelled with the route template.
@@ -19,6 +20,7 @@ pub mod error;
 mod extract;
 mod keys;
 mod openapi;
+mod page;
 pub mod schema;
 
 use std::sync::OnceLock;
@@ -82,6 +84,8 @@ fn api_router() -> OpenApiRouter<AppState> {
         .routes(routes!(dashboard::series));
     OpenApiRouter::with_openapi(ApiDoc::openapi())
         .nest("/v1", v1)
+        .routes(routes!(page::index))
+        .routes(routes!(page::asset))
         .routes(routes!(healthz))
         .routes(routes!(readyz))
         .routes(routes!(metrics_text))
@@ -210,6 +214,8 @@ mod tests {
             "/readyz",
             "/metrics",
             "/openapi.json",
+            "/dashboard",
+            "/dashboard/assets/{file}",
         ] {
             assert!(paths.contains_key(p), "missing {p}: {:?}", paths.keys());
         }

@@ -339,6 +339,13 @@ pub trait Ledger: Send + Sync + 'static {
         after: u64,
         limit: u32,
     ) -> BoxFuture<'_, LedgerResult<Vec<LedgerEntry>>>;
+    /// Charges of a run with `entry_id < before`, newest first, at most `limit`.
+    fn entries_before(
+        &self,
+        run_id: &str,
+        before: u64,
+        limit: u32,
+    ) -> BoxFuture<'_, LedgerResult<Vec<LedgerEntry>>>;
     /// Non-empty buckets of width `bucket_ms` of the charges in `scope` within `[from_ms, to_ms)`.
     fn series(
         &self,

@@ -174,31 +174,58 @@ impl Service {
         })
     }
 
-    /// One page of a run's ledger entries, oldest first.
+    /// One page of a run's ledger entries, oldest first (paged with `after`) or newest first
+    /// (paged with `before`).
     pub async fn ledger_entries(
         &self,
         caller: &Caller,
         run_id: &str,
         page: PageQuery,
     ) -> Result<EntriesPage, ServiceError> {
-        self.readable_run(caller, run_id).await?;
         let limit = page_limit(page.limit)?;
+        match (page.order, page.after, page.before) {
+            (EntryOrder::Oldest, _, Some(_)) => {
+                return Err(ServiceError::InvalidArgument(
+                    "before pages the newest entries first: give order=newest with it".into(),
+                ));
+            }
+            (EntryOrder::Newest, Some(_), _) => {
+                return Err(ServiceError::InvalidArgument(
+                    "after pages the oldest entries first: newest first pages with before".into(),
+                ));
+            }
+            _ => {}
+        }
+        self.readable_run(caller, run_id).await?;
         // One extra row tells whether another page follows.
-        let mut entries = self
-            .ledger
-            .entries(run_id, page.after.unwrap_or(0), limit + 1)
-            .await?;
+        let mut entries = match page.order {
+            EntryOrder::Oldest => {
+                self.ledger
+                    .entries(run_id, page.after.unwrap_or(0), limit + 1)
+                    .await?
+            }
+            EntryOrder::Newest => {
+                self.ledger
+                    .entries_before(run_id, page.before.unwrap_or(u64::MAX), limit + 1)
+                    .await?
+            }
+        };
         let more = entries.len() > limit as usize;
         entries.truncate(limit as usize);
-        let next_after = if more {
+        let cursor = if more {
             entries.last().map(|e| e.entry_id)
         } else {
             None
+        };
+        let (next_after, next_before) = match page.order {
+            EntryOrder::Oldest => (cursor, None),
+            EntryOrder::Newest => (None, cursor),
         };
         Ok(EntriesPage {
             run_id: run_id.to_owned(),
             entries,
             next_after,
+            next_before,
         })
     }
 }

@@ -186,7 +186,7 @@ async fn dashboard_queries_come_from_the_ledger_and_respect_ownership() {
     assert_eq!(series.buckets.last().unwrap().cumulative, 18);
 
     let mut after = None;
-    let mut seen = 0;
+    let mut seen = Vec::new();
     loop {
         let page = s
             .ledger_entries(
@@ -195,18 +195,68 @@ async fn dashboard_queries_come_from_the_ledger_and_respect_ownership() {
                 PageQuery {
                     after,
                     limit: Some(4),
+                    ..Default::default()
                 },
             )
             .await
             .unwrap();
         assert!(page.entries.len() <= 4);
-        seen += page.entries.len();
+        assert_eq!(page.next_before, None);
+        seen.extend(page.entries.iter().map(|e| e.entry_id));
         match page.next_after {
             Some(a) => after = Some(a),
             None => break,
         }
     }
-    assert_eq!(seen, 6);
+    assert_eq!(seen.len(), 6);
+    assert!(seen.windows(2).all(|w| w[0] < w[1]), "{seen:?}");
+
+    // Newest first, paged back in time: the same entries in the reverse order.
+    let mut before = None;
+    let mut newest = Vec::new();
+    loop {
+        let page = s
+            .ledger_entries(
+                &alice,
+                &run.run_id,
+                PageQuery {
+                    before,
+                    limit: Some(4),
+                    order: EntryOrder::Newest,
+                    ..Default::default()
+                },
+            )
+            .await
+            .unwrap();
+        assert_eq!(page.next_after, None);
+        newest.extend(page.entries.iter().map(|e| e.entry_id));
+        match page.next_before {
+            Some(b) => before = Some(b),
+            None => break,
+        }
+    }
+    seen.reverse();
+    assert_eq!(newest, seen);
+    // A cursor of the other order is refused, not ignored.
+    for (order, after, before) in [
+        (EntryOrder::Oldest, None, Some(3)),
+        (EntryOrder::Newest, Some(3), None),
+    ] {
+        assert!(matches!(
+            s.ledger_entries(
+                &alice,
+                &run.run_id,
+                PageQuery {
+                    after,
+                    before,
+                    order,
+                    limit: None
+                }
+            )
+            .await,
+            Err(ServiceError::InvalidArgument(_))
+        ));
+    }
 
     // Bob sees none of it; the admin sees all of it.
     for e in [
@@ -245,8 +295,8 @@ async fn dashboard_queries_come_from_the_ledger_and_respect_ownership() {
             &alice,
             &run.run_id,
             PageQuery {
-                after: None,
-                limit: Some(0)
+                limit: Some(0),
+                ..Default::default()
             }
         )
         .await,

@@ -366,16 +366,35 @@ pub struct SpendingSeries {
     pub buckets: Vec<SpendingBucket>,
 }
 
+/// Dashboard: the order of a page of ledger entries.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum EntryOrder {
+    /// Oldest first, paged forward with `after` / `next_after` (the default).
+    #[default]
+    Oldest,
+    /// Newest first, paged back in time with `before` / `next_before` (a dashboard's "latest").
+    Newest,
+}
+
 /// Dashboard: a page request over ledger entries.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PageQuery {
-    /// Return entries with `entry_id` greater than this (the previous page's `next_after`).
+    /// Oldest first: return entries with `entry_id` greater than this (the previous page's
+    /// `next_after`).
     #[serde(default)]
     pub after: Option<u64>,
+    /// Newest first: return entries with `entry_id` smaller than this (the previous page's
+    /// `next_before`).
+    #[serde(default)]
+    pub before: Option<u64>,
     /// Page size (default 100, at most 1000).
     #[serde(default)]
     pub limit: Option<u32>,
+    /// Order of the entries (default oldest first).
+    #[serde(default)]
+    pub order: EntryOrder,
 }
 
 /// Dashboard: a page request over an account's runs.
@@ -406,8 +425,12 @@ pub struct RunsPage {
 pub struct EntriesPage {
     /// Run.
     pub run_id: String,
-    /// Entries, oldest first.
+    /// Entries, in the order asked for (oldest first by default).
     pub entries: Vec<LedgerEntry>,
-    /// Pass as `after` to get the next page; absent (`null`) when this page is the last.
+    /// Oldest first: pass as `after` to get the next page; `null` when this page is the last
+    /// (and always for newest first).
     pub next_after: Option<u64>,
+    /// Newest first: pass as `before` to get the next (older) page; `null` when this page is the
+    /// last (and always for oldest first).
+    pub next_before: Option<u64>,
 }

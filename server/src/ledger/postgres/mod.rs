@@ -610,6 +610,31 @@ impl Ledger for PostgresLedger {
         }))
     }
 
+    fn entries_before(
+        &self,
+        run_id: &str,
+        before: u64,
+        limit: u32,
+    ) -> BoxFuture<'_, LedgerResult<Vec<LedgerEntry>>> {
+        let id = run_id.to_owned();
+        let before = i64::try_from(before).unwrap_or(i64::MAX);
+        Box::pin(self.with(async move |conn| {
+            let stmt = conn
+                .prepare_cached(
+                    "SELECT entry_id, run_id, account_id, kind, count, unit_price, amount, \
+                     idempotency_key, payload_hash, created_at_ms FROM charges \
+                     WHERE run_id = $1 AND entry_id < $2 ORDER BY entry_id DESC LIMIT $3",
+                )
+                .await
+                .map_err(pg_error)?;
+            let rows = conn
+                .query(&stmt, &[&id, &before, &i64::from(limit)])
+                .await
+                .map_err(pg_error)?;
+            rows.iter().map(rows::entry_row).collect()
+        }))
+    }
+
     fn series(
         &self,
         scope: Scope,

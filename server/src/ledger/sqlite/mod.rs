@@ -127,6 +127,23 @@ fn run_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<RunRecord> {
     })
 }
 
+/// One row of `SELECT entry_id, run_id, account_id, kind, count, unit_price, amount,
+/// idempotency_key, payload_hash, created_at_ms FROM charges`.
+fn entry_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<LedgerEntry> {
+    Ok(LedgerEntry {
+        entry_id: r.get::<_, i64>(0)? as u64,
+        run_id: r.get(1)?,
+        account_id: r.get(2)?,
+        kind: kind_from(&r.get::<_, String>(3)?)?,
+        count: r.get::<_, i64>(4)? as u64,
+        unit_price: r.get::<_, i64>(5)? as u64,
+        amount: r.get::<_, i64>(6)? as u64,
+        idempotency_key: r.get(7)?,
+        payload_hash: r.get(8)?,
+        created_at_ms: r.get(9)?,
+    })
+}
+
 fn get_account(conn: &Connection, id: &str) -> rusqlite::Result<Option<AccountRecord>> {
     conn.prepare_cached(concat!(
         "SELECT ",
@@ -560,21 +577,27 @@ impl Ledger for SqliteLedger {
                  idempotency_key, payload_hash, created_at_ms FROM charges \
                  WHERE run_id = ?1 AND entry_id > ?2 ORDER BY entry_id LIMIT ?3",
             )?;
-            stmt.query_map(params![id, after, limit as i64], |r| {
-                Ok(LedgerEntry {
-                    entry_id: r.get::<_, i64>(0)? as u64,
-                    run_id: r.get(1)?,
-                    account_id: r.get(2)?,
-                    kind: kind_from(&r.get::<_, String>(3)?)?,
-                    count: r.get::<_, i64>(4)? as u64,
-                    unit_price: r.get::<_, i64>(5)? as u64,
-                    amount: r.get::<_, i64>(6)? as u64,
-                    idempotency_key: r.get(7)?,
-                    payload_hash: r.get(8)?,
-                    created_at_ms: r.get(9)?,
-                })
-            })?
-            .collect()
+            stmt.query_map(params![id, after, limit as i64], entry_row)?
+                .collect()
+        })
+    }
+
+    fn entries_before(
+        &self,
+        run_id: &str,
+        before: u64,
+        limit: u32,
+    ) -> BoxFuture<'_, LedgerResult<Vec<LedgerEntry>>> {
+        let id = run_id.to_owned();
+        let before = i64::try_from(before).unwrap_or(i64::MAX);
+        self.read(move |conn| {
+            let mut stmt = conn.prepare_cached(
+                "SELECT entry_id, run_id, account_id, kind, count, unit_price, amount, \
+                 idempotency_key, payload_hash, created_at_ms FROM charges \
+                 WHERE run_id = ?1 AND entry_id < ?2 ORDER BY entry_id DESC LIMIT ?3",
+            )?;
+            stmt.query_map(params![id, before, limit as i64], entry_row)?
+                .collect()
         })
     }
 

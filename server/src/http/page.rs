@@ -1,0 +1,164 @@
+//! The budget dashboard page: `GET /dashboard` and its assets under `/dashboard/assets/`, plain
+//! HTML, CSS and JavaScript shipped inside the binary (no build step), drawing its numbers from
+//! the JSON dashboard API with the key the person signs in with. The chart library, uPlot, is
+//! vendored with its licence under `server/assets/dashboard/vendor/uplot/`.
+//!
+//! The page needs no key to load: it holds no data. Every response carries a strict content
+//! security policy (scripts and styles from this server only, no inline script, fetches to this
+//! server only, no framing), `nosniff` and `no-referrer`.
+
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+
+use super::error::ApiError;
+use super::extract::Path;
+
+/// One file of the page.
+struct Asset {
+    name: &'static str,
+    content_type: &'static str,
+    body: &'static [u8],
+}
+
+macro_rules! asset {
+    ($name:literal, $type:literal, $path:literal) => {
+        Asset {
+            name: $name,
+            content_type: $type,
+            body: include_bytes!(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/assets/dashboard/",
+                $path
+            )),
+        }
+    };
+}
+
+const INDEX: Asset = asset!("index.html", "text/html; charset=utf-8", "index.html");
+
+/// The files under `/dashboard/assets/`.
+const ASSETS: &[Asset] = &[
+    asset!("app.js", "text/javascript; charset=utf-8", "app.js"),
+    asset!("app.css", "text/css; charset=utf-8", "app.css"),
+    asset!(
+        "uPlot.iife.min.js",
+        "text/javascript; charset=utf-8",
+        "vendor/uplot/uPlot.iife.min.js"
+    ),
+    asset!(
+        "uPlot.min.css",
+        "text/css; charset=utf-8",
+        "vendor/uplot/uPlot.min.css"
+    ),
+    asset!(
+        "uPlot.LICENSE",
+        "text/plain; charset=utf-8",
+        "vendor/uplot/LICENSE"
+    ),
+];
+
+/// What the page may load and where it may connect: this server only.
+const CONTENT_SECURITY_POLICY: &str = "default-src 'none'; script-src 'self'; \
+    style-src 'self'; connect-src 'self'; img-src 'self' data:; base-uri 'none'; \
+    form-action 'none'; frame-ancestors 'none'";
+
+fn serve(asset: &Asset) -> Response {
+    let mut response = (StatusCode::OK, asset.body).into_response();
+    let headers = response.headers_mut();
+    headers.insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static(asset.content_type),
+    );
+    // Small files that change with the binary: always revalidate, never serve a stale page.
+    headers.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-cache"));
+    headers.insert(
+        header::CONTENT_SECURITY_POLICY,
+        HeaderValue::from_static(CONTENT_SECURITY_POLICY),
+    );
+    headers.insert(
+        header::X_CONTENT_TYPE_OPTIONS,
+        HeaderValue::from_static("nosniff"),
+    );
+    headers.insert(
+        header::REFERRER_POLICY,
+        HeaderValue::from_static("no-referrer"),
+    );
+    headers.insert(header::X_FRAME_OPTIONS, HeaderValue::from_static("DENY"));
+    response
+}
+
+/// The dashboard page: sign in with an API key, then accounts, spending over time, runs and the
+/// latest ledger entries, refreshed every two seconds.
+#[utoipa::path(get, path = "/dashboard", tag = "dashboard",
+    responses((status = 200, description = "The dashboard page", body = String,
+        content_type = "text/html")))]
+pub async fn index() -> Response {
+    serve(&INDEX)
+}
+
+/// A file of the dashboard page (script, style sheet, the chart library and its licence).
+#[utoipa::path(get, path = "/dashboard/assets/{file}", tag = "dashboard",
+    params(("file" = String, Path, description = "File name")),
+    responses(
+        (status = 200, description = "The file", body = String),
+        (status = 404, description = "No such file", body = super::schema::ErrorBody),
+    ))]
+pub async fn asset(Path(file): Path<String>) -> Result<Response, ApiError> {
+    ASSETS
+        .iter()
+        .find(|a| a.name == file)
+        .map(serve)
+        .ok_or_else(|| {
+            ApiError::new(
+                StatusCode::NOT_FOUND,
+                super::error::NO_ROUTE,
+                format!("the dashboard has no file {file:?}"),
+            )
+        })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_page_names_only_files_it_serves() {
+        let html = std::str::from_utf8(INDEX.body).unwrap();
+        let mut named = 0;
+        for part in html.split("/dashboard/assets/").skip(1) {
+            let name = &part[..part.find('"').unwrap()];
+            assert!(
+                ASSETS.iter().any(|a| a.name == name),
+                "index.html names {name}, which is not served"
+            );
+            named += 1;
+        }
+        assert_eq!(named, 4, "two scripts and two style sheets");
+        // No inline script: the content security policy would block it.
+        assert!(!html.contains("<script>"), "inline script in index.html");
+        for (at, _) in html.match_indices(" on") {
+            let rest = &html[at + 3..];
+            let word = rest.len()
+                - rest
+                    .trim_start_matches(|c: char| c.is_ascii_lowercase())
+                    .len();
+            assert!(
+                !rest[word..].starts_with('='),
+                "inline event handler in index.html: {}",
+                &html[at..at + 3 + word]
+            );
+        }
+    }
+
+    #[test]
+    fn the_key_stays_out_of_urls() {
+        let js = std::str::from_utf8(ASSETS[0].body).unwrap();
+        assert!(js.contains("sessionStorage"));
+        assert!(js.contains("\"Bearer \" + state.key"));
+        assert!(
+            !js.contains("localStorage"),
+            "the key must not outlive the tab"
+        );
+        assert!(!js.contains("?key="), "the key must not go into a URL");
+    }
+}

@@ -1,0 +1,454 @@
+//! The dashboard page in a real browser: headless Chromium driven over WebDriver (Debian's
+//! `chromium` and `chromium-driver`, installed by `scripts/browser-env`) against a real server with
+//! real spending. Signs in, checks the numbers against the ledger, watches them change while
+//! states are bought, pages the ledger entries, and is refused with a wrong key. The test saves a
+//! screenshot (`dashboard.png` in cargo's temporary directory; `STAGGER_UPDATE_SCREENSHOTS=1` also
+//! writes `docs/img/dashboard.png`, the one the README shows).
+
+use std::net::TcpListener;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use fantoccini::{Client as Browser, ClientBuilder, Locator};
+use futures::StreamExt;
+use serde_json::json;
+use stagger_proto::v1 as pb;
+
+use crate::harness::{TestServer, annotate, cartpole_states, usage};
+
+const CHROMEDRIVER: &str = "chromedriver";
+const CHROMIUM: &str = "/usr/bin/chromium";
+
+/// A chromedriver process on a free loopback port, killed on drop.
+struct Driver {
+    child: Child,
+    url: String,
+}
+
+impl Driver {
+    fn start() -> Self {
+        let port = TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .expect("a free port")
+            .port();
+        let child = Command::new(CHROMEDRIVER)
+            .arg(format!("--port={port}"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| {
+                panic!(
+                    "cannot start {CHROMEDRIVER} ({e}): the browser test needs Debian's chromium \
+                     and chromium-driver; run scripts/browser-env (scripts/test does)"
+                )
+            });
+        Self {
+            child,
+            url: format!("http://127.0.0.1:{port}"),
+        }
+    }
+}
+
+impl Drop for Driver {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// A headless Chromium session on `driver` (retried while chromedriver starts listening).
+async fn browser(driver: &Driver) -> Browser {
+    let mut caps = serde_json::Map::new();
+    caps.insert(
+        "goog:chromeOptions".into(),
+        json!({
+            "binary": CHROMIUM,
+            "args": [
+                "--headless=new", "--no-sandbox", "--disable-gpu",
+                "--disable-background-networking", "--disable-component-update",
+                "--disable-dev-shm-usage", "--window-size=1400,1100", "--lang=en-US",
+            ],
+        }),
+    );
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let connector = hyper_util::client::legacy::connect::HttpConnector::new();
+        match ClientBuilder::new(connector)
+            .capabilities(caps.clone())
+            .connect(&driver.url)
+            .await
+        {
+            Ok(b) => return b,
+            Err(e) if Instant::now() < deadline => {
+                let _ = e;
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+            Err(e) => panic!("no browser session on {}: {e}", driver.url),
+        }
+    }
+}
+
+/// Waits up to 15 s for `check` to return Some.
+async fn eventually<T, F, Fut>(what: &str, mut check: F) -> T
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = Option<T>>,
+{
+    let deadline = Instant::now() + Duration::from_secs(15);
+    loop {
+        if let Some(v) = check().await {
+            return v;
+        }
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+/// Runs a script in the page and returns its JSON result.
+async fn js(b: &Browser, script: &str) -> serde_json::Value {
+    b.execute(script, vec![]).await.expect("script runs")
+}
+
+/// The `data-value` numbers of the account row `account`, by field.
+async fn account_row(b: &Browser, account: &str) -> Option<serde_json::Value> {
+    let v = js(
+        b,
+        &format!(
+            r#"const tr = document.querySelector('#accounts tr[data-account="{account}"]');
+               if (!tr) return null;
+               const out = {{}};
+               for (const td of tr.querySelectorAll('td[data-field]'))
+                   out[td.dataset.field] = td.dataset.value !== undefined && td.dataset.value !== ''
+                       ? Number(td.dataset.value) : td.textContent;
+               out.text = tr.textContent;
+               return out;"#
+        ),
+    )
+    .await;
+    (!v.is_null()).then_some(v)
+}
+
+/// The entry ids shown in the entries table, top to bottom.
+async fn shown_entries(b: &Browser) -> Vec<u64> {
+    let v = js(
+        b,
+        "return [...document.querySelectorAll('#entries tbody tr')].map(tr => Number(tr.dataset.entry));",
+    )
+    .await;
+    serde_json::from_value(v).unwrap()
+}
+
+async fn sign_in(b: &Browser, key: &str) {
+    let input = b.find(Locator::Css("#key")).await.expect("key input");
+    input.clear().await.unwrap();
+    input.send_keys(key).await.unwrap();
+    b.find(Locator::Css("#sign-in-button"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+}
+
+async fn visible(b: &Browser, id: &str) -> bool {
+    js(
+        b,
+        &format!("return !document.getElementById('{id}').hidden;"),
+    )
+    .await
+    .as_bool()
+    .unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_dashboard_page_shows_the_ledger_live_in_a_browser() {
+    let ts = TestServer::start().await;
+    let (alice, alice_key) = ts.account("alice", 10_000).await;
+    let (bob, bob_key) = ts.account("bob", 500).await;
+    let mut c = ts.client(Some(&alice_key)).await;
+    let run = c
+        .open_run(pb::OpenRunRequest {
+            expert: "cartpole".into(),
+            environment: String::new(),
+            budget_cap: None,
+            label: "browser".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .run_id;
+    // Twelve entries of 1..=12 states each: 78 interactive states.
+    let states = cartpole_states(100, 3);
+    for i in 0..12 {
+        annotate(&mut c, &run, &format!("b-{i}"), &states[..=i])
+            .await
+            .unwrap();
+    }
+    let mut demo = c
+        .demonstrate(pb::DemonstrateRequest {
+            run_id: run.clone(),
+            idempotency_key: "demo-1".into(),
+            episodes: 1,
+            seed: 5,
+            mode: pb::DemonstrationMode::Full as i32,
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    while let Some(t) = demo.next().await {
+        t.unwrap();
+    }
+    let mut bob_client = ts.client(Some(&bob_key)).await;
+    let bob_run = bob_client
+        .open_run(pb::OpenRunRequest {
+            expert: "cartpole".into(),
+            environment: String::new(),
+            budget_cap: None,
+            label: "bob's".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner()
+        .run_id;
+    annotate(&mut bob_client, &bob_run, "bob-1", &states[..7])
+        .await
+        .unwrap();
+
+    let driver = Driver::start();
+    let b = browser(&driver).await;
+    let page = format!("{}/dashboard?refresh=300&entries=5", ts.server().http_url());
+    b.goto(&page).await.unwrap();
+
+    // A wrong key is refused and shows nothing.
+    sign_in(&b, "sk_not_a_key").await;
+    let refused = eventually("the refusal", || async {
+        let t = b
+            .find(Locator::Css("#sign-in-error"))
+            .await
+            .ok()?
+            .text()
+            .await
+            .ok()?;
+        (!t.is_empty()).then_some(t)
+    })
+    .await;
+    assert!(refused.contains("refused"), "{refused}");
+    assert!(!visible(&b, "board").await);
+    assert_eq!(
+        js(
+            &b,
+            "return document.querySelectorAll('#accounts tbody tr').length;"
+        )
+        .await,
+        json!(0)
+    );
+
+    // Alice's key: her account only, with the ledger's numbers.
+    sign_in(&b, &alice_key).await;
+    let row = eventually("alice's row", || account_row(&b, &alice)).await;
+    let u = usage(&mut c, "").await;
+    assert_eq!(row["budget"], json!(u.budget));
+    assert_eq!(row["spent"], json!(u.spent));
+    assert_eq!(row["remaining"], json!(u.remaining));
+    assert_eq!(row["offline_count"], json!(u.offline_count));
+    assert_eq!(row["interactive_count"], json!(78));
+    assert_eq!(row["interactive_cost"], json!(u.interactive_cost));
+    assert_eq!(row["run_count"], json!(1));
+    assert!(row["offline_count"].as_u64().unwrap() > 0);
+    assert!(account_row(&b, &bob).await.is_none(), "alice sees bob");
+    // The key is in the tab's session storage and in no URL.
+    let url = b.current_url().await.unwrap();
+    assert!(!url.as_str().contains(&alice_key), "{url}");
+    assert_eq!(
+        js(
+            &b,
+            "return sessionStorage.getItem('stagger.dashboard.key');"
+        )
+        .await,
+        json!(alice_key)
+    );
+    // The run row and the chart.
+    let run_spent = js(
+        &b,
+        &format!(
+            r#"const tr = document.querySelector('#runs tr[data-run="{run}"]');
+               return tr ? Number(tr.querySelector('td[data-field=spent]').dataset.value) : null;"#
+        ),
+    )
+    .await;
+    assert_eq!(run_spent, json!(usage(&mut c, &run).await.spent));
+    let chart = eventually("the chart", || async {
+        let v = js(
+            &b,
+            "const d = document.getElementById('chart'); \
+             return d.querySelector('canvas') ? Number(d.dataset.total) : null;",
+        )
+        .await;
+        v.as_u64()
+    })
+    .await;
+    assert_eq!(chart, u.spent, "the chart's last cumulative point");
+
+    // The latest entries, newest first, five per page, equal the ledger's.
+    let ledger = ts
+        .server()
+        .service()
+        .ledger()
+        .entries(&run, 0, 1000)
+        .await
+        .unwrap();
+    assert_eq!(ledger.len(), 13);
+    let mut newest: Vec<u64> = ledger.iter().rev().map(|e| e.entry_id).collect();
+    let first = eventually("the newest entries", || async {
+        let shown = shown_entries(&b).await;
+        (shown.len() == 5).then_some(shown)
+    })
+    .await;
+    assert_eq!(first, newest[..5]);
+    b.find(Locator::Css("#entries-older"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    let second = eventually("the older page", || async {
+        let shown = shown_entries(&b).await;
+        (shown.first() != first.first()).then_some(shown)
+    })
+    .await;
+    assert_eq!(second, newest[5..10]);
+    b.find(Locator::Css("#entries-older"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    let third = eventually("the oldest page", || async {
+        let shown = shown_entries(&b).await;
+        (shown.len() == 3).then_some(shown)
+    })
+    .await;
+    assert_eq!(third, newest[10..]);
+    assert_eq!(
+        js(
+            &b,
+            "return document.getElementById('entries-older').disabled;"
+        )
+        .await,
+        json!(true)
+    );
+    b.find(Locator::Css("#entries-newer"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    b.find(Locator::Css("#entries-newer"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    eventually("back to the newest page", || async {
+        (shown_entries(&b).await == first).then_some(())
+    })
+    .await;
+
+    // Spending while the page is open: the numbers follow.
+    for i in 0..4 {
+        annotate(&mut c, &run, &format!("live-{i}"), &states[20..30])
+            .await
+            .unwrap();
+    }
+    let after = usage(&mut c, "").await;
+    assert_eq!(after.spent, u.spent + 40 * after_price(&ts, &run).await);
+    let row = eventually("the new spending", || async {
+        let r = account_row(&b, &alice).await?;
+        (r["spent"] == json!(after.spent)).then_some(r)
+    })
+    .await;
+    assert_eq!(row["remaining"], json!(after.remaining));
+    assert_eq!(row["interactive_count"], json!(78 + 40));
+    newest = ts
+        .server()
+        .service()
+        .ledger()
+        .entries(&run, 0, 1000)
+        .await
+        .unwrap()
+        .iter()
+        .rev()
+        .map(|e| e.entry_id)
+        .collect();
+    eventually("the new entries on top", || async {
+        (shown_entries(&b).await == newest[..5]).then_some(())
+    })
+    .await;
+    eventually("the chart's new total", || async {
+        let v = js(
+            &b,
+            "return Number(document.getElementById('chart').dataset.total);",
+        )
+        .await;
+        (v == json!(after.spent)).then_some(())
+    })
+    .await;
+
+    // The screenshot of a populated page.
+    let png = b.screenshot().await.unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "a PNG");
+    let (w, h) = (
+        u32::from_be_bytes(png[16..20].try_into().unwrap()),
+        u32::from_be_bytes(png[20..24].try_into().unwrap()),
+    );
+    assert!(w >= 800 && h >= 600, "{w}x{h}");
+    let tmp = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("dashboard.png");
+    std::fs::write(&tmp, &png).unwrap();
+    if std::env::var_os("STAGGER_UPDATE_SCREENSHOTS").is_some_and(|v| v == "1") {
+        let docs = concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/img/dashboard.png");
+        std::fs::write(docs, &png).unwrap();
+    }
+
+    // Sign out, then the admin key sees both accounts.
+    b.find(Locator::Css("#sign-out"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    assert!(visible(&b, "sign-in").await);
+    assert_eq!(
+        js(
+            &b,
+            "return sessionStorage.getItem('stagger.dashboard.key');"
+        )
+        .await,
+        json!(null)
+    );
+    sign_in(&b, ts.server().admin_key()).await;
+    let bob_row = eventually("bob's row for the admin", || account_row(&b, &bob)).await;
+    assert_eq!(bob_row["spent"], json!(7));
+    assert!(account_row(&b, &alice).await.is_some());
+    let who = b
+        .find(Locator::Css("#who"))
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    assert!(who.contains("admin"), "{who}");
+
+    b.close().await.unwrap();
+}
+
+/// The interactive price of `run`.
+async fn after_price(ts: &TestServer, run: &str) -> u64 {
+    ts.server()
+        .service()
+        .ledger()
+        .run(run)
+        .await
+        .unwrap()
+        .unwrap()
+        .interactive_price
+}
