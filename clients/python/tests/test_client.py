@@ -142,7 +142,7 @@ def test_a_retry_after_a_lost_response_is_charged_once(
         # the stored answer back.
         assert proxy.lost == 1 and proxy.connections >= 2
         assert lossy.retries == 1
-        assert result.replayed, "the retry was charged anew: the lost attempt had not committed"
+        assert result.replayed, "the retry did not replay: a new key, or the lost attempt had not committed"
         assert result.charged == price
         usage = direct.usage()
         assert usage.spent == price
@@ -215,7 +215,7 @@ def test_bad_states_are_invalid_argument_and_charge_nothing(
             run.annotate(np.zeros((2, 3)))  # cartpole states have 4 values
         assert e.value.code == grpc.StatusCode.INVALID_ARGUMENT
         assert e.value.category == "invalid_argument"
-        assert "4" in e.value.details and "3" in e.value.details, e.value.details
+        assert "expected 4 values, got 3" in e.value.details, e.value.details
         with pytest.raises(stagger_client.InvalidArgument):
             run.annotate(np.array([[0.0, np.nan, 0.0, 0.0]]))
         with pytest.raises(ValueError):
