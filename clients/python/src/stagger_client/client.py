@@ -367,7 +367,8 @@ def connect(
             the system's roots.
         server_name: the name to check the server's certificate against, when it is not the URL's
             host.
-        compression: ``"gzip"`` to compress requests (responses are then compressed too).
+        compression: ``"gzip"`` to send requests gzip-compressed (grpcio reads compressed
+            responses either way).
         timeout: seconds each attempt of a call may take.
         retry: the retries of transient errors (:data:`NO_RETRIES` for none).
         check: make one usage call now, so that an unreachable server or a wrong key fails here
