@@ -4,8 +4,10 @@ statuses map to the documented exceptions. These need no server."""
 from __future__ import annotations
 
 import pathlib
+import shutil
 import subprocess
 import sys
+import zipfile
 
 import grpc
 import pytest
@@ -96,3 +98,26 @@ def test_the_package_its_tests_and_the_example_type_check_strictly() -> None:
     )
     assert r.returncode == 0, f"{r.stdout}\n{r.stderr}"
     assert "Success: no issues found" in r.stdout
+
+
+def test_the_wheel_holds_the_typed_package_and_the_stubs(tmp_path: pathlib.Path) -> None:
+    # What `pip install clients/python` installs (built offline with the environment's setuptools,
+    # from a copy, so the build leaves nothing in the checkout).
+    source = tmp_path / "source"
+    shutil.copytree(PACKAGE, source, ignore=shutil.ignore_patterns("build", "*.egg-info", ".*cache"))
+    r = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation",
+         "--disable-pip-version-check", "-w", str(tmp_path), str(source)],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, f"{r.stdout}\n{r.stderr}"
+    (wheel,) = tmp_path.glob("stagger_client-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for f in ["__init__.py", "client.py", "errors.py", "models.py", "py.typed", "_proto/__init__.py",
+              "_proto/annotation_pb2.py", "_proto/annotation_pb2.pyi", "_proto/annotation_pb2_grpc.py"]:
+        assert f"stagger_client/{f}" in names, sorted(names)
+    metadata = zipfile.ZipFile(wheel).read(
+        next(n for n in names if n.endswith(".dist-info/METADATA"))
+    ).decode()
+    assert "Requires-Dist: grpcio>=1.85.1" in metadata and "Requires-Dist: numpy" in metadata
