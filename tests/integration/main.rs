@@ -8,6 +8,7 @@ mod harness;
 mod hostile;
 mod keys;
 mod learner_e2e;
+mod load_tool;
 mod replicas;
 mod server_grpc;
 mod server_http;
