@@ -7,8 +7,11 @@
 //!
 //! A real `LocalServer` on 127.0.0.1 with a temporary data directory (`STAGGER_BENCH_DIR`, default
 //! the system temp dir) and the real cartpole expert; clients run in the same process and share the
-//! machine's cores with the server. Every row opens its own run, and at the end of each row the
-//! run's ledger usage must equal the annotations the clients received (the bench fails otherwise).
+//! machine's cores with the server. The gRPC and HTTP clients are the load tool's library
+//! (`stagger-bench`, the code behind the `stagger-bench` command): its clients, its latency
+//! histogram and its usage check. Every row opens its own run, and at the end of each row the run's
+//! usage, read through the API, must equal the annotations the clients received (the bench fails
+//! otherwise, and on any failed request).
 //!
 //! The last section runs rows on SQLite, on PostgreSQL with one replica and with two replicas on one
 //! database, side by side (a scratch database on the server `STAGGER_TEST_POSTGRES` names).
@@ -22,14 +25,13 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
+use stagger_bench::{
+    Client, ConnectOptions, Kind, Lane, Latency, LatencySummary, LoadSpec, StateSet, Usage,
+    UsageCheck,
+};
 use stagger_core::{ExpertPolicy, registry, rollout};
-use stagger_proto::v1 as pb;
-use stagger_proto::v1::annotation_client::AnnotationClient;
 use stagger_server::service::{Caller, OpenRun};
 use stagger_server::{LocalServer, ServerConfig};
-use tokio_stream::StreamExt;
-use tonic::metadata::{Ascii, MetadataValue};
-use tonic::transport::Channel;
 
 /// The allocator the `stagger-server` binary uses.
 #[global_allocator]
@@ -100,36 +102,24 @@ struct Row {
     annotations: u64,
     requests: u64,
     secs: f64,
-    latencies_us: Vec<u32>,
+    latency: LatencySummary,
 }
 
 impl Row {
     fn rate(&self) -> f64 {
         self.annotations as f64 / self.secs
     }
-
-    fn percentile_ms(&self, p: f64) -> f64 {
-        if self.latencies_us.is_empty() {
-            return f64::NAN;
-        }
-        let i = ((self.latencies_us.len() - 1) as f64 * p).round() as usize;
-        f64::from(self.latencies_us[i]) / 1000.0
-    }
 }
 
-/// What every client of a row shares.
+/// What the clients of one server share, before a row opens its run: the load tool's clients of
+/// that server with one account's key, and the states.
 struct Ctx {
-    grpc: Vec<Channel>,
-    bearer: MetadataValue<Ascii>,
-    http: reqwest::Client,
-    http_url: String,
+    grpc: Client,
+    http: Client,
     key: String,
-    server: Option<Arc<stagger_server::Service>>,
-    caller: Caller,
-    run_id: String,
     states: Arc<Vec<Vec<f32>>>,
-    /// The same states as JSON arrays, so the HTTP client does not serialize per request.
-    states_json: Arc<Vec<String>>,
+    /// The same states for the load tool (with their JSON text).
+    state_set: Arc<StateSet>,
 }
 
 /// `n` distinct valid states from seeded expert rollouts.
@@ -149,153 +139,39 @@ fn states(n: usize, seed: u64) -> anyhow::Result<Vec<Vec<f32>>> {
         .collect())
 }
 
-fn grpc_client(
-    ch: Channel,
-    bearer: MetadataValue<Ascii>,
-) -> AnnotationClient<
-    tonic::service::interceptor::InterceptedService<
-        Channel,
-        impl tonic::service::Interceptor + Clone,
-    >,
-> {
-    AnnotationClient::with_interceptor(ch, move |mut req: tonic::Request<()>| {
-        req.metadata_mut().insert("authorization", bearer.clone());
-        Ok(req)
-    })
-    .max_decoding_message_size(64 << 20)
-}
-
-fn pb_batch(states: &[Vec<f32>], at: usize, n: usize) -> Vec<pb::State> {
-    (0..n)
-        .map(|i| pb::State {
-            values: states[(at + i) % states.len()].clone(),
-        })
-        .collect()
-}
-
-/// One client: sends requests of `batch` states until `deadline`; returns (states, requests,
-/// latencies in microseconds).
-async fn client(
-    ctx: Arc<Ctx>,
-    transport: Transport,
+/// One in-process client: `Service::annotate` with `batch` states until `deadline`; returns
+/// (states, requests, latencies).
+async fn in_process_client(
+    service: Arc<stagger_server::Service>,
+    caller: Caller,
+    run_id: String,
+    states: Arc<Vec<Vec<f32>>>,
     id: usize,
     batch: usize,
     deadline: Instant,
-) -> anyhow::Result<(u64, u64, Vec<u32>)> {
-    let mut lat = Vec::with_capacity(1 << 16);
+) -> anyhow::Result<(u64, u64, Latency)> {
+    let mut lat = Latency::new();
     let mut annotated = 0u64;
     let mut seq = 0u64;
-    let n_states = ctx.states.len();
+    let n_states = states.len();
     let mut at = id * 7919 % n_states;
-    match transport {
-        Transport::GrpcUnary => {
-            let ch = ctx.grpc[id % ctx.grpc.len()].clone();
-            let mut c = grpc_client(ch, ctx.bearer.clone());
-            while Instant::now() < deadline {
-                let req = pb::AnnotateRequest {
-                    run_id: ctx.run_id.clone(),
-                    idempotency_key: format!("{}-u{id}-{seq}", ctx.run_id),
-                    states: pb_batch(&ctx.states, at, batch),
-                };
-                let t = Instant::now();
-                let r = c.annotate(req).await.context("gRPC annotate")?.into_inner();
-                lat.push(t.elapsed().as_micros() as u32);
-                if r.actions.len() != batch || r.replayed {
-                    bail!("bad gRPC response: {} actions", r.actions.len());
-                }
-                annotated += batch as u64;
-                seq += 1;
-                at = (at + batch) % n_states;
-            }
+    while Instant::now() < deadline {
+        let params = stagger_server::service::AnnotateParams {
+            run_id: run_id.clone(),
+            idempotency_key: format!("{run_id}-p{id}-{seq}"),
+            states: (0..batch)
+                .map(|i| states[(at + i) % n_states].clone())
+                .collect(),
+        };
+        let t = Instant::now();
+        let r = service.annotate(&caller, params).await?;
+        lat.record(t.elapsed());
+        if r.actions.len() != batch {
+            bail!("bad in-process response");
         }
-        Transport::GrpcStream => {
-            let ch = ctx.grpc[id % ctx.grpc.len()].clone();
-            let mut c = grpc_client(ch, ctx.bearer.clone());
-            let (tx, rx) = tokio::sync::mpsc::channel(1);
-            let mut inbound = c
-                .annotate_stream(tokio_stream::wrappers::ReceiverStream::new(rx))
-                .await
-                .context("open stream")?
-                .into_inner();
-            while Instant::now() < deadline {
-                let req = pb::AnnotateRequest {
-                    run_id: ctx.run_id.clone(),
-                    idempotency_key: format!("{}-s{id}-{seq}", ctx.run_id),
-                    states: pb_batch(&ctx.states, at, batch),
-                };
-                let t = Instant::now();
-                tx.send(req).await.context("stream closed")?;
-                let r = inbound
-                    .next()
-                    .await
-                    .context("stream ended")?
-                    .context("stream annotate")?;
-                lat.push(t.elapsed().as_micros() as u32);
-                if r.actions.len() != batch {
-                    bail!("bad stream response");
-                }
-                annotated += batch as u64;
-                seq += 1;
-                at = (at + batch) % n_states;
-            }
-        }
-        Transport::InProcess => {
-            let service = ctx.server.clone().context("no service")?;
-            while Instant::now() < deadline {
-                let params = stagger_server::service::AnnotateParams {
-                    run_id: ctx.run_id.clone(),
-                    idempotency_key: format!("{}-p{id}-{seq}", ctx.run_id),
-                    states: (0..batch)
-                        .map(|i| ctx.states[(at + i) % n_states].clone())
-                        .collect(),
-                };
-                let t = Instant::now();
-                let r = service.annotate(&ctx.caller, params).await?;
-                lat.push(t.elapsed().as_micros() as u32);
-                if r.actions.len() != batch {
-                    bail!("bad in-process response");
-                }
-                annotated += batch as u64;
-                seq += 1;
-                at = (at + batch) % n_states;
-            }
-        }
-        Transport::Http => {
-            let url = format!("{}/v1/runs/{}/annotate", ctx.http_url, ctx.run_id);
-            while Instant::now() < deadline {
-                let mut body = String::with_capacity(64 + batch * 48);
-                body.push_str(&format!(
-                    r#"{{"idempotency_key":"{}-h{id}-{seq}","states":["#,
-                    ctx.run_id
-                ));
-                for i in 0..batch {
-                    if i > 0 {
-                        body.push(',');
-                    }
-                    body.push_str(&ctx.states_json[(at + i) % n_states]);
-                }
-                body.push_str("]}");
-                let t = Instant::now();
-                let r = ctx
-                    .http
-                    .post(&url)
-                    .bearer_auth(&ctx.key)
-                    .header("content-type", "application/json")
-                    .body(body)
-                    .send()
-                    .await
-                    .context("HTTP annotate")?;
-                let status = r.status();
-                let bytes = r.bytes().await.context("HTTP body")?;
-                lat.push(t.elapsed().as_micros() as u32);
-                if !status.is_success() {
-                    bail!("HTTP {status}: {}", String::from_utf8_lossy(&bytes));
-                }
-                annotated += batch as u64;
-                seq += 1;
-                at = (at + batch) % n_states;
-            }
-        }
+        annotated += batch as u64;
+        seq += 1;
+        at = (at + batch) % n_states;
     }
     Ok((annotated, seq, lat))
 }
@@ -320,7 +196,8 @@ async fn measure(
 }
 
 /// One row with the clients spread over `servers` (replicas on one ledger; `bases[i]` reaches
-/// `servers[i]`): client `i` talks to replica `i % n`.
+/// `servers[i]`): client `i` talks to replica `i % n`. The network rows are one load of the
+/// `stagger-bench` library; every row ends with its usage check, the usage read through the API.
 async fn measure_replicas(
     servers: &[&LocalServer],
     bases: &[Ctx],
@@ -350,57 +227,101 @@ async fn measure_replicas(
             .await?;
         runs.push((base.key.clone(), caller, run.run_id));
     }
-    let ctxs: Vec<Arc<Ctx>> = servers
-        .iter()
-        .zip(bases)
-        .map(|(server, base)| {
-            let (_, caller, run_id) = runs
+    let run_of = |base: &Ctx| {
+        runs.iter()
+            .find(|(k, _, _)| *k == base.key)
+            .map(|(_, caller, run_id)| (caller.clone(), run_id.clone()))
+            .expect("a run per key")
+    };
+    let usage = async || -> anyhow::Result<Usage> {
+        let mut total = Usage::default();
+        for (key, _, run_id) in &runs {
+            let base = bases
                 .iter()
-                .find(|(k, _, _)| *k == base.key)
-                .expect("a run per key");
-            Arc::new(Ctx {
-                grpc: base.grpc.clone(),
-                bearer: base.bearer.clone(),
-                http: base.http.clone(),
-                http_url: base.http_url.clone(),
-                key: base.key.clone(),
-                server: Some(server.service().clone()),
-                caller: caller.clone(),
-                run_id: run_id.clone(),
-                states: base.states.clone(),
-                states_json: base.states_json.clone(),
+                .find(|b| b.key == *key)
+                .expect("a base per key");
+            total = total + base.grpc.usage(Some(run_id)).await?;
+        }
+        Ok(total)
+    };
+    let before = usage().await?;
+    let (annotations, requests, secs, latency, received) = if transport == Transport::InProcess {
+        let start = Instant::now();
+        let deadline = start + Duration::from_secs_f64(secs);
+        let tasks: Vec<_> = (0..clients)
+            .map(|id| {
+                let i = id % bases.len();
+                let (caller, run_id) = run_of(&bases[i]);
+                tokio::spawn(in_process_client(
+                    servers[i].service().clone(),
+                    caller,
+                    run_id,
+                    bases[i].states.clone(),
+                    id,
+                    batch,
+                    deadline,
+                ))
             })
-        })
-        .collect();
-    let start = Instant::now();
-    let deadline = start + Duration::from_secs_f64(secs);
-    let tasks: Vec<_> = (0..clients)
-        .map(|id| {
-            let ctx = ctxs[id % ctxs.len()].clone();
-            tokio::spawn(client(ctx, transport, id, batch, deadline))
-        })
-        .collect();
-    let mut annotations = 0;
-    let mut requests = 0;
-    let mut latencies_us = Vec::new();
-    for t in tasks {
-        let (a, r, l) = t.await??;
-        annotations += a;
-        requests += r;
-        latencies_us.extend(l);
-    }
-    let secs = start.elapsed().as_secs_f64();
-    latencies_us.sort_unstable();
+            .collect();
+        let (mut annotations, mut requests, mut latency) = (0, 0, Latency::new());
+        for t in tasks {
+            let (a, r, l) = t.await??;
+            annotations += a;
+            requests += r;
+            latency.merge(&l);
+        }
+        let received = stagger_bench::Received {
+            interactive: annotations,
+            offline: 0,
+            // Price 1: one credit per state.
+            charged: annotations,
+        };
+        let secs = start.elapsed().as_secs_f64();
+        (annotations, requests, secs, latency.summary(), received)
+    } else {
+        let lanes: Vec<Lane> = bases
+            .iter()
+            .map(|base| Lane {
+                client: match transport {
+                    Transport::Http => base.http.clone(),
+                    _ => base.grpc.clone(),
+                },
+                run_id: run_of(base).1,
+            })
+            .collect();
+        let spec = LoadSpec {
+            clients,
+            batch,
+            kind: Kind::Interactive,
+            stream: transport == Transport::GrpcStream,
+            duration: Some(Duration::from_secs_f64(secs)),
+            requests: None,
+        };
+        let r = stagger_bench::load::run(&lanes, &spec, bases[0].state_set.clone())
+            .await
+            .map_err(anyhow::Error::msg)?;
+        if !r.errors.is_empty() || r.replayed > 0 {
+            bail!(
+                "{} failed requests, {} replays: {:?}",
+                r.failed(),
+                r.replayed,
+                r.errors
+            );
+        }
+        (
+            r.received.interactive,
+            r.answered,
+            r.elapsed_secs,
+            r.latency,
+            r.received,
+        )
+    };
     // The ledger must hold exactly what the clients received.
-    let (mut charged, mut spent) = (0, 0);
-    for (_, caller, run_id) in &runs {
-        let usage = servers[0].service().usage(caller, Some(run_id)).await?;
-        charged += usage.interactive_count;
-        spent += usage.spent;
-    }
-    if charged != annotations || spent != annotations {
+    let check = UsageCheck::new(before, usage().await?, received);
+    if !check.passed() || received.charged != annotations {
         bail!(
-            "ledger mismatch: clients received {annotations} labels, the ledger charged {charged} states / {spent} credits"
+            "ledger mismatch: clients received {annotations} labels; {}",
+            check.mismatches.join("; ")
         );
     }
     Ok(Row {
@@ -413,7 +334,7 @@ async fn measure_replicas(
         annotations,
         requests,
         secs,
-        latencies_us,
+        latency,
     })
 }
 
@@ -455,35 +376,20 @@ fn expert_rate(states: &[Vec<f32>], secs: f64) -> anyhow::Result<(f64, f64)> {
     Ok((batch_rate, single as f64 / start.elapsed().as_secs_f64()))
 }
 
-/// What the clients of one server share, before a row opens its run.
+/// The load tool's clients of one server with `key` (8 gRPC connections, as the tool's default).
 async fn base_ctx(
     server: &LocalServer,
     key: &str,
     states: &Arc<Vec<Vec<f32>>>,
-    states_json: &Arc<Vec<String>>,
+    state_set: &Arc<StateSet>,
 ) -> anyhow::Result<Ctx> {
-    let mut grpc = Vec::new();
-    for _ in 0..8 {
-        grpc.push(
-            Channel::from_shared(server.grpc_url())?
-                .connect()
-                .await
-                .context("gRPC connect")?,
-        );
-    }
+    let opts = ConnectOptions::default();
     Ok(Ctx {
-        grpc,
-        bearer: format!("Bearer {key}").parse()?,
-        http: reqwest::Client::builder()
-            .pool_max_idle_per_host(128)
-            .build()?,
-        http_url: server.http_url(),
+        grpc: Client::grpc(&server.grpc_url(), key, &opts).await?,
+        http: Client::http(&server.http_url(), key, &opts)?,
         key: key.to_owned(),
-        server: None,
-        caller: Caller::Admin,
-        run_id: String::new(),
         states: states.clone(),
-        states_json: states_json.clone(),
+        state_set: state_set.clone(),
     })
 }
 
@@ -494,7 +400,7 @@ async fn ledger_comparison(
     opts: &Options,
     sqlite: (&LocalServer, &Ctx),
     states: &Arc<Vec<Vec<f32>>>,
-    states_json: &Arc<Vec<String>>,
+    state_set: &Arc<StateSet>,
 ) -> anyhow::Result<()> {
     use stagger_server::ledger::postgres::ScratchDatabase;
     let db = ScratchDatabase::for_tests()
@@ -512,7 +418,7 @@ async fn ledger_comparison(
     let (_, key) = replicas[0].create_account("bench", u64::MAX / 4).await?;
     let mut bases = Vec::new();
     for r in &replicas {
-        bases.push(base_ctx(r, &key, states, states_json).await?);
+        bases.push(base_ctx(r, &key, states, state_set).await?);
     }
     // The same two replicas with the clients on 8 accounts (4 per replica): no row lock shared.
     let mut spread_servers = Vec::new();
@@ -523,7 +429,7 @@ async fn ledger_comparison(
             .await?;
         let r = &replicas[a % 2];
         spread_servers.push(r);
-        spread.push(base_ctx(r, &key, states, states_json).await?);
+        spread.push(base_ctx(r, &key, states, state_set).await?);
     }
     // Warm-up: connections, prepared statements.
     measure_replicas(
@@ -580,8 +486,8 @@ async fn ledger_comparison(
                 row.label,
                 row.rate(),
                 row.requests,
-                row.percentile_ms(0.5),
-                row.percentile_ms(0.99)
+                row.latency.p50_ms,
+                row.latency.p99_ms
             );
             rates.push(row.rate());
         }
@@ -609,13 +515,9 @@ async fn bench(opts: Options) -> anyhow::Result<()> {
     let server = LocalServer::start(config).await?;
     let (_, key) = server.create_account("bench", u64::MAX / 4).await?;
     let states = states(8192, 1)?;
-    let states_json = states
-        .iter()
-        .map(serde_json::to_string)
-        .collect::<Result<Vec<_>, _>>()?;
+    let state_set = Arc::new(StateSet::new(states.clone()).map_err(anyhow::Error::msg)?);
     let states = Arc::new(states);
-    let states_json = Arc::new(states_json);
-    let base = base_ctx(&server, &key, &states, &states_json).await?;
+    let base = base_ctx(&server, &key, &states, &state_set).await?;
 
     println!(
         "annotation server throughput: expert {EXPERT}, durable SQLite ledger in {}, {} cores, {:.1} s per row",
@@ -667,8 +569,8 @@ async fn bench(opts: Options) -> anyhow::Result<()> {
             row.label,
             row.rate(),
             row.requests,
-            row.percentile_ms(0.5),
-            row.percentile_ms(0.99)
+            row.latency.p50_ms,
+            row.latency.p99_ms
         );
         rows.push((t, clients, batch, row));
     }
@@ -682,12 +584,12 @@ async fn bench(opts: Options) -> anyhow::Result<()> {
     println!();
     for (t, clients, batch, row) in &rows {
         if *clients == 64 && *batch == 1 && matches!(t, Transport::GrpcUnary | Transport::Http) {
-            let ok = row.rate() >= 20_000.0 && row.percentile_ms(0.99) < 10.0;
+            let ok = row.rate() >= 20_000.0 && row.latency.p99_ms < 10.0;
             println!(
                 "target {} x64 single-state: >= 20000 annot/s and p99 < 10 ms: {:.0}/s, p99 {:.2} ms -> {}",
                 t.name(),
                 row.rate(),
-                row.percentile_ms(0.99),
+                row.latency.p99_ms,
                 if ok { "met" } else { "NOT met" }
             );
         }
@@ -707,7 +609,7 @@ async fn bench(opts: Options) -> anyhow::Result<()> {
             if ratio >= 0.5 { "met" } else { "NOT met" }
         );
     }
-    ledger_comparison(&opts, (&server, &base), &states, &states_json).await?;
+    ledger_comparison(&opts, (&server, &base), &states, &state_set).await?;
     server.shutdown().await;
     Ok(())
 }
