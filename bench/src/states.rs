@@ -60,7 +60,7 @@ impl Space {
                 for (l, h) in low.iter().zip(high) {
                     let l = l.map_or(f64::NEG_INFINITY, f64::from);
                     let h = h.map_or(f64::INFINITY, f64::from);
-                    if !(l <= h) {
+                    if l.is_nan() || h.is_nan() || l > h {
                         return Err("a box space with a lower bound above its upper bound".into());
                     }
                     bounds.push(sampling_range(l, h));
