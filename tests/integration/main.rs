@@ -9,6 +9,7 @@ mod harness;
 mod hostile;
 mod keys;
 mod learner_e2e;
+mod load_tool;
 mod python_client;
 mod replicas;
 mod server_grpc;
