@@ -43,6 +43,8 @@ pub struct Demonstration {
     pub trajectories: Vec<DemoTrajectory>,
     /// Credits the request cost.
     pub charged: u64,
+    /// The idempotency key the request was sent with, when the seller takes one.
+    pub key: Option<String>,
 }
 
 impl Demonstration {
@@ -59,6 +61,8 @@ pub struct Labels {
     pub actions: Vec<Action>,
     /// Credits the request cost.
     pub charged: u64,
+    /// The idempotency key the request was sent with, when the seller takes one.
+    pub key: Option<String>,
 }
 
 /// Why buying labels failed.
@@ -115,6 +119,17 @@ impl From<stagger_proto::ConversionError> for AnnotatorError {
 pub trait Annotator: Send {
     /// Opens the run every later request is charged to.
     fn open_run(&mut self, spec: &RunSpec) -> Result<RunInfo, AnnotatorError>;
+    /// Takes up again run `run_id`, opened with `spec` by an earlier process, so that its requests
+    /// repeat with the same idempotency keys from the first on: what the run bought before is
+    /// replayed free, the rest charged as usual. A seller that keeps no ledger across processes
+    /// refuses (the default).
+    fn resume_run(&mut self, run_id: &str, spec: &RunSpec) -> Result<RunInfo, AnnotatorError> {
+        let _ = spec;
+        Err(AnnotatorError::Refused {
+            code: "Unimplemented".into(),
+            message: format!("this seller cannot take up run {run_id} again"),
+        })
+    }
     /// Buys `episodes` expert demonstrations rolled out by the seller from `seed`.
     fn demonstrate(
         &mut self,

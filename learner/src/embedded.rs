@@ -1,5 +1,7 @@
 //! The embedded annotation server: a [`LocalServer`] on loopback in its own runtime, with an account
-//! created through the admin API, so one command runs the whole system over real gRPC.
+//! created through the admin API, so one command runs the whole system over real gRPC. Started again
+//! on the same data directory with the account's id, it takes that account up again (with a new API
+//! key: the ledger keeps only key hashes), which is how an interrupted run resumes.
 
 use std::path::PathBuf;
 
@@ -15,6 +17,7 @@ pub struct EmbeddedServer {
     server: Option<LocalServer>,
     url: String,
     api_key: String,
+    account_id: String,
     data_dir: PathBuf,
     _temp: Option<tempfile::TempDir>,
 }
@@ -32,6 +35,19 @@ pub struct EmbeddedConfig {
     pub interactive_price: Option<u64>,
     /// `gym:` environments the server should demonstrate in besides its built-in ones.
     pub environments: Vec<String>,
+    /// An account of an earlier start on the same data directory to use again (a new API key is
+    /// made for it); `None` creates a new account with `budget` and the prices.
+    pub account: Option<String>,
+}
+
+/// `message` with the admin key as its bearer token.
+fn authorized<T>(admin_key: &str, message: T) -> Result<tonic::Request<T>, String> {
+    let mut req = tonic::Request::new(message);
+    let token = format!("Bearer {admin_key}")
+        .parse()
+        .map_err(|_| "admin key is not ASCII".to_string())?;
+    req.metadata_mut().insert("authorization", token);
+    Ok(req)
 }
 
 fn setup(what: &str, e: impl std::fmt::Display) -> LearnerError {
@@ -69,34 +85,62 @@ impl EmbeddedServer {
             .map_err(|e| setup("cannot start", e))?;
         let url = server.grpc_url();
         let admin_key = server.admin_key().to_string();
-        let request = v1::CreateAccountRequest {
-            name: "stagger-learner".into(),
-            budget: config.budget,
-            offline_price: config.offline_price,
-            interactive_price: config.interactive_price,
+        let (account_id, api_key) = match &config.account {
+            None => {
+                let request = v1::CreateAccountRequest {
+                    name: "stagger-learner".into(),
+                    budget: config.budget,
+                    offline_price: config.offline_price,
+                    interactive_price: config.interactive_price,
+                };
+                rt.block_on(async {
+                    let mut admin = AdminClient::connect(url.clone())
+                        .await
+                        .map_err(|e| e.to_string())?;
+                    let r = admin
+                        .create_account(authorized(&admin_key, request)?)
+                        .await
+                        .map_err(|s| s.message().to_string())?
+                        .into_inner();
+                    let id = r.account.map(|a| a.account_id).unwrap_or_default();
+                    Ok::<_, String>((id, r.api_key))
+                })
+                .map_err(|e| setup("cannot create the learner's account", e))?
+            }
+            Some(id) => {
+                let request = v1::CreateApiKeyRequest {
+                    account_id: id.clone(),
+                    label: "stagger-learner resume".into(),
+                };
+                let key = rt
+                    .block_on(async {
+                        let mut admin = AdminClient::connect(url.clone())
+                            .await
+                            .map_err(|e| e.to_string())?;
+                        admin
+                            .create_api_key(authorized(&admin_key, request)?)
+                            .await
+                            .map(|r| r.into_inner().api_key)
+                            .map_err(|s| s.message().to_string())
+                    })
+                    .map_err(|e| {
+                        setup(
+                            &format!(
+                                "cannot take up account {id} again in the ledger at {}",
+                                data_dir.display()
+                            ),
+                            e,
+                        )
+                    })?;
+                (id.clone(), key)
+            }
         };
-        let api_key = rt
-            .block_on(async {
-                let mut admin = AdminClient::connect(url.clone())
-                    .await
-                    .map_err(|e| e.to_string())?;
-                let mut req = tonic::Request::new(request);
-                let token = format!("Bearer {admin_key}")
-                    .parse()
-                    .map_err(|_| "admin key is not ASCII".to_string())?;
-                req.metadata_mut().insert("authorization", token);
-                admin
-                    .create_account(req)
-                    .await
-                    .map(|r| r.into_inner().api_key)
-                    .map_err(|s| s.message().to_string())
-            })
-            .map_err(|e| setup("cannot create the learner's account", e))?;
         Ok(Self {
             rt,
             server: Some(server),
             url,
             api_key,
+            account_id,
             data_dir,
             _temp: temp,
         })
@@ -109,6 +153,10 @@ impl EmbeddedServer {
     /// The learner account's API key.
     pub fn api_key(&self) -> &str {
         &self.api_key
+    }
+    /// The learner's account.
+    pub fn account_id(&self) -> &str {
+        &self.account_id
     }
     /// The ledger's data directory.
     pub fn data_dir(&self) -> &std::path::Path {

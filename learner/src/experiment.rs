@@ -9,12 +9,13 @@ use std::sync::Arc;
 use stagger_core::{Dataset, LossKind, Model, PolicyClass, Space};
 
 use crate::algos;
-use crate::annotator::{Annotator, Prices, RunSpec, Usage};
+use crate::annotator::{Annotator, Prices, RunInfo, RunSpec, Usage};
 use crate::config::{Algo, FullFit, PoolSource, RunConfig, Selection, StaggerOutput};
 use crate::error::LearnerError;
 use crate::evaluation::EvalSummary;
 use crate::policies::{Combine, Ensemble, PerStep, Resample};
 use crate::progress::Progress;
+use crate::purchases::Purchase;
 use crate::report::CurvePoint;
 use crate::run_loop::{EnvMaker, Session, SessionParts, StopReason, Tally};
 use crate::seeds::{derive_seed, stream};
@@ -127,6 +128,10 @@ pub struct RunResult {
     pub dataset_size: usize,
     /// The aggregate the policy was trained on.
     pub data: Dataset,
+    /// Every state the run bought, in purchase order (held-out and pool states included).
+    pub purchases: Vec<Purchase>,
+    /// The environment's action space (the type of the exported actions).
+    pub action_space: Space,
 }
 
 /// The machine-readable summary of a run (`summary.json`).
@@ -288,12 +293,46 @@ pub fn member(
     )?)
 }
 
+/// How a run binds to the server's run.
+pub enum RunStart<'a> {
+    /// Opens a new run; `opened` learns it before anything is bought (a run directory records it,
+    /// see [`crate::resume`]).
+    Open {
+        /// Called once with the opened run.
+        opened: &'a mut dyn FnMut(&RunInfo) -> Result<(), LearnerError>,
+    },
+    /// Takes up the server's run `run_id`, opened by an earlier process with the same
+    /// configuration, and reruns it from the start: what it bought is replayed free.
+    Resume {
+        /// The server's run id.
+        run_id: String,
+    },
+}
+
 /// Runs one configuration against `annotator`: opens a run (budget cap = the budget), learns, reads
 /// the server's usage, closes the run. Budget exhaustion ends the run cleanly with its results.
 pub fn execute(
     config: &RunConfig,
     annotator: &mut dyn Annotator,
     progress: &mut dyn Progress,
+) -> Result<RunResult, LearnerError> {
+    execute_from(
+        config,
+        annotator,
+        progress,
+        RunStart::Open {
+            opened: &mut |_| Ok(()),
+        },
+    )
+}
+
+/// [`execute`], opening a run or taking one up again as `start` says. A run that fails stays open
+/// on the server, so that it can be resumed.
+pub fn execute_from(
+    config: &RunConfig,
+    annotator: &mut dyn Annotator,
+    progress: &mut dyn Progress,
+    start: RunStart<'_>,
 ) -> Result<RunResult, LearnerError> {
     let (entry, class, pool) = prepare(config)?;
     let name = config.env.clone();
@@ -306,12 +345,20 @@ pub fn execute(
         _ => None,
     };
     let model = build_model(config, &class, &entry, pool)?;
-    let run = annotator.open_run(&RunSpec {
+    let spec = RunSpec {
         expert: config.expert_name().to_owned(),
         environment: config.env.clone(),
         budget_cap: Some(config.budget),
         label: format!("{} seed {}", config.display_name(), config.seed),
-    })?;
+    };
+    let run = match start {
+        RunStart::Open { opened } => {
+            let run = annotator.open_run(&spec)?;
+            opened(&run)?;
+            run
+        }
+        RunStart::Resume { run_id } => annotator.resume_run(&run_id, &spec)?,
+    };
     let run_id = run.run_id.clone();
     let prices = run.prices;
     let reference_return = run.reference_return;
@@ -330,14 +377,8 @@ pub fn execute(
             pool_demos,
         },
     );
-    let outcome = match result {
-        Ok(o) => o,
-        Err(e) => {
-            // Best effort: the run is over either way, and the original error is what matters.
-            let _ = annotator.close_run();
-            return Err(e);
-        }
-    };
+    // A failed run is left open: resuming it replays what it bought and continues.
+    let outcome = result?;
     let server_usage = annotator.usage()?;
     annotator.close_run()?;
     let curve = outcome
@@ -369,6 +410,8 @@ pub fn execute(
         model: outcome.model,
         dataset_size: outcome.data.len(),
         data: outcome.data,
+        purchases: outcome.purchases,
+        action_space: entry.action_space.clone(),
     })
 }
 

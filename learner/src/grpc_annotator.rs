@@ -2,7 +2,8 @@
 //!
 //! Every charging request gets an idempotency key derived from the run and a request counter; a retry
 //! after a transient error (UNAVAILABLE, DEADLINE_EXCEEDED, ABORTED) resends the same key, so the
-//! server replays instead of charging twice.
+//! server replays instead of charging twice. A run taken up again ([`Annotator::resume_run`])
+//! restarts the counter, so a resumed learner repeats the keys of its earlier process.
 
 use std::future::Future;
 use std::time::Duration;
@@ -296,6 +297,36 @@ impl GrpcAnnotator {
         Ok(format!("{run_id}:{}", self.counter))
     }
 
+    /// Makes `run` the open run, with the key counter at its start and the expert's reference
+    /// return from the catalogue (free: nothing is charged for it).
+    fn take_up(&mut self, run: v1::Run, expert: &str) -> Result<RunInfo, AnnotatorError> {
+        let client = self.client.clone();
+        let catalog = self
+            .call(move || {
+                let mut c = client.clone();
+                async move { c.list_catalog(v1::ListCatalogRequest {}).await }
+            })?
+            .into_inner();
+        let reference_return = catalog
+            .experts
+            .iter()
+            .find(|e| e.name == expert)
+            .and_then(|e| e.reference_return)
+            .filter(|r| r.is_finite());
+        let info = RunInfo {
+            run_id: run.run_id,
+            prices: run
+                .prices
+                .map(Prices::from)
+                .ok_or_else(|| AnnotatorError::Malformed("run without prices".into()))?,
+            budget_cap: run.budget_cap,
+            reference_return,
+        };
+        self.run = Some(info.clone());
+        self.counter = 0;
+        Ok(info)
+    }
+
     /// Runs `attempt` until it succeeds, fails for good, or the retries are used up.
     fn call<T, F, Fut>(&mut self, attempt: F) -> Result<T, AnnotatorError>
     where
@@ -375,32 +406,41 @@ impl Annotator for GrpcAnnotator {
                 async move { c.open_run(req).await }
             })?
             .into_inner();
-        // The catalogue says what the expert achieves (free: nothing is charged for it).
+        self.take_up(run, &spec.expert)
+    }
+
+    fn resume_run(&mut self, run_id: &str, spec: &RunSpec) -> Result<RunInfo, AnnotatorError> {
         let client = self.client.clone();
-        let catalog = self
+        let req = v1::GetRunRequest {
+            run_id: run_id.to_owned(),
+        };
+        let run = self
             .call(move || {
                 let mut c = client.clone();
-                async move { c.list_catalog(v1::ListCatalogRequest {}).await }
+                let req = req.clone();
+                async move { c.get_run(req).await }
             })?
             .into_inner();
-        let reference_return = catalog
-            .experts
-            .iter()
-            .find(|e| e.name == spec.expert)
-            .and_then(|e| e.reference_return)
-            .filter(|r| r.is_finite());
-        let info = RunInfo {
-            run_id: run.run_id,
-            prices: run
-                .prices
-                .map(Prices::from)
-                .ok_or_else(|| AnnotatorError::Malformed("run without prices".into()))?,
-            budget_cap: run.budget_cap,
-            reference_return,
-        };
-        self.run = Some(info.clone());
-        self.counter = 0;
-        Ok(info)
+        // The server's run must be the one this spec opened (a closed run still replays what it
+        // bought, and refuses anything new).
+        let environment_matches =
+            spec.environment.is_empty() || run.environment == spec.environment;
+        if run.expert != spec.expert || !environment_matches || run.budget_cap != spec.budget_cap {
+            return Err(AnnotatorError::Refused {
+                code: "FailedPrecondition".into(),
+                message: format!(
+                    "run {run_id} buys from expert {:?} in {:?} with cap {:?}; this run asks for \
+                     expert {:?} in {:?} with cap {:?}",
+                    run.expert,
+                    run.environment,
+                    run.budget_cap,
+                    spec.expert,
+                    spec.environment,
+                    spec.budget_cap
+                ),
+            });
+        }
+        self.take_up(run, &spec.expert)
     }
 
     fn demonstrate(
@@ -414,7 +454,7 @@ impl Annotator for GrpcAnnotator {
         let client = self.client.clone();
         let req = v1::DemonstrateRequest {
             run_id: run.run_id.clone(),
-            idempotency_key: key,
+            idempotency_key: key.clone(),
             episodes,
             seed,
             mode: v1::DemonstrationMode::from(mode) as i32,
@@ -448,6 +488,7 @@ impl Annotator for GrpcAnnotator {
         let demo = Demonstration {
             trajectories,
             charged: 0,
+            key: Some(key),
         };
         // The price is fixed for the run, so the charge is known; the server's figure must agree.
         let charged = demo.states() * run.prices.offline;
@@ -467,7 +508,7 @@ impl Annotator for GrpcAnnotator {
         let client = self.client.clone();
         let req = v1::AnnotateRequest {
             run_id: run.run_id.clone(),
-            idempotency_key: key,
+            idempotency_key: key.clone(),
             states: states
                 .iter()
                 .map(|s| v1::State { values: s.to_vec() })
@@ -501,7 +542,11 @@ impl Annotator for GrpcAnnotator {
             .into_iter()
             .map(Action::try_from)
             .collect::<Result<Vec<_>, _>>()?;
-        Ok(Labels { actions, charged })
+        Ok(Labels {
+            actions,
+            charged,
+            key: Some(key),
+        })
     }
 
     fn usage(&mut self) -> Result<Usage, AnnotatorError> {

@@ -129,6 +129,7 @@ impl Annotator for InProcessAnnotator {
         Ok(Demonstration {
             trajectories,
             charged,
+            key: None,
         })
     }
 
@@ -148,6 +149,7 @@ impl Annotator for InProcessAnnotator {
         Ok(Labels {
             actions: self.expert.act_batch(states),
             charged,
+            key: None,
         })
     }
 

@@ -15,6 +15,9 @@
 //! - [`policies`]: policies built from models of one class (ensembles, mixtures, one per step).
 //! - [`compare`]: several algorithms over several seeds, pooled into one plot and table.
 //! - [`outputs`]: the files of a run directory.
+//! - [`purchases`]: the record of every bought state (kind, cost, request, time step, episode).
+//! - [`export`]: that record as the run's dataset, JSON lines and Parquet.
+//! - [`resume`]: what a run directory records at the start so that `--resume` continues the run.
 //! - [`experiment`]: one run from configuration to checked results.
 //! - [`evaluation`]: return of a policy on fixed seeded episodes.
 //! - [`seeds`]: seed derivation.
@@ -31,12 +34,15 @@ pub mod embedded;
 pub mod error;
 pub mod evaluation;
 pub mod experiment;
+pub mod export;
 pub mod grpc_annotator;
 pub mod in_process;
 pub mod outputs;
 pub mod policies;
 pub mod progress;
+pub mod purchases;
 pub mod report;
+pub mod resume;
 pub mod run_loop;
 pub mod seeds;
 

@@ -1,5 +1,8 @@
-//! The output directory of a run: resolved config (JSON), curve (CSV and JSON lines), summary (JSON),
-//! final policy (`model.safetensors`), the labelled states (`labels.jsonl`) and a plot.
+//! The output directory of a run: resolved config (JSON), curve (CSV and JSON lines), summary (JSON,
+//! written last: a directory with it holds a finished run), final policy (`model.safetensors`), the
+//! labelled states (`labels.jsonl`), every bought state (`dataset.jsonl`, `dataset.parquet`) and a
+//! plot; besides, from the start of the run, what resuming it needs (`resume.json`, and the embedded
+//! server's ledger in `ledger/`).
 
 use std::path::Path;
 
@@ -7,7 +10,7 @@ use serde::Serialize;
 
 use crate::error::LearnerError;
 use crate::experiment::RunResult;
-use crate::report;
+use crate::{export, report};
 
 /// File names inside a run directory.
 pub mod files {
@@ -26,6 +29,14 @@ pub mod files {
     /// The labelled states the policy was trained on, one JSON object per line (usable as
     /// MFTPL-P's `--pool`).
     pub const LABELS: &str = "labels.jsonl";
+    /// Every state the run bought, one row each (see [`crate::export`]), as JSON lines.
+    pub const DATASET_JSONL: &str = "dataset.jsonl";
+    /// The same rows as Parquet.
+    pub const DATASET_PARQUET: &str = "dataset.parquet";
+    /// What resuming the run needs, written when it starts ([`crate::resume::RunRecord`]).
+    pub const RESUME: &str = "resume.json";
+    /// The embedded server's ledger (its data directory), unless `--data-dir` names another.
+    pub const LEDGER_DIR: &str = "ledger";
 }
 
 fn io_err(path: &Path, e: impl std::fmt::Display) -> LearnerError {
@@ -72,7 +83,6 @@ pub fn write_run(dir: &Path, result: &RunResult, server: &str) -> Result<(), Lea
     report::write_curve_csv(&csv, &result.curve).map_err(|e| io_err(&csv, e))?;
     let jsonl = dir.join(files::CURVE_JSONL);
     report::write_curve_jsonl(&jsonl, &result.curve).map_err(|e| io_err(&jsonl, e))?;
-    write_json(&dir.join(files::SUMMARY), &result.summary())?;
     let labels = dir.join(files::LABELS);
     let file = std::fs::File::create(&labels).map_err(|e| io_err(&labels, e))?;
     result
@@ -82,6 +92,13 @@ pub fn write_run(dir: &Path, result: &RunResult, server: &str) -> Result<(), Lea
     let model = dir.join(files::MODEL);
     let bytes = result.model.to_safetensors()?;
     std::fs::write(&model, bytes).map_err(|e| io_err(&model, e))?;
+    let jsonl = dir.join(files::DATASET_JSONL);
+    let file = std::fs::File::create(&jsonl).map_err(|e| io_err(&jsonl, e))?;
+    export::write_jsonl(&result.purchases, std::io::BufWriter::new(file))
+        .map_err(|e| io_err(&jsonl, e))?;
+    let parquet = dir.join(files::DATASET_PARQUET);
+    export::write_parquet(&parquet, &result.purchases, &result.action_space)
+        .map_err(|e| io_err(&parquet, e))?;
     if !result.curve.is_empty() {
         let plot = dir.join(files::PLOT);
         let title = format!(
@@ -91,5 +108,6 @@ pub fn write_run(dir: &Path, result: &RunResult, server: &str) -> Result<(), Lea
         report::plot_curves(&plot, &title, &result.curve, result.expert_return)
             .map_err(|e| io_err(&plot, e))?;
     }
-    Ok(())
+    // Last, so that a directory with a summary holds a finished run.
+    write_json(&dir.join(files::SUMMARY), &result.summary())
 }

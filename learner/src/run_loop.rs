@@ -14,6 +14,7 @@ use crate::error::LearnerError;
 use crate::evaluation::{EvalSummary, evaluate_policy};
 use crate::policies::Mixture;
 use crate::progress::Progress;
+use crate::purchases::{Purchase, Split};
 use crate::seeds::{derive_seed, stream};
 
 /// What the learner has bought and paid, counted on its side (checked against the seller's
@@ -126,6 +127,8 @@ pub struct SessionOutcome {
     pub data: Dataset,
     /// Returns of the expert episodes behind the bought demonstrations.
     pub demo_returns: Vec<f64>,
+    /// Every bought state, in purchase order.
+    pub purchases: Vec<Purchase>,
 }
 
 /// Makes a fresh instance of the learner's environment. A bridged environment's instance comes from
@@ -207,6 +210,12 @@ pub struct Session<'a> {
     demo_requests: u64,
     stop: Option<StopReason>,
     demo_returns: Vec<f64>,
+    purchases: Vec<Purchase>,
+    /// Paid requests so far, and the idempotency key of the last.
+    requests: u64,
+    request_key: Option<String>,
+    /// Policy updates so far ([`Session::learn`], [`Session::adopt`]).
+    updates: u64,
 }
 
 impl<'a> Session<'a> {
@@ -247,6 +256,10 @@ impl<'a> Session<'a> {
             demo_requests: 0,
             stop: None,
             demo_returns: Vec::new(),
+            purchases: Vec::new(),
+            requests: 0,
+            request_key: None,
+            updates: 0,
         }
     }
 
@@ -289,6 +302,7 @@ impl<'a> Session<'a> {
     /// when a multiple of K annotations was crossed, as [`Session::learn`] does.
     pub fn adopt(&mut self, model: Box<dyn Model>) -> Result<(), LearnerError> {
         self.model = model;
+        self.updates += 1;
         self.fitted = true;
         self.maybe_evaluate()
     }
@@ -388,15 +402,19 @@ impl<'a> Session<'a> {
             return Ok(None);
         };
         let mut pool = Dataset::new();
+        let mut index = 0;
         for (episode, traj) in trajectories.iter().enumerate() {
             for s in &traj.steps {
-                pool.push(LabeledState {
+                let item = LabeledState {
                     state: s.state.clone(),
                     action: s.action.clone(),
                     kind: AnnotationKind::Offline,
                     t: s.t,
                     episode: episode as u64,
-                });
+                };
+                self.record(&item, index, Split::Pool);
+                index += 1;
+                pool.push(item);
             }
         }
         Ok(Some(pool))
@@ -421,18 +439,25 @@ impl<'a> Session<'a> {
         let states = demo.states();
         self.tally.offline += states;
         self.tally.offline_cost += demo.charged;
+        self.requests += 1;
+        self.request_key = demo.key.clone();
+        let mut index = 0;
         for traj in demo.trajectories.iter().filter(|_| aggregate) {
             self.demo_returns.push(traj.episode_return);
             let episode = self.episodes;
             self.episodes += 1;
             for s in &traj.steps {
-                self.add(LabeledState {
-                    state: s.state.clone(),
-                    action: s.action.clone(),
-                    kind: AnnotationKind::Offline,
-                    t: s.t,
-                    episode,
-                });
+                self.add(
+                    LabeledState {
+                        state: s.state.clone(),
+                        action: s.action.clone(),
+                        kind: AnnotationKind::Offline,
+                        t: s.t,
+                        episode,
+                    },
+                    index,
+                );
+                index += 1;
             }
         }
         self.report_progress();
@@ -463,14 +488,20 @@ impl<'a> Session<'a> {
             };
             self.tally.interactive += chunk.len() as u64;
             self.tally.interactive_cost += labels.charged;
-            for ((state, t, episode), action) in chunk.iter().cloned().zip(labels.actions) {
-                self.add(LabeledState {
-                    state,
-                    action: action.clone(),
-                    kind: AnnotationKind::Interactive,
-                    t,
-                    episode,
-                });
+            self.requests += 1;
+            self.request_key = labels.key;
+            let labelled = chunk.iter().cloned().zip(labels.actions);
+            for (index, ((state, t, episode), action)) in labelled.enumerate() {
+                self.add(
+                    LabeledState {
+                        state,
+                        action: action.clone(),
+                        kind: AnnotationKind::Interactive,
+                        t,
+                        episode,
+                    },
+                    index as u32,
+                );
                 actions.push(action);
             }
         }
@@ -478,15 +509,45 @@ impl<'a> Session<'a> {
         Ok(Some(actions))
     }
 
-    /// Adds a bought label to the aggregate, or to the held-out labels (with the run's share).
-    fn add(&mut self, item: LabeledState) {
-        if let Some(sel) = &mut self.selection
-            && sel.rng.random::<f64>() < sel.share
-        {
-            sel.held_out.push(item);
-        } else {
-            self.data.push(item);
+    /// Adds a bought label (the `index`-th state of the last paid request) to the aggregate, or to
+    /// the held-out labels (with the run's share), and records the purchase.
+    fn add(&mut self, item: LabeledState, index: u32) {
+        let held_out = self
+            .selection
+            .as_mut()
+            .is_some_and(|sel| sel.rng.random::<f64>() < sel.share);
+        match &mut self.selection {
+            Some(sel) if held_out => {
+                sel.held_out.push(item.clone());
+                self.record(&item, index, Split::HeldOut);
+            }
+            _ => {
+                self.record(&item, index, Split::Train);
+                self.data.push(item);
+            }
         }
+    }
+
+    /// Records `item`, the `index`-th state of the last paid request, as bought.
+    fn record(&mut self, item: &LabeledState, index: u32, split: Split) {
+        let unit_cost = match item.kind {
+            AnnotationKind::Offline => self.run.prices.offline,
+            AnnotationKind::Interactive => self.run.prices.interactive,
+        };
+        self.purchases.push(Purchase {
+            run_id: self.run.run_id.clone(),
+            request: self.requests,
+            idempotency_key: self.request_key.clone(),
+            index,
+            kind: item.kind,
+            unit_cost,
+            t: item.t,
+            episode: item.episode,
+            round: self.updates,
+            split,
+            state: item.state.clone(),
+            action: item.action.clone(),
+        });
     }
 
     /// Updates the policy after `new` annotations were added: the first fit and the periodic full
@@ -496,6 +557,7 @@ impl<'a> Session<'a> {
         if self.data.is_empty() {
             return Ok(());
         }
+        self.updates += 1;
         let n = self.tally.annotations();
         let full_due = match self.refit.full_fit {
             FullFit::Never => false,
@@ -633,6 +695,7 @@ impl<'a> Session<'a> {
             stop: self.stop.unwrap_or(StopReason::Finished),
             data: self.data,
             demo_returns: self.demo_returns,
+            purchases: self.purchases,
         }
     }
 }

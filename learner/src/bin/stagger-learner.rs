@@ -12,13 +12,14 @@ use stagger_core::registry::ENVIRONMENTS;
 use stagger_core::{LossKind, PolicyClass};
 use stagger_learner::compare::{CompareConfig, compare};
 use stagger_learner::embedded::{EmbeddedConfig, EmbeddedServer};
-use stagger_learner::experiment::{self, env_entry};
-use stagger_learner::outputs;
+use stagger_learner::experiment::{self, RunStart, env_entry};
+use stagger_learner::outputs::{self, files};
 use stagger_learner::report::{BandOptions, summarize_curves, summary_table};
+use stagger_learner::resume::{RecordedServer, RunRecord};
 use stagger_learner::{
     Algo, Annotator, BarProgress, BetaSchedule, EnsembleConfig, FullFit, GrpcAnnotator, GrpcConfig,
-    IterativeConfig, LearnerError, LearnerSettings, PoolSource, Progress, RunConfig, Selection,
-    StaggerOutput, WarmStart,
+    IterativeConfig, LearnerError, LearnerSettings, PoolSource, Progress, RunConfig, RunInfo,
+    Selection, StaggerOutput, WarmStart,
 };
 
 #[derive(Parser)]
@@ -37,6 +38,13 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Runs one algorithm with one seed.
+    ///
+    /// Writes into --out the results, every bought state as a dataset (dataset.parquet and
+    /// dataset.jsonl: run id, request and idempotency key, kind, unit cost, time step, episode,
+    /// round, split, state, expert action; readable by pandas and Hugging Face datasets), and,
+    /// before the first label is bought, resume.json (with the embedded server also its ledger, in
+    /// ledger/). An interrupted run continues with the same command plus --resume: what it bought
+    /// is replayed free and it ends as an uninterrupted run would have.
     Run(RunArgs),
     /// Runs several algorithms over several seeds and prints a table.
     Compare(CompareArgs),
@@ -50,9 +58,19 @@ struct RunArgs {
     /// Seed of everything the learner draws.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Output directory (default runs/run-ALGO-ENV-sSEED).
+    /// Output directory (default runs/run-ALGO-ENV-sSEED). Besides the results (config.json,
+    /// curve.csv, curve.jsonl, summary.json, model.safetensors, labels.jsonl, plot.png) it gets
+    /// every bought state as dataset.parquet and dataset.jsonl, and, from the start, resume.json
+    /// and (embedded server) the ledger in ledger/.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Continue the interrupted run in --out (SIGINT, a crash, a lost server): give the command
+    /// line it started with plus --resume. It reruns from the start on the same server run, so
+    /// what was bought is replayed free, and ends as an uninterrupted run would have, having paid
+    /// the same; other settings than the recorded ones are refused, a finished run is reported
+    /// complete.
+    #[arg(long)]
+    resume: bool,
     #[command(flatten)]
     common: Common,
 }
@@ -198,7 +216,8 @@ struct Common {
     /// From-scratch refits: doubling, never, or a number of annotations.
     #[arg(long, default_value = "doubling")]
     full_fit: FullFit,
-    /// Embedded server: ledger data directory (default a temporary one).
+    /// Embedded server: ledger data directory (run: default ledger/ in --out, kept so that the run
+    /// can be resumed; compare: default a temporary one).
     #[arg(long)]
     data_dir: Option<PathBuf>,
     /// Embedded server: offline price per state for the learner's account.
@@ -258,13 +277,19 @@ impl Common {
     }
 
     /// Checks --server and --api-key with one connection (fails fast when the server is unreachable
-    /// or refuses the key), or starts the embedded server with an account of `budget` credits.
-    fn endpoint(&self, budget: u64) -> Result<Endpoint> {
+    /// or refuses the key), or starts the embedded server with an account of `budget` credits
+    /// (`ledger`: its data directory instead of --data-dir, and an account of it to take up again).
+    fn endpoint(&self, budget: u64, ledger: Option<(PathBuf, Option<String>)>) -> Result<Endpoint> {
         let (url, key, server, label) = match (&self.server, &self.api_key) {
             (Some(url), Some(key)) => (url.clone(), key.clone(), None, url.clone()),
             _ => {
+                let (data_dir, account) = match ledger {
+                    Some((dir, account)) => (Some(dir), account),
+                    None => (self.data_dir.clone(), None),
+                };
                 let server = EmbeddedServer::start(&EmbeddedConfig {
-                    data_dir: self.data_dir.clone(),
+                    data_dir,
+                    account,
                     budget,
                     offline_price: self.offline_price,
                     interactive_price: self.interactive_price,
@@ -294,6 +319,34 @@ impl Common {
             label,
         })
     }
+}
+
+/// `path` made absolute (relative to the working directory), so that a recorded data directory
+/// names the same place from wherever the run is resumed.
+fn absolute(path: &std::path::Path) -> Result<PathBuf> {
+    Ok(std::path::absolute(path)?)
+}
+
+/// On SIGINT (Ctrl-C), says how to resume and exits with status 130. Everything the run wrote is
+/// on disk by then (its record at the start; each label in the ledger, committed before it is
+/// answered), so nothing is lost: `--resume` replays what was bought.
+fn exit_on_interrupt(out: &std::path::Path) {
+    let out = out.display().to_string();
+    std::thread::spawn(move || {
+        let Ok(rt) = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+        else {
+            return;
+        };
+        if rt.block_on(tokio::signal::ctrl_c()).is_ok() {
+            eprintln!(
+                "\ninterrupted: what the run bought is kept; to continue it, run the same command \
+                 with --resume (--out {out})"
+            );
+            std::process::exit(130);
+        }
+    });
 }
 
 /// The run flags of a comparison variant, parsed on their own (without defaults or environment
@@ -405,7 +458,77 @@ fn run(args: RunArgs) -> Result<()> {
     let out = args.out.unwrap_or_else(|| {
         PathBuf::from(format!("runs/run-{}-{}-s{}", algo, config.env, args.seed))
     });
-    let endpoint = args.common.endpoint(config.budget)?;
+    let common = &args.common;
+    // The server as this command line names it (an embedded server's account comes later).
+    let server = match &common.server {
+        Some(url) => RecordedServer::Remote { url: url.clone() },
+        None => RecordedServer::Embedded {
+            data_dir: common.data_dir.as_deref().map(absolute).transpose()?,
+            account_id: String::new(),
+            offline_price: common.offline_price,
+            interactive_price: common.interactive_price,
+        },
+    };
+    let record = RunRecord::read(&out)?;
+    let (endpoint, start_run_id) = match (args.resume, record) {
+        (false, Some(_)) => anyhow::bail!(
+            "{} already holds a run ({}): add --resume to continue it, or choose another --out",
+            out.display(),
+            files::RESUME
+        ),
+        (true, None) => anyhow::bail!(
+            "nothing to resume in {}: it has no {} (a run writes it when it starts)",
+            out.display(),
+            files::RESUME
+        ),
+        (true, Some(record)) => {
+            record.check_same(&out, &config, &server)?;
+            if out.join(files::SUMMARY).exists() {
+                println!(
+                    "the run in {} is complete (its {} is written): nothing to resume",
+                    out.display(),
+                    files::SUMMARY
+                );
+                return Ok(());
+            }
+            let ledger = match &record.server {
+                RecordedServer::Embedded { account_id, .. } => record
+                    .server
+                    .data_dir(&out)
+                    .map(|dir| (dir, Some(account_id.clone()))),
+                RecordedServer::Remote { .. } => None,
+            };
+            eprintln!(
+                "resuming run {} in {}: what it bought is replayed free",
+                record.run_id,
+                out.display()
+            );
+            (common.endpoint(config.budget, ledger)?, Some(record.run_id))
+        }
+        (false, None) => {
+            let ledger = server.data_dir(&out).map(|dir| (dir, None));
+            (common.endpoint(config.budget, ledger)?, None)
+        }
+    };
+    let server = match server {
+        RecordedServer::Embedded {
+            data_dir,
+            offline_price,
+            interactive_price,
+            ..
+        } => RecordedServer::Embedded {
+            data_dir,
+            account_id: endpoint
+                .server
+                .as_ref()
+                .map(|s| s.account_id().to_owned())
+                .unwrap_or_default(),
+            offline_price,
+            interactive_price,
+        },
+        remote => remote,
+    };
+    exit_on_interrupt(&out);
     let where_ = endpoint.label.clone();
     let mut ann = endpoint.connect()?;
     eprintln!(
@@ -413,7 +536,21 @@ fn run(args: RunArgs) -> Result<()> {
         config.env, config.policy
     );
     let mut bar = BarProgress::new(&format!("{algo} seed {}", args.seed), config.budget, None);
-    let result = experiment::execute(&config, &mut ann, &mut bar)?;
+    let mut record_run = |run: &RunInfo| {
+        RunRecord {
+            config: config.clone(),
+            run_id: run.run_id.clone(),
+            server: server.clone(),
+        }
+        .write(&out)
+    };
+    let start = match start_run_id {
+        Some(run_id) => RunStart::Resume { run_id },
+        None => RunStart::Open {
+            opened: &mut record_run,
+        },
+    };
+    let result = experiment::execute_from(&config, &mut ann, &mut bar, start)?;
     bar.finish(&format!("return {:.1}", result.final_eval.mean));
     outputs::write_run(&out, &result, &where_)?;
     result.check_usage()?;
@@ -440,7 +577,7 @@ fn run_compare(args: CompareArgs) -> Result<()> {
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("runs/compare-{}", first.env)));
     let budget: u64 = config.variants.iter().map(|v| v.budget).sum::<u64>() * args.seeds;
-    let endpoint = args.common.endpoint(budget)?;
+    let endpoint = args.common.endpoint(budget, None)?;
     let where_ = endpoint.label.clone();
     eprintln!(
         "comparing {} on {} over {} seed(s), budget {} each, labels from {where_}",
