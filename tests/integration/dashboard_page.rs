@@ -268,15 +268,20 @@ async fn the_dashboard_page_shows_the_ledger_live_in_a_browser() {
         json!(alice_key)
     );
     // The run row and the chart.
-    let run_spent = js(
-        &b,
-        &format!(
-            r#"const tr = document.querySelector('#runs tr[data-run="{run}"]');
-               return tr ? Number(tr.querySelector('td[data-field=spent]').dataset.value) : null;"#
-        ),
-    )
+    // (The runs load after the accounts: wait for the row.)
+    let run_spent = eventually("the run's row", || async {
+        js(
+            &b,
+            &format!(
+                r#"const tr = document.querySelector('#runs tr[data-run="{run}"]');
+                   return tr ? Number(tr.querySelector('td[data-field=spent]').dataset.value) : null;"#
+            ),
+        )
+        .await
+        .as_u64()
+    })
     .await;
-    assert_eq!(run_spent, json!(usage(&mut c, &run).await.spent));
+    assert_eq!(run_spent, usage(&mut c, &run).await.spent);
     let chart = eventually("the chart", || async {
         let v = js(
             &b,
