@@ -14,7 +14,7 @@ use futures::StreamExt;
 use serde_json::json;
 use stagger_proto::v1 as pb;
 
-use crate::harness::{TestServer, annotate, cartpole_states, usage};
+use crate::harness::{Client, TestServer, annotate, cartpole_states, usage};
 
 const CHROMEDRIVER: &str = "chromedriver";
 const CHROMIUM: &str = "/usr/bin/chromium";
@@ -142,12 +142,30 @@ async fn sign_in(b: &Browser, key: &str) {
     let input = b.find(Locator::Css("#key")).await.expect("key input");
     input.clear().await.unwrap();
     input.send_keys(key).await.unwrap();
-    b.find(Locator::Css("#sign-in-button"))
+    click(b, "#sign-in-button").await;
+}
+
+async fn click(b: &Browser, css: &str) {
+    b.find(Locator::Css(css))
         .await
-        .unwrap()
+        .unwrap_or_else(|e| panic!("no {css}: {e}"))
         .click()
         .await
-        .unwrap();
+        .unwrap_or_else(|e| panic!("cannot click {css}: {e}"));
+}
+
+/// Opens a run of the cartpole expert labelled `label`.
+async fn open_run(c: &mut Client, label: &str) -> String {
+    c.open_run(pb::OpenRunRequest {
+        expert: "cartpole".into(),
+        environment: String::new(),
+        budget_cap: None,
+        label: label.into(),
+    })
+    .await
+    .unwrap()
+    .into_inner()
+    .run_id
 }
 
 async fn visible(b: &Browser, id: &str) -> bool {
@@ -166,17 +184,7 @@ async fn the_dashboard_page_shows_the_ledger_live_in_a_browser() {
     let (alice, alice_key) = ts.account("alice", 10_000).await;
     let (bob, bob_key) = ts.account("bob", 500).await;
     let mut c = ts.client(Some(&alice_key)).await;
-    let run = c
-        .open_run(pb::OpenRunRequest {
-            expert: "cartpole".into(),
-            environment: String::new(),
-            budget_cap: None,
-            label: "browser".into(),
-        })
-        .await
-        .unwrap()
-        .into_inner()
-        .run_id;
+    let run = open_run(&mut c, "browser").await;
     // Twelve entries of 1..=12 states each: 78 interactive states.
     let states = cartpole_states(100, 3);
     for i in 0..12 {
@@ -199,17 +207,7 @@ async fn the_dashboard_page_shows_the_ledger_live_in_a_browser() {
         t.unwrap();
     }
     let mut bob_client = ts.client(Some(&bob_key)).await;
-    let bob_run = bob_client
-        .open_run(pb::OpenRunRequest {
-            expert: "cartpole".into(),
-            environment: String::new(),
-            budget_cap: None,
-            label: "bob's".into(),
-        })
-        .await
-        .unwrap()
-        .into_inner()
-        .run_id;
+    let bob_run = open_run(&mut bob_client, "bob's").await;
     annotate(&mut bob_client, &bob_run, "bob-1", &states[..7])
         .await
         .unwrap();
@@ -310,24 +308,14 @@ async fn the_dashboard_page_shows_the_ledger_live_in_a_browser() {
     })
     .await;
     assert_eq!(first, newest[..5]);
-    b.find(Locator::Css("#entries-older"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(&b, "#entries-older").await;
     let second = eventually("the older page", || async {
         let shown = shown_entries(&b).await;
         (shown.first() != first.first()).then_some(shown)
     })
     .await;
     assert_eq!(second, newest[5..10]);
-    b.find(Locator::Css("#entries-older"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(&b, "#entries-older").await;
     let third = eventually("the oldest page", || async {
         let shown = shown_entries(&b).await;
         (shown.len() == 3).then_some(shown)
@@ -342,18 +330,8 @@ async fn the_dashboard_page_shows_the_ledger_live_in_a_browser() {
         .await,
         json!(true)
     );
-    b.find(Locator::Css("#entries-newer"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
-    b.find(Locator::Css("#entries-newer"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(&b, "#entries-newer").await;
+    click(&b, "#entries-newer").await;
     eventually("back to the newest page", || async {
         (shown_entries(&b).await == first).then_some(())
     })
@@ -415,12 +393,7 @@ async fn the_dashboard_page_shows_the_ledger_live_in_a_browser() {
     }
 
     // Sign out, then the admin key sees both accounts.
-    b.find(Locator::Css("#sign-out"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(&b, "#sign-out").await;
     assert!(visible(&b, "sign-in").await);
     assert_eq!(
         js(
