@@ -165,6 +165,26 @@ impl Client {
 }
 
 /// A `bad response` failure: the server answered something the API does not allow.
+impl Labels {
+    /// The labels of an annotate response with `actions` actions for `n` states: any other number
+    /// of actions is a `bad response`.
+    pub(crate) fn checked(
+        n: usize,
+        actions: usize,
+        charged: u64,
+        replayed: bool,
+    ) -> Result<Self, Failure> {
+        if actions != n {
+            return Err(bad_response(format!("{actions} actions for {n} states")));
+        }
+        Ok(Self {
+            labels: n as u64,
+            charged,
+            replayed,
+        })
+    }
+}
+
 pub(crate) fn bad_response(message: impl Into<String>) -> Failure {
     Failure {
         status: "bad response".into(),

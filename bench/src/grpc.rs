@@ -292,17 +292,7 @@ fn request(run_id: &str, key: &str, states: &StateSet, at: usize, n: usize) -> p
 }
 
 fn labels(r: &pb::AnnotateResponse, n: usize) -> Result<Labels, Failure> {
-    if r.actions.len() != n {
-        return Err(bad_response(format!(
-            "{} actions for {n} states",
-            r.actions.len()
-        )));
-    }
-    Ok(Labels {
-        labels: n as u64,
-        charged: r.charged,
-        replayed: r.replayed,
-    })
+    Labels::checked(n, r.actions.len(), r.charged, r.replayed)
 }
 
 fn run_info(r: pb::Run) -> RunInfo {

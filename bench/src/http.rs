@@ -182,17 +182,7 @@ impl HttpClient {
         let r: Annotation = self
             .post(&format!("/v1/runs/{run_id}/annotate"), body)
             .await?;
-        if r.actions.len() != n {
-            return Err(bad_response(format!(
-                "{} actions for {n} states",
-                r.actions.len()
-            )));
-        }
-        Ok(Labels {
-            labels: n as u64,
-            charged: r.charged,
-            replayed: r.replayed,
-        })
+        Labels::checked(n, r.actions.len(), r.charged, r.replayed)
     }
 
     /// One demonstrate request (full episodes).

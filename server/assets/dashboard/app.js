@@ -19,7 +19,6 @@
 
   const state = {
     key: null,
-    admin: false,
     accounts: [],
     account: null, // selected account id
     runs: [],
@@ -101,7 +100,6 @@
     } catch (e) {
       if (e.status !== 403) throw e;
     }
-    state.admin = admin;
     sessionStorage.setItem(KEY_STORAGE, key);
     $("sign-in").hidden = true;
     $("board").hidden = false;
@@ -117,7 +115,7 @@
     if (state.timer) clearInterval(state.timer);
     sessionStorage.removeItem(KEY_STORAGE);
     Object.assign(state, {
-      key: null, admin: false, accounts: [], account: null, runs: [], runsNext: null,
+      key: null, accounts: [], account: null, runs: [], runsNext: null,
       runPages: 1, run: null, runPinned: false, entriesBefore: null, entriesBack: [],
       entriesNext: null, timer: null,
     });

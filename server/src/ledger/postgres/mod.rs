@@ -328,6 +328,37 @@ async fn revoke(
         .ok_or_else(|| LedgerError::NotFound(format!("API key {key_id:?}")))
 }
 
+/// A run's charges after a cursor, oldest first, and before one, newest first (`$1` run, `$2`
+/// cursor, `$3` limit).
+const ENTRIES_AFTER: &str = "SELECT entry_id, run_id, account_id, kind, count, unit_price, amount, \
+     idempotency_key, payload_hash, created_at_ms FROM charges \
+     WHERE run_id = $1 AND entry_id > $2 ORDER BY entry_id LIMIT $3";
+const ENTRIES_BEFORE: &str = "SELECT entry_id, run_id, account_id, kind, count, unit_price, amount, \
+     idempotency_key, payload_hash, created_at_ms FROM charges \
+     WHERE run_id = $1 AND entry_id < $2 ORDER BY entry_id DESC LIMIT $3";
+
+impl PostgresLedger {
+    /// One page of a run's charges by `sql` ([`ENTRIES_AFTER`] or [`ENTRIES_BEFORE`]).
+    fn entries_page(
+        &self,
+        sql: &'static str,
+        run_id: &str,
+        cursor: u64,
+        limit: u32,
+    ) -> BoxFuture<'_, LedgerResult<Vec<LedgerEntry>>> {
+        let id = run_id.to_owned();
+        let cursor = i64::try_from(cursor).unwrap_or(i64::MAX);
+        Box::pin(self.with(async move |conn| {
+            let stmt = conn.prepare_cached(sql).await.map_err(pg_error)?;
+            let rows = conn
+                .query(&stmt, &[&id, &cursor, &i64::from(limit)])
+                .await
+                .map_err(pg_error)?;
+            rows.iter().map(rows::entry_row).collect()
+        }))
+    }
+}
+
 impl Ledger for PostgresLedger {
     fn create_account(&self, a: NewAccount) -> BoxFuture<'_, LedgerResult<AccountRecord>> {
         Box::pin(self.with(async move |conn| {
@@ -591,23 +622,7 @@ impl Ledger for PostgresLedger {
         after: u64,
         limit: u32,
     ) -> BoxFuture<'_, LedgerResult<Vec<LedgerEntry>>> {
-        let id = run_id.to_owned();
-        let after = i64::try_from(after).unwrap_or(i64::MAX);
-        Box::pin(self.with(async move |conn| {
-            let stmt = conn
-                .prepare_cached(
-                    "SELECT entry_id, run_id, account_id, kind, count, unit_price, amount, \
-                     idempotency_key, payload_hash, created_at_ms FROM charges \
-                     WHERE run_id = $1 AND entry_id > $2 ORDER BY entry_id LIMIT $3",
-                )
-                .await
-                .map_err(pg_error)?;
-            let rows = conn
-                .query(&stmt, &[&id, &after, &i64::from(limit)])
-                .await
-                .map_err(pg_error)?;
-            rows.iter().map(rows::entry_row).collect()
-        }))
+        self.entries_page(ENTRIES_AFTER, run_id, after, limit)
     }
 
     fn entries_before(
@@ -616,23 +631,7 @@ impl Ledger for PostgresLedger {
         before: u64,
         limit: u32,
     ) -> BoxFuture<'_, LedgerResult<Vec<LedgerEntry>>> {
-        let id = run_id.to_owned();
-        let before = i64::try_from(before).unwrap_or(i64::MAX);
-        Box::pin(self.with(async move |conn| {
-            let stmt = conn
-                .prepare_cached(
-                    "SELECT entry_id, run_id, account_id, kind, count, unit_price, amount, \
-                     idempotency_key, payload_hash, created_at_ms FROM charges \
-                     WHERE run_id = $1 AND entry_id < $2 ORDER BY entry_id DESC LIMIT $3",
-                )
-                .await
-                .map_err(pg_error)?;
-            let rows = conn
-                .query(&stmt, &[&id, &before, &i64::from(limit)])
-                .await
-                .map_err(pg_error)?;
-            rows.iter().map(rows::entry_row).collect()
-        }))
+        self.entries_page(ENTRIES_BEFORE, run_id, before, limit)
     }
 
     fn series(

@@ -326,6 +326,34 @@ fn totals_query(conn: &Connection, sql: &str, id: &str) -> rusqlite::Result<Tota
     Ok(t)
 }
 
+/// A run's charges after a cursor, oldest first, and before one, newest first (`?1` run, `?2`
+/// cursor, `?3` limit).
+const ENTRIES_AFTER: &str = "SELECT entry_id, run_id, account_id, kind, count, unit_price, amount, \
+     idempotency_key, payload_hash, created_at_ms FROM charges \
+     WHERE run_id = ?1 AND entry_id > ?2 ORDER BY entry_id LIMIT ?3";
+const ENTRIES_BEFORE: &str = "SELECT entry_id, run_id, account_id, kind, count, unit_price, amount, \
+     idempotency_key, payload_hash, created_at_ms FROM charges \
+     WHERE run_id = ?1 AND entry_id < ?2 ORDER BY entry_id DESC LIMIT ?3";
+
+impl SqliteLedger {
+    /// One page of a run's charges by `sql` ([`ENTRIES_AFTER`] or [`ENTRIES_BEFORE`]).
+    fn entries_page(
+        &self,
+        sql: &'static str,
+        run_id: &str,
+        cursor: u64,
+        limit: u32,
+    ) -> BoxFuture<'_, LedgerResult<Vec<LedgerEntry>>> {
+        let id = run_id.to_owned();
+        let cursor = i64::try_from(cursor).unwrap_or(i64::MAX);
+        self.read(move |conn| {
+            conn.prepare_cached(sql)?
+                .query_map(params![id, cursor, limit as i64], entry_row)?
+                .collect()
+        })
+    }
+}
+
 impl Ledger for SqliteLedger {
     fn create_account(&self, a: NewAccount) -> BoxFuture<'_, LedgerResult<AccountRecord>> {
         self.write(move |conn| {
@@ -569,17 +597,7 @@ impl Ledger for SqliteLedger {
         after: u64,
         limit: u32,
     ) -> BoxFuture<'_, LedgerResult<Vec<LedgerEntry>>> {
-        let id = run_id.to_owned();
-        let after = i64::try_from(after).unwrap_or(i64::MAX);
-        self.read(move |conn| {
-            let mut stmt = conn.prepare_cached(
-                "SELECT entry_id, run_id, account_id, kind, count, unit_price, amount, \
-                 idempotency_key, payload_hash, created_at_ms FROM charges \
-                 WHERE run_id = ?1 AND entry_id > ?2 ORDER BY entry_id LIMIT ?3",
-            )?;
-            stmt.query_map(params![id, after, limit as i64], entry_row)?
-                .collect()
-        })
+        self.entries_page(ENTRIES_AFTER, run_id, after, limit)
     }
 
     fn entries_before(
@@ -588,17 +606,7 @@ impl Ledger for SqliteLedger {
         before: u64,
         limit: u32,
     ) -> BoxFuture<'_, LedgerResult<Vec<LedgerEntry>>> {
-        let id = run_id.to_owned();
-        let before = i64::try_from(before).unwrap_or(i64::MAX);
-        self.read(move |conn| {
-            let mut stmt = conn.prepare_cached(
-                "SELECT entry_id, run_id, account_id, kind, count, unit_price, amount, \
-                 idempotency_key, payload_hash, created_at_ms FROM charges \
-                 WHERE run_id = ?1 AND entry_id < ?2 ORDER BY entry_id DESC LIMIT ?3",
-            )?;
-            stmt.query_map(params![id, before, limit as i64], entry_row)?
-                .collect()
-        })
+        self.entries_page(ENTRIES_BEFORE, run_id, before, limit)
     }
 
     fn series(
