@@ -165,14 +165,21 @@ def test_without_retries_a_lost_response_is_unavailable_and_the_same_key_then_re
     try:
         with stagger_client.connect(proxy.address, key, retry=NO_RETRIES) as client:
             run = client.open_run("cartpole")
+            run_id = run.run_id
             proxy.lose_next(1)
             with pytest.raises(stagger_client.Unavailable) as e:
                 run.annotate(states, idempotency_key="k-1")
             assert e.value.code == grpc.StatusCode.UNAVAILABLE and client.retries == 0
-            assert run.usage().spent == 3  # charged, though the labels never arrived
-            labels = run.annotate(states, idempotency_key="k-1")
+        # The proxy cut that connection; a call on the same channel without retries may still be
+        # sent into the dead socket before the channel notices (CI saw "Broken pipe"), so the
+        # checks below use new channels, as a caller that starts again would.
+        with stagger_client.connect(url, key) as direct:
+            assert direct.usage().spent == 3  # charged, though the labels never arrived
+        with stagger_client.connect(proxy.address, key, retry=NO_RETRIES) as again:
+            labels = again.run(run_id).annotate(states, idempotency_key="k-1")
             assert labels.replayed and labels.charged == 3
-            assert run.usage().spent == 3
+        with stagger_client.connect(url, key) as direct:
+            assert direct.usage().spent == 3
     finally:
         proxy.close()
 
