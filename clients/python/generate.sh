@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Generates the Python modules of the annotation API, src/stagger_client/_proto/, from
-# proto/annotation/v1/annotation.proto with the grpcio-tools pinned in scripts/python-requirements.txt
+# Generates the Python modules of the annotation API and of the expert worker protocol,
+# src/stagger_client/_proto/, from proto/annotation/v1/annotation.proto and
+# proto/expert/v1/expert.proto with the grpcio-tools pinned in scripts/python-requirements.txt
 # (its bundled protoc decides the bytes, so the same pin always gives the same files).
 #
 #   clients/python/generate.sh           rewrite the checked-in modules
@@ -13,7 +14,8 @@ here="$(cd "$(dirname "$0")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
 python="${PYTHON:-$root/.venv/bin/python}"
 out="$here/src/stagger_client/_proto"
-files=(__init__.py annotation_pb2.py annotation_pb2.pyi annotation_pb2_grpc.py)
+files=(__init__.py annotation_pb2.py annotation_pb2.pyi annotation_pb2_grpc.py
+    expert_pb2.py expert_pb2.pyi expert_pb2_grpc.py)
 
 check=0
 case "${1:-}" in
@@ -30,18 +32,37 @@ tmp="$(mktemp -d)"
 trap 'rm -rf "$tmp"' EXIT
 "$python" -m grpc_tools.protoc -I "$root/proto" \
     --python_out="$tmp" --pyi_out="$tmp" --grpc_python_out="$tmp" \
-    annotation/v1/annotation.proto
-gen="$tmp/annotation/v1"
-# protoc imports the messages by their proto path (annotation.v1); in this package they are a sibling.
-sed -i 's/^from annotation\.v1 import annotation_pb2 as /from . import annotation_pb2 as /' \
-    "$gen/annotation_pb2_grpc.py"
-grep -q '^from \. import annotation_pb2 as ' "$gen/annotation_pb2_grpc.py" \
-    || { echo "generate.sh: the gRPC module's import of the messages was not found" >&2; exit 1; }
-cat > "$gen/__init__.py" <<'PY'
-"""Generated from proto/annotation/v1/annotation.proto by clients/python/generate.sh: do not edit.
+    annotation/v1/annotation.proto expert/v1/expert.proto
+gen="$tmp/gen"
+mkdir "$gen"
+mv "$tmp"/annotation/v1/* "$tmp"/expert/v1/* "$gen/"
 
-``annotation_pb2`` holds the messages, ``annotation_pb2_grpc`` the ``AnnotationStub`` and
-``AdminStub`` clients (and the servicer bases).
+# protoc imports a module of another proto by its proto package (`from annotation.v1 import
+# annotation_pb2`); in this package all the modules are siblings, so each such import is made
+# relative. `rewrite FILE MODULE` does it for one import and fails if protoc's line was not there
+# (a new grpcio-tools that writes it differently must not slip through).
+rewrite() {
+    local file="$1" module="$2"
+    sed -i "s/^from ${module%_pb2}\\.v1 import $module as /from . import $module as /" "$gen/$file"
+    grep -q "^from \\. import $module as " "$gen/$file" \
+        || { echo "generate.sh: the import of $module in $file was not found" >&2; exit 1; }
+}
+rewrite annotation_pb2_grpc.py annotation_pb2
+rewrite expert_pb2.py annotation_pb2
+rewrite expert_pb2.pyi annotation_pb2
+rewrite expert_pb2_grpc.py expert_pb2
+if grep -n '^from [a-z]*\.v1 import\|^import [a-z]*\.v1' "$gen"/*.py "$gen"/*.pyi >&2; then
+    echo "generate.sh: a generated module still imports by proto path (above)" >&2
+    exit 1
+fi
+cat > "$gen/__init__.py" <<'PY'
+"""Generated from proto/annotation/v1/annotation.proto and proto/expert/v1/expert.proto by
+clients/python/generate.sh: do not edit.
+
+``annotation_pb2`` holds the messages of the annotation API, ``annotation_pb2_grpc`` the
+``AnnotationStub`` and ``AdminStub`` clients (and the servicer bases). ``expert_pb2`` and
+``expert_pb2_grpc`` are the expert worker protocol: its messages, the ``ExpertWorkerStub`` client
+and the ``ExpertWorkerServicer`` base a worker implements.
 """
 PY
 

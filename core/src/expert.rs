@@ -14,4 +14,10 @@ pub trait Expert: Send + Sync {
     fn act_batch(&self, states: &[Vec<f32>]) -> Vec<Action> {
         states.iter().map(|s| self.act(s)).collect()
     }
+    /// Labels a batch of states, or says why it cannot: an expert that can fail after it loaded
+    /// (a model runtime) reports the failure here instead of returning actions outside its space.
+    /// The server labels paid requests through this method.
+    fn try_act_batch(&self, states: &[Vec<f32>]) -> Result<Vec<Action>, String> {
+        Ok(self.act_batch(states))
+    }
 }

@@ -21,6 +21,7 @@
 //! - [`time_limit`]: the [`TimeLimit`] wrapper; [`time_feature`]: the [`TimeFeature`] wrapper some
 //!   experts were trained with; [`determinism`]: the shared determinism check.
 //! - [`sb2`]: trained MLP experts in the `sb2-mlp-actor/v1` safetensors format ([`MlpExpert`]).
+//! - `onnx` (feature `onnx`): experts in ONNX files run by tract (`OnnxExpert`).
 //! - [`registry`]: the built-in environments and experts by name.
 //! - [`seed`]: SplitMix64 seed derivation (evaluation episodes, demonstrations, learner streams).
 
@@ -34,6 +35,8 @@ pub mod expert;
 pub mod linear;
 pub mod market;
 pub mod mlp;
+#[cfg(feature = "onnx")]
+pub mod onnx;
 pub mod policy;
 pub mod policy_class;
 pub mod registry;
@@ -62,6 +65,8 @@ pub use market::{
     roll_out_demonstration,
 };
 pub use mlp::{MlpConfig, MlpModel, Normalization};
+#[cfg(feature = "onnx")]
+pub use onnx::{OnnxError, OnnxExpert};
 pub use policy::{FitError, FitReport, LossKind, Model, Policy};
 pub use policy_class::{PolicyClass, UnknownPolicyClass};
 pub use registry::{EnvEntry, ExpertEntry, RegistryError, make_env, make_expert};

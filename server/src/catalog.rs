@@ -7,6 +7,9 @@ use std::sync::{Arc, OnceLock};
 
 use stagger_core::{Env, EnvFault, Expert, FaultKind, Space};
 
+use crate::config::ServerConfig;
+use crate::experts::{HumanDesk, Labeller};
+
 /// Makes a fresh, time-limited environment (a bridged one can fail to start).
 pub type EnvFactory = Arc<dyn Fn() -> Result<Box<dyn Env>, EnvFault> + Send + Sync>;
 
@@ -51,7 +54,7 @@ impl EnvSpec {
     }
 }
 
-/// One loaded expert.
+/// One served expert.
 #[derive(Clone)]
 pub struct ExpertSpec {
     /// Name.
@@ -60,36 +63,80 @@ pub struct ExpertSpec {
     pub environment: Option<String>,
     /// One-line description.
     pub description: String,
-    /// The expert.
-    pub expert: Arc<dyn Expert>,
+    /// Space of the states it labels (they are checked against it before it sees them).
+    pub observation_space: Space,
+    /// Space of its actions (every label is checked against it before it is charged).
+    pub action_space: Space,
+    /// Where its labels come from.
+    pub labeller: Labeller,
     /// Its reference return, once computed (shared by clones).
     reference: Arc<OnceLock<Option<f64>>>,
 }
 
 impl ExpertSpec {
-    /// An expert acting in `environment` (if the server has it).
+    /// An in-process expert acting in `environment` (if the server has it).
     pub fn new(
         name: impl Into<String>,
         environment: Option<String>,
         description: impl Into<String>,
         expert: Arc<dyn Expert>,
     ) -> Self {
+        let (observation_space, action_space) = (
+            expert.observation_space().clone(),
+            expert.action_space().clone(),
+        );
+        Self::with_labeller(
+            name,
+            environment,
+            description,
+            observation_space,
+            action_space,
+            Labeller::InProcess(expert),
+        )
+    }
+
+    /// An expert whose labels come from `labeller` (a worker process, people).
+    pub fn with_labeller(
+        name: impl Into<String>,
+        environment: Option<String>,
+        description: impl Into<String>,
+        observation_space: Space,
+        action_space: Space,
+        labeller: Labeller,
+    ) -> Self {
+        let reference = Arc::new(OnceLock::new());
+        if !matches!(labeller, Labeller::InProcess(_)) {
+            // Its return would take episodes of a worker's or a person's time: not measured.
+            let _ = reference.set(None);
+        }
         Self {
             name: name.into(),
             environment,
             description: description.into(),
-            expert,
-            reference: Arc::default(),
+            observation_space,
+            action_space,
+            labeller,
+            reference,
+        }
+    }
+
+    /// The expert as the server runs it, when it runs in process (which rollouts need).
+    pub fn in_process(&self) -> Option<&Arc<dyn Expert>> {
+        match &self.labeller {
+            Labeller::InProcess(e) => Some(e),
+            _ => None,
         }
     }
 
     /// The expert's reference return in `env` ([`stagger_core::expert_reference`]: its mean
     /// return over 20 seeded episodes), computed on the first call (a rollout: call it off the
-    /// async runtime) and kept. None if the environment cannot be made or the rollout fails.
+    /// async runtime) and kept. None if the environment cannot be made or the rollout fails, and
+    /// for experts outside the process.
     pub fn reference_return(&self, env: &EnvSpec) -> Option<f64> {
         *self.reference.get_or_init(|| {
+            let expert = self.in_process()?;
             let mut env = (env.factory)().ok()?;
-            match stagger_core::expert_reference(env.as_mut(), self.expert.as_ref()) {
+            match stagger_core::expert_reference(env.as_mut(), expert.as_ref()) {
                 Ok(stats) => Some(stats.mean),
                 Err(e) => {
                     tracing::warn!(expert = %self.name, error = %e, "no reference return");
@@ -152,11 +199,12 @@ pub enum CatalogError {
     },
 }
 
-/// Environments and experts by name.
+/// Environments and experts by name, and the queue of the human experts.
 #[derive(Debug, Clone, Default)]
 pub struct Catalog {
     envs: BTreeMap<String, EnvSpec>,
     experts: BTreeMap<String, ExpertSpec>,
+    desk: Arc<HumanDesk>,
 }
 
 impl Catalog {
@@ -206,17 +254,28 @@ impl Catalog {
     pub fn expert_names(&self) -> Vec<String> {
         self.experts.keys().cloned().collect()
     }
+
+    /// The queue of the human experts (empty when there are none).
+    pub fn human_desk(&self) -> &Arc<HumanDesk> {
+        &self.desk
+    }
+
+    /// True when some expert's labels come from people.
+    pub fn has_human_experts(&self) -> bool {
+        self.experts
+            .values()
+            .any(|e| matches!(e.labeller, Labeller::Human(_)))
+    }
 }
 
 impl Catalog {
-    /// The built-in catalogue ([`Catalog::builtin`]) plus the `gym:` environments of the
-    /// configuration, each started once now to read its spaces (an unknown id fails here).
-    pub fn configured(
-        only: Option<&[String]>,
-        environments: &[String],
-    ) -> Result<Self, CatalogError> {
-        let mut catalog = Self::builtin(only)?;
-        for name in environments {
+    /// The catalogue of a configuration: the built-in one ([`Catalog::builtin`], filtered by
+    /// `experts`), the `gym:` environments (each started once now to read its spaces: an unknown id
+    /// fails here), then the `[[expert]]` tables (ONNX models loaded and probed, workers connected
+    /// and described, human experts queued on this catalogue's desk).
+    pub async fn configured(config: &ServerConfig) -> Result<Self, CatalogError> {
+        let mut catalog = Self::builtin(config.experts.as_deref())?;
+        for name in &config.environments {
             if !name.starts_with("gym:") {
                 return Err(CatalogError::Environment {
                     name: name.clone(),
@@ -229,6 +288,32 @@ impl Catalog {
                     message: e.to_string(),
                 })?;
             catalog = catalog.with_env(EnvSpec::from_registry(entry));
+        }
+        for decl in &config.declared_experts {
+            if stagger_core::registry::expert_names().contains(&decl.name.as_str()) {
+                return Err(CatalogError::Expert {
+                    name: decl.name.clone(),
+                    message: "is the name of a built-in expert; choose another".into(),
+                });
+            }
+            let env = match &decl.environment {
+                None => None,
+                Some(name) => Some(catalog.env(name).ok_or_else(|| CatalogError::Expert {
+                    name: decl.name.clone(),
+                    message: format!(
+                        "unknown environment {name:?}; known environments: {}",
+                        catalog.env_names().join(", ")
+                    ),
+                })?),
+            };
+            let spec = crate::experts::declared_expert(
+                decl,
+                env,
+                &catalog.desk,
+                config.limits.max_message_bytes,
+            )
+            .await?;
+            catalog = catalog.with_expert(spec);
         }
         Ok(catalog)
     }

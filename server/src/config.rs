@@ -14,7 +14,11 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+mod experts;
 mod network;
+pub use experts::{
+    DEFAULT_HUMAN_DEADLINE_MS, DEFAULT_WORKER_DEADLINE_MS, DeclaredExpert, ExpertSource, RawExpert,
+};
 pub use network::{MAX_DURATION_MS, NetworkConfig, RawNetwork};
 
 /// Why a configuration was refused.
@@ -153,8 +157,14 @@ pub struct ServerConfig {
     pub prices: PriceConfig,
     /// Limits.
     pub limits: Limits,
-    /// Experts to serve, by name; `None` serves every built-in expert.
+    /// Built-in experts to serve, by name; `None` serves every built-in expert.
     pub experts: Option<Vec<String>>,
+    /// Experts declared in `[[expert]]` tables (ONNX files, worker processes, people), always
+    /// served beside the built-in ones.
+    pub declared_experts: Vec<DeclaredExpert>,
+    /// Who may answer on the annotation page of human experts: name -> SHA-256 hex of the key.
+    /// The admin key may answer too (as `admin`).
+    pub annotators: BTreeMap<String, String>,
     /// More environments to demonstrate in, beyond the built-in ones: Gymnasium ids through the
     /// environment bridge (`gym:CartPole-v1`, `gym:LunarLander-v3{"continuous": true}`). Each is
     /// started once when the server starts, so an unknown id is an error then. Clients cannot name
@@ -178,6 +188,8 @@ impl Default for ServerConfig {
             prices: PriceConfig::default(),
             limits: Limits::default(),
             experts: None,
+            declared_experts: Vec::new(),
+            annotators: BTreeMap::new(),
             environments: Vec::new(),
             public_metrics: true,
             network: NetworkConfig::default(),
@@ -248,6 +260,23 @@ impl ServerConfig {
                 .map_err(|e| ConfigError::Invalid(format!("ledger: {e}")))?;
         }
         self.network.validate()?;
+        for e in &self.declared_experts {
+            let deadline = match &e.source {
+                ExpertSource::Worker { deadline_ms, .. } | ExpertSource::Human { deadline_ms } => {
+                    *deadline_ms
+                }
+                ExpertSource::Onnx { .. } => continue,
+            };
+            // The listeners cut a request at network.request_timeout_ms: a longer deadline could
+            // never be reached.
+            if deadline >= self.network.request_timeout_ms {
+                return Err(ConfigError::Invalid(format!(
+                    "expert {:?}: deadline_ms ({deadline}) must be shorter than \
+                     network.request_timeout_ms ({}); raise that too",
+                    e.name, self.network.request_timeout_ms
+                )));
+            }
+        }
         Ok(self)
     }
 
@@ -339,6 +368,8 @@ impl CliArgs {
                 ..RawLimits::default()
             },
             experts: self.experts.clone(),
+            declared_experts: Vec::new(),
+            annotators: BTreeMap::new(),
             environments: (!self.environments.is_empty()).then(|| self.environments.clone()),
             public_metrics: None,
             network: RawNetwork {
@@ -372,6 +403,12 @@ pub struct RawConfig {
     pub limits: RawLimits,
     /// See [`ServerConfig::experts`].
     pub experts: Option<Vec<String>>,
+    /// See [`ServerConfig::declared_experts`]: the `[[expert]]` tables (file only).
+    #[serde(default, rename = "expert")]
+    pub declared_experts: Vec<RawExpert>,
+    /// See [`ServerConfig::annotators`] (file only).
+    #[serde(default)]
+    pub annotators: BTreeMap<String, String>,
     /// See [`ServerConfig::environments`].
     pub environments: Option<Vec<String>>,
     /// See [`ServerConfig::public_metrics`].
@@ -533,6 +570,8 @@ impl RawConfig {
         );
         over(&mut self.limits.max_rollouts, other.limits.max_rollouts);
         over(&mut self.experts, other.experts);
+        self.declared_experts.extend(other.declared_experts);
+        self.annotators.extend(other.annotators);
         over(&mut self.environments, other.environments);
         over(&mut self.public_metrics, other.public_metrics);
         self.network.merge(other.network);
@@ -542,6 +581,10 @@ impl RawConfig {
     pub fn into_config(self) -> Result<ServerConfig, ConfigError> {
         let d = ServerConfig::default();
         let dl = d.limits;
+        let mut price_overrides = self.prices.experts;
+        let declared_experts =
+            experts::validate_declared(self.declared_experts, &mut price_overrides)?;
+        let annotators = experts::validate_annotators(self.annotators)?;
         ServerConfig {
             data_dir: self.data_dir.unwrap_or(d.data_dir),
             ledger: self.ledger.filter(|l| l.trim() != "sqlite"),
@@ -551,7 +594,7 @@ impl RawConfig {
             prices: PriceConfig {
                 offline: self.prices.offline.unwrap_or(d.prices.offline),
                 interactive: self.prices.interactive.unwrap_or(d.prices.interactive),
-                experts: self.prices.experts,
+                experts: price_overrides,
             },
             limits: Limits {
                 max_batch: self.limits.max_batch.unwrap_or(dl.max_batch),
@@ -573,6 +616,8 @@ impl RawConfig {
                 max_rollouts: self.limits.max_rollouts.unwrap_or(dl.max_rollouts),
             },
             experts: self.experts,
+            declared_experts,
+            annotators,
             environments: self.environments.unwrap_or_default(),
             public_metrics: self.public_metrics.unwrap_or(d.public_metrics),
             network: self.network.into_config(),

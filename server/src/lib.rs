@@ -5,7 +5,10 @@
 //!   including the dashboard queries.
 //! - [`ledger`]: the [`Ledger`] trait, the embedded [`SqliteLedger`] (WAL, group commit) and the
 //!   [`PostgresLedger`] that several server replicas share.
-//! - [`catalog`]: environments and experts by name ([`Catalog::builtin`] from `stagger_core::registry`).
+//! - [`catalog`]: environments and experts by name ([`Catalog::builtin`] from `stagger_core::registry`,
+//!   [`Catalog::configured`] adding the configuration's `[[expert]]` tables).
+//! - [`experts`]: where labels come from: in process (built-in, ONNX), an expert worker process
+//!   (`expert.v1`), or people through the [`HumanDesk`](experts::HumanDesk) and the annotation page.
 //! - [`auth`]: API keys, bearer parsing, the admin key file.
 //! - `error`: [`ServiceError`], one enum with the category of every failure.
 //! - `state`: [`AppState`], what the adapters share.
@@ -22,6 +25,7 @@ pub mod auth;
 pub mod catalog;
 pub mod config;
 mod error;
+pub mod experts;
 pub mod grpc;
 pub mod http;
 pub mod ledger;

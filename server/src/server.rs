@@ -233,7 +233,7 @@ pub async fn serve(
     }
 }
 
-/// Runs the server with the built-in catalogue on listeners the caller bound (port 0 works), until
+/// Runs the server with the catalogue of the configuration on listeners the caller bound (port 0 works), until
 /// `shutdown` resolves.
 pub async fn run(
     config: ServerConfig,
@@ -241,7 +241,7 @@ pub async fn run(
     http: TcpListener,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServerError> {
-    let catalog = Catalog::configured(config.experts.as_deref(), &config.environments)?;
+    let catalog = Catalog::configured(&config).await?;
     let prepared = prepare(config, catalog).await?;
     serve(prepared.service, grpc, http, shutdown).await
 }
@@ -261,9 +261,9 @@ pub struct LocalServer {
 }
 
 impl LocalServer {
-    /// Starts with the built-in catalogue (filtered by `config.experts`).
+    /// Starts with the catalogue of the configuration ([`Catalog::configured`]).
     pub async fn start(config: ServerConfig) -> Result<Self, ServerError> {
-        let catalog = Catalog::configured(config.experts.as_deref(), &config.environments)?;
+        let catalog = Catalog::configured(&config).await?;
         Self::start_with_catalog(config, catalog).await
     }
 

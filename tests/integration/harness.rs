@@ -212,6 +212,35 @@ pub fn cartpole_states(n: usize, seed: u64) -> Vec<Vec<f32>> {
         .collect()
 }
 
+/// The repository's root.
+pub fn repo_root() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ is inside the repository")
+        .to_path_buf()
+}
+
+/// `.venv/bin/python`, checked to import the Python client, pytest and gymnasium.
+pub fn venv_python() -> std::path::PathBuf {
+    let python = repo_root().join(".venv/bin/python");
+    assert!(
+        python.is_file(),
+        "{} is missing: run scripts/python-env (it makes .venv with the pinned packages and \
+         installs the Python client)",
+        python.display()
+    );
+    let out = std::process::Command::new(&python)
+        .args(["-c", "import stagger_client, pytest, grpc, gymnasium"])
+        .output()
+        .expect("the venv's python runs");
+    assert!(
+        out.status.success(),
+        "the Python client does not import from .venv: run scripts/python-env\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    python
+}
+
 /// Runs `config` as the account with `key` on `url`, on a blocking thread (the learner's gRPC
 /// client drives a runtime of its own).
 pub async fn learn(

@@ -218,39 +218,28 @@ async fn a_wrong_key_is_a_clear_error() {
     }
 }
 
-/// The `stagger-bench` binary, built by cargo for this test's profile (the binary of another
-/// package of the workspace is not built for this crate's tests by itself).
+/// The `stagger-bench` binary that the suite's own build made: `cargo test --workspace` builds the
+/// bench package's binary for that package's CLI tests, in the profile folder above this test's
+/// `deps/`. (Building it here with `cargo build` would resolve other features and rebuild much of
+/// the tree.)
 fn bench_binary() -> std::path::PathBuf {
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let mut cmd = std::process::Command::new(cargo);
-    cmd.args([
-        "build",
-        // The workspace's features, as `cargo test --workspace` built them: no rebuild.
-        "--workspace",
-        "--bin",
-        "stagger-bench",
-        "--message-format=json",
-    ]);
-    if !cfg!(debug_assertions) {
-        cmd.arg("--release");
-    }
-    let out = cmd.output().expect("cargo runs");
+    let exe = std::env::current_exe().expect("the test's path");
+    let profile = exe
+        .parent()
+        .and_then(std::path::Path::parent)
+        .expect("the test runs from target/<profile>/deps");
+    let bin = profile.join(format!("stagger-bench{}", std::env::consts::EXE_SUFFIX));
     assert!(
-        out.status.success(),
-        "cargo build --bin stagger-bench failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
+        bin.is_file(),
+        "{} is missing: run the suite as the README says (`cargo test --workspace` builds it)",
+        bin.display()
     );
-    String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter(|m| m["reason"] == "compiler-artifact" && m["target"]["name"] == "stagger-bench")
-        .find_map(|m| m["executable"].as_str().map(std::path::PathBuf::from))
-        .expect("cargo names the stagger-bench executable")
+    bin
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_binary_runs_a_load_and_reports_json() {
-    let exe = tokio::task::spawn_blocking(bench_binary).await.unwrap();
+    let exe = bench_binary();
     let t = TestServer::start().await;
     let (_, key) = t.account("cli", 1_000_000).await;
     let grpc = t.server().grpc_url();

@@ -1,15 +1,19 @@
 //! Workspace integration tests.
 
 mod admission;
+mod browser;
 mod connections;
 mod dashboard_page;
+mod expert_worker;
 mod faults;
 mod grpc_conveniences;
 mod harness;
 mod hostile;
+mod human_page;
 mod keys;
 mod learner_e2e;
 mod load_tool;
+mod onnx_expert;
 mod python_client;
 mod replicas;
 mod server_grpc;

@@ -16,36 +16,7 @@ use rand::rngs::StdRng;
 use serde_json::{Value, json};
 use stagger_core::{Action, ExpertPolicy, registry, rollout};
 
-use crate::harness::TestServer;
-
-/// The repository's root.
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("tests/ is inside the repository")
-        .to_path_buf()
-}
-
-/// `.venv/bin/python`, checked to import the client and pytest.
-fn venv_python() -> PathBuf {
-    let python = root().join(".venv/bin/python");
-    assert!(
-        python.is_file(),
-        "{} is missing: run scripts/python-env (it makes .venv with the pinned packages and \
-         installs the Python client)",
-        python.display()
-    );
-    let out = Command::new(&python)
-        .args(["-c", "import stagger_client, pytest, grpc, gymnasium"])
-        .output()
-        .expect("the venv's python runs");
-    assert!(
-        out.status.success(),
-        "the Python client does not import from .venv: run scripts/python-env\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    python
-}
+use crate::harness::{TestServer, repo_root as root, venv_python};
 
 /// `n` states the expert of `name` visits (every 7th step of seeded episodes, so they spread over
 /// the episodes) and the expert's actions on them, as JSON.

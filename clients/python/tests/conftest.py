@@ -10,8 +10,9 @@ the real experts) and runs this suite with:
   server serving TLS only, the PEM certificate it serves (self-signed for 127.0.0.1), and the key
   of an account on it.
 
-Without them every test fails, saying so: run
-``cargo test -p stagger-tests --test integration python_client``.
+Without them every test that needs a server fails, saying so: run
+``cargo test -p stagger-tests --test integration python_client``. (The package, worker and ONNX
+tests need none of these fixtures.)
 """
 
 from __future__ import annotations

@@ -30,15 +30,23 @@ def test_the_checked_in_stubs_are_what_the_proto_generates() -> None:
     assert "current" in r.stderr
 
 
-def test_the_check_notices_a_stale_stub(tmp_path: pathlib.Path) -> None:
-    # A copy of the package and the proto with one comment changed in the proto: --check must fail.
+@pytest.mark.parametrize(
+    ("proto", "message", "stale"),
+    [
+        ("annotation/v1/annotation.proto", "message Usage {", "annotation_pb2.py"),
+        ("expert/v1/expert.proto", "message ActResponse {", "expert_pb2.py"),
+    ],
+)
+def test_the_check_notices_a_stale_stub(tmp_path: pathlib.Path, proto: str, message: str, stale: str) -> None:
+    # A copy of the package and the protos with one field added to a message: --check must fail.
     root = tmp_path / "repo"
     (root / "clients").mkdir(parents=True)
     subprocess.run(["cp", "-r", str(PACKAGE), str(root / "clients" / "python")], check=True)
-    proto = root / "proto" / "annotation" / "v1"
-    proto.mkdir(parents=True)
-    text = (PACKAGE.parent.parent / "proto/annotation/v1/annotation.proto").read_text()
-    (proto / "annotation.proto").write_text(text.replace("message Usage {", "message Usage {\n  uint64 extra = 99;"))
+    subprocess.run(["cp", "-r", str(PACKAGE.parent.parent / "proto"), str(root / "proto")], check=True)
+    path = root / "proto" / proto
+    text = path.read_text()
+    assert message in text
+    path.write_text(text.replace(message, message + "\n  uint64 extra = 99;"))
     r = subprocess.run(
         [str(root / "clients/python/generate.sh"), "--check"],
         env={"PYTHON": sys.executable, "PATH": "/usr/bin:/bin"},
@@ -46,7 +54,7 @@ def test_the_check_notices_a_stale_stub(tmp_path: pathlib.Path) -> None:
         text=True,
     )
     assert r.returncode == 1, f"{r.stdout}\n{r.stderr}"
-    assert "stale" in r.stderr and "annotation_pb2.py" in r.stderr
+    assert "stale" in r.stderr and stale in r.stderr
 
 
 def test_the_installed_package_is_this_checkouts() -> None:
@@ -114,8 +122,10 @@ def test_the_wheel_holds_the_typed_package_and_the_stubs(tmp_path: pathlib.Path)
     assert r.returncode == 0, f"{r.stdout}\n{r.stderr}"
     (wheel,) = tmp_path.glob("stagger_client-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
-    for f in ["__init__.py", "client.py", "errors.py", "models.py", "py.typed", "_proto/__init__.py",
-              "_proto/annotation_pb2.py", "_proto/annotation_pb2.pyi", "_proto/annotation_pb2_grpc.py"]:
+    for f in ["__init__.py", "client.py", "errors.py", "models.py", "sb2.py", "worker.py", "py.typed",
+              "_proto/__init__.py", "_proto/annotation_pb2.py", "_proto/annotation_pb2.pyi",
+              "_proto/annotation_pb2_grpc.py", "_proto/expert_pb2.py", "_proto/expert_pb2.pyi",
+              "_proto/expert_pb2_grpc.py"]:
         assert f"stagger_client/{f}" in names, sorted(names)
     metadata = zipfile.ZipFile(wheel).read(
         next(n for n in names if n.endswith(".dist-info/METADATA"))

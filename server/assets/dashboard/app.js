@@ -19,6 +19,7 @@
 
   const state = {
     key: null,
+    admin: false, // signed in with the admin key (sees the human experts too)
     accounts: [],
     account: null, // selected account id
     runs: [],
@@ -100,6 +101,7 @@
     } catch (e) {
       if (e.status !== 403) throw e;
     }
+    state.admin = admin;
     sessionStorage.setItem(KEY_STORAGE, key);
     $("sign-in").hidden = true;
     $("board").hidden = false;
@@ -124,7 +126,11 @@
       state.chart = null;
       state.chartAccount = null;
     }
-    for (const id of ["accounts", "runs", "entries"]) $(id).tBodies[0].replaceChildren();
+    state.admin = false;
+    $("human").hidden = true;
+    for (const id of ["accounts", "runs", "entries", "queues", "annotators"]) {
+      $(id).tBodies[0].replaceChildren();
+    }
     $("board").hidden = true;
     $("sign-out").hidden = true;
     $("sign-in").hidden = false;
@@ -160,6 +166,7 @@
     try {
       const summaries = await api("/v1/dashboard/accounts");
       showAccounts(summaries.accounts);
+      if (state.admin) showHuman(await api("/v1/dashboard/human"));
       if (state.account) {
         await Promise.all([loadRuns(), loadSeries()]);
         await loadEntries();
@@ -175,6 +182,39 @@
         state.again = false;
         setTimeout(tick, 0);
       }
+    }
+  }
+
+  // ---------------------------------------------------------------- human experts
+
+  // The queues of the human experts and the annotators' work (admin only; hidden when the
+  // server has no human expert).
+  function showHuman(stats) {
+    $("human").hidden = stats.queues.length === 0;
+    const queues = $("queues").tBodies[0];
+    queues.replaceChildren();
+    for (const q of stats.queues) {
+      const tr = document.createElement("tr");
+      tr.dataset.expert = q.expert;
+      cell(tr, q.expert, null, "expert");
+      numCell(tr, q.pending, "pending");
+      cell(tr, (q.oldest_waiting_ms / 1000).toFixed(1) + " s", "num", "oldest");
+      numCell(tr, q.labelled, "labelled");
+      numCell(tr, q.expired_requests, "expired");
+      cell(tr, (q.mean_wait_ms / 1000).toFixed(1) + " s", "num", "mean-wait");
+      queues.appendChild(tr);
+    }
+    const annotators = $("annotators").tBodies[0];
+    annotators.replaceChildren();
+    for (const a of stats.annotators) {
+      const tr = document.createElement("tr");
+      tr.dataset.annotator = a.name;
+      cell(tr, a.name, null, "name");
+      numCell(tr, a.labels, "labels");
+      numCell(tr, a.labels_last_minute, "per-minute");
+      cell(tr, a.last_label_ms ? new Date(a.last_label_ms).toLocaleTimeString("en-GB") : "—",
+        null, "last");
+      annotators.appendChild(tr);
     }
   }
 

@@ -37,7 +37,8 @@ async fn main() -> anyhow::Result<()> {
     }
 
     let config = ServerConfig::load(&cli.args, std::env::vars()).context("configuration")?;
-    let catalog = Catalog::configured(config.experts.as_deref(), &config.environments)
+    let catalog = Catalog::configured(&config)
+        .await
         .context("loading experts")?;
     let grpc = tokio::net::TcpListener::bind(config.grpc_addr)
         .await

@@ -29,6 +29,25 @@ impl FromRequestParts<AppState> for Auth {
     }
 }
 
+/// The annotator of `Authorization: Bearer <key>` on the annotation page's endpoints (a key of
+/// the configuration's `[annotators]`, or the admin key as `admin`).
+#[derive(Debug, Clone)]
+pub struct Annotator(pub String);
+
+impl FromRequestParts<AppState> for Annotator {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
+        let header = match parts.headers.get(AUTHORIZATION) {
+            Some(v) => Some(v.to_str().map_err(|_| {
+                ServiceError::Unauthenticated("the authorization header is not ASCII".into())
+            })?),
+            None => None,
+        };
+        Ok(Annotator(state.service.annotator(header)?))
+    }
+}
+
 /// A JSON body (`axum::Json` with [`ApiError`] rejections).
 #[derive(Debug, Clone)]
 pub struct Body<T>(pub T);

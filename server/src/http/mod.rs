@@ -9,7 +9,10 @@
 //! - `extract`: the bearer-key, JSON, query and path extractors (rejections in the error shape).
 //! - [`error`]: the one mapping of failures to statuses and `{"error": {"code", "message"}}`.
 //! - `openapi`: the document's fixed part and the bearer security scheme.
-//! - `page`: the dashboard page `/dashboard` (HTML, CSS, JavaScript inside the binary).
+//! - `human`: `/v1/human`, the annotation page's queue and labels (annotator keys), and
+//!   `/v1/dashboard/human`, the human experts' counters.
+//! - `page`: the dashboard page `/dashboard` and the annotation page `/annotate` (HTML, CSS,
+//!   JavaScript inside the binary).
 //!
 //! Routes are registered with `utoipa-axum`, so the OpenAPI document lists exactly the served
 //! routes. Request metrics are recorded by one middleware, labelled with the route template.
@@ -18,6 +21,7 @@ mod api;
 mod dashboard;
 pub mod error;
 mod extract;
+mod human;
 mod keys;
 mod openapi;
 mod page;
@@ -81,11 +85,16 @@ fn api_router() -> OpenApiRouter<AppState> {
         .routes(routes!(dashboard::account_runs))
         .routes(routes!(dashboard::run))
         .routes(routes!(dashboard::run_entries))
-        .routes(routes!(dashboard::series));
+        .routes(routes!(dashboard::series))
+        .routes(routes!(human::stats))
+        .routes(routes!(human::queue))
+        .routes(routes!(human::label));
     OpenApiRouter::with_openapi(ApiDoc::openapi())
         .nest("/v1", v1)
         .routes(routes!(page::index))
         .routes(routes!(page::asset))
+        .routes(routes!(page::annotate_index))
+        .routes(routes!(page::annotate_asset))
         .routes(routes!(healthz))
         .routes(routes!(readyz))
         .routes(routes!(metrics_text))

@@ -25,36 +25,61 @@ macro_rules! asset {
         Asset {
             name: $name,
             content_type: $type,
-            body: include_bytes!(concat!(
-                env!("CARGO_MANIFEST_DIR"),
-                "/assets/dashboard/",
-                $path
-            )),
+            body: include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/assets/", $path)),
         }
     };
 }
 
-const INDEX: Asset = asset!("index.html", "text/html; charset=utf-8", "index.html");
+const INDEX: Asset = asset!(
+    "index.html",
+    "text/html; charset=utf-8",
+    "dashboard/index.html"
+);
 
 /// The files under `/dashboard/assets/`.
 const ASSETS: &[Asset] = &[
-    asset!("app.js", "text/javascript; charset=utf-8", "app.js"),
-    asset!("app.css", "text/css; charset=utf-8", "app.css"),
+    asset!(
+        "app.js",
+        "text/javascript; charset=utf-8",
+        "dashboard/app.js"
+    ),
+    asset!("app.css", "text/css; charset=utf-8", "dashboard/app.css"),
     asset!(
         "uPlot.iife.min.js",
         "text/javascript; charset=utf-8",
-        "vendor/uplot/uPlot.iife.min.js"
+        "dashboard/vendor/uplot/uPlot.iife.min.js"
     ),
     asset!(
         "uPlot.min.css",
         "text/css; charset=utf-8",
-        "vendor/uplot/uPlot.min.css"
+        "dashboard/vendor/uplot/uPlot.min.css"
     ),
     asset!(
         "uPlot.LICENSE",
         "text/plain; charset=utf-8",
-        "vendor/uplot/LICENSE"
+        "dashboard/vendor/uplot/LICENSE"
     ),
+];
+
+const ANNOTATE_INDEX: Asset = asset!(
+    "index.html",
+    "text/html; charset=utf-8",
+    "annotate/index.html"
+);
+
+/// The files under `/annotate/assets/`.
+const ANNOTATE_ASSETS: &[Asset] = &[
+    asset!(
+        "annotate.js",
+        "text/javascript; charset=utf-8",
+        "annotate/annotate.js"
+    ),
+    asset!(
+        "draw.js",
+        "text/javascript; charset=utf-8",
+        "annotate/draw.js"
+    ),
+    asset!("app.css", "text/css; charset=utf-8", "dashboard/app.css"),
 ];
 
 /// What the page may load and where it may connect: this server only.
@@ -104,7 +129,32 @@ pub async fn index() -> Response {
         (status = 404, description = "No such file", body = super::schema::ErrorBody),
     ))]
 pub async fn asset(Path(file): Path<String>) -> Result<Response, ApiError> {
-    ASSETS
+    find(ASSETS, &file, "dashboard")
+}
+
+/// The annotation page of the human experts: sign in with an annotator's key, then the waiting
+/// states one at a time (their numbers, a drawing for the classic-control tasks) and a control
+/// for the action.
+#[utoipa::path(get, path = "/annotate", tag = "human",
+    responses((status = 200, description = "The annotation page", body = String,
+        content_type = "text/html")))]
+pub async fn annotate_index() -> Response {
+    serve(&ANNOTATE_INDEX)
+}
+
+/// A file of the annotation page.
+#[utoipa::path(get, path = "/annotate/assets/{file}", tag = "human",
+    params(("file" = String, Path, description = "File name")),
+    responses(
+        (status = 200, description = "The file", body = String),
+        (status = 404, description = "No such file", body = super::schema::ErrorBody),
+    ))]
+pub async fn annotate_asset(Path(file): Path<String>) -> Result<Response, ApiError> {
+    find(ANNOTATE_ASSETS, &file, "annotation page")
+}
+
+fn find(assets: &[Asset], file: &str, page: &str) -> Result<Response, ApiError> {
+    assets
         .iter()
         .find(|a| a.name == file)
         .map(serve)
@@ -112,7 +162,7 @@ pub async fn asset(Path(file): Path<String>) -> Result<Response, ApiError> {
             ApiError::new(
                 StatusCode::NOT_FOUND,
                 super::error::NO_ROUTE,
-                format!("the dashboard has no file {file:?}"),
+                format!("the {page} has no file {file:?}"),
             )
         })
 }
@@ -122,43 +172,50 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_page_names_only_files_it_serves() {
-        let html = std::str::from_utf8(INDEX.body).unwrap();
-        let mut named = 0;
-        for part in html.split("/dashboard/assets/").skip(1) {
-            let name = &part[..part.find('"').unwrap()];
-            assert!(
-                ASSETS.iter().any(|a| a.name == name),
-                "index.html names {name}, which is not served"
-            );
-            named += 1;
-        }
-        assert_eq!(named, 4, "two scripts and two style sheets");
-        // No inline script: the content security policy would block it.
-        assert!(!html.contains("<script>"), "inline script in index.html");
-        for (at, _) in html.match_indices(" on") {
-            let rest = &html[at + 3..];
-            let word = rest.len()
-                - rest
-                    .trim_start_matches(|c: char| c.is_ascii_lowercase())
-                    .len();
-            assert!(
-                !rest[word..].starts_with('='),
-                "inline event handler in index.html: {}",
-                &html[at..at + 3 + word]
-            );
+    fn the_pages_name_only_files_they_serve() {
+        for (index, assets, prefix, files) in [
+            (&INDEX, ASSETS, "/dashboard/assets/", 4),
+            (&ANNOTATE_INDEX, ANNOTATE_ASSETS, "/annotate/assets/", 3),
+        ] {
+            let html = std::str::from_utf8(index.body).unwrap();
+            let mut named = 0;
+            for part in html.split(prefix).skip(1) {
+                let name = &part[..part.find('"').unwrap()];
+                assert!(
+                    assets.iter().any(|a| a.name == name),
+                    "{prefix}: the page names {name}, which is not served"
+                );
+                named += 1;
+            }
+            assert_eq!(named, files, "{prefix}: scripts and style sheets");
+            // No inline script: the content security policy would block it.
+            assert!(!html.contains("<script>"), "inline script in {prefix}");
+            for (at, _) in html.match_indices(" on") {
+                let rest = &html[at + 3..];
+                let word = rest.len()
+                    - rest
+                        .trim_start_matches(|c: char| c.is_ascii_lowercase())
+                        .len();
+                assert!(
+                    !rest[word..].starts_with('='),
+                    "inline event handler in {prefix}: {}",
+                    &html[at..at + 3 + word]
+                );
+            }
         }
     }
 
     #[test]
     fn the_key_stays_out_of_urls() {
-        let js = std::str::from_utf8(ASSETS[0].body).unwrap();
-        assert!(js.contains("sessionStorage"));
-        assert!(js.contains("\"Bearer \" + state.key"));
-        assert!(
-            !js.contains("localStorage"),
-            "the key must not outlive the tab"
-        );
-        assert!(!js.contains("?key="), "the key must not go into a URL");
+        for script in [ASSETS[0].body, ANNOTATE_ASSETS[0].body] {
+            let js = std::str::from_utf8(script).unwrap();
+            assert!(js.contains("sessionStorage"));
+            assert!(js.contains("\"Bearer \" + state.key"));
+            assert!(
+                !js.contains("localStorage"),
+                "the key must not outlive the tab"
+            );
+            assert!(!js.contains("?key="), "the key must not go into a URL");
+        }
     }
 }

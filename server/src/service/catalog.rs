@@ -42,8 +42,8 @@ impl Service {
                         name: e.name.clone(),
                         environment: e.environment.clone(),
                         description: e.description.clone(),
-                        observation_space: e.expert.observation_space().clone(),
-                        action_space: e.expert.action_space().clone(),
+                        observation_space: e.observation_space.clone(),
+                        action_space: e.action_space.clone(),
                         default_prices: Prices {
                             offline,
                             interactive,

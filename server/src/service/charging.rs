@@ -11,10 +11,8 @@ use super::idempotency::{
 use super::types::*;
 use super::validate::check_text;
 use crate::error::ServiceError;
+use crate::experts::Labeller;
 use crate::ledger::IdempotencyRecord;
-
-/// States labelled inline; larger batches go to the blocking pool.
-const INLINE_BATCH: usize = 32;
 
 /// Stored response of an annotate request (replayed byte for byte).
 #[derive(serde::Serialize, serde::Deserialize)]
@@ -46,50 +44,51 @@ impl Service {
         }
         let run = self.own_run(caller, &p.run_id).await?;
         let expert = match self.served_expert(&run) {
-            Ok(spec) => spec.expert.clone(),
+            Ok(spec) => spec,
             // The labels of a charged key are stored: they replay without the expert.
             Err(unserved) => return self.replay_without_expert(account, &run, p, unserved).await,
         };
-        let space = expert.observation_space();
         for (index, s) in p.states.iter().enumerate() {
-            space
+            expert
+                .observation_space
                 .check(s)
                 .map_err(|source| ServiceError::InvalidState { index, source })?;
         }
+        let check = match expert.labeller {
+            // Labelling again is cheaper than a round trip to the ledger before it.
+            Labeller::InProcess(_) => KeyCheck::InCharge,
+            // A person's or a worker's time is not spent on a request that cannot be paid for,
+            // nor on a replay: the key and the budget are read first.
+            Labeller::Worker(_) | Labeller::Human(_) => KeyCheck::BeforeWork {
+                least_cost: (p.states.len() as u64)
+                    .saturating_mul(unit_price(&run, AnnotationKind::Interactive)),
+            },
+        };
+        let ask_again = matches!(check, KeyCheck::InCharge);
         let charge = Charge {
             run: &run,
             account,
             kind: AnnotationKind::Interactive,
             key: &p.idempotency_key,
             payload_hash: annotate_hash(&run.run_id, &p.states),
-            // Labelling again is cheaper than a round trip to the ledger before it.
-            check: KeyCheck::InCharge,
+            check,
         };
         let states = p.states;
-        let work = |_left| async move {
+        let labeller = expert.labeller.clone();
+        let action_space = expert.action_space.clone();
+        let run_id = run.run_id.clone();
+        let work = |left: Option<Left>| async move {
             let count = states.len() as u64;
-            let (expert, actions) = if states.len() <= INLINE_BATCH {
-                let actions = expert.act_batch(&states);
-                (expert, actions)
-            } else {
-                tokio::task::spawn_blocking(move || {
-                    let actions = expert.act_batch(&states);
-                    (expert, actions)
-                })
-                .await
-                .map_err(|e| ServiceError::Internal(format!("labelling task failed: {e}")))?
-            };
-            // A label the expert got wrong (a NaN from an extreme state, say) is not an action: it
-            // must never be charged, nor stored as a replay no client could read back.
-            let space = expert.action_space();
-            for (index, action) in actions.iter().enumerate() {
-                space.check_action(action).map_err(|e| {
-                    ServiceError::InvalidArgument(format!(
-                        "the expert cannot label state {index} of the batch (its action is \
-                         invalid: {e}); nothing was charged"
-                    ))
-                })?;
+            if left.is_none() && !ask_again {
+                // A key checked before the work comes without `left` only when it is a replay:
+                // its stored labels answer it (below), nobody is asked twice.
+                return Ok(Work {
+                    value: Vec::new(),
+                    count,
+                    response: Vec::new(),
+                });
             }
+            let actions = labeller.label(&run_id, states, &action_space).await?;
             let stored = StoredAnnotation { actions };
             let response = serde_json::to_vec(&stored)
                 .map_err(|e| ServiceError::Internal(format!("encoding response: {e}")))?;
@@ -136,11 +135,18 @@ impl Service {
             )),
             e => e,
         };
-        let expert = self
-            .served_expert(&run)
-            .map_err(regenerated_by)?
-            .expert
-            .clone();
+        let spec = self.served_expert(&run).map_err(regenerated_by)?;
+        let expert = spec.in_process().cloned().ok_or_else(|| {
+            ServiceError::InvalidArgument(format!(
+                "expert {} is answered by {}: it labels submitted states (annotate) only; \
+                 demonstrations are rolled out by experts that run in the server",
+                spec.name,
+                match spec.labeller {
+                    Labeller::Human(_) => "people",
+                    _ => "a worker process",
+                }
+            ))
+        })?;
         let env = self
             .served_environment(&run)
             .map_err(regenerated_by)?

@@ -18,6 +18,8 @@
 //! - `admin`: accounts and top-ups.
 //! - `keys`: an account's API keys: creating, listing, revoking and rotating them.
 //! - `dashboard`: the read queries of the dashboard endpoints.
+//! - `human`: the annotation page's operations (annotators, the waiting states, labels) and the
+//!   human experts' counters.
 //! - `validate`: input checks shared by the operations, new ids and the clock.
 //! - `demo`: seeded expert rollouts; [`types`]: the plain serde types.
 
@@ -28,6 +30,7 @@ mod catalog;
 mod charging;
 mod dashboard;
 mod demo;
+mod human;
 mod idempotency;
 mod keys;
 mod runs;
@@ -52,6 +55,7 @@ use crate::ledger::{Ledger, RunRecord};
 
 pub use access::KEY_CACHE_TTL;
 pub use demo::episode_seed;
+pub use human::MAX_QUEUE_PAGE;
 pub use types::*;
 pub use validate::now_ms;
 

@@ -5,7 +5,6 @@ use super::types::*;
 use super::validate::{check_credits, check_text, new_id, now_ms};
 use crate::error::ServiceError;
 use crate::ledger::{RunRecord, Scope};
-use stagger_core::Space;
 
 impl Service {
     /// The record of a run, from the cache or else from the ledger (then cached).
@@ -107,14 +106,10 @@ impl Service {
                 // The states are checked against the expert's own space when it labels them, so
                 // observation bounds may differ (Gymnasium 1.x writes infinity where older
                 // versions wrote f32::MAX); the kind and length may not, nor the actions.
-                let same_kind = matches!(
-                    (&env.observation_space, expert.expert.observation_space()),
-                    (Space::Discrete { n: a }, Space::Discrete { n: b }) if a == b
-                ) || matches!(
-                    (&env.observation_space, expert.expert.observation_space()),
-                    (Space::Box { low: a, .. }, Space::Box { low: b, .. }) if a.len() == b.len()
-                );
-                if !same_kind || &env.action_space != expert.expert.action_space() {
+                if !crate::experts::spaces_fit(
+                    (&env.observation_space, &env.action_space),
+                    (&expert.observation_space, &expert.action_space),
+                ) {
                     return Err(ServiceError::InvalidArgument(format!(
                         "expert {:?} does not act in environment {name:?} (spaces differ)",
                         p.expert

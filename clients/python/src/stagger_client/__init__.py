@@ -17,10 +17,17 @@ Failures raise :class:`StaggerError` subclasses carrying the gRPC status code (`
 server's error category (``.category``), e.g. :class:`BudgetExhausted` for RESOURCE_EXHAUSTED.
 Transient failures are retried with the same idempotency key, so a charge is never paid twice.
 The generated protobuf modules are ``stagger_client.annotation_pb2`` and
-``stagger_client.annotation_pb2_grpc`` (``AnnotationStub``, ``AdminStub``).
+``stagger_client.annotation_pb2_grpc`` (``AnnotationStub``, ``AdminStub``), and for the expert
+worker protocol ``stagger_client.expert_pb2`` and ``stagger_client.expert_pb2_grpc``
+(``ExpertWorkerStub``, ``ExpertWorkerServicer``).
+
+The other side of the server is here too: :mod:`stagger_client.worker` serves any Python policy as
+an expert worker the server sells labels of (``serve(act, observation_space, action_space)``, or
+``python -m stagger_client.worker --expert FILE``), and :mod:`stagger_client.sb2` runs the
+repository's trained experts in numpy as the server does.
 """
 
-from ._proto import annotation_pb2, annotation_pb2_grpc
+from ._proto import annotation_pb2, annotation_pb2_grpc, expert_pb2, expert_pb2_grpc
 from .client import NO_RETRIES, Client, RetryPolicy, Run, connect
 from .errors import (
     BudgetExhausted,
@@ -85,4 +92,6 @@ __all__ = [
     "annotation_pb2",
     "annotation_pb2_grpc",
     "connect",
+    "expert_pb2",
+    "expert_pb2_grpc",
 ]

@@ -23,7 +23,7 @@ States = npt.NDArray[np.float32]
 class Space:
     """A space of observations or actions: ``discrete`` (indices ``0..n-1``; as a state, a vector
     of length 1 holding the index) or ``box`` (float32 vectors between ``low`` and ``high``,
-    infinite where unbounded)."""
+    infinite where unbounded). Make one with :meth:`discrete` or :meth:`box`, which check it."""
 
     kind: Literal["discrete", "box"]
     #: Number of values of a discrete space (``None`` for a box).
@@ -37,6 +37,27 @@ class Space:
         return 1 if self.kind == "discrete" or self.low is None else len(self.low)
 
     @staticmethod
+    def discrete(n: int) -> "Space":
+        """``Discrete(n)``: the indices ``0..n-1`` (``n`` at least 1)."""
+        if isinstance(n, bool) or int(n) != n or n < 1:
+            raise ValueError(f"a discrete space needs n >= 1, not {n!r}")
+        return Space("discrete", n=int(n))
+
+    @staticmethod
+    def box(low: npt.ArrayLike, high: npt.ArrayLike) -> "Space":
+        """A box of float32 vectors, ``low <= x <= high`` elementwise; ``-inf``/``inf`` leave a
+        dimension unbounded. ``low`` and ``high`` are 1-D, of the same length (at least 1)."""
+        lo = np.array(low, dtype=np.float32).reshape(-1) if np.ndim(low) <= 1 else None
+        hi = np.array(high, dtype=np.float32).reshape(-1) if np.ndim(high) <= 1 else None
+        if lo is None or hi is None or lo.shape != hi.shape or lo.size == 0:
+            raise ValueError(
+                f"a box needs 1-D low and high of one length, not shapes {np.shape(low)} and {np.shape(high)}"
+            )
+        if np.isnan(lo).any() or np.isnan(hi).any() or (lo > hi).any():
+            raise ValueError(f"a box needs low <= high everywhere, not {lo.tolist()} and {hi.tolist()}")
+        return Space("box", low=lo, high=hi)
+
+    @staticmethod
     def from_pb(m: pb.Space) -> "Space":
         if m.WhichOneof("kind") == "discrete":
             return Space("discrete", n=m.discrete.n)
@@ -45,6 +66,16 @@ class Space:
             low=np.array(m.box.low, dtype=np.float32),
             high=np.array(m.box.high, dtype=np.float32),
         )
+
+    def to_pb(self) -> pb.Space:
+        """The space as the protocol's message (infinite bounds stay infinite)."""
+        if self.kind == "discrete":
+            if self.n is None:
+                raise ValueError("a discrete space without n")
+            return pb.Space(discrete=pb.DiscreteSpace(n=self.n))
+        if self.low is None or self.high is None:
+            raise ValueError("a box space without bounds")
+        return pb.Space(box=pb.BoxSpace(low=self.low.tolist(), high=self.high.tolist()))
 
 
 @dataclass(frozen=True)

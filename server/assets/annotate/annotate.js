@@ -1,0 +1,228 @@
+// The annotation page of the human experts: plain JavaScript over /v1/human. The annotator's key
+// is kept in this tab's session storage and sent as `Authorization: Bearer`; it never goes into a
+// URL. The page shows the oldest waiting state, draws it when its environment has a drawing
+// (draw.js), and sends the chosen action; the learner's request is charged when its last state is
+// labelled, and the next waiting state appears.
+//
+// Page options (query string of /annotate, none of them secret):
+//   refresh=MS   how often the queue is read (default 500, at least 100)
+"use strict";
+
+(function () {
+  const KEY_STORAGE = "stagger.annotate.key";
+  const params = new URLSearchParams(window.location.search);
+  const REFRESH_MS = Math.max(100, Number(params.get("refresh")) || 500);
+  const NAMES = {
+    cartpole: { state: ["cart position", "cart velocity", "pole angle", "pole angular velocity"],
+      actions: ["push left", "push right"] },
+    acrobot: { state: ["cos θ1", "sin θ1", "cos θ2", "sin θ2", "ω1", "ω2"],
+      actions: ["torque −1", "no torque", "torque +1"] },
+    pendulum: { state: ["cos θ", "sin θ", "angular velocity"], actions: ["torque"] },
+    "mountain-car-continuous": { state: ["position", "velocity"], actions: ["force"] },
+  };
+
+  const $ = (id) => document.getElementById(id);
+  const state = { key: null, item: null, timer: null, labels: 0, busy: false };
+
+  class ApiError extends Error {
+    constructor(status, code, message) {
+      super(message);
+      this.status = status;
+      this.code = code;
+    }
+  }
+
+  async function api(path, body) {
+    let response;
+    try {
+      response = await fetch(path, {
+        method: body === undefined ? "GET" : "POST",
+        headers: Object.assign(
+          { Authorization: "Bearer " + state.key, Accept: "application/json" },
+          body === undefined ? {} : { "Content-Type": "application/json" }),
+        body: body === undefined ? undefined : JSON.stringify(body),
+        cache: "no-store",
+        credentials: "omit",
+        referrerPolicy: "no-referrer",
+      });
+    } catch (e) {
+      throw new ApiError(0, "unreachable", "the server does not answer (" + e.message + ")");
+    }
+    const text = await response.text();
+    let parsed = null;
+    try {
+      parsed = text ? JSON.parse(text) : null;
+    } catch (_) {
+      parsed = null;
+    }
+    if (!response.ok) {
+      const err = parsed && parsed.error ? parsed.error : {};
+      throw new ApiError(response.status, err.code || "http_" + response.status,
+        err.message || text || response.statusText);
+    }
+    return parsed;
+  }
+
+  function names(item) {
+    return NAMES[item.environment] || null;
+  }
+
+  function showItem(item) {
+    state.item = item;
+    $("idle").hidden = item !== null;
+    $("item").hidden = item === null;
+    if (item === null) return;
+    $("item").dataset.id = String(item.id);
+    $("item-title").textContent = item.expert + " · " + (item.environment || "no environment") +
+      " · run " + item.run_id + " · state " + (item.index + 1) + " of " + item.of;
+    const known = names(item);
+    const tbody = $("values").querySelector("tbody");
+    tbody.replaceChildren();
+    item.state.forEach((v, i) => {
+      const tr = document.createElement("tr");
+      const a = document.createElement("td");
+      a.textContent = known && known.state[i] ? known.state[i] : "x" + i;
+      const b = document.createElement("td");
+      b.className = "num";
+      b.dataset.value = String(v);
+      b.textContent = Number(v).toFixed(4);
+      tr.append(a, b);
+      tbody.appendChild(tr);
+    });
+    const draw = window.staggerDraw && window.staggerDraw[item.environment];
+    const canvas = $("scene");
+    canvas.hidden = !draw;
+    if (draw) draw(canvas.getContext("2d"), canvas.width, canvas.height, item.state);
+    const space = item.action_space;
+    const buttons = $("discrete-actions");
+    buttons.replaceChildren();
+    $("box-action").hidden = space.type !== "box";
+    buttons.hidden = space.type !== "discrete";
+    if (space.type === "discrete") {
+      $("action-hint").textContent = "one of " + space.n;
+      for (let a = 0; a < space.n; a++) {
+        const button = document.createElement("button");
+        button.type = "button";
+        button.dataset.action = String(a);
+        button.textContent = a + (known && known.actions[a] ? " · " + known.actions[a] : "");
+        button.addEventListener("click", () => send(a));
+        buttons.appendChild(button);
+      }
+    } else {
+      $("action-hint").textContent = space.low.length + " values within the bounds";
+      const inputs = $("box-inputs");
+      inputs.replaceChildren();
+      space.low.forEach((lo, i) => {
+        const hi = space.high[i];
+        const label = document.createElement("label");
+        label.textContent = (known && known.actions[i] ? known.actions[i] : "a" + i) +
+          " [" + (lo === null ? "−∞" : lo) + ", " + (hi === null ? "∞" : hi) + "] ";
+        const input = document.createElement("input");
+        input.type = "number";
+        input.step = "any";
+        input.required = true;
+        input.dataset.dim = String(i);
+        if (lo !== null) input.min = String(lo);
+        if (hi !== null) input.max = String(hi);
+        label.appendChild(input);
+        inputs.appendChild(label);
+      });
+    }
+    $("expires").textContent = "Its request gives up in " +
+      Math.round(item.expires_in_ms / 1000) + " s.";
+  }
+
+  async function send(action) {
+    if (!state.item || state.busy) return;
+    state.busy = true;
+    const id = state.item.id;
+    try {
+      await api("/v1/human/items/" + id + "/label", { action: action });
+      state.labels += 1;
+      $("done").dataset.labels = String(state.labels);
+      $("done").textContent = "You labelled " + state.labels + " state" +
+        (state.labels === 1 ? "" : "s") + " in this tab.";
+      $("desk-error").textContent = "";
+    } catch (e) {
+      // Labelled by someone else, or expired: the queue read below moves on.
+      $("desk-error").textContent = e.message;
+      if (e.status === 401) return signOut("the key is no longer accepted: " + e.message);
+    } finally {
+      state.busy = false;
+    }
+    await refresh();
+  }
+
+  async function refresh() {
+    if (!state.key) return;
+    try {
+      const queue = await api("/v1/human/queue?limit=20");
+      $("who").textContent = "annotator " + queue.annotator;
+      $("queue-size").dataset.pending = String(queue.items.length);
+      $("queue-size").textContent = queue.items.length + " waiting";
+      const first = queue.items.length ? queue.items[0] : null;
+      if (!first || !state.item || first.id !== state.item.id) showItem(first);
+      else $("expires").textContent = "Its request gives up in " +
+        Math.round(first.expires_in_ms / 1000) + " s.";
+      return queue;
+    } catch (e) {
+      if (e.status === 401) signOut(e.message);
+      else $("desk-error").textContent = e.message;
+      return null;
+    }
+  }
+
+  function schedule() {
+    clearTimeout(state.timer);
+    state.timer = setTimeout(async () => {
+      if (!state.busy) await refresh();
+      if (state.key) schedule();
+    }, REFRESH_MS);
+  }
+
+  async function signIn(key) {
+    state.key = key;
+    const queue = await refresh();
+    if (!queue) {
+      // Refused (refresh signed out and said why) or another failure, said here.
+      if (state.key) signOut($("desk-error").textContent);
+      return;
+    }
+    sessionStorage.setItem(KEY_STORAGE, key);
+    $("sign-in").hidden = true;
+    $("desk").hidden = false;
+    $("sign-out").hidden = false;
+    schedule();
+  }
+
+  function signOut(message) {
+    clearTimeout(state.timer);
+    state.key = null;
+    state.item = null;
+    sessionStorage.removeItem(KEY_STORAGE);
+    $("desk").hidden = true;
+    $("sign-out").hidden = true;
+    $("sign-in").hidden = false;
+    $("who").textContent = "";
+    $("queue-size").textContent = "";
+    $("sign-in-error").textContent = message || "";
+  }
+
+  $("sign-in-form").addEventListener("submit", async (event) => {
+    event.preventDefault();
+    const key = $("key").value.trim();
+    $("key").value = "";
+    $("sign-in-error").textContent = "";
+    if (key) await signIn(key);
+  });
+  $("sign-out").addEventListener("click", () => signOut(""));
+  $("box-action").addEventListener("submit", (event) => {
+    event.preventDefault();
+    const values = Array.from($("box-inputs").querySelectorAll("input"))
+      .map((input) => Number(input.value));
+    send(values);
+  });
+
+  const saved = sessionStorage.getItem(KEY_STORAGE);
+  if (saved) signIn(saved);
+})();

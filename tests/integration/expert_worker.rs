@@ -1,0 +1,310 @@
+//! Expert workers (`expert.v1`): the repository's Python reference worker (`python -m
+//! stagger_client.worker`, serving the CartPole expert from its safetensors file in numpy) behind
+//! a real server, a learner run whose every label comes from it, reconciled with the ledger; and
+//! workers that fail on purpose (`clients/python/tests/bad_worker.py`): down, slow past the
+//! deadline, too few actions, an action of the wrong kind or outside the space, an exception, a
+//! wrong space at start. Every failure refuses the request (UNAVAILABLE or INTERNAL over gRPC, 503
+//! or 500 over HTTP) and charges nothing.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+
+use stagger_learner::{Algo, RunConfig, StopReason};
+use stagger_proto::v1 as pb;
+use stagger_server::ServerConfig;
+use stagger_server::config::{DeclaredExpert, ExpertSource};
+
+use crate::harness::{TestServer, annotate, cartpole_states, learn, repo_root, usage, venv_python};
+
+/// A worker process, killed when dropped.
+struct Worker {
+    child: Child,
+    address: String,
+}
+
+impl Drop for Worker {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Worker {
+    /// Starts `args` under the venv's Python and waits for its `listening on HOST:PORT` line.
+    fn start(args: &[&str]) -> Self {
+        let mut child = Command::new(venv_python())
+            .args(args)
+            .current_dir(repo_root())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("the worker starts");
+        let stdout = child.stdout.take().expect("stdout");
+        let mut line = String::new();
+        BufReader::new(stdout)
+            .read_line(&mut line)
+            .expect("the worker prints where it listens");
+        let address = line
+            .trim()
+            .strip_prefix("listening on ")
+            .unwrap_or_else(|| panic!("unexpected first line from the worker: {line:?}"))
+            .to_owned();
+        Self {
+            child,
+            address: format!("http://{address}"),
+        }
+    }
+
+    /// The reference worker serving the CartPole expert.
+    fn cartpole() -> Self {
+        Self::start(&[
+            "-m",
+            "stagger_client.worker",
+            "--expert",
+            "core/experts/CartPole-v1.safetensors",
+            "--port",
+            "0",
+        ])
+    }
+
+    /// A cartpole-shaped worker that answers wrongly in the way `fault` says.
+    fn faulty(fault: &str) -> Self {
+        Self::start(&[
+            "clients/python/tests/bad_worker.py",
+            "--fault",
+            fault,
+            "--port",
+            "0",
+            "--delay-ms",
+            "3000",
+        ])
+    }
+}
+
+/// A worker expert acting in cartpole.
+fn declared(name: &str, address: &str, deadline_ms: u64) -> DeclaredExpert {
+    DeclaredExpert {
+        name: name.into(),
+        environment: Some("cartpole".into()),
+        description: None,
+        observation_space: None,
+        action_space: None,
+        source: ExpertSource::Worker {
+            address: address.into(),
+            deadline_ms,
+        },
+    }
+}
+
+async fn open(c: &mut crate::harness::Client, expert: &str) -> String {
+    c.open_run(pb::OpenRunRequest {
+        expert: expert.into(),
+        ..Default::default()
+    })
+    .await
+    .expect("open run")
+    .into_inner()
+    .run_id
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_learner_run_labelled_by_the_python_worker_reconciles_with_the_ledger() {
+    let worker = Worker::cartpole();
+    let ts = TestServer::start_with(|c| {
+        c.declared_experts = vec![declared("cartpole-worker", &worker.address, 5_000)];
+        c.prices.interactive = 2;
+    })
+    .await;
+    let (_, key) = ts.account("worker-user", 10_000).await;
+
+    // The catalogue lists it with the worker's own description and the environment's spaces.
+    let mut c = ts.client(Some(&key)).await;
+    let catalog = c
+        .list_catalog(pb::ListCatalogRequest {})
+        .await
+        .unwrap()
+        .into_inner();
+    let listed = catalog
+        .experts
+        .iter()
+        .find(|e| e.name == "cartpole-worker")
+        .expect("listed");
+    assert_eq!(listed.environment, "cartpole");
+    assert!(
+        listed.description.contains("expert worker at"),
+        "{listed:?}"
+    );
+
+    // Its labels are the built-in expert's, charged at the run's price.
+    let states = cartpole_states(40, 7);
+    let run = open(&mut c, "cartpole-worker").await;
+    let got = annotate(&mut c, &run, "w-1", &states).await.unwrap();
+    let builtin = stagger_core::registry::make_expert("cartpole")
+        .unwrap()
+        .act_batch(&states);
+    let want: Vec<u32> = builtin.iter().map(|a| a.index() as u32).collect();
+    let actions: Vec<u32> = got
+        .actions
+        .iter()
+        .map(|a| match a.kind {
+            Some(pb::action::Kind::Discrete(d)) => d,
+            ref other => panic!("not a discrete action: {other:?}"),
+        })
+        .collect();
+    assert_eq!(actions, want);
+    assert_eq!(got.charged, 80);
+    // A replay answers from the ledger without asking the worker.
+    let again = annotate(&mut c, &run, "w-1", &states).await.unwrap();
+    assert!(again.replayed && again.charged == 80 && again.actions == got.actions);
+    let u = usage(&mut c, &run).await;
+    assert_eq!((u.spent, u.interactive_count), (80, 40));
+
+    // Demonstrations need an expert that runs in the server: refused, nothing charged.
+    let e = c
+        .demonstrate(pb::DemonstrateRequest {
+            run_id: run.clone(),
+            idempotency_key: "d-1".into(),
+            episodes: 1,
+            seed: 0,
+            ..Default::default()
+        })
+        .await
+        .map(|_| ())
+        .unwrap_err();
+    assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+    assert!(e.message().contains("worker"), "{e:?}");
+    assert_eq!(usage(&mut c, &run).await.spent, 80);
+
+    // A whole learner run (Stagger: one query per rollout) whose labels all come from the worker.
+    let mut config = RunConfig::new(Algo::Stagger, "cartpole", "mlp", 120, 3);
+    config.expert = Some("cartpole-worker".into());
+    config.eval.every = 60;
+    config.eval.episodes = 3;
+    let r = learn(ts.server().grpc_url(), key.clone(), config)
+        .await
+        .expect("the run");
+    r.check_usage()
+        .expect("the learner's tally equals the ledger's usage");
+    assert_eq!(r.stop, StopReason::BudgetSpent);
+    assert_eq!((r.tally.interactive, r.tally.offline), (60, 0));
+    let mut c = ts.client(Some(&key)).await;
+    let u = usage(&mut c, &r.run_id).await;
+    assert_eq!(
+        (u.spent, u.interactive_count, u.interactive_cost),
+        (120, 60, 120)
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_worker_failure_refuses_the_request_and_charges_nothing() {
+    let faults = [
+        ("slow", tonic::Code::Unavailable, "did not answer within"),
+        ("wrong-count", tonic::Code::Internal, "actions for"),
+        (
+            "wrong-kind",
+            tonic::Code::Internal,
+            "not in its action space",
+        ),
+        (
+            "out-of-range",
+            tonic::Code::Internal,
+            "not in its action space",
+        ),
+        ("raise", tonic::Code::Internal, "expert worker"),
+    ];
+    let workers: Vec<Worker> = faults.iter().map(|(f, ..)| Worker::faulty(f)).collect();
+    let down = Worker::cartpole();
+    let down_address = down.address.clone();
+    let ts = TestServer::start_with(|c| {
+        c.declared_experts = faults
+            .iter()
+            .zip(&workers)
+            .map(|((f, ..), w)| declared(f, &w.address, 1_000))
+            .chain([declared("down", &down_address, 1_000)])
+            .collect();
+    })
+    .await;
+    // It served when the server started; now it is gone.
+    drop(down);
+    let (_, key) = ts.account("faults", 1_000).await;
+    let mut c = ts.client(Some(&key)).await;
+    let states = cartpole_states(4, 1);
+    let expected =
+        faults
+            .iter()
+            .copied()
+            .chain([("down", tonic::Code::Unavailable, "expert worker down")]);
+    for (name, code, says) in expected {
+        let run = open(&mut c, name).await;
+        let e = annotate(&mut c, &run, &format!("{name}-1"), &states)
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), code, "{name}: {e:?}");
+        assert!(e.message().contains(says), "{name}: {e:?}");
+        assert!(e.message().contains("nothing was charged"), "{name}: {e:?}");
+        let u = usage(&mut c, &run).await;
+        assert_eq!((u.spent, u.interactive_count), (0, 0), "{name}");
+    }
+
+    // Over HTTP the same failures are 503 and 500 with the error body, and charge nothing.
+    let http = reqwest::Client::new();
+    let base = ts.server().http_url();
+    for (name, status) in [("slow", 503), ("wrong-count", 500)] {
+        let run = open(&mut c, name).await;
+        let r = http
+            .post(format!("{base}/v1/runs/{run}/annotate"))
+            .bearer_auth(&key)
+            .json(&serde_json::json!({
+                "idempotency_key": format!("{name}-http"),
+                "states": states,
+            }))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status().as_u16(), status, "{name}");
+        let body: serde_json::Value = r.json().await.unwrap();
+        assert!(body["error"]["message"].is_string(), "{body}");
+        assert_eq!(usage(&mut c, &run).await.spent, 0, "{name}");
+    }
+    let account = c
+        .get_usage(pb::GetUsageRequest {
+            run_id: String::new(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(account.spent, 0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_worker_that_does_not_fit_stops_the_server_at_start() {
+    let wrong = Worker::faulty("wrong-space");
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = ServerConfig::with_data_dir(dir.path());
+    config.declared_experts = vec![declared("wrong", &wrong.address, 1_000)];
+    let e = stagger_server::LocalServer::start(config.clone())
+        .await
+        .expect_err("a worker of another space is refused");
+    let text = e.to_string();
+    assert!(
+        text.contains("\"wrong\"") && text.contains("Box(5)") && text.contains("Box(4)"),
+        "{text}"
+    );
+    // Nobody listening there: a clear error at start too.
+    let closed = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = closed.local_addr().unwrap().port();
+    drop(closed);
+    config.declared_experts = vec![declared(
+        "nobody",
+        &format!("http://127.0.0.1:{port}"),
+        1_000,
+    )];
+    let text = stagger_server::LocalServer::start(config)
+        .await
+        .expect_err("no worker there")
+        .to_string();
+    assert!(
+        text.contains("\"nobody\"") && text.contains("cannot reach"),
+        "{text}"
+    );
+}
