@@ -253,27 +253,6 @@ impl OnnxExpert {
         }
     }
 
-    fn action_of(&self, y: &[f32]) -> Action {
-        match &self.action_space {
-            Space::Discrete { .. } => {
-                let mut best = 0;
-                for (j, v) in y.iter().enumerate() {
-                    // Strictly greater keeps the first index on ties, as the sb2 experts do.
-                    if *v > y[best] {
-                        best = j;
-                    }
-                }
-                Action::Discrete(best)
-            }
-            Space::Box { low, high } => Action::Continuous(
-                y.iter()
-                    .zip(low.iter().zip(high))
-                    .map(|(v, (lo, hi))| v.clamp(*lo, *hi))
-                    .collect(),
-            ),
-        }
-    }
-
     /// The model's raw outputs (scores or means) on a batch of states, for tests and tools.
     pub fn outputs(&self, states: &[Vec<f32>]) -> Result<Vec<Vec<f32>>, OnnxError> {
         let flat: Vec<f32> = states.iter().flatten().copied().collect();
@@ -308,7 +287,10 @@ impl Expert for OnnxExpert {
 
     fn try_act_batch(&self, states: &[Vec<f32>]) -> Result<Vec<Action>, String> {
         let rows = self.outputs(states).map_err(|e| e.to_string())?;
-        Ok(rows.iter().map(|y| self.action_of(y)).collect())
+        Ok(rows
+            .iter()
+            .map(|y| Action::from_output(&self.action_space, y))
+            .collect())
     }
 }
 

@@ -73,8 +73,6 @@ pub struct MlpExpert {
     net: Network,
     head: Head,
     log_std: Option<Vec<f32>>,
-    action_low: Vec<f32>,
-    action_high: Vec<f32>,
     time_feature_max_steps: Option<usize>,
     observation_space: Space,
     action_space: Space,
@@ -260,7 +258,7 @@ impl MlpExpert {
             high: obs_high,
         };
 
-        let (action_space, action_low, action_high, log_std) = match head {
+        let (action_space, log_std) = match head {
             Head::Categorical => {
                 if meta(&m, "action_space")? != "discrete" {
                     return Err(bad(
@@ -277,7 +275,7 @@ impl MlpExpert {
                         format!("must equal act_dim = {act_dim}"),
                     ));
                 }
-                (Space::Discrete { n }, Vec::new(), Vec::new(), None)
+                (Space::Discrete { n }, None)
             }
             Head::Gaussian => {
                 if meta(&m, "action_space")? != "box" {
@@ -308,15 +306,7 @@ impl MlpExpert {
                     ));
                 }
                 let log_std = tensor(&st, "logstd", &[act_dim])?;
-                (
-                    Space::Box {
-                        low: low.clone(),
-                        high: high.clone(),
-                    },
-                    low,
-                    high,
-                    Some(log_std),
-                )
+                (Space::Box { low, high }, Some(log_std))
             }
         };
 
@@ -324,8 +314,6 @@ impl MlpExpert {
             net: Network::new(layers, norm),
             head,
             log_std,
-            action_low,
-            action_high,
             time_feature_max_steps,
             observation_space,
             action_space,
@@ -378,24 +366,8 @@ impl MlpExpert {
 
     /// The deterministic action for one network output.
     fn action_of(&self, y: &[f32]) -> Action {
-        match self.head {
-            Head::Categorical => {
-                let mut best = 0;
-                for (j, v) in y.iter().enumerate() {
-                    // Strictly greater keeps the first index on ties.
-                    if *v > y[best] {
-                        best = j;
-                    }
-                }
-                Action::Discrete(best)
-            }
-            Head::Gaussian => Action::Continuous(
-                y.iter()
-                    .zip(self.action_low.iter().zip(&self.action_high))
-                    .map(|(v, (lo, hi))| v.clamp(*lo, *hi))
-                    .collect(),
-            ),
-        }
+        // The head decided the action space: categorical scores, or a Gaussian mean in a box.
+        Action::from_output(&self.action_space, y)
     }
 
     /// Deterministic actions of a batch stored row-major in `inputs`.

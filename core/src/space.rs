@@ -200,6 +200,30 @@ pub enum Action {
 }
 
 impl Action {
+    /// The deterministic action of a policy's output `y` in `space`: for a discrete space the
+    /// argmax of the scores (the first index on ties), for a box the values clipped to its bounds
+    /// (a Gaussian policy's mean). The trained experts (safetensors and ONNX) act this way.
+    pub fn from_output(space: &Space, y: &[f32]) -> Action {
+        match space {
+            Space::Discrete { .. } => {
+                let mut best = 0;
+                for (j, v) in y.iter().enumerate() {
+                    // Strictly greater keeps the first index on ties.
+                    if *v > y[best] {
+                        best = j;
+                    }
+                }
+                Action::Discrete(best)
+            }
+            Space::Box { low, high } => Action::Continuous(
+                y.iter()
+                    .zip(low.iter().zip(high))
+                    .map(|(v, (lo, hi))| v.clamp(*lo, *hi))
+                    .collect(),
+            ),
+        }
+    }
+
     /// The discrete index; panics on a continuous action (a programming error: spaces are checked
     /// before actions reach an environment).
     pub fn index(&self) -> usize {

@@ -133,3 +133,12 @@ pub async fn visible(b: &Browser, id: &str) -> bool {
     .as_bool()
     .unwrap()
 }
+
+/// The text of the element of `css` once it has some (waits up to 15 s).
+pub async fn text_of(b: &Browser, css: &str) -> String {
+    eventually(&format!("text in {css}"), || async {
+        let t = b.find(Locator::Css(css)).await.ok()?.text().await.ok()?;
+        (!t.is_empty()).then_some(t)
+    })
+    .await
+}

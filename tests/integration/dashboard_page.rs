@@ -10,7 +10,7 @@ use futures::StreamExt;
 use serde_json::json;
 use stagger_proto::v1 as pb;
 
-use crate::browser::{Driver, browser, click, eventually, js, sign_in, visible};
+use crate::browser::{Driver, browser, click, eventually, js, sign_in, text_of, visible};
 use crate::harness::{Client, TestServer, annotate, cartpole_states, usage};
 
 /// The `data-value` numbers of the account row `account`, by field.
@@ -97,17 +97,7 @@ async fn the_dashboard_page_shows_the_ledger_live_in_a_browser() {
 
     // A wrong key is refused and shows nothing.
     sign_in(&b, "sk_not_a_key").await;
-    let refused = eventually("the refusal", || async {
-        let t = b
-            .find(Locator::Css("#sign-in-error"))
-            .await
-            .ok()?
-            .text()
-            .await
-            .ok()?;
-        (!t.is_empty()).then_some(t)
-    })
-    .await;
+    let refused = text_of(&b, "#sign-in-error").await;
     assert!(refused.contains("refused"), "{refused}");
     assert!(!visible(&b, "board").await);
     assert_eq!(

@@ -14,7 +14,10 @@ use stagger_proto::v1 as pb;
 use stagger_server::ServerConfig;
 use stagger_server::config::{DeclaredExpert, ExpertSource};
 
-use crate::harness::{TestServer, annotate, cartpole_states, learn, repo_root, usage, venv_python};
+use crate::harness::{
+    TestServer, annotate, cartpole_states, discrete, learn, open_run_of, repo_root, usage,
+    venv_python,
+};
 
 /// A worker process, killed when dropped.
 struct Worker {
@@ -96,17 +99,6 @@ fn declared(name: &str, address: &str, deadline_ms: u64) -> DeclaredExpert {
     }
 }
 
-async fn open(c: &mut crate::harness::Client, expert: &str) -> String {
-    c.open_run(pb::OpenRunRequest {
-        expert: expert.into(),
-        ..Default::default()
-    })
-    .await
-    .expect("open run")
-    .into_inner()
-    .run_id
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_learner_run_labelled_by_the_python_worker_reconciles_with_the_ledger() {
     let worker = Worker::cartpole();
@@ -137,21 +129,13 @@ async fn a_learner_run_labelled_by_the_python_worker_reconciles_with_the_ledger(
 
     // Its labels are the built-in expert's, charged at the run's price.
     let states = cartpole_states(40, 7);
-    let run = open(&mut c, "cartpole-worker").await;
+    let run = open_run_of(&mut c, "cartpole-worker").await;
     let got = annotate(&mut c, &run, "w-1", &states).await.unwrap();
     let builtin = stagger_core::registry::make_expert("cartpole")
         .unwrap()
         .act_batch(&states);
     let want: Vec<u32> = builtin.iter().map(|a| a.index() as u32).collect();
-    let actions: Vec<u32> = got
-        .actions
-        .iter()
-        .map(|a| match a.kind {
-            Some(pb::action::Kind::Discrete(d)) => d,
-            ref other => panic!("not a discrete action: {other:?}"),
-        })
-        .collect();
-    assert_eq!(actions, want);
+    assert_eq!(discrete(&got.actions), want);
     assert_eq!(got.charged, 80);
     // A replay answers from the ledger without asking the worker.
     let again = annotate(&mut c, &run, "w-1", &states).await.unwrap();
@@ -235,7 +219,7 @@ async fn every_worker_failure_refuses_the_request_and_charges_nothing() {
             .copied()
             .chain([("down", tonic::Code::Unavailable, "expert worker down")]);
     for (name, code, says) in expected {
-        let run = open(&mut c, name).await;
+        let run = open_run_of(&mut c, name).await;
         let e = annotate(&mut c, &run, &format!("{name}-1"), &states)
             .await
             .unwrap_err();
@@ -250,7 +234,7 @@ async fn every_worker_failure_refuses_the_request_and_charges_nothing() {
     let http = reqwest::Client::new();
     let base = ts.server().http_url();
     for (name, status) in [("slow", 503), ("wrong-count", 500)] {
-        let run = open(&mut c, name).await;
+        let run = open_run_of(&mut c, name).await;
         let r = http
             .post(format!("{base}/v1/runs/{run}/annotate"))
             .bearer_auth(&key)

@@ -187,6 +187,29 @@ pub async fn annotate(
     .map(|r| r.into_inner())
 }
 
+/// Opens a run of `expert` (in its own environment) and returns its id.
+pub async fn open_run_of(c: &mut Client, expert: &str) -> String {
+    c.open_run(pb::OpenRunRequest {
+        expert: expert.into(),
+        ..Default::default()
+    })
+    .await
+    .expect("open run")
+    .into_inner()
+    .run_id
+}
+
+/// The indices of discrete actions (panics on a continuous one).
+pub fn discrete(actions: &[pb::Action]) -> Vec<u32> {
+    actions
+        .iter()
+        .map(|a| match a.kind {
+            Some(pb::action::Kind::Discrete(d)) => d,
+            ref other => panic!("not a discrete action: {other:?}"),
+        })
+        .collect()
+}
+
 /// The usage of a run (`""`: of the caller's account).
 pub async fn usage(c: &mut Client, run: &str) -> pb::Usage {
     c.get_usage(pb::GetUsageRequest { run_id: run.into() })

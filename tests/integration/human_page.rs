@@ -14,8 +14,8 @@ use stagger_core::registry;
 use stagger_proto::v1 as pb;
 use stagger_server::config::{DeclaredExpert, ExpertSource};
 
-use crate::browser::{Driver, browser, click, eventually, js, sign_in, visible};
-use crate::harness::{Client, TestServer, annotate, cartpole_states, usage};
+use crate::browser::{Driver, browser, click, eventually, js, sign_in, text_of, visible};
+use crate::harness::{TestServer, annotate, cartpole_states, discrete, open_run_of, usage};
 
 const ALICE_KEY: &str = "alice-annotator-key-0001";
 
@@ -28,17 +28,6 @@ fn human(name: &str, environment: &str, deadline_ms: u64) -> DeclaredExpert {
         action_space: None,
         source: ExpertSource::Human { deadline_ms },
     }
-}
-
-async fn open(c: &mut Client, expert: &str) -> String {
-    c.open_run(pb::OpenRunRequest {
-        expert: expert.into(),
-        ..Default::default()
-    })
-    .await
-    .expect("open run")
-    .into_inner()
-    .run_id
 }
 
 /// The waiting state the page shows: (item id, values), once it shows one other than `after`.
@@ -92,7 +81,7 @@ async fn people_label_on_the_annotation_page_and_the_learner_gets_their_actions(
 
     // The learner asks about three states; the request waits for people.
     let states = cartpole_states(3, 5);
-    let run = open(&mut c, "cartpole-people").await;
+    let run = open_run_of(&mut c, "cartpole-people").await;
     let asking = {
         let mut c = c.clone();
         let (run, states) = (run.clone(), states.clone());
@@ -106,26 +95,12 @@ async fn people_label_on_the_annotation_page_and_the_learner_gets_their_actions(
         .unwrap();
     // A wrong key is refused and shows nothing.
     sign_in(&b, "not-an-annotator-key").await;
-    let error = eventually("the sign-in error", || async {
-        let t = b
-            .find(Locator::Css("#sign-in-error"))
-            .await
-            .ok()?
-            .text()
-            .await
-            .ok()?;
-        (!t.is_empty()).then_some(t)
-    })
-    .await;
+    let error = text_of(&b, "#sign-in-error").await;
     assert!(error.contains("annotator"), "{error}");
     assert!(!visible(&b, "desk").await);
 
     sign_in(&b, ALICE_KEY).await;
-    let who = eventually("the annotator's name", || async {
-        let t = b.find(Locator::Css("#who")).await.ok()?.text().await.ok()?;
-        (!t.is_empty()).then_some(t)
-    })
-    .await;
+    let who = text_of(&b, "#who").await;
     assert_eq!(who, "annotator alice");
     assert_eq!(
         js(&b, "return sessionStorage.getItem('stagger.annotate.key');").await,
@@ -182,15 +157,7 @@ async fn people_label_on_the_annotation_page_and_the_learner_gets_their_actions(
         .await
         .unwrap()
         .expect("the learner's request completes");
-    let got: Vec<u32> = answer
-        .actions
-        .iter()
-        .map(|a| match a.kind {
-            Some(pb::action::Kind::Discrete(d)) => d,
-            ref other => panic!("not discrete: {other:?}"),
-        })
-        .collect();
-    assert_eq!(got, pressed);
+    assert_eq!(discrete(&answer.actions), pressed);
     assert_eq!(answer.charged, 9);
     let u = usage(&mut c, &run).await;
     assert_eq!((u.spent, u.interactive_count), (9, 3));
@@ -212,7 +179,7 @@ async fn people_label_on_the_annotation_page_and_the_learner_gets_their_actions(
     );
 
     // A box action: the person types a torque; one outside the bounds is refused first.
-    let prun = open(&mut c, "pendulum-people").await;
+    let prun = open_run_of(&mut c, "pendulum-people").await;
     let pstate = vec![1.0f32, 0.0, 0.5];
     let asking = {
         let mut c = c.clone();
@@ -246,7 +213,7 @@ async fn people_label_on_the_annotation_page_and_the_learner_gets_their_actions(
     assert_eq!(usage(&mut c, &prun).await.spent, 3);
 
     // Nobody answers within the deadline: refused, nothing charged, the state leaves the queue.
-    let irun = open(&mut c, "impatient-people").await;
+    let irun = open_run_of(&mut c, "impatient-people").await;
     let e = annotate(&mut c, &irun, "people-3", &states[..1])
         .await
         .unwrap_err();
@@ -257,7 +224,7 @@ async fn people_label_on_the_annotation_page_and_the_learner_gets_their_actions(
     // A request that cannot be paid for is refused before anyone is asked.
     let (_, poor) = ts.account("poor", 2).await;
     let mut p = ts.client(Some(&poor)).await;
-    let prun2 = open(&mut p, "cartpole-people").await;
+    let prun2 = open_run_of(&mut p, "cartpole-people").await;
     let e = annotate(&mut p, &prun2, "poor-1", &states[..1])
         .await
         .unwrap_err();

@@ -19,7 +19,7 @@ use stagger_proto::v1 as pb;
 use stagger_server::ServerConfig;
 use stagger_server::config::{DeclaredExpert, ExpertSource};
 
-use crate::harness::{TestServer, annotate, cartpole_states, repo_root, usage};
+use crate::harness::{TestServer, annotate, cartpole_states, open_run_of, repo_root, usage};
 
 fn onnx_file(name: &str) -> PathBuf {
     repo_root().join("core/experts/onnx").join(name)
@@ -178,26 +178,10 @@ async fn a_declared_onnx_expert_serves_and_charges_like_a_built_in_one() {
     .await;
     let (_, key) = ts.account("onnx", 10_000).await;
     let mut c = ts.client(Some(&key)).await;
-    let run = c
-        .open_run(pb::OpenRunRequest {
-            expert: "cartpole-onnx".into(),
-            ..Default::default()
-        })
-        .await
-        .unwrap()
-        .into_inner()
-        .run_id;
+    let run = open_run_of(&mut c, "cartpole-onnx").await;
     let states = cartpole_states(50, 4);
     let got = annotate(&mut c, &run, "o-1", &states).await.unwrap();
-    let builtin = c
-        .open_run(pb::OpenRunRequest {
-            expert: "cartpole".into(),
-            ..Default::default()
-        })
-        .await
-        .unwrap()
-        .into_inner()
-        .run_id;
+    let builtin = open_run_of(&mut c, "cartpole").await;
     let want = annotate(&mut c, &builtin, "b-1", &states).await.unwrap();
     assert_eq!(got.actions, want.actions);
     assert_eq!(got.charged, 100);

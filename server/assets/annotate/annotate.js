@@ -24,44 +24,8 @@
   const $ = (id) => document.getElementById(id);
   const state = { key: null, item: null, timer: null, labels: 0, busy: false };
 
-  class ApiError extends Error {
-    constructor(status, code, message) {
-      super(message);
-      this.status = status;
-      this.code = code;
-    }
-  }
-
-  async function api(path, body) {
-    let response;
-    try {
-      response = await fetch(path, {
-        method: body === undefined ? "GET" : "POST",
-        headers: Object.assign(
-          { Authorization: "Bearer " + state.key, Accept: "application/json" },
-          body === undefined ? {} : { "Content-Type": "application/json" }),
-        body: body === undefined ? undefined : JSON.stringify(body),
-        cache: "no-store",
-        credentials: "omit",
-        referrerPolicy: "no-referrer",
-      });
-    } catch (e) {
-      throw new ApiError(0, "unreachable", "the server does not answer (" + e.message + ")");
-    }
-    const text = await response.text();
-    let parsed = null;
-    try {
-      parsed = text ? JSON.parse(text) : null;
-    } catch (_) {
-      parsed = null;
-    }
-    if (!response.ok) {
-      const err = parsed && parsed.error ? parsed.error : {};
-      throw new ApiError(response.status, err.code || "http_" + response.status,
-        err.message || text || response.statusText);
-    }
-    return parsed;
-  }
+  // The key goes only into the Authorization header (api.js).
+  const api = (path, body) => window.StaggerApi.request(state.key, path, body);
 
   function names(item) {
     return NAMES[item.environment] || null;

@@ -38,40 +38,8 @@
     refreshes: 0,
   };
 
-  class ApiError extends Error {
-    constructor(status, code, message) {
-      super(message);
-      this.status = status;
-      this.code = code;
-    }
-  }
-
-  async function api(path) {
-    let response;
-    try {
-      response = await fetch(path, {
-        headers: { Authorization: "Bearer " + state.key, Accept: "application/json" },
-        cache: "no-store",
-        credentials: "omit",
-        referrerPolicy: "no-referrer",
-      });
-    } catch (e) {
-      throw new ApiError(0, "unreachable", "the server does not answer (" + e.message + ")");
-    }
-    const text = await response.text();
-    let body = null;
-    try {
-      body = text ? JSON.parse(text) : null;
-    } catch (_) {
-      body = null;
-    }
-    if (!response.ok) {
-      const err = body && body.error ? body.error : {};
-      throw new ApiError(response.status, err.code || "http_" + response.status,
-        err.message || text || response.statusText);
-    }
-    return body;
-  }
+  // The key goes only into the Authorization header (api.js).
+  const api = (path) => window.StaggerApi.request(state.key, path);
 
   function cell(row, text, cls, field) {
     const td = document.createElement("td");

@@ -11,6 +11,19 @@ use crate::error::ServiceError;
 use crate::service::Caller;
 use crate::state::AppState;
 
+/// The `Authorization` header's value, if any (it must be ASCII).
+fn authorization(parts: &Parts) -> Result<Option<&str>, ServiceError> {
+    parts
+        .headers
+        .get(AUTHORIZATION)
+        .map(|v| {
+            v.to_str().map_err(|_| {
+                ServiceError::Unauthenticated("the authorization header is not ASCII".into())
+            })
+        })
+        .transpose()
+}
+
 /// The authenticated caller of `Authorization: Bearer <key>` (an account key or the admin key).
 #[derive(Debug, Clone)]
 pub struct Auth(pub Caller);
@@ -19,13 +32,9 @@ impl FromRequestParts<AppState> for Auth {
     type Rejection = ApiError;
 
     async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
-        let header = match parts.headers.get(AUTHORIZATION) {
-            Some(v) => Some(v.to_str().map_err(|_| {
-                ServiceError::Unauthenticated("the authorization header is not ASCII".into())
-            })?),
-            None => None,
-        };
-        Ok(Auth(state.service.authenticate(header).await?))
+        Ok(Auth(
+            state.service.authenticate(authorization(parts)?).await?,
+        ))
     }
 }
 
@@ -38,13 +47,7 @@ impl FromRequestParts<AppState> for Annotator {
     type Rejection = ApiError;
 
     async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
-        let header = match parts.headers.get(AUTHORIZATION) {
-            Some(v) => Some(v.to_str().map_err(|_| {
-                ServiceError::Unauthenticated("the authorization header is not ASCII".into())
-            })?),
-            None => None,
-        };
-        Ok(Annotator(state.service.annotator(header)?))
+        Ok(Annotator(state.service.annotator(authorization(parts)?)?))
     }
 }
 

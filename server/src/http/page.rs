@@ -43,6 +43,7 @@ const ASSETS: &[Asset] = &[
         "text/javascript; charset=utf-8",
         "dashboard/app.js"
     ),
+    asset!("api.js", "text/javascript; charset=utf-8", "common/api.js"),
     asset!("app.css", "text/css; charset=utf-8", "dashboard/app.css"),
     asset!(
         "uPlot.iife.min.js",
@@ -74,6 +75,7 @@ const ANNOTATE_ASSETS: &[Asset] = &[
         "text/javascript; charset=utf-8",
         "annotate/annotate.js"
     ),
+    asset!("api.js", "text/javascript; charset=utf-8", "common/api.js"),
     asset!(
         "draw.js",
         "text/javascript; charset=utf-8",
@@ -174,8 +176,8 @@ mod tests {
     #[test]
     fn the_pages_name_only_files_they_serve() {
         for (index, assets, prefix, files) in [
-            (&INDEX, ASSETS, "/dashboard/assets/", 4),
-            (&ANNOTATE_INDEX, ANNOTATE_ASSETS, "/annotate/assets/", 3),
+            (&INDEX, ASSETS, "/dashboard/assets/", 5),
+            (&ANNOTATE_INDEX, ANNOTATE_ASSETS, "/annotate/assets/", 4),
         ] {
             let html = std::str::from_utf8(index.body).unwrap();
             let mut named = 0;
@@ -207,15 +209,20 @@ mod tests {
 
     #[test]
     fn the_key_stays_out_of_urls() {
+        let shared = std::str::from_utf8(ASSETS[1].body).unwrap();
+        assert_eq!(ASSETS[1].name, "api.js");
+        assert!(shared.contains("Authorization: \"Bearer \" + key"));
+        assert!(shared.contains("credentials: \"omit\""));
         for script in [ASSETS[0].body, ANNOTATE_ASSETS[0].body] {
             let js = std::str::from_utf8(script).unwrap();
             assert!(js.contains("sessionStorage"));
-            assert!(js.contains("\"Bearer \" + state.key"));
+            assert!(js.contains("StaggerApi.request(state.key, path"));
             assert!(
                 !js.contains("localStorage"),
                 "the key must not outlive the tab"
             );
             assert!(!js.contains("?key="), "the key must not go into a URL");
+            assert!(!js.contains("fetch("), "every call goes through api.js");
         }
     }
 }
