@@ -153,6 +153,27 @@ def export_expert(source: pathlib.Path) -> bytes:
     return model.SerializeToString()
 
 
+def index_output(source: pathlib.Path) -> bytes:
+    """The export of a categorical expert with the action index as its output instead of the
+    logits: ``ArgMax`` over them (the first index on ties), int64 ``[batch]``, which is the shape of
+    the actions in Stable-Baselines3's ONNX export of a discrete policy."""
+    model = onnx.load_from_string(export_expert(source))
+    graph = model.graph
+    graph.node.append(
+        helper.make_node("ArgMax", ["action"], ["action_index"], name="argmax", axis=1, keepdims=0, select_last_index=0)
+    )
+    del graph.output[:]
+    graph.output.append(helper.make_tensor_value_info("action_index", TensorProto.INT64, ["batch"]))
+    graph.name += "_index"
+    model.doc_string += " This variant outputs the action index instead: action_index, int64 [batch]."
+    props = {p.key: p.value for p in model.metadata_props}
+    props["output"] = "action index (argmax of the logits)"
+    del model.metadata_props[:]
+    helper.set_model_props(model, dict(sorted(props.items())))
+    onnx.checker.check_model(model, full_check=True)
+    return model.SerializeToString()
+
+
 def unknown_op() -> bytes:
     """A valid model with CartPole's interface whose one node is an operator of a custom domain no
     runtime implements: a server must refuse to load it, saying so."""
@@ -196,6 +217,7 @@ def wrong_obs_dim() -> bytes:
 def committed() -> dict[pathlib.Path, bytes]:
     """Every file of core/experts/onnx/ this script makes, with its bytes."""
     files = {OUT / f"{name}.onnx": export_expert(EXPERTS / f"{name}.safetensors") for name in EXPORTED}
+    files[OUT / "CartPole-v1-index.onnx"] = index_output(EXPERTS / "CartPole-v1.safetensors")
     files[OUT / "fixtures" / "unknown-op.onnx"] = unknown_op()
     files[OUT / "fixtures" / "wrong-obs-dim.onnx"] = wrong_obs_dim()
     return files

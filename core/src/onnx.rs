@@ -7,7 +7,9 @@
 //!   declared observation space (1 for a discrete one, holding the index);
 //! - its first output `float32 [batch, k]`: for a discrete action space of `n` actions, `k = n`
 //!   scores (logits or probabilities) whose argmax is the action (the first on ties); for a box of
-//!   `d` dimensions, `k = d` values clipped to the box (a Gaussian policy's mean).
+//!   `d` dimensions, `k = d` values clipped to the box (a Gaussian policy's mean). For a discrete
+//!   space the output may instead be the action index, `int64 [batch]` (or `[batch, 1]`), as
+//!   Stable-Baselines3 exports discrete policies; an index outside `0..n` fails the request.
 //!
 //! Loading also runs the model once on a probe state, so an operator tract cannot run, a shape that
 //! only fails at run time or a wrong output width is an error at start, never at the first paid
@@ -55,7 +57,10 @@ enum Batching {
 pub struct OnnxExpert {
     plan: Arc<TypedRunnableModel>,
     batching: Batching,
+    /// The output is the action index (int64), not one score per action.
+    indices: bool,
     obs_dim: usize,
+    /// Values per state in the output.
     out_dim: usize,
     observation_space: Space,
     action_space: Space,
@@ -152,23 +157,41 @@ impl OnnxExpert {
             .map_err(model_error)?;
         let typed = model.into_typed().map_err(model_error)?;
         let output = typed.output_fact(0).map_err(model_error)?.clone();
-        if output.datum_type != f32::datum_type() {
-            return Err(OnnxError::Interface(format!(
-                "its output is {:?}; an expert's output is float32 [batch, {out_dim}]",
-                output.datum_type
-            )));
-        }
         let dims = output.shape.dims();
-        if dims.len() != 2 || dims[1].to_usize().ok() != Some(out_dim) {
-            return Err(OnnxError::Interface(format!(
-                "its output has shape {:?}; the action space needs [batch, {out_dim}] ({})",
-                output.shape,
-                match &action_space {
-                    Space::Discrete { n } => format!("a score for each of the {n} actions"),
-                    Space::Box { low, .. } => format!("{} action values", low.len()),
-                }
-            )));
-        }
+        let width = |i: usize| dims.get(i).and_then(|d| d.to_usize().ok());
+        let indices = match &action_space {
+            // The action itself, as Stable-Baselines3 exports a discrete policy.
+            Space::Discrete { .. }
+                if output.datum_type == i64::datum_type()
+                    && (dims.len() == 1 || (dims.len() == 2 && width(1) == Some(1))) =>
+            {
+                true
+            }
+            _ if output.datum_type == f32::datum_type()
+                && dims.len() == 2
+                && width(1) == Some(out_dim) =>
+            {
+                false
+            }
+            _ => {
+                return Err(OnnxError::Interface(format!(
+                    "its output is {:?} {:?}; the action space needs float32 [batch, {out_dim}] \
+                     ({}){}",
+                    output.datum_type,
+                    output.shape,
+                    match &action_space {
+                        Space::Discrete { n } => format!("a score for each of the {n} actions"),
+                        Space::Box { low, .. } => format!("{} action values", low.len()),
+                    },
+                    if matches!(action_space, Space::Discrete { .. }) {
+                        " or int64 [batch] action indices"
+                    } else {
+                        ""
+                    }
+                )));
+            }
+        };
+        let out_dim = if indices { 1 } else { out_dim };
         let plan = typed
             .into_optimized()
             .map_err(model_error)?
@@ -177,6 +200,7 @@ impl OnnxExpert {
         let expert = Self {
             plan,
             batching,
+            indices,
             obs_dim,
             out_dim,
             observation_space,
@@ -231,7 +255,13 @@ impl OnnxExpert {
             let input = Tensor::from_shape(&[n, self.obs_dim], rows).map_err(model_error)?;
             let outputs = self.plan.run(tvec!(input.into())).map_err(model_error)?;
             let view = outputs[0].try_as_plain_ram().map_err(model_error)?;
-            let out = view.as_slice::<f32>().map_err(model_error)?;
+            let out: Vec<f32> = if self.indices {
+                // Action indices are small integers: exact as f32.
+                let ints = view.as_slice::<i64>().map_err(model_error)?;
+                ints.iter().map(|&i| i as f32).collect()
+            } else {
+                view.as_slice::<f32>().map_err(model_error)?.to_vec()
+            };
             if out.len() != n * self.out_dim {
                 return Err(OnnxError::Interface(format!(
                     "it returned {} values for {n} states of {} actions values each",
@@ -239,7 +269,7 @@ impl OnnxExpert {
                     self.out_dim
                 )));
             }
-            Ok(out.to_vec())
+            Ok(out)
         };
         match self.batching {
             Batching::Symbolic => run(flat, batch),
@@ -253,7 +283,8 @@ impl OnnxExpert {
         }
     }
 
-    /// The model's raw outputs (scores or means) on a batch of states, for tests and tools.
+    /// The model's raw outputs (scores, means, or action indices) on a batch of states, for
+    /// tests and tools.
     pub fn outputs(&self, states: &[Vec<f32>]) -> Result<Vec<Vec<f32>>, OnnxError> {
         let flat: Vec<f32> = states.iter().flatten().copied().collect();
         Ok(self
@@ -287,6 +318,21 @@ impl Expert for OnnxExpert {
 
     fn try_act_batch(&self, states: &[Vec<f32>]) -> Result<Vec<Action>, String> {
         let rows = self.outputs(states).map_err(|e| e.to_string())?;
+        if self.indices {
+            let n = match self.action_space {
+                Space::Discrete { n } => n,
+                Space::Box { .. } => unreachable!("index outputs are for discrete spaces"),
+            };
+            return rows
+                .iter()
+                .map(|y| match y[0] {
+                    i if i >= 0.0 && i < n as f32 && i.fract() == 0.0 => {
+                        Ok(Action::Discrete(i as usize))
+                    }
+                    i => Err(format!("the model's action index {i} is not in 0..{n}")),
+                })
+                .collect();
+        }
         Ok(rows
             .iter()
             .map(|y| Action::from_output(&self.action_space, y))

@@ -1,7 +1,7 @@
 //! ONNX experts: the repository's CartPole and Pendulum experts exported to ONNX
 //! (`scripts/export-onnx.py`, files in `core/experts/onnx/`) run by tract give the safetensors
 //! experts' outputs on the published test vectors and on states of their own rollouts, reach the
-//! same returns, and serve through a real server declared in `[[expert]]` (annotate and
+//! same returns (also a variant that outputs the action index, as Stable-Baselines3 exports), and serve through a real server declared in `[[expert]]` (annotate and
 //! demonstrate, charged like a built-in expert). Bad files (truncated, not ONNX, an unknown
 //! operator, an input of the wrong width, spaces the model does not fit) are refused with clear
 //! errors when they load, and a server declaring one does not start.
@@ -117,6 +117,40 @@ fn onnx_exports_act_like_the_safetensors_experts_and_reach_the_same_returns() {
             assert_eq!(b.mean, 500.0);
         }
     }
+}
+
+#[test]
+fn an_onnx_model_that_outputs_the_action_index_acts_like_the_expert() {
+    // CartPole-v1-index.onnx ends in ArgMax: int64 [batch], as Stable-Baselines3 exports a
+    // discrete policy.
+    let (original, onnx) = pair("cartpole", "CartPole-v1-index.onnx");
+    let states = cartpole_states(300, 9);
+    assert_eq!(onnx.act_batch(&states), original.act_batch(&states));
+    assert!(
+        onnx.outputs(&states[..3])
+            .unwrap()
+            .iter()
+            .all(|y| y.len() == 1)
+    );
+    let mut env = registry::make_env("cartpole").unwrap();
+    let onnx: Arc<dyn Expert> = Arc::new(onnx);
+    assert_eq!(
+        evaluate(env.as_mut(), &ExpertPolicy(onnx), 3, 5)
+            .unwrap()
+            .mean,
+        500.0
+    );
+    // An index output does not fit a box action space.
+    let e = OnnxExpert::from_path(
+        onnx_file("CartPole-v1-index.onnx"),
+        original.observation_space().clone(),
+        Space::Box {
+            low: vec![-1.0],
+            high: vec![1.0],
+        },
+    )
+    .unwrap_err();
+    assert!(matches!(e, OnnxError::Interface(_)), "{e}");
 }
 
 #[test]

@@ -56,7 +56,7 @@ pub enum ExpertSource {
     },
     /// An expert worker process serving `expert.v1`.
     Worker {
-        /// Its URL, `http://host:port`.
+        /// Its URL, `http://host:port` (plain HTTP/2).
         address: String,
         /// How long one answer may take.
         deadline_ms: u64,
@@ -172,9 +172,12 @@ impl RawExpert {
                     .address
                     .clone()
                     .ok_or_else(|| at("kind = \"worker\" needs `address`".into()))?;
-                if !(address.starts_with("http://") || address.starts_with("https://")) {
+                // Plain HTTP/2 only: the server's gRPC client has no TLS of its own (a worker
+                // runs beside the server, or behind a TLS-terminating proxy).
+                if !address.starts_with("http://") {
                     return Err(at(format!(
-                        "address {address:?} must be an http:// or https:// URL"
+                        "address {address:?} must be an http:// URL (workers are reached over \
+                         plain HTTP/2)"
                     )));
                 }
                 ExpertSource::Worker {
