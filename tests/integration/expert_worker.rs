@@ -15,8 +15,8 @@ use stagger_server::ServerConfig;
 use stagger_server::config::{DeclaredExpert, ExpertSource};
 
 use crate::harness::{
-    TestServer, annotate, cartpole_states, discrete, learn, open_run_of, repo_root, usage,
-    venv_python,
+    TestServer, annotate, cartpole_states, catalog_entry, discrete, learn, open_run_of, repo_root,
+    usage, venv_python,
 };
 
 /// A worker process, killed when dropped.
@@ -111,16 +111,7 @@ async fn a_learner_run_labelled_by_the_python_worker_reconciles_with_the_ledger(
 
     // The catalogue lists it with the worker's own description and the environment's spaces.
     let mut c = ts.client(Some(&key)).await;
-    let catalog = c
-        .list_catalog(pb::ListCatalogRequest {})
-        .await
-        .unwrap()
-        .into_inner();
-    let listed = catalog
-        .experts
-        .iter()
-        .find(|e| e.name == "cartpole-worker")
-        .expect("listed");
+    let listed = catalog_entry(&mut c, "cartpole-worker").await;
     assert_eq!(listed.environment, "cartpole");
     assert!(
         listed.description.contains("expert worker at"),

@@ -199,6 +199,18 @@ pub async fn open_run_of(c: &mut Client, expert: &str) -> String {
     .run_id
 }
 
+/// The catalogue's entry of expert `name` (panics when it is not listed).
+pub async fn catalog_entry(c: &mut Client, name: &str) -> pb::ExpertInfo {
+    c.list_catalog(pb::ListCatalogRequest {})
+        .await
+        .expect("catalogue")
+        .into_inner()
+        .experts
+        .into_iter()
+        .find(|e| e.name == name)
+        .unwrap_or_else(|| panic!("{name} is not in the catalogue"))
+}
+
 /// The indices of discrete actions (panics on a continuous one).
 pub fn discrete(actions: &[pb::Action]) -> Vec<u32> {
     actions

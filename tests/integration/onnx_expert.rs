@@ -19,7 +19,9 @@ use stagger_proto::v1 as pb;
 use stagger_server::ServerConfig;
 use stagger_server::config::{DeclaredExpert, ExpertSource};
 
-use crate::harness::{TestServer, annotate, cartpole_states, open_run_of, repo_root, usage};
+use crate::harness::{
+    TestServer, annotate, cartpole_states, catalog_entry, open_run_of, repo_root, usage,
+};
 
 fn onnx_file(name: &str) -> PathBuf {
     repo_root().join("core/experts/onnx").join(name)
@@ -242,16 +244,7 @@ async fn a_declared_onnx_expert_serves_and_charges_like_a_built_in_one() {
         (600, 50, 500)
     );
     // The catalogue publishes its reference return like a built-in expert's.
-    let catalog = c
-        .list_catalog(pb::ListCatalogRequest {})
-        .await
-        .unwrap()
-        .into_inner();
-    let listed = catalog
-        .experts
-        .iter()
-        .find(|e| e.name == "cartpole-onnx")
-        .unwrap();
+    let listed = catalog_entry(&mut c, "cartpole-onnx").await;
     assert_eq!(listed.reference_return, Some(500.0));
 }
 

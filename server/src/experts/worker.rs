@@ -49,7 +49,6 @@ impl WorkerExpert {
     ) -> Result<Self, String> {
         let endpoint = Endpoint::from_shared(address.to_owned())
             .map_err(|e| format!("address {address:?} is not a URL: {e}"))?
-            .connect_timeout(CONNECT_TIMEOUT)
             .tcp_nodelay(true);
         let channel = tokio::time::timeout(CONNECT_TIMEOUT, endpoint.connect())
             .await
