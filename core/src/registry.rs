@@ -14,7 +14,8 @@ use crate::bridge::{BridgeKind, BridgeSpec, BridgedEnv};
 use crate::env::{Env, EnvFault};
 use crate::envs::{
     Acrobot, CartPole, EnvError, HybridToy, HybridToyConfig, MountainCarContinuous, Pendulum, Xor,
-    XorConfig, XorExpert, acrobot, cartpole, mountain_car_continuous, pendulum,
+    XorConfig, XorExpert, XorFeedback, XorFeedbackExpert, acrobot, cartpole,
+    mountain_car_continuous, pendulum,
 };
 use crate::expert::Expert;
 use crate::sb2::{MlpExpert, Sb2Error};
@@ -94,8 +95,9 @@ pub enum RegistryError {
 }
 
 /// Names of the built-in environments, in catalogue order.
-pub const ENVIRONMENTS: [&str; 6] = [
+pub const ENVIRONMENTS: [&str; 7] = [
     "xor",
+    "xor-feedback",
     "hybrid-toy",
     "cartpole",
     "acrobot",
@@ -309,6 +311,7 @@ const EMBEDDED: [EmbeddedMlp; 10] = [
 pub fn expert_names() -> Vec<&'static str> {
     let mut names: Vec<&'static str> = EMBEDDED.iter().map(|e| e.name).collect();
     names.insert(0, "hybrid-toy");
+    names.insert(0, "xor-feedback");
     names.insert(0, "xor");
     names
 }
@@ -316,6 +319,7 @@ pub fn expert_names() -> Vec<&'static str> {
 fn unknown_env(name: &str) -> RegistryError {
     let mut known: Vec<String> = ENVIRONMENTS.iter().map(|s| s.to_string()).collect();
     known.extend(BRIDGED_ENVIRONMENTS.iter().map(|t| t.name.to_string()));
+    known.push("hybrid-toy:<key=value,...>".into());
     known.push("gym:<Gymnasium id>".into());
     RegistryError::UnknownEnvironment {
         name: name.to_string(),
@@ -387,6 +391,7 @@ pub fn hybrid_toy(config: &HybridToyConfig) -> Result<TimeLimit<HybridToy>, Regi
 pub fn environments() -> Vec<EnvEntry> {
     let descriptions = [
         "XOR buttons (seed 003, Example 1): press XOR(picture, previous button); reward 1 when right",
+        "XOR buttons with feedback: the learner also sees which button was right last step; the expert recovers",
         "hybrid toy MDP of the Stagger paper: |E|=200, |E'|=1000, |A|=100, gamma=8/H; reward 1 per step in E",
         "Gymnasium CartPole-v1: balance a pole on a cart; reward 1 per step",
         "Gymnasium Acrobot-v1: swing a two-link pendulum above the bar; reward -1 per step",
@@ -437,6 +442,19 @@ pub fn env_entry(name: &str) -> Result<EnvEntry, RegistryError> {
     if let Some(e) = bridged_environments().into_iter().find(|e| e.name == name) {
         return Ok(e);
     }
+    if name.starts_with(TOY_PREFIX) {
+        let c = toy_config(name)?;
+        return Ok(EnvEntry {
+            name: name.to_owned(),
+            description: format!(
+                "hybrid toy MDP with |E|={}, |E'|={}, |A|={}, H={}, gamma={}, expert_seed={}",
+                c.num_good, c.num_recovery, c.num_actions, c.horizon, c.gamma, c.expert_seed
+            ),
+            horizon: c.horizon,
+            observation_space: Space::Discrete { n: c.num_states() },
+            action_space: Space::Discrete { n: c.num_actions },
+        });
+    }
     if let Some(id) = name.strip_prefix("gym:") {
         let (env, horizon) = make_bridged_gym(name)?;
         return Ok(EnvEntry {
@@ -473,11 +491,60 @@ fn make_bridged_task(task: &BridgedTask) -> Result<Box<dyn Env>, RegistryError> 
     })
 }
 
+/// The prefix of a hybrid toy MDP of other sizes: `hybrid-toy:good=50,recovery=250,actions=20,
+/// horizon=50` (keys `good`, `recovery`, `actions`, `horizon`, `gamma`, `expert_seed`, each
+/// optional; the others keep the paper's values, and `gamma` defaults to `8 / horizon`). Its expert
+/// has the same name.
+pub const TOY_PREFIX: &str = "hybrid-toy:";
+
+/// The configuration a `hybrid-toy:...` name gives (see [`TOY_PREFIX`]), validated.
+pub fn toy_config(name: &str) -> Result<HybridToyConfig, RegistryError> {
+    let params = name.strip_prefix(TOY_PREFIX).ok_or_else(|| {
+        RegistryError::BadName(format!("`{name}` does not start with {TOY_PREFIX}"))
+    })?;
+    let bad = |m: String| RegistryError::BadName(format!("`{name}`: {m}"));
+    let mut c = HybridToyConfig::default();
+    let mut gamma = None;
+    for pair in params.split(',').filter(|p| !p.is_empty()) {
+        let (key, value) = pair
+            .split_once('=')
+            .ok_or_else(|| bad(format!("`{pair}` is not key=value")))?;
+        let int = || {
+            value
+                .parse::<usize>()
+                .map_err(|_| bad(format!("{key} must be a whole number, got `{value}`")))
+        };
+        match key {
+            "good" => c.num_good = int()?,
+            "recovery" => c.num_recovery = int()?,
+            "actions" => c.num_actions = int()?,
+            "horizon" => c.horizon = int()?,
+            "expert_seed" => c.expert_seed = int()? as u64,
+            "gamma" => {
+                gamma = Some(
+                    value
+                        .parse::<f64>()
+                        .map_err(|_| bad(format!("gamma must be a number, got `{value}`")))?,
+                )
+            }
+            _ => {
+                return Err(bad(format!(
+                    "unknown key `{key}`; keys: good, recovery, actions, horizon, gamma, expert_seed"
+                )));
+            }
+        }
+    }
+    c.gamma = gamma.unwrap_or(8.0 / c.horizon.max(1) as f64);
+    c.validate()?;
+    Ok(c)
+}
+
 /// The time limit of a built-in environment.
 pub fn horizon(name: &str) -> Result<usize, RegistryError> {
     Ok(match name {
-        "xor" => XorConfig::default().horizon,
+        "xor" | "xor-feedback" => XorConfig::default().horizon,
         "hybrid-toy" => HybridToyConfig::default().horizon,
+        _ if name.starts_with(TOY_PREFIX) => toy_config(name)?.horizon,
         "cartpole" => cartpole::MAX_EPISODE_STEPS,
         "acrobot" => acrobot::MAX_EPISODE_STEPS,
         "mountain-car-continuous" => mountain_car_continuous::MAX_EPISODE_STEPS,
@@ -493,7 +560,12 @@ pub fn horizon(name: &str) -> Result<usize, RegistryError> {
 pub fn make_env(name: &str) -> Result<Box<dyn Env>, RegistryError> {
     Ok(match name {
         "xor" => Box::new(xor(&XorConfig::default())?),
+        "xor-feedback" => Box::new(TimeLimit::new(
+            XorFeedback::new(),
+            XorConfig::default().horizon,
+        )),
         "hybrid-toy" => Box::new(hybrid_toy(&HybridToyConfig::default())?),
+        _ if name.starts_with(TOY_PREFIX) => Box::new(hybrid_toy(&toy_config(name)?)?),
         "cartpole" => Box::new(cartpole()),
         "acrobot" => Box::new(acrobot()),
         "mountain-car-continuous" => Box::new(mountain_car_continuous()),
@@ -517,6 +589,16 @@ pub fn experts() -> Vec<ExpertEntry> {
             .into(),
         observation_space: x.observation_space().clone(),
         action_space: x.action_space().clone(),
+        verified_return: None,
+    });
+    let xf = XorFeedbackExpert::new();
+    out.push(ExpertEntry {
+        name: "xor-feedback",
+        environment: Some("xor-feedback"),
+        description: "XOR buttons with feedback expert: presses the correct button, recovering after a mistake"
+            .into(),
+        observation_space: xf.observation_space().clone(),
+        action_space: xf.action_space().clone(),
         verified_return: None,
     });
     let toy = HybridToyConfig::default();
@@ -584,9 +666,13 @@ pub fn expert_file(name: &str) -> Option<&'static [u8]> {
 pub fn make_expert(name: &str) -> Result<Arc<dyn Expert>, RegistryError> {
     match name {
         "xor" => Ok(Arc::new(XorExpert::new())),
+        "xor-feedback" => Ok(Arc::new(XorFeedbackExpert::new())),
         "hybrid-toy" => Ok(Arc::new(
             HybridToy::new(HybridToyConfig::default())?.expert(),
         )),
+        _ if name.starts_with(TOY_PREFIX) => {
+            Ok(Arc::new(HybridToy::new(toy_config(name)?)?.expert()))
+        }
         _ => Ok(mlp_expert(name)?),
     }
 }
@@ -605,6 +691,38 @@ pub fn load_expert(path: impl AsRef<std::path::Path>) -> Result<Arc<dyn Expert>,
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn toy_names_carry_their_sizes_and_wrong_ones_are_refused() {
+        let name = "hybrid-toy:good=20,recovery=50,actions=5,horizon=40";
+        let c = toy_config(name).unwrap();
+        assert_eq!(
+            (c.num_good, c.num_recovery, c.num_actions, c.horizon),
+            (20, 50, 5, 40)
+        );
+        assert!((c.gamma - 0.2).abs() < 1e-12);
+        let entry = env_entry(name).unwrap();
+        assert_eq!(entry.observation_space, Space::Discrete { n: 72 });
+        assert_eq!(entry.horizon, 40);
+        let env = make_env(name).unwrap();
+        assert_eq!(env.action_space(), &Space::Discrete { n: 5 });
+        let expert = make_expert(name).unwrap();
+        assert_eq!(expert.observation_space(), &Space::Discrete { n: 72 });
+        // The paper's sizes when nothing is given.
+        assert_eq!(
+            toy_config("hybrid-toy:").unwrap(),
+            HybridToyConfig::default()
+        );
+        for (bad, says) in [
+            ("hybrid-toy:good=x", "whole number"),
+            ("hybrid-toy:size=3", "unknown key"),
+            ("hybrid-toy:actions=1", "num_actions"),
+            ("hybrid-toy:good", "key=value"),
+        ] {
+            let e = make_env(bad).err().expect(bad).to_string();
+            assert!(e.contains(says), "{bad}: {e}");
+        }
+    }
 
     #[test]
     fn unknown_names_list_the_valid_ones() {

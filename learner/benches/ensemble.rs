@@ -201,6 +201,7 @@ fn part_two(k: usize) {
         max_batch: 256,
         holdout: None,
         mixture_of_iterates: false,
+        set_error: Default::default(),
         progress: &mut progress,
     });
     stagger_learner::algos::ensemble_dagger::run(&mut s, config.ensemble.interval(entry.horizon))

@@ -12,10 +12,11 @@ use serde::Serialize;
 use crate::annotator::Annotator;
 use crate::config::{Algo, RunConfig};
 use crate::error::LearnerError;
-use crate::experiment::{self, RunSummary};
+use crate::experiment::{self, RunResult, RunSummary};
 use crate::outputs::{self, files};
 use crate::progress::Progress;
 use crate::report::{self, BandOptions, CurvePoint, SummaryRow};
+use crate::resources::{Meter, RunCost};
 
 /// A comparison: every variant is a whole run configuration (its seed replaced), named in the
 /// table, the plot and the run directories by its [`RunConfig::display_name`].
@@ -95,6 +96,10 @@ pub type AnnotatorFactory<'a> = dyn Fn() -> Result<Box<dyn Annotator>, LearnerEr
 /// Makes the progress sink of one run from its label and budget.
 pub type ProgressFactory<'a> = dyn Fn(&str, u64) -> Box<dyn Progress + Send> + Sync + 'a;
 
+/// Sees each finished run with what it cost the machine (the studies read bought states and fit
+/// times from it); called on the worker thread that ran it.
+pub type RunObserver<'a> = dyn Fn(&RunResult, &RunCost) + Sync + 'a;
+
 /// Runs every (algorithm, seed) pair, on `jobs` worker threads each with its own annotator from
 /// `connect`, writing each run to `out/ALGO/seed-S` and the pooled results to `out`. Runs are
 /// independent given their seed, so the results do not depend on `jobs`.
@@ -105,6 +110,20 @@ pub fn compare(
     out: &Path,
     server: &str,
     progress: &ProgressFactory<'_>,
+) -> Result<CompareResult, LearnerError> {
+    compare_observed(config, connect, jobs, out, server, progress, &|_, _| {})
+}
+
+/// [`compare`], showing every finished run to `observe`. With one job each run's cost includes
+/// its peak memory.
+pub fn compare_observed(
+    config: &CompareConfig,
+    connect: &AnnotatorFactory<'_>,
+    jobs: usize,
+    out: &Path,
+    server: &str,
+    progress: &ProgressFactory<'_>,
+    observe: &RunObserver<'_>,
 ) -> Result<CompareResult, LearnerError> {
     config.check()?;
     outputs::create_dir(out)?;
@@ -145,7 +164,15 @@ pub fn compare(
                         &format!("{} seed {}", rc.display_name(), rc.seed),
                         rc.budget,
                     );
-                    let r = run_one(rc, annotator.as_mut(), sink.as_mut(), out, server);
+                    let r = run_one(
+                        rc,
+                        annotator.as_mut(),
+                        sink.as_mut(),
+                        out,
+                        server,
+                        jobs <= 1,
+                        observe,
+                    );
                     if r.is_err() {
                         failed.store(true, Ordering::SeqCst);
                     }
@@ -234,14 +261,20 @@ struct RunDone {
     expert_return: Option<f64>,
 }
 
+#[allow(clippy::too_many_arguments)]
 fn run_one(
     rc: &RunConfig,
     annotator: &mut dyn Annotator,
     progress: &mut dyn Progress,
     out: &Path,
     server: &str,
+    peak: bool,
+    observe: &RunObserver<'_>,
 ) -> Result<RunDone, LearnerError> {
+    let meter = Meter::start(peak);
     let result = experiment::execute(rc, annotator, progress)?;
+    let cost = meter.finish();
+    observe(&result, &cost);
     outputs::write_run(
         &out.join(rc.dir_name()).join(format!("seed-{}", rc.seed)),
         &result,

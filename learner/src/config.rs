@@ -529,6 +529,11 @@ pub struct RunConfig {
     /// Forward Training's and SMILe's settings.
     #[serde(default)]
     pub iterative: IterativeConfig,
+    /// The learner's set error rate: with this probability each action of its rollouts and its
+    /// evaluations is replaced by another one, drawn uniformly (discrete actions only; default 0).
+    /// The lecture's argument about compounding errors assumes such a learner.
+    #[serde(default)]
+    pub action_noise: f64,
 }
 
 impl RunConfig {
@@ -556,6 +561,7 @@ impl RunConfig {
             stagger_output: StaggerOutput::Last,
             ensemble: EnsembleConfig::default(),
             iterative: IterativeConfig::default(),
+            action_noise: 0.0,
         }
     }
 
@@ -596,6 +602,9 @@ impl RunConfig {
         }
         if self.eval.episodes == 0 {
             return bad("--eval-episodes must be at least 1");
+        }
+        if !(0.0..1.0).contains(&self.action_noise) {
+            return bad("--action-noise must lie in [0, 1)");
         }
         if self.refit.refit_every == 0 {
             return bad("refit_every must be at least 1");

@@ -33,7 +33,8 @@ pub struct EmbeddedConfig {
     pub offline_price: Option<u64>,
     /// Per-account interactive price (default: the server's, 1).
     pub interactive_price: Option<u64>,
-    /// `gym:` environments the server should demonstrate in besides its built-in ones.
+    /// `gym:` environments (and `hybrid-toy:` sizes) the server should serve besides its built-in
+    /// ones.
     pub environments: Vec<String>,
     /// An account of an earlier start on the same data directory to use again (a new API key is
     /// made for it); `None` creates a new account with `budget` and the prices.

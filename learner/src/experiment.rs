@@ -17,7 +17,7 @@ use crate::policies::{Combine, Ensemble, PerStep, Resample};
 use crate::progress::Progress;
 use crate::purchases::Purchase;
 use crate::report::CurvePoint;
-use crate::run_loop::{EnvMaker, Session, SessionParts, StopReason, Tally};
+use crate::run_loop::{EnvMaker, FitTime, Session, SessionParts, SetError, StopReason, Tally};
 use crate::seeds::{derive_seed, stream};
 
 /// The registry entry of an environment (a `gym:` id is started once to read its spaces); an
@@ -132,6 +132,8 @@ pub struct RunResult {
     pub purchases: Vec<Purchase>,
     /// The environment's action space (the type of the exported actions).
     pub action_space: Space,
+    /// Every policy update of the run, timed.
+    pub fits: Vec<FitTime>,
 }
 
 /// The machine-readable summary of a run (`summary.json`).
@@ -212,6 +214,12 @@ fn prepare(
     config.validate()?;
     let entry = env_entry(&config.env)?;
     let class = policy_class(config)?;
+    if config.action_noise > 0.0 && !matches!(entry.action_space, Space::Discrete { .. }) {
+        return Err(LearnerError::Config(format!(
+            "--action-noise needs discrete actions; {} has {:?}",
+            config.env, entry.action_space
+        )));
+    }
     // Builds one model now so a class that does not fit the spaces is refused before any run opens.
     class.build(&entry.observation_space, &entry.action_space, 0)?;
     let pool = match (&config.ensemble.pool, config.algo) {
@@ -411,6 +419,7 @@ pub fn execute_from(
         dataset_size: outcome.data.len(),
         data: outcome.data,
         purchases: outcome.purchases,
+        fits: outcome.fits,
         action_space: entry.action_space.clone(),
     })
 }
@@ -476,6 +485,13 @@ fn run_session(
         holdout: (config.selection == Selection::BestOnValidation).then_some(config.holdout),
         mixture_of_iterates: config.stagger_output == StaggerOutput::Mixture
             && matches!(config.algo, Algo::Stagger | Algo::WarmStagger),
+        set_error: SetError {
+            epsilon: config.action_noise,
+            actions: match inputs.entry.action_space {
+                Space::Discrete { n } => n,
+                _ => 0,
+            },
+        },
         progress,
     });
     let ran = match config.algo {

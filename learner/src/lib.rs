@@ -24,6 +24,8 @@
 //! - [`progress`]: progress reporting (a terminal bar or nothing).
 //! - [`error`]: the error type, [`LearnerError`].
 //! - [`report`]: curve files, plots and the end-of-run table.
+//! - [`resources`]: wall time and peak memory of a run.
+//! - [`studies`]: the reproduction studies of `stagger-learner experiments` (docs/results.md).
 
 pub mod algos;
 pub mod annotator;
@@ -42,9 +44,11 @@ pub mod policies;
 pub mod progress;
 pub mod purchases;
 pub mod report;
+pub mod resources;
 pub mod resume;
 pub mod run_loop;
 pub mod seeds;
+pub mod studies;
 
 pub use annotator::{
     Annotator, AnnotatorError, DemoMode, DemoStep, DemoTrajectory, Demonstration, Labels, Prices,

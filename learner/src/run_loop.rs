@@ -12,7 +12,7 @@ use crate::annotator::{Annotator, AnnotatorError, DemoMode, DemoTrajectory, RunI
 use crate::config::{EvalConfig, FullFit, RefitConfig};
 use crate::error::LearnerError;
 use crate::evaluation::{EvalSummary, evaluate_policy};
-use crate::policies::Mixture;
+use crate::policies::{Mixture, erring};
 use crate::progress::Progress;
 use crate::purchases::{Purchase, Split};
 use crate::seeds::{derive_seed, stream};
@@ -129,6 +129,33 @@ pub struct SessionOutcome {
     pub demo_returns: Vec<f64>,
     /// Every bought state, in purchase order.
     pub purchases: Vec<Purchase>,
+    /// Every policy update, timed.
+    pub fits: Vec<FitTime>,
+}
+
+/// A learner whose error rate is set ([`crate::RunConfig::action_noise`]): with probability
+/// `epsilon` each action of its rollouts and evaluations is another of its `actions` discrete
+/// actions. The default errs never.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SetError {
+    /// Probability of a wrong action at each step.
+    pub epsilon: f64,
+    /// Number of discrete actions (0 for a box: never errs).
+    pub actions: usize,
+}
+
+/// One policy update of a run and how long it took (the learner's own compute, without the
+/// environment or the network).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FitTime {
+    /// Annotations bought when it ran.
+    pub annotations: u64,
+    /// Labelled states in the aggregate it trained on.
+    pub data: usize,
+    /// Whether it was a fit from scratch (else warm refits).
+    pub from_scratch: bool,
+    /// Wall time of the update, in seconds.
+    pub seconds: f64,
 }
 
 /// Makes a fresh instance of the learner's environment. A bridged environment's instance comes from
@@ -165,6 +192,8 @@ pub struct SessionParts<'a> {
     /// Keep every iterate and evaluate and return their uniform mixture (one drawn per episode),
     /// Stagger's theoretical output.
     pub mixture_of_iterates: bool,
+    /// The learner's set error rate in its rollouts and evaluations.
+    pub set_error: SetError,
     /// Where progress is shown.
     pub progress: &'a mut dyn Progress,
 }
@@ -216,6 +245,9 @@ pub struct Session<'a> {
     request_key: Option<String>,
     /// Policy updates so far ([`Session::learn`], [`Session::adopt`]).
     updates: u64,
+    action_noise: f64,
+    actions: usize,
+    fits: Vec<FitTime>,
 }
 
 impl<'a> Session<'a> {
@@ -260,6 +292,9 @@ impl<'a> Session<'a> {
             requests: 0,
             request_key: None,
             updates: 0,
+            action_noise: parts.set_error.epsilon,
+            actions: parts.set_error.actions,
+            fits: Vec::new(),
         }
     }
 
@@ -358,13 +393,15 @@ impl<'a> Session<'a> {
 
     /// The current policy's action at step `t` of an episode.
     pub fn policy_act(&mut self, t: usize, obs: &[f32]) -> Action {
-        self.model.act_at(t, obs, &mut self.rng)
+        let a = self.model.act_at(t, obs, &mut self.rng);
+        erring::err(a, self.actions, self.action_noise, &mut self.rng)
     }
 
     /// A sample of the current policy's action distribution (an ensemble acts with a uniformly drawn
     /// member).
     pub fn policy_sample(&mut self, obs: &[f32]) -> Action {
-        self.model.sample(obs, &mut self.rng)
+        let a = self.model.sample(obs, &mut self.rng);
+        erring::err(a, self.actions, self.action_noise, &mut self.rng)
     }
 
     /// One step of the learner's environment.
@@ -564,7 +601,9 @@ impl<'a> Session<'a> {
             FullFit::Every { annotations } => n / annotations > self.last_full_fit / annotations,
             FullFit::Doubling => n >= 2 * self.last_full_fit,
         };
-        if !self.fitted || full_due {
+        let started = std::time::Instant::now();
+        let from_scratch = !self.fitted || full_due;
+        if from_scratch {
             self.model.fit(&self.data)?;
             self.fitted = true;
             self.last_full_fit = n;
@@ -576,6 +615,12 @@ impl<'a> Session<'a> {
                 self.unrefitted -= self.refit.refit_every;
             }
         }
+        self.fits.push(FitTime {
+            annotations: n,
+            data: self.data.len(),
+            from_scratch,
+            seconds: started.elapsed().as_secs_f64(),
+        });
         if let Some(iterates) = &mut self.iterates {
             iterates.push(Arc::from(self.model.boxed_clone()));
         }
@@ -629,6 +674,14 @@ impl<'a> Session<'a> {
             Some(m) => m,
             None => self.model.as_ref(),
         };
+        if self.action_noise > 0.0 {
+            let erring = erring::Erring {
+                inner: output,
+                actions: self.actions,
+                epsilon: self.action_noise,
+            };
+            return evaluate_policy(&mut envs, &erring, self.eval.episodes, self.eval_seed);
+        }
         evaluate_policy(&mut envs, output, self.eval.episodes, self.eval_seed)
     }
 
@@ -696,6 +749,7 @@ impl<'a> Session<'a> {
             data: self.data,
             demo_returns: self.demo_returns,
             purchases: self.purchases,
+            fits: self.fits,
         }
     }
 }

@@ -276,10 +276,14 @@ impl Catalog {
     pub async fn configured(config: &ServerConfig) -> Result<Self, CatalogError> {
         let mut catalog = Self::builtin(config.experts.as_deref())?;
         for name in &config.environments {
-            if !name.starts_with("gym:") {
+            let toy = name.starts_with(stagger_core::registry::TOY_PREFIX);
+            if !name.starts_with("gym:") && !toy {
                 return Err(CatalogError::Environment {
                     name: name.clone(),
-                    message: "extra environments are Gymnasium ids: gym:<id>".into(),
+                    message:
+                        "extra environments are Gymnasium ids (gym:<id>) or hybrid toy MDPs of \
+                              other sizes (hybrid-toy:good=N,recovery=N,actions=N,horizon=N)"
+                            .into(),
                 });
             }
             let entry =
@@ -287,6 +291,21 @@ impl Catalog {
                     name: name.clone(),
                     message: e.to_string(),
                 })?;
+            if toy {
+                // A toy of other sizes comes with its own expert, of the same name.
+                let expert = stagger_core::registry::make_expert(name).map_err(|e| {
+                    CatalogError::Environment {
+                        name: name.clone(),
+                        message: e.to_string(),
+                    }
+                })?;
+                catalog = catalog.with_expert(ExpertSpec::new(
+                    name,
+                    Some(name.clone()),
+                    format!("tabular expert of the {}", entry.description),
+                    expert,
+                ));
+            }
             catalog = catalog.with_env(EnvSpec::from_registry(entry));
         }
         for decl in &config.declared_experts {

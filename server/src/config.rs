@@ -169,6 +169,8 @@ pub struct ServerConfig {
     /// environment bridge (`gym:CartPole-v1`, `gym:LunarLander-v3{"continuous": true}`). Each is
     /// started once when the server starts, so an unknown id is an error then. Clients cannot name
     /// other `gym:` ids: a Gymnasium id may import a Python module, which is the operator's call.
+    /// Hybrid toy MDPs of other sizes (`hybrid-toy:good=50,recovery=250,actions=20,horizon=50`)
+    /// may be listed too; each comes with its tabular expert of the same name.
     pub environments: Vec<String>,
     /// `GET /metrics` without a key (the Prometheus convention). Default true: the metrics hold
     /// request counts and totals, no account's data; set false to require the admin key.

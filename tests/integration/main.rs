@@ -4,6 +4,7 @@ mod admission;
 mod browser;
 mod connections;
 mod dashboard_page;
+mod experiments;
 mod expert_worker;
 mod faults;
 mod grpc_conveniences;

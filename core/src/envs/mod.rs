@@ -4,7 +4,8 @@
 //! - [`acrobot`] — Acrobot-v1 (book dynamics, one RK4 step of 0.2 s).
 //! - [`mountain_car_continuous`] — MountainCarContinuous-v0, with numpy's float32 arithmetic emulated.
 //! - [`pendulum`] — Pendulum-v1, with its float32 action terms.
-//! - [`xor`] — the XOR buttons example (seed 003, Example 1) and its expert.
+//! - [`xor`] — the XOR buttons example (seed 003, Example 1) and its expert, and the same task
+//!   with feedback (the learner sees whether its previous button was right; the expert recovers).
 //! - [`hybrid_toy`] — the hybrid toy MDP of the Stagger paper and its tabular expert.
 //!
 //! Constructors return the bare environment; [`crate::registry`] wraps each in its [`crate::TimeLimit`].
@@ -21,7 +22,7 @@ pub use cartpole::CartPole;
 pub use hybrid_toy::{HybridToy, HybridToyConfig, HybridToyExpert};
 pub use mountain_car_continuous::MountainCarContinuous;
 pub use pendulum::Pendulum;
-pub use xor::{Xor, XorConfig, XorExpert};
+pub use xor::{Xor, XorConfig, XorExpert, XorFeedback, XorFeedbackExpert};
 
 use crate::time_limit::TimeLimit;
 

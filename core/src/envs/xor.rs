@@ -153,6 +153,111 @@ impl Expert for XorExpert {
     }
 }
 
+/// The XOR buttons with feedback: the same task, but the learner is also shown which button was
+/// right at the previous step, so that a recovering policy exists and the expert recovers after a
+/// mistake.
+///
+/// Observation: the box `[x_t, a_{t-1}, c_{t-1}]` with entries in {0, 1} (`c_0 = 0`). On every
+/// state the expert's own rollouts reach, `a_{t-1} = c_{t-1}`, so its demonstrations fit two rules
+/// equally well: `XOR(x_t, a_{t-1})` and `XOR(x_t, c_{t-1})`; a learner that errs reaches the
+/// states where they differ. The expert presses the correct button `XOR(x_t, c_{t-1})` on every
+/// state, so one mistake costs it nothing more: the recoverable case of the lecture's Forward
+/// Training bound (`u = 1`), beside [`Xor`], where the expert's rule never recovers (`u = T`).
+/// Reward 1 for the correct button, 0 otherwise.
+#[derive(Debug, Clone)]
+pub struct XorFeedback {
+    inner: Xor,
+    observation_space: Space,
+}
+
+impl Default for XorFeedback {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl XorFeedback {
+    /// A new environment (call `reset` before stepping).
+    pub fn new() -> Self {
+        Self {
+            inner: Xor::new(),
+            observation_space: feedback_space(),
+        }
+    }
+
+    fn obs(&self) -> Vec<f32> {
+        let x = &self.inner;
+        vec![
+            x.picture as f32,
+            x.previous as f32,
+            x.correct_previous as f32,
+        ]
+    }
+}
+
+fn feedback_space() -> Space {
+    Space::Box {
+        low: vec![0.0; 3],
+        high: vec![1.0; 3],
+    }
+}
+
+impl Env for XorFeedback {
+    fn observation_space(&self) -> &Space {
+        &self.observation_space
+    }
+    fn action_space(&self) -> &Space {
+        &self.inner.action_space
+    }
+    fn reset(&mut self, seed: u64) -> Result<Vec<f32>, EnvFault> {
+        self.inner.reset(seed)?;
+        Ok(self.obs())
+    }
+    fn step(&mut self, action: &Action) -> Result<Step, EnvFault> {
+        let step = self.inner.step(action)?;
+        Ok(Step {
+            obs: self.obs(),
+            ..step
+        })
+    }
+}
+
+/// The expert of [`XorFeedback`]: presses the correct button `XOR(x_t, c_{t-1})` on every state.
+#[derive(Debug, Clone)]
+pub struct XorFeedbackExpert {
+    observation_space: Space,
+    action_space: Space,
+}
+
+impl Default for XorFeedbackExpert {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl XorFeedbackExpert {
+    /// The expert.
+    pub fn new() -> Self {
+        Self {
+            observation_space: feedback_space(),
+            action_space: Space::Discrete { n: 2 },
+        }
+    }
+}
+
+impl Expert for XorFeedbackExpert {
+    fn observation_space(&self) -> &Space {
+        &self.observation_space
+    }
+    fn action_space(&self) -> &Space {
+        &self.action_space
+    }
+    fn act(&self, obs: &[f32]) -> Action {
+        let bit = |v: f32| usize::from(v >= 0.5);
+        Action::Discrete(bit(obs[0]) ^ bit(obs[2]))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -172,6 +277,43 @@ mod tests {
             assert_eq!(previous, 0);
             assert_eq!(expert.act(&obs), Action::Discrete(picture));
             assert_eq!(env.step(&Action::Discrete(picture)).unwrap().reward, 1.0);
+        }
+    }
+
+    #[test]
+    fn with_feedback_the_expert_recovers_after_a_mistake_and_the_plain_rule_does_not() {
+        let mut env = XorFeedback::new();
+        let expert = XorFeedbackExpert::new();
+        for seed in 0..20 {
+            let mut obs = env.reset(seed).unwrap();
+            assert_eq!(obs[1..], [0.0, 0.0]);
+            // A wrong first press, then the expert: wrong once, right ever after.
+            let wrong = 1 - expert.act(&obs).index();
+            let first = env.step(&Action::Discrete(wrong)).unwrap();
+            assert_eq!(first.reward, 0.0);
+            obs = first.obs;
+            assert_ne!(
+                obs[1], obs[2],
+                "the learner sees it pressed the wrong button"
+            );
+            for _ in 0..10 {
+                let step = env.step(&expert.act(&obs)).unwrap();
+                assert_eq!(step.reward, 1.0);
+                obs = step.obs;
+                assert_eq!(obs[1], obs[2]);
+            }
+            // The plain rule XOR(x, a_prev) after the same mistake is wrong at every step.
+            let mut obs = env.reset(seed).unwrap();
+            obs = env
+                .step(&Action::Discrete(1 - expert.act(&obs).index()))
+                .unwrap()
+                .obs;
+            for _ in 0..10 {
+                let rule = (obs[0] as usize) ^ (obs[1] as usize);
+                let step = env.step(&Action::Discrete(rule)).unwrap();
+                assert_eq!(step.reward, 0.0);
+                obs = step.obs;
+            }
         }
     }
 }

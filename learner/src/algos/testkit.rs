@@ -215,6 +215,7 @@ pub fn run_with_options(
         max_batch: 4,
         holdout: options.holdout,
         mixture_of_iterates: options.mixture_of_iterates,
+        set_error: Default::default(),
         progress: &mut progress,
     });
     algo(&mut s)?;

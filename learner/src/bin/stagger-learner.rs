@@ -16,6 +16,7 @@ use stagger_learner::experiment::{self, RunStart, env_entry};
 use stagger_learner::outputs::{self, files};
 use stagger_learner::report::{BandOptions, summarize_curves, summary_table};
 use stagger_learner::resume::{RecordedServer, RunRecord};
+use stagger_learner::studies::{self, Lab, Scale, Study};
 use stagger_learner::{
     Algo, Annotator, BarProgress, BetaSchedule, EnsembleConfig, FullFit, GrpcAnnotator, GrpcConfig,
     IterativeConfig, LearnerError, LearnerSettings, PoolSource, Progress, RunConfig, RunInfo,
@@ -48,6 +49,46 @@ enum Command {
     Run(RunArgs),
     /// Runs several algorithms over several seeds and prints a table.
     Compare(CompareArgs),
+    /// Reruns the reproduction studies of docs/results.md from a seed, over the annotation
+    /// server (embedded by default, at offline 1 and interactive 2 credits per state): data,
+    /// figures and a report.md per study in --out, and the claims each checked.
+    Experiments(ExperimentsArgs),
+}
+
+#[derive(Args)]
+struct ExperimentsArgs {
+    /// Studies to run, comma-separated (embedding reads the bullet study's runs: run it after).
+    #[arg(
+        long = "study",
+        value_enum,
+        value_delimiter = ',',
+        default_value = "xor,toy,classic,bullet,embedding"
+    )]
+    studies: Vec<Study>,
+    /// full: the report's runs (hours); ci: the reduced version the test suite checks.
+    #[arg(long, value_enum, default_value = "full")]
+    scale: Scale,
+    /// Results folder (one subfolder per study).
+    #[arg(long, default_value = "results")]
+    out: PathBuf,
+    /// First seed of every study.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Runs in parallel (the PyBullet study runs one at a time, for its memory figures).
+    #[arg(long, default_value_t = 2)]
+    jobs: usize,
+    /// Only these tasks of the classic and PyBullet studies (for example hopper-bullet).
+    #[arg(long, value_delimiter = ',')]
+    tasks: Option<Vec<String>>,
+    /// Seeds per variant instead of the scale's (what the machine allows).
+    #[arg(long)]
+    seeds: Option<u64>,
+    /// Annotation server address; without it an embedded server runs on loopback.
+    #[arg(long, env = "STAGGER_SERVER", requires = "api_key")]
+    server: Option<String>,
+    /// API key of the account on --server (its prices should be offline 1, interactive 2).
+    #[arg(long, env = "STAGGER_API_KEY", hide_env_values = true)]
+    api_key: Option<String>,
 }
 
 #[derive(Args)]
@@ -226,6 +267,10 @@ struct Common {
     /// Embedded server: interactive price per state for the learner's account.
     #[arg(long)]
     interactive_price: Option<u64>,
+    /// A learner whose error rate is set: with this probability each action of its rollouts and
+    /// evaluations is another one, drawn uniformly (discrete actions only).
+    #[arg(long, default_value_t = 0.0)]
+    action_noise: f64,
 }
 
 impl Common {
@@ -272,6 +317,7 @@ impl Common {
         c.loss = self.loss;
         c.refit_steps = self.refit_steps;
         c.refit.full_fit = self.full_fit;
+        c.action_noise = self.action_noise;
         experiment::check(&c)?;
         Ok(c)
     }
@@ -293,12 +339,11 @@ impl Common {
                     budget,
                     offline_price: self.offline_price,
                     interactive_price: self.interactive_price,
-                    environments: self
-                        .env
-                        .starts_with("gym:")
-                        .then(|| self.env.clone())
-                        .into_iter()
-                        .collect(),
+                    environments: (self.env.starts_with("gym:")
+                        || self.env.starts_with(stagger_core::registry::TOY_PREFIX))
+                    .then(|| self.env.clone())
+                    .into_iter()
+                    .collect(),
                 })?;
                 let label = format!("embedded server at {}", server.url());
                 (
@@ -384,16 +429,20 @@ fn variant_config(base: &Common, spec: &str, seed: u64) -> Result<RunConfig> {
     Ok(config)
 }
 
-/// A known environment name or a `gym:` id (checked when the run starts).
+/// A known environment name, a `hybrid-toy:` size (checked now) or a `gym:` id (checked when the
+/// run starts).
 fn parse_env_name(s: &str) -> Result<String, String> {
     let known = ENVIRONMENTS
         .iter()
         .chain(BRIDGED_ENVIRONMENTS.iter().map(|t| &t.name));
     if s.starts_with("gym:") || known.clone().any(|n| *n == s) {
         Ok(s.to_owned())
+    } else if s.starts_with(stagger_core::registry::TOY_PREFIX) {
+        stagger_core::registry::toy_config(s).map_err(|e| e.to_string())?;
+        Ok(s.to_owned())
     } else {
         Err(format!(
-            "unknown environment; known: {}, or gym:<Gymnasium id>",
+            "unknown environment; known: {}, hybrid-toy:<key=value,...>, or gym:<Gymnasium id>",
             known.copied().collect::<Vec<_>>().join(", ")
         ))
     }
@@ -445,6 +494,7 @@ fn main() -> Result<()> {
     match cli.command {
         Some(Command::Run(args)) => run(args),
         Some(Command::Compare(args)) => run_compare(args),
+        Some(Command::Experiments(args)) => run_experiments(args),
         None => match Cli::parse_from(["stagger-learner", "compare"]).command {
             Some(Command::Compare(args)) => run_compare(args),
             _ => unreachable!("the compare subcommand parses to Compare"),
@@ -605,6 +655,84 @@ fn run_compare(args: CompareArgs) -> Result<()> {
         result.plot.display()
     );
     endpoint.close();
+    Ok(())
+}
+
+fn run_experiments(args: ExperimentsArgs) -> Result<()> {
+    let (url, key, server) = match (&args.server, &args.api_key) {
+        (Some(url), Some(key)) => (url.clone(), key.clone(), None),
+        _ => {
+            let server = EmbeddedServer::start(&EmbeddedConfig {
+                data_dir: None,
+                account: None,
+                budget: 1_000_000_000_000,
+                offline_price: Some(1),
+                interactive_price: Some(2),
+                environments: args
+                    .studies
+                    .iter()
+                    .flat_map(|&s| studies::extra_environments(s, args.scale))
+                    .collect(),
+            })?;
+            (
+                server.url().to_string(),
+                server.api_key().to_string(),
+                Some(server),
+            )
+        }
+    };
+    let label = match &server {
+        Some(s) => format!("embedded server at {}", s.url()),
+        None => url.clone(),
+    };
+    let connect = || -> Result<Box<dyn Annotator>, LearnerError> {
+        Ok(Box::new(GrpcAnnotator::connect(grpc_config(
+            &url, &key, &None,
+        ))?))
+    };
+    drop(connect()?);
+    let multi = MultiProgress::new();
+    let make = |label: &str, budget: u64| -> Box<dyn Progress + Send> {
+        Box::new(FinishingBar(BarProgress::new(label, budget, Some(&multi))))
+    };
+    let lab = Lab {
+        connect: &connect,
+        jobs: args.jobs,
+        server: label.clone(),
+        seed: args.seed,
+        scale: args.scale,
+        tasks: args.tasks.clone(),
+        seeds: args.seeds,
+        progress: &make,
+    };
+    let mut failed = 0;
+    for &study in &args.studies {
+        eprintln!(
+            "study {} ({:?} scale), labels from {label}",
+            study.name(),
+            args.scale
+        );
+        let report = studies::run_study(study, &lab, &args.out)?;
+        for c in &report.claims {
+            println!(
+                "[{}] {}: {} ({})",
+                if c.holds { "holds" } else { "does not hold" },
+                study.name(),
+                c.statement,
+                c.figures
+            );
+            failed += usize::from(!c.holds);
+        }
+        println!(
+            "{}: report in {}",
+            study.name(),
+            args.out.join(study.name()).join("report.md").display()
+        );
+    }
+    println!("{failed} claim(s) not supported by these runs (reported as measured, not retried)");
+    if let Some(s) = server {
+        s.shutdown();
+    }
     Ok(())
 }
 
@@ -780,6 +908,50 @@ mod tests {
             let e = a.common.config(a.algo, 0).unwrap_err().to_string();
             assert!(e.contains(needle), "{args:?}: {e}");
         }
+    }
+
+    #[test]
+    fn experiments_take_studies_a_scale_tasks_and_seeds() {
+        let cli = Cli::try_parse_from([
+            "stagger-learner",
+            "experiments",
+            "--study",
+            "xor,bullet",
+            "--scale",
+            "ci",
+            "--tasks",
+            "hopper-bullet",
+            "--seeds",
+            "3",
+        ])
+        .unwrap();
+        match cli.command {
+            Some(Command::Experiments(e)) => {
+                assert_eq!(e.studies, vec![Study::Xor, Study::Bullet]);
+                assert_eq!(e.scale, Scale::Ci);
+                assert_eq!(e.tasks, Some(vec!["hopper-bullet".to_string()]));
+                assert_eq!(e.seeds, Some(3));
+                assert_eq!(e.out, PathBuf::from("results"));
+            }
+            _ => panic!("experiments"),
+        }
+        let e = Cli::try_parse_from(["stagger-learner", "experiments", "--study", "nope"])
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("xor") && e.contains("embedding"), "{e}");
+        let noisy = run_args(&["--env", "xor", "--action-noise", "0.1"]);
+        assert_eq!(
+            noisy.common.config(Algo::Dagger, 0).unwrap().action_noise,
+            0.1
+        );
+        let e = run_args(&["--env", "pendulum", "--action-noise", "0.1"])
+            .common
+            .config(Algo::Dagger, 0)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("discrete"), "{e}");
     }
 
     #[test]

@@ -7,13 +7,16 @@
 //! - `mixture`: [`Mixture`], a weighted mixture drawn per step or per episode.
 //! - `per_step`: [`PerStep`], one policy per time step.
 //! - `bundle`: several models' safetensors files as one, each under its own prefix.
+//! - `erring`: [`Erring`], a policy that errs with a set probability (the lecture's learner).
 
 mod bundle;
 mod ensemble;
+pub(crate) mod erring;
 mod mixture;
 mod per_step;
 
 pub use bundle::{bundle_models, bundle_safetensors};
 pub use ensemble::{Combine, Ensemble, Resample};
+pub use erring::{Erring, err};
 pub use mixture::{Draw, Mixture};
 pub use per_step::PerStep;

@@ -23,6 +23,7 @@ pub use band::{AlgoCurve, BandOptions, BandPoint, aggregate_curves, bootstrap_me
 pub use csv::{CSV_HEADER, read_curve_csv, write_curve_csv};
 pub use curve::CurvePoint;
 pub use error::ReportError;
+pub(crate) use font::{FAMILY, ensure_font};
 pub use jsonl::{read_curve_jsonl, write_curve_jsonl};
 pub use plot::{PlotOptions, X_LABEL, Y_LABEL, plot_curves, plot_curves_with};
 pub use summary::{

@@ -23,6 +23,11 @@ pub struct PlotOptions {
     pub height: u32,
     /// How the band over seeds is computed (default: 80%, 1000 resamples, seed 0).
     pub band: BandOptions,
+    /// The x axis's label (default [`X_LABEL`]; a plot whose points carry annotation counts in
+    /// their `cost` field says so here).
+    pub x_label: String,
+    /// The y axis's label (default [`Y_LABEL`]).
+    pub y_label: String,
 }
 
 impl Default for PlotOptions {
@@ -31,6 +36,8 @@ impl Default for PlotOptions {
             width: 960,
             height: 600,
             band: BandOptions::default(),
+            x_label: X_LABEL.into(),
+            y_label: Y_LABEL.into(),
         }
     }
 }
@@ -80,12 +87,12 @@ pub fn plot_curves_with(
     match extension.as_deref() {
         Some("png") => {
             let root = BitMapBackend::new(path, size).into_drawing_area();
-            draw(&root, title, &curves, expert_return)?;
+            draw(&root, title, &curves, expert_return, options)?;
             root.present().map_err(plot_err)
         }
         Some("svg") => {
             let root = SVGBackend::new(path, size).into_drawing_area();
-            draw(&root, title, &curves, expert_return)?;
+            draw(&root, title, &curves, expert_return, options)?;
             root.present().map_err(plot_err)
         }
         _ => Err(ReportError::Plot(format!(
@@ -124,6 +131,7 @@ fn draw<DB: DrawingBackend>(
     title: &str,
     curves: &[AlgoCurve],
     expert: Option<f64>,
+    options: &PlotOptions,
 ) -> Result<(), ReportError>
 where
     DB::ErrorType: 'static,
@@ -139,8 +147,8 @@ where
         .map_err(plot_err)?;
     chart
         .configure_mesh()
-        .x_desc(X_LABEL)
-        .y_desc(Y_LABEL)
+        .x_desc(options.x_label.as_str())
+        .y_desc(options.y_label.as_str())
         .x_label_formatter(&|x| format!("{x:.0}"))
         .label_style((FAMILY, 14))
         .axis_desc_style((FAMILY, 16))
@@ -325,7 +333,14 @@ mod tests {
         ensure_font().unwrap();
         {
             let root = BitMapBackend::with_buffer(&mut pixels, (w, h)).into_drawing_area();
-            draw(&root, "a title", &curves, Some(500.0)).unwrap();
+            draw(
+                &root,
+                "a title",
+                &curves,
+                Some(500.0),
+                &PlotOptions::default(),
+            )
+            .unwrap();
             root.present().unwrap();
         }
         let rgb = |x: u32, y: u32| {

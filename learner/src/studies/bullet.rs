@@ -1,0 +1,398 @@
+//! Study 4: the papers' PyBullet tasks through the environment bridge, with the papers' settings
+//! (the MLP 2x64 tanh learner with lr 2.5e-4 and batch 100; evaluation every 50 annotations on 25
+//! episodes; 1000 annotations on Hopper and Ant, 5000 on HalfCheetah and Walker2D; the narrow
+//! learners of widths 4, 8, 12 and 24), at `C = 2`. The budget in credits is twice the papers'
+//! annotation budget, so that an interactive learner can buy the papers' number of queries.
+//!
+//! Study 6 is measured on the same runs: the wall time and peak memory of each run (runs go one at
+//! a time), beside the Bootstrap-DAgger paper's own table for Hopper, and the learner's fit time
+//! per annotation as its data grows.
+
+use std::path::Path;
+
+use crate::config::{Algo, EnsembleConfig, PoolSource, RunConfig};
+use crate::error::LearnerError;
+
+use super::figure::{self, Axes, Series};
+use super::task::{RunRecord, annotations_to_match, compare_task, costs_where_best, curve};
+use super::{Claim, Lab, Scale, Study, StudyReport, md_table};
+
+/// One PyBullet task's settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BulletTask {
+    /// Environment (and expert).
+    pub env: &'static str,
+    /// The papers' annotation budget.
+    pub annotations: u64,
+    /// The papers' narrow learner width.
+    pub narrow: usize,
+}
+
+/// The papers' four tasks.
+pub const TASKS: [BulletTask; 4] = [
+    BulletTask {
+        env: "hopper-bullet",
+        annotations: 1000,
+        narrow: 4,
+    },
+    BulletTask {
+        env: "ant-bullet",
+        annotations: 1000,
+        narrow: 8,
+    },
+    BulletTask {
+        env: "half-cheetah-bullet",
+        annotations: 5000,
+        narrow: 12,
+    },
+    BulletTask {
+        env: "walker2d-bullet",
+        annotations: 5000,
+        narrow: 24,
+    },
+];
+
+/// The settings at `scale`: tasks, seeds, evaluation interval and episodes, budget divisor.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BulletSettings {
+    /// Tasks run.
+    pub tasks: Vec<BulletTask>,
+    /// Seeds per variant.
+    pub seeds: u64,
+    /// Evaluate every this many annotations.
+    pub eval_every: u64,
+    /// Episodes per evaluation.
+    pub eval_episodes: usize,
+    /// Credits per run (twice the papers' annotation budget at full scale).
+    pub budget: Option<u64>,
+    /// Credits of the runs that buy single states (Stagger, Warm-Stagger, the ensembles) when
+    /// they differ from `budget` (the reduced scale: BC needs a whole trajectory, they do not).
+    pub single_state_budget: Option<u64>,
+    /// Ensemble sizes of the non-realizable runs (Bootstrap-DAgger; MFTPL-P takes the largest).
+    pub members: Vec<usize>,
+    /// Whether MFTPL-P runs (its pool is one expert trajectory of up to 1000 states, more than
+    /// the reduced budget).
+    pub mftpl: bool,
+}
+
+/// The settings of `scale`; `tasks` keeps only the named tasks, `seeds` replaces the seed count.
+pub fn settings(scale: Scale, tasks: Option<&[String]>, seeds: Option<u64>) -> BulletSettings {
+    let mut s = match scale {
+        Scale::Full => BulletSettings {
+            tasks: TASKS.to_vec(),
+            seeds: 10,
+            eval_every: 50,
+            eval_episodes: 25,
+            budget: None,
+            single_state_budget: None,
+            members: vec![5, 25],
+            mftpl: true,
+        },
+        Scale::Ci => BulletSettings {
+            tasks: TASKS[..1].to_vec(),
+            seeds: 1,
+            eval_every: 50,
+            eval_episodes: 1,
+            // One expert trajectory (1000 states) for BC and DAgger's first round, and a little more.
+            budget: Some(1_100),
+            single_state_budget: Some(200),
+            members: vec![3],
+            mftpl: false,
+        },
+    };
+    if let Some(names) = tasks {
+        s.tasks.retain(|t| names.iter().any(|n| n == t.env));
+    }
+    if let Some(n) = seeds {
+        s.seeds = n;
+    }
+    s
+}
+
+/// The Bootstrap-DAgger paper's compute table for Hopper (seconds per run on an i9 with four RTX
+/// 2080 Ti; about 1.4 GB of memory each), by this project's variant names.
+pub const PAPER_HOPPER_SECONDS: [(&str, f64); 5] = [
+    ("bc", 442.0),
+    ("dagger", 498.0),
+    ("bd-5", 937.0),
+    ("bd-25", 2508.0),
+    ("mp-25", 2089.0),
+];
+
+/// Runs the study into `dir`.
+pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
+    let s = settings(lab.scale, lab.tasks.as_deref(), lab.seeds);
+    // One run at a time, so that each run's peak memory is its own.
+    let mut one = lab.clone();
+    one.jobs = 1;
+    let lab = &one;
+    let mut report = StudyReport::new(Study::Bullet, lab.scale);
+    report.notes.push(format!(
+        "tasks {}; {} seed(s) per variant; papers' learner (2x64 tanh, lr 2.5e-4, batch 100; \
+         warm refits instead of 2000 epochs from scratch per round); evaluation every {} \
+         annotations on {} episodes; budgets: {}{} (offline 1, interactive 2 per state); BC buys \
+         whole expert trajectories of 1000 states; runs one at a time (for study 6's memory \
+         figures){}",
+        s.tasks.iter().map(|t| t.env).collect::<Vec<_>>().join(", "),
+        s.seeds,
+        s.eval_every,
+        s.eval_episodes,
+        s.budget.map_or("twice the papers' annotations, in credits".to_string(), |b| format!("{b} credits")),
+        s.single_state_budget.map_or(String::new(), |b| format!(" ({b} for Stagger, Warm-Stagger and the ensembles)")),
+        if s.mftpl { "" } else { "; no MFTPL-P run at this scale (its pool of one expert trajectory costs more than the budget)" },
+    ));
+    let mut compute: Vec<(String, String, Vec<RunRecord>)> = Vec::new();
+    for task in &s.tasks {
+        let budget = s.budget.unwrap_or(2 * task.annotations);
+        let mut base = RunConfig::new(Algo::Bc, task.env, "mlp", budget, lab.seed);
+        base.learner.papers = true;
+        base.eval.every = s.eval_every;
+        base.eval.episodes = s.eval_episodes;
+        let single = s.single_state_budget.unwrap_or(budget);
+        let realizable: Vec<RunConfig> = [Algo::Bc, Algo::Dagger, Algo::Stagger, Algo::WarmStagger]
+            .iter()
+            .map(|&algo| RunConfig {
+                algo,
+                budget: if matches!(algo, Algo::Bc | Algo::Dagger) {
+                    budget
+                } else {
+                    single
+                },
+                ..base.clone()
+            })
+            .collect();
+        let r = compare_task(
+            lab,
+            dir,
+            &format!("{}-realizable", task.env),
+            &format!("{} (2x64 learner)", task.env),
+            realizable,
+            s.seeds,
+            &mut report,
+        )?;
+        if let Some((needed, bc)) = annotations_to_match(&r.by_count, "stagger", "bc") {
+            report.claims.push(Claim::new(
+                &format!("{}-stagger-half-of-bc", task.env),
+                format!(
+                    "{}: Stagger reaches BC's final return with 50 % or fewer of BC's annotations",
+                    task.env
+                ),
+                needed.is_some_and(|n| 2 * n <= bc),
+                format!(
+                    "Stagger needs {}, BC used {bc}",
+                    needed.map_or("more than its budget".into(), |n| n.to_string())
+                ),
+            ));
+        }
+        let best = costs_where_best(&r.by_cost, "warm-stagger", &["bc", "stagger"]);
+        report.claims.push(Claim::new(
+            &format!("{}-warm-cost-efficient", task.env),
+            format!(
+                "{}: at C = 2 Warm-Stagger is above both BC and Stagger at some cost",
+                task.env
+            ),
+            !best.is_empty(),
+            if best.is_empty() {
+                "at no evaluated cost".into()
+            } else {
+                format!(
+                    "at {} of its evaluated costs, first at {}",
+                    best.len(),
+                    best[0]
+                )
+            },
+        ));
+        compute.push((task.env.to_owned(), "2x64".into(), r.records));
+        let mut narrow = base.clone();
+        narrow.learner.hidden = Some(vec![task.narrow]);
+        let mut variants: Vec<RunConfig> = [Algo::Bc, Algo::Dagger]
+            .iter()
+            .map(|&algo| RunConfig {
+                algo,
+                ..narrow.clone()
+            })
+            .collect();
+        for &k in &s.members {
+            variants.push(RunConfig {
+                algo: Algo::BootstrapDagger,
+                label: Some(format!("bd-{k}")),
+                budget: single,
+                ensemble: EnsembleConfig {
+                    members: k,
+                    ..EnsembleConfig::default()
+                },
+                ..narrow.clone()
+            });
+        }
+        let k = *s.members.iter().max().expect("members");
+        variants.extend(s.mftpl.then(|| RunConfig {
+            algo: Algo::Mftpl,
+            label: Some(format!("mp-{k}")),
+            ensemble: EnsembleConfig {
+                members: k,
+                pool: Some(PoolSource::Demos { episodes: 1 }),
+                ..EnsembleConfig::default()
+            },
+            ..narrow.clone()
+        }));
+        let names: Vec<String> = variants.iter().map(RunConfig::display_name).collect();
+        let n = compare_task(
+            lab,
+            dir,
+            &format!("{}-narrow", task.env),
+            &format!("{} (1x{} learner)", task.env, task.narrow),
+            variants,
+            s.seeds,
+            &mut report,
+        )?;
+        let fin = |a: &str| {
+            curve(&n.by_cost, a)
+                .and_then(|c| c.points.last())
+                .map_or(f64::NAN, |p| p.mean)
+        };
+        for ens in names
+            .iter()
+            .filter(|n| n.starts_with("bd-") || n.starts_with("mp-"))
+        {
+            report.claims.push(Claim::new(
+                &format!("{}-{ens}-beats-dagger-bc", task.env),
+                format!(
+                    "{}: with the narrow learner {ens} ends above DAgger and BC",
+                    task.env
+                ),
+                fin(ens) > fin("dagger") && fin(ens) > fin("bc"),
+                format!(
+                    "{ens} {:.1}, dagger {:.1}, bc {:.1}",
+                    fin(ens),
+                    fin("dagger"),
+                    fin("bc")
+                ),
+            ));
+        }
+        compute.push((task.env.to_owned(), format!("1x{}", task.narrow), n.records));
+    }
+    compute_section(dir, &compute, &mut report)?;
+    Ok(report)
+}
+
+/// Study 6: per-variant wall time and peak memory (means over seeds) beside the paper's Hopper
+/// table, and the learner's fit time per annotation at quarters of the budget.
+fn compute_section(
+    dir: &Path,
+    compute: &[(String, String, Vec<RunRecord>)],
+    report: &mut StudyReport,
+) -> Result<(), LearnerError> {
+    let mut rows = Vec::new();
+    let mut growth_rows = Vec::new();
+    let mut series = Vec::new();
+    let mut json = Vec::new();
+    for (env, learner, records) in compute {
+        let mut names: Vec<&str> = records.iter().map(|r| r.algo.as_str()).collect();
+        names.dedup();
+        for name in names {
+            let runs: Vec<&RunRecord> = records.iter().filter(|r| r.algo == name).collect();
+            let n = runs.len() as f64;
+            let wall = runs.iter().map(|r| r.cost.wall_seconds).sum::<f64>() / n;
+            let peak = runs
+                .iter()
+                .filter_map(|r| r.cost.peak_rss_bytes)
+                .max()
+                .map_or("-".to_string(), |b| format!("{:.0} MB", b as f64 / 1e6));
+            let fit = runs
+                .iter()
+                .map(|r| r.fits.iter().map(|f| f.seconds).sum::<f64>())
+                .sum::<f64>()
+                / n;
+            // The paper's table is of its non-realizable Hopper runs.
+            let paper = (env == "hopper-bullet" && learner != "2x64")
+                .then(|| PAPER_HOPPER_SECONDS.iter().find(|(a, _)| *a == name))
+                .flatten();
+            rows.push(vec![
+                env.clone(),
+                learner.clone(),
+                name.to_owned(),
+                runs.len().to_string(),
+                format!("{wall:.1}"),
+                format!("{fit:.1}"),
+                peak,
+                paper.map_or("-".into(), |(_, s)| format!("{s:.0}")),
+                paper.map_or("-".into(), |(_, s)| format!("{:.1}x", s / wall)),
+            ]);
+            // Fit seconds per annotation between quarters of the run's annotations.
+            let total = runs.iter().map(|r| r.annotations).max().unwrap_or(0);
+            let quarters: Vec<u64> = (1..=4).map(|q| total * q / 4).collect();
+            let mut per = Vec::new();
+            let mut prev = 0u64;
+            for &q in &quarters {
+                let secs: f64 = runs
+                    .iter()
+                    .flat_map(|r| r.fits.iter())
+                    .filter(|f| f.annotations > prev && f.annotations <= q)
+                    .map(|f| f.seconds)
+                    .sum::<f64>()
+                    / n;
+                let per_annotation = if q > prev {
+                    secs / (q - prev) as f64
+                } else {
+                    f64::NAN
+                };
+                per.push((q as f64, per_annotation * 1e3));
+                prev = q;
+            }
+            growth_rows.push(
+                [env.clone(), learner.clone(), name.to_owned()]
+                    .into_iter()
+                    .chain(per.iter().map(|(q, ms)| format!("{ms:.2} ms ({q:.0})")))
+                    .collect::<Vec<_>>(),
+            );
+            json.push(serde_json::json!({
+                "env": env, "learner": learner, "algo": name, "runs": runs,
+            }));
+            series.push(Series {
+                name: format!("{env} {learner} {name}"),
+                points: per,
+            });
+        }
+    }
+    crate::outputs::write_json(&dir.join("compute.json"), &json)?;
+    report.tables.push((
+        "Study 6: compute per run (means over seeds), beside the Bootstrap-DAgger paper's Hopper table \
+         (non-realizable runs; i9 + four RTX 2080 Ti, about 1.4 GB each)"
+            .into(),
+        md_table(
+            &[
+                "task",
+                "learner",
+                "variant",
+                "runs",
+                "wall s",
+                "of which fitting s",
+                "peak memory",
+                "paper s",
+                "paper / ours",
+            ],
+            &rows,
+        ),
+    ));
+    report.tables.push((
+        "Study 6: the learner's fit time per annotation, by quarter of the run (annotations at the \
+         quarter's end in brackets)"
+            .into(),
+        md_table(&["task", "learner", "variant", "q1", "q2", "q3", "q4"], &growth_rows),
+    ));
+    if !series.is_empty() {
+        let f = "compute-fit-per-annotation.png".to_string();
+        figure::lines(
+            &dir.join(&f),
+            &Axes {
+                title: "learner fit time per annotation as the data grows",
+                x: "annotations",
+                y: "fit ms per annotation",
+                log_log: false,
+            },
+            &series,
+        )?;
+        report.figures.push(f);
+    }
+    Ok(())
+}

@@ -1,0 +1,278 @@
+//! The reproduction studies behind `docs/results.md`, each rerun from a seed by
+//! `stagger-learner experiments` over the real annotation server:
+//!
+//! - [`xor`]: study 1, BC's `T^2 epsilon` against DAgger's `T epsilon` on the XOR buttons, with a
+//!   learner whose error rate is set.
+//! - [`toy`]: study 2, the hybrid toy MDP at `C = 2` (BC, DAgger, Stagger, Warm-Stagger with 200,
+//!   800, 3200 offline labels), with the coverage of `E` and `E'`, at more than one size.
+//! - [`classic`]: study 3, the four classic-control tasks with the real experts, realizable and not.
+//! - [`bullet`]: study 4, the papers' PyBullet tasks with the papers' settings, and study 6, what
+//!   each of those runs cost the machine, beside the Bootstrap-DAgger paper's table.
+//! - [`embedding`]: study 5, a 2-D t-SNE embedding of the states each algorithm bought.
+//! - [`reach`]: the table every study ends with: the annotations and the cost at which each
+//!   algorithm first reaches 95 % of the expert's return.
+//! - [`task`]: one task's comparison with its figures and tables (studies 3 and 4).
+//! - [`figure`]: line and scatter plots the curve plot does not cover.
+//!
+//! Every study has two scales: [`Scale::Full`], the report's runs, and [`Scale::Ci`], a reduced
+//! version (few seeds, small budgets) whose claims the test suite checks. A study's claims are
+//! measured, never assumed: each [`Claim`] says what was checked, with the figures, and whether it
+//! held; a claim that does not hold is reported as such.
+
+pub mod bullet;
+pub mod classic;
+pub mod embedding;
+pub mod figure;
+pub mod reach;
+pub mod task;
+pub mod toy;
+pub mod xor;
+
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::compare::{AnnotatorFactory, CompareResult, RunObserver, compare_observed};
+use crate::error::LearnerError;
+use crate::outputs;
+use crate::progress::{NoProgress, Progress};
+
+/// The studies, in report order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Study {
+    /// Study 1: XOR buttons, excess loss against the horizon.
+    Xor,
+    /// Study 2: the hybrid toy MDP at C = 2.
+    Toy,
+    /// Study 3: classic control with the real experts.
+    Classic,
+    /// Studies 4 and 6: the PyBullet tasks, and their compute.
+    Bullet,
+    /// Study 5: where the bought states lie (t-SNE of a PyBullet task's states).
+    Embedding,
+}
+
+impl Study {
+    /// Every study, in report order.
+    pub const ALL: [Study; 5] = [
+        Study::Xor,
+        Study::Toy,
+        Study::Classic,
+        Study::Bullet,
+        Study::Embedding,
+    ];
+
+    /// The study's folder name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Study::Xor => "xor",
+            Study::Toy => "toy",
+            Study::Classic => "classic",
+            Study::Bullet => "bullet",
+            Study::Embedding => "embedding",
+        }
+    }
+}
+
+/// How big a study's runs are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Scale {
+    /// The reduced version the test suite runs (seconds to a minute per study).
+    Ci,
+    /// The report's runs.
+    Full,
+}
+
+/// Where a study gets its labels and how it runs them.
+#[derive(Clone)]
+pub struct Lab<'a> {
+    /// Makes one annotator connection (each worker thread gets its own).
+    pub connect: &'a AnnotatorFactory<'a>,
+    /// Runs in parallel.
+    pub jobs: usize,
+    /// The server's description, written into every run directory.
+    pub server: String,
+    /// First seed of every study's runs (seeds `seed .. seed + n`).
+    pub seed: u64,
+    /// Scale of the runs.
+    pub scale: Scale,
+    /// Keep only these tasks (classic control and PyBullet studies; default all of the scale's).
+    pub tasks: Option<Vec<String>>,
+    /// Seeds per variant instead of the scale's (what the machine allows).
+    pub seeds: Option<u64>,
+    /// Shows each run's progress (default: nothing).
+    pub progress: &'a (dyn Fn(&str, u64) -> Box<dyn Progress + Send> + Sync),
+}
+
+/// A quiet progress factory for [`Lab::progress`].
+pub fn quiet(_: &str, _: u64) -> Box<dyn Progress + Send> {
+    Box::new(NoProgress)
+}
+
+impl Lab<'_> {
+    /// Runs one comparison into `out`, showing every finished run to `observe`.
+    pub fn compare(
+        &self,
+        config: &crate::compare::CompareConfig,
+        out: &Path,
+        observe: &RunObserver<'_>,
+    ) -> Result<CompareResult, LearnerError> {
+        compare_observed(
+            config,
+            self.connect,
+            self.jobs,
+            out,
+            &self.server,
+            self.progress,
+            observe,
+        )
+    }
+}
+
+/// One claim of a paper as a study measured it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Claim {
+    /// Short name (the tests look claims up by it).
+    pub id: String,
+    /// What was checked.
+    pub statement: String,
+    /// Whether the measured figures support it.
+    pub holds: bool,
+    /// The figures behind the verdict.
+    pub figures: String,
+}
+
+impl Claim {
+    /// A claim with its verdict.
+    pub fn new(id: &str, statement: impl Into<String>, holds: bool, figures: String) -> Self {
+        Self {
+            id: id.to_owned(),
+            statement: statement.into(),
+            holds,
+            figures,
+        }
+    }
+}
+
+/// What a study produced: its claims, its tables (Markdown) and the files it wrote.
+#[derive(Debug, Clone, Serialize)]
+pub struct StudyReport {
+    /// The study.
+    pub study: Study,
+    /// Its scale.
+    pub scale: Scale,
+    /// The claims it checked.
+    pub claims: Vec<Claim>,
+    /// Markdown tables, each with a title.
+    pub tables: Vec<(String, String)>,
+    /// Figures, relative to the study's folder.
+    pub figures: Vec<String>,
+    /// Notes on the settings (what was run, and what differs from the papers).
+    pub notes: Vec<String>,
+}
+
+impl StudyReport {
+    fn new(study: Study, scale: Scale) -> Self {
+        Self {
+            study,
+            scale,
+            claims: Vec::new(),
+            tables: Vec::new(),
+            figures: Vec::new(),
+            notes: Vec::new(),
+        }
+    }
+
+    /// The claim named `id`.
+    pub fn claim(&self, id: &str) -> Option<&Claim> {
+        self.claims.iter().find(|c| c.id == id)
+    }
+
+    /// The report as Markdown: settings, claims with verdicts, tables, figures.
+    pub fn markdown(&self) -> String {
+        let mut md = format!(
+            "# Study: {} ({:?} scale)\n\n",
+            self.study.name(),
+            self.scale
+        );
+        for n in &self.notes {
+            md.push_str(&format!("- {n}\n"));
+        }
+        md.push_str("\n## Claims\n\n| claim | holds | figures |\n|---|---|---|\n");
+        for c in &self.claims {
+            md.push_str(&format!(
+                "| {} | {} | {} |\n",
+                c.statement,
+                if c.holds { "yes" } else { "**no**" },
+                c.figures
+            ));
+        }
+        for (title, table) in &self.tables {
+            md.push_str(&format!("\n## {title}\n\n{table}\n"));
+        }
+        for f in &self.figures {
+            md.push_str(&format!("\n![{f}]({f})\n"));
+        }
+        md
+    }
+}
+
+/// Runs `study` into `out/<study>/`: its runs, data, figures, `report.md` and `report.json`.
+pub fn run_study(study: Study, lab: &Lab<'_>, out: &Path) -> Result<StudyReport, LearnerError> {
+    let dir = out.join(study.name());
+    outputs::create_dir(&dir)?;
+    let report = match study {
+        Study::Xor => xor::run(lab, &dir)?,
+        Study::Toy => toy::run(lab, &dir)?,
+        Study::Classic => classic::run(lab, &dir)?,
+        Study::Bullet => bullet::run(lab, &dir)?,
+        Study::Embedding => embedding::run(lab, &dir)?,
+    };
+    outputs::write_json(&dir.join("report.json"), &report)?;
+    write_text(&dir.join("report.md"), &report.markdown())?;
+    Ok(report)
+}
+
+/// The environments a study needs the server to serve besides its built-in ones (the toy's other
+/// sizes).
+pub fn extra_environments(study: Study, scale: Scale) -> Vec<String> {
+    match study {
+        Study::Toy => toy::sizes(scale)
+            .into_iter()
+            .map(|s| s.env)
+            .filter(|e| e.starts_with(stagger_core::registry::TOY_PREFIX))
+            .collect(),
+        _ => Vec::new(),
+    }
+}
+
+/// Writes `text` to `path`.
+pub(crate) fn write_text(path: &Path, text: &str) -> Result<(), LearnerError> {
+    std::fs::write(path, text).map_err(|e| LearnerError::Output {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })
+}
+
+/// A report error on `path` as a learner error.
+pub(crate) fn report_err(path: &Path, e: impl std::fmt::Display) -> LearnerError {
+    LearnerError::Output {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// A Markdown table from a header and rows.
+pub(crate) fn md_table(header: &[&str], rows: &[Vec<String>]) -> String {
+    let mut s = format!(
+        "| {} |\n|{}\n",
+        header.join(" | "),
+        "---|".repeat(header.len())
+    );
+    for r in rows {
+        s.push_str(&format!("| {} |\n", r.join(" | ")));
+    }
+    s
+}

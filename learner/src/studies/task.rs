@@ -1,0 +1,217 @@
+//! One task's comparison, as studies 3 and 4 run it: every variant over the seeds, the figures
+//! against cost and against annotations, the final-return and first-reach tables, and the papers'
+//! claims about the curves checked on the pooled means.
+
+use std::path::Path;
+use std::sync::Mutex;
+
+use crate::compare::{CompareConfig, CompareResult};
+use crate::config::RunConfig;
+use crate::error::LearnerError;
+use crate::report::{self, AlgoCurve, BandOptions, CurvePoint, PlotOptions, SummaryRow};
+use crate::resources::RunCost;
+use crate::run_loop::FitTime;
+
+use super::reach::{self, by_annotations};
+use super::{Lab, StudyReport, md_table, report_err};
+
+/// What one run cost and how its fits grew (study 6 reads these).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RunRecord {
+    /// Variant name.
+    pub algo: String,
+    /// Seed.
+    pub seed: u64,
+    /// Wall time and peak memory.
+    pub cost: RunCost,
+    /// Every policy update, timed.
+    pub fits: Vec<FitTime>,
+    /// Annotations bought.
+    pub annotations: u64,
+}
+
+/// A finished task comparison.
+pub struct TaskResult {
+    /// The comparison's own result.
+    pub result: CompareResult,
+    /// The expert's return (mean over the runs' reference returns).
+    pub expert: f64,
+    /// Final rows per variant.
+    pub rows: Vec<SummaryRow>,
+    /// Per-run costs.
+    pub records: Vec<RunRecord>,
+    /// The mean curves against annotations, per variant.
+    pub by_count: Vec<AlgoCurve>,
+    /// The mean curves against cost, per variant.
+    pub by_cost: Vec<AlgoCurve>,
+}
+
+/// Runs `variants` over `seeds` seeds into `dir/<tag>`, adds the figures (into `dir`) and tables
+/// to `report`, and returns the pooled results for the caller's claims.
+pub fn compare_task(
+    lab: &Lab<'_>,
+    dir: &Path,
+    tag: &str,
+    title: &str,
+    variants: Vec<RunConfig>,
+    seeds: u64,
+    report: &mut StudyReport,
+) -> Result<TaskResult, LearnerError> {
+    let config = CompareConfig {
+        variants,
+        seeds,
+        first_seed: lab.seed,
+    };
+    let records: Mutex<Vec<RunRecord>> = Mutex::new(Vec::new());
+    let result = lab.compare(&config, &dir.join(tag), &|r, cost| {
+        records.lock().expect("records").push(RunRecord {
+            algo: r.config.display_name(),
+            seed: r.config.seed,
+            cost: cost.clone(),
+            fits: r.fits.clone(),
+            annotations: r.tally.annotations(),
+        });
+    })?;
+    let expert = {
+        let e: Vec<f64> = result.runs.iter().filter_map(|r| r.expert_return).collect();
+        if e.is_empty() {
+            return Err(LearnerError::Setup(format!(
+                "{tag}: the server published no reference return for the expert"
+            )));
+        }
+        e.iter().sum::<f64>() / e.len() as f64
+    };
+    let by_count_file = format!("{tag}-return-by-annotations.png");
+    report::plot_curves_with(
+        &dir.join(&by_count_file),
+        &format!("{title}: return against annotations"),
+        &by_annotations(&result.curve),
+        Some(expert),
+        &PlotOptions {
+            x_label: "annotations".into(),
+            ..PlotOptions::default()
+        },
+    )
+    .map_err(|e| report_err(dir, e))?;
+    let by_cost_file = format!("{tag}-return-by-cost.png");
+    report::plot_curves_with(
+        &dir.join(&by_cost_file),
+        &format!("{title}: return against cost (interactive = 2 x offline)"),
+        &result.curve,
+        Some(expert),
+        &PlotOptions::default(),
+    )
+    .map_err(|e| report_err(dir, e))?;
+    report.figures.push(by_cost_file);
+    report.figures.push(by_count_file);
+    let rows = report::summarize_curves(&result.curve, &BandOptions::default(), Some(expert))
+        .map_err(|e| report_err(dir, e))?;
+    report.tables.push((
+        format!("{title}: final return (expert {expert:.1})"),
+        final_table(&rows),
+    ));
+    report.tables.push((
+        format!("{title}: first reaching 95 % of the expert"),
+        reach::table(&reach::first_reach(&result.curve, expert), expert),
+    ));
+    let by_cost = report::aggregate_curves(&result.curve, &BandOptions::default())
+        .map_err(|e| report_err(dir, e))?;
+    let by_count =
+        report::aggregate_curves(&by_annotations(&result.curve), &BandOptions::default())
+            .map_err(|e| report_err(dir, e))?;
+    let mut records = records.into_inner().expect("records");
+    records.sort_by(|a, b| (a.algo.as_str(), a.seed).cmp(&(b.algo.as_str(), b.seed)));
+    Ok(TaskResult {
+        result,
+        expert,
+        rows,
+        records,
+        by_count,
+        by_cost,
+    })
+}
+
+/// The final-return table.
+pub fn final_table(rows: &[SummaryRow]) -> String {
+    md_table(
+        &[
+            "algorithm",
+            "seeds",
+            "final mean",
+            "80 % band",
+            "offline",
+            "interactive",
+            "cost",
+        ],
+        &rows
+            .iter()
+            .map(|r| {
+                vec![
+                    r.algo.clone(),
+                    r.seeds.to_string(),
+                    format!("{:.1}", r.final_mean),
+                    format!("[{:.1}, {:.1}]", r.final_lo, r.final_hi),
+                    r.offline.to_string(),
+                    r.interactive.to_string(),
+                    r.cost.to_string(),
+                ]
+            })
+            .collect::<Vec<_>>(),
+    )
+}
+
+/// The mean curve of `algo` in `curves`.
+pub fn curve<'a>(curves: &'a [AlgoCurve], algo: &str) -> Option<&'a AlgoCurve> {
+    curves.iter().find(|c| c.algo == algo)
+}
+
+/// The mean of `curve` at `x` (step-wise: its latest point at or below `x`; None before its first).
+pub fn at(curve: &AlgoCurve, x: u64) -> Option<f64> {
+    curve
+        .points
+        .iter()
+        .take_while(|p| p.cost <= x)
+        .last()
+        .map(|p| p.mean)
+}
+
+/// "Stagger matches BC with 50 % or fewer annotations": the fewest annotations at which `fast`'s
+/// mean curve reaches `slow`'s final mean, against `slow`'s annotations. Returns (needed, slow's).
+pub fn annotations_to_match(
+    by_count: &[AlgoCurve],
+    fast: &str,
+    slow: &str,
+) -> Option<(Option<u64>, u64)> {
+    let (f, s) = (curve(by_count, fast)?, curve(by_count, slow)?);
+    let last = s.points.last()?;
+    let needed = f
+        .points
+        .iter()
+        .find(|p| p.mean >= last.mean)
+        .map(|p| p.cost);
+    Some((needed, last.cost))
+}
+
+/// "Warm-Stagger is more cost-efficient than both somewhere": the costs on `warm`'s grid where its
+/// mean is above every other's mean at that cost.
+pub fn costs_where_best(by_cost: &[AlgoCurve], warm: &str, others: &[&str]) -> Vec<u64> {
+    let Some(w) = curve(by_cost, warm) else {
+        return Vec::new();
+    };
+    w.points
+        .iter()
+        .filter(|p| {
+            others.iter().all(|o| {
+                curve(by_cost, o)
+                    .and_then(|c| at(c, p.cost))
+                    .is_some_and(|m| p.mean > m)
+            })
+        })
+        .map(|p| p.cost)
+        .collect()
+}
+
+/// Curve points of one variant (for tests and tables).
+pub fn points_of<'a>(points: &'a [CurvePoint], algo: &str) -> Vec<&'a CurvePoint> {
+    points.iter().filter(|p| p.algo == algo).collect()
+}

@@ -1,0 +1,182 @@
+//! The reproduction studies of `stagger-learner experiments` at their reduced scale
+//! ([`Scale::Ci`]: few seeds, small budgets), over a real server on loopback (real ledger, real
+//! experts, the PyBullet task through the environment bridge), checking the direction of the
+//! papers' claims that the full runs support, and that every other claim is measured and reported.
+//!
+//! The assertions are on the claims' verdicts, each computed from measured runs; a verdict that
+//! changes (a learner that no longer recovers, a study that no longer buys what it should) fails
+//! here. Every run is seeded, so the same code gives the same verdicts.
+
+use std::path::Path;
+
+use stagger_learner::studies::{self, Lab, Scale, Study, StudyReport};
+use stagger_learner::{Annotator, GrpcAnnotator, GrpcConfig, LearnerError};
+
+use crate::harness::TestServer;
+
+/// Runs `list` at the reduced scale into `out`, against a fresh server at offline 1 and
+/// interactive 2 credits per state.
+async fn run_studies(list: Vec<Study>, out: &Path) -> Vec<StudyReport> {
+    let extra: Vec<String> = list
+        .iter()
+        .flat_map(|&s| studies::extra_environments(s, Scale::Ci))
+        .collect();
+    let ts = TestServer::start_with(|c| {
+        c.prices.offline = 1;
+        c.prices.interactive = 2;
+        c.environments = extra;
+    })
+    .await;
+    let (_, key) = ts.account("lab", 1 << 40).await;
+    let url = ts.server().grpc_url();
+    let out = out.to_path_buf();
+    tokio::task::spawn_blocking(move || {
+        let connect = || -> Result<Box<dyn Annotator>, LearnerError> {
+            Ok(Box::new(GrpcAnnotator::connect(GrpcConfig::new(
+                url.clone(),
+                key.clone(),
+            ))?))
+        };
+        let lab = Lab {
+            connect: &connect,
+            jobs: 2,
+            server: "test server".into(),
+            seed: 0,
+            scale: Scale::Ci,
+            tasks: None,
+            seeds: None,
+            progress: &studies::quiet,
+        };
+        list.iter()
+            .map(|&s| studies::run_study(s, &lab, &out).expect("study runs"))
+            .collect()
+    })
+    .await
+    .expect("studies thread")
+}
+
+fn holds(report: &StudyReport, id: &str) -> bool {
+    let c = report
+        .claim(id)
+        .unwrap_or_else(|| panic!("claim {id} measured: {:?}", report.claims));
+    assert!(!c.figures.contains("NaN"), "{id}: {}", c.figures);
+    c.holds
+}
+
+fn assert_files(dir: &Path, report: &StudyReport) {
+    let study = dir.join(report.study.name());
+    for f in ["report.md", "report.json"] {
+        assert!(study.join(f).is_file(), "{f}");
+    }
+    assert!(!report.figures.is_empty());
+    for f in &report.figures {
+        let len = std::fs::metadata(study.join(f)).expect(f).len();
+        assert!(len > 1000, "{f} is {len} bytes");
+    }
+    let md = std::fs::read_to_string(study.join("report.md")).unwrap();
+    for c in &report.claims {
+        assert!(md.contains(&c.statement), "{}", c.statement);
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn xor_bc_compounds_quadratically_and_dagger_recovers_linearly_when_the_expert_can() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = run_studies(vec![Study::Xor], dir.path()).await.remove(0);
+    assert_files(dir.path(), &r);
+    for id in [
+        "feedback-bc-quadratic",
+        "feedback-dagger-linear",
+        "feedback-stagger-linear",
+        "feedback-gap",
+        "plain-no-recovery",
+        "disagreement-linear",
+        "plain-bc-closed-form",
+    ] {
+        assert!(holds(&r, id), "{id}: {:?}", r.claim(id));
+    }
+    let csv = std::fs::read_to_string(dir.path().join("xor/excess.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 2 * 3 * 4, "{csv}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn toy_warm_stagger_ends_above_bc_and_stagger_at_two_sizes() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = run_studies(vec![Study::Toy], dir.path()).await.remove(0);
+    assert_files(dir.path(), &r);
+    for size in [1, 2] {
+        assert!(holds(&r, &format!("size{size}-warm-beats-bc-and-stagger")));
+        // Measured and reported either way (at this reduced budget it does not reach 95 %).
+        holds(&r, &format!("size{size}-warm-reaches-expert"));
+        for which in ["E", "Eprime"] {
+            assert!(
+                r.figures
+                    .contains(&format!("size-{size}-coverage-{which}.png")),
+                "{:?}",
+                r.figures
+            );
+        }
+    }
+    // Every run's spending was checked against the server's ledger by the comparison.
+    let summary = std::fs::read_to_string(dir.path().join("toy/size-1/summary.json")).unwrap();
+    assert!(!summary.contains("\"usage_matches\":false"));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn classic_stagger_matches_bc_with_half_the_annotations_on_cartpole() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = run_studies(vec![Study::Classic], dir.path())
+        .await
+        .remove(0);
+    assert_files(dir.path(), &r);
+    assert!(holds(&r, "cartpole-stagger-half-of-bc"));
+    for id in [
+        "cartpole-warm-cost-efficient",
+        "cartpole-bootstrap-dagger-beats-dagger-bc",
+        "cartpole-mftpl-beats-dagger-bc",
+    ] {
+        holds(&r, id);
+    }
+    assert!(
+        r.tables
+            .iter()
+            .any(|(t, _)| t.contains("first reaching 95 %"))
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hopper_stagger_and_bootstrap_dagger_lead_and_their_queries_lie_off_the_expert() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut r = run_studies(vec![Study::Bullet, Study::Embedding], dir.path()).await;
+    let (bullet, embedding) = (r.remove(0), r.remove(0));
+    assert_files(dir.path(), &bullet);
+    assert_files(dir.path(), &embedding);
+    assert!(holds(&bullet, "hopper-bullet-stagger-half-of-bc"));
+    assert!(holds(&bullet, "hopper-bullet-bd-3-beats-dagger-bc"));
+    holds(&bullet, "hopper-bullet-warm-cost-efficient");
+    assert!(holds(&embedding, "stagger-queries-off-expert"));
+    // Study 6: every run measured, one at a time, with its peak memory.
+    let compute: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("bullet/compute.json")).unwrap(),
+    )
+    .unwrap();
+    let runs: Vec<&serde_json::Value> = compute
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|v| v["runs"].as_array().unwrap())
+        .collect();
+    assert_eq!(runs.len(), 4 + 3);
+    for run in runs {
+        assert!(run["cost"]["wall_seconds"].as_f64().unwrap() > 0.0);
+        assert!(run["cost"]["peak_rss_bytes"].as_u64().unwrap() > 10 << 20);
+        assert!(!run["fits"].as_array().unwrap().is_empty());
+    }
+    let points = std::fs::read_to_string(dir.path().join("embedding/embedding.csv")).unwrap();
+    for algo in ["bc", "dagger", "stagger", "warm-stagger"] {
+        assert!(
+            points.lines().any(|l| l.starts_with(&format!("{algo},"))),
+            "{algo}"
+        );
+    }
+}
