@@ -57,6 +57,15 @@ fn draw_to(path: &Path, f: &DrawFn<'_>) -> Result<(), LearnerError> {
     root.present().map_err(|e| report_err(path, e))
 }
 
+/// A tick label without trailing zeros (`100`, `0.05`, `2.5e-4`).
+fn short(v: f64) -> String {
+    if v != 0.0 && (v.abs() < 1e-3 || v.abs() >= 1e6) {
+        return format!("{v:.1e}");
+    }
+    let s = format!("{v:.3}");
+    s.trim_end_matches('0').trim_end_matches('.').to_string()
+}
+
 fn range(values: impl Iterator<Item = f64>, log: bool) -> (f64, f64) {
     let (lo, hi) = values
         .filter(|v| v.is_finite() && (!log || *v > 0.0))
@@ -98,6 +107,9 @@ fn draw(
                 .configure_mesh()
                 .x_desc(axes.x)
                 .y_desc(axes.y)
+                .x_labels(8)
+                .x_label_formatter(&|x| short(*x))
+                .y_label_formatter(&|y| short(*y))
                 .label_style((FAMILY, 14))
                 .axis_desc_style((FAMILY, 16))
                 .draw()

@@ -123,7 +123,8 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
     ));
     let mut points = Vec::new();
     for (env, policy) in TASKS {
-        let models = train(lab, dir, env, policy, &s)?;
+        let (models, reach) = train(lab, dir, env, policy, &s)?;
+        report.tables.push(reach);
         for (algo, seeds) in &models {
             for &h in &s.horizons {
                 let (mut excess, mut disagreement) = (0.0, 0.0);
@@ -307,7 +308,8 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
     Ok(report)
 }
 
-type Trained = Vec<(String, Vec<Box<dyn Model>>)>;
+/// The learned policies by learner, and the training runs' first-reach table.
+type Trained = (Vec<(String, Vec<Box<dyn Model>>)>, (String, String));
 
 /// One trained policy: its learner, seed and model.
 type Learned = (String, u64, Box<dyn Model>);
@@ -326,7 +328,7 @@ fn train(
     base.action_noise = s.train_noise;
     let config = CompareConfig::of_algos(&ALGOS, &base, s.seeds, lab.seed);
     let models: Mutex<Vec<Learned>> = Mutex::new(Vec::new());
-    lab.compare(&config, &dir.join(env), &|r, _| {
+    let result = lab.compare(&config, &dir.join(env), &|r, _| {
         models.lock().expect("models").push((
             r.config.display_name(),
             r.config.seed,
@@ -335,7 +337,18 @@ fn train(
     })?;
     let mut models = models.into_inner().expect("models");
     models.sort_by_key(|m| m.1);
-    Ok(ALGOS
+    // The expert never errs: its return is the horizon. The runs' own evaluations err at the
+    // training rate, so 95 % of it may be out of reach.
+    let expert = stagger_core::registry::horizon(env)
+        .map_err(|e| LearnerError::Config(e.to_string()))? as f64;
+    let reach = (
+        format!(
+            "{env}: training runs (rollouts and evaluations erring at {}), first reaching 95 % of the expert",
+            s.train_noise
+        ),
+        super::reach::table(&super::reach::first_reach(&result.curve, expert), expert),
+    );
+    let learned = ALGOS
         .iter()
         .map(|a| {
             let name = a.name().to_owned();
@@ -346,7 +359,8 @@ fn train(
                 .collect();
             (name, ms)
         })
-        .collect())
+        .collect();
+    Ok((learned, reach))
 }
 
 /// Excess loss and disagreement per episode of `model` erring at `epsilon` on `env` with horizon
