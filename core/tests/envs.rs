@@ -376,7 +376,7 @@ fn registry_lists_and_makes_every_environment() {
         }
     }
     let horizons: Vec<_> = entries.iter().map(|e| e.horizon).collect();
-    assert_eq!(horizons, vec![10, 100, 500, 500, 999, 200]);
+    assert_eq!(horizons, vec![10, 10, 100, 500, 500, 999, 200]);
     let err = make_env("CartPole-v1").err().expect("unknown").to_string();
     assert!(
         err.contains("cartpole") && err.contains("hybrid-toy"),

@@ -397,7 +397,7 @@ fn registry_lists_and_makes_every_expert() {
     let entries = registry::experts();
     let names: Vec<_> = entries.iter().map(|e| e.name).collect();
     assert_eq!(names, expert_names());
-    assert_eq!(names.len(), 12);
+    assert_eq!(names.len(), 13);
     for e in &entries {
         let expert = make_expert(e.name).expect("listed experts build");
         assert_eq!(
