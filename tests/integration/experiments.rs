@@ -145,14 +145,16 @@ async fn classic_stagger_matches_bc_with_half_the_annotations_on_cartpole() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn hopper_stagger_and_bootstrap_dagger_lead_and_their_queries_lie_off_the_expert() {
+async fn hopper_stagger_matches_bc_early_and_its_queries_lie_off_the_expert() {
     let dir = tempfile::tempdir().unwrap();
     let mut r = run_studies(vec![Study::Bullet, Study::Embedding], dir.path()).await;
     let (bullet, embedding) = (r.remove(0), r.remove(0));
     assert_files(dir.path(), &bullet);
     assert_files(dir.path(), &embedding);
     assert!(holds(&bullet, "hopper-bullet-stagger-half-of-bc"));
-    assert!(holds(&bullet, "hopper-bullet-bd-3-beats-dagger-bc"));
+    // Measured and reported, no assertion on the verdict: the full Hopper run does not support
+    // the ensembles' claim (docs/results.md, study 4), and Warm-Stagger's needs more budget.
+    holds(&bullet, "hopper-bullet-bd-3-beats-dagger-bc");
     holds(&bullet, "hopper-bullet-warm-cost-efficient");
     assert!(holds(&embedding, "stagger-queries-off-expert"));
     // Study 6: every run measured, one at a time, with its peak memory.

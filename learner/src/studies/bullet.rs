@@ -14,8 +14,8 @@ use crate::config::{Algo, EnsembleConfig, PoolSource, RunConfig};
 use crate::error::LearnerError;
 
 use super::figure::{self, Axes, Series};
-use super::task::{RunRecord, annotations_to_match, compare_task, costs_where_best, curve};
-use super::{Claim, Lab, Scale, Study, StudyReport, md_table};
+use super::task::{RunRecord, compare_task, ensemble_claims, realizable_claims};
+use super::{Lab, Scale, Study, StudyReport, md_table};
 
 /// One PyBullet task's settings.
 #[derive(Debug, Clone, PartialEq)]
@@ -170,38 +170,7 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
             s.seeds,
             &mut report,
         )?;
-        if let Some((needed, bc)) = annotations_to_match(&r.by_count, "stagger", "bc") {
-            report.claims.push(Claim::new(
-                &format!("{}-stagger-half-of-bc", task.env),
-                format!(
-                    "{}: Stagger reaches BC's final return with 50 % or fewer of BC's annotations",
-                    task.env
-                ),
-                needed.is_some_and(|n| 2 * n <= bc),
-                format!(
-                    "Stagger needs {}, BC used {bc}",
-                    needed.map_or("more than its budget".into(), |n| n.to_string())
-                ),
-            ));
-        }
-        let best = costs_where_best(&r.by_cost, "warm-stagger", &["bc", "stagger"]);
-        report.claims.push(Claim::new(
-            &format!("{}-warm-cost-efficient", task.env),
-            format!(
-                "{}: at C = 2 Warm-Stagger is above both BC and Stagger at some cost",
-                task.env
-            ),
-            !best.is_empty(),
-            if best.is_empty() {
-                "at no evaluated cost".into()
-            } else {
-                format!(
-                    "at {} of its evaluated costs, first at {}",
-                    best.len(),
-                    best[0]
-                )
-            },
-        ));
+        realizable_claims(&mut report, task.env, &r);
         compute.push((task.env.to_owned(), "2x64".into(), r.records));
         let mut narrow = base.clone();
         narrow.learner.hidden = Some(vec![task.narrow]);
@@ -245,30 +214,11 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
             s.seeds,
             &mut report,
         )?;
-        let fin = |a: &str| {
-            curve(&n.by_cost, a)
-                .and_then(|c| c.points.last())
-                .map_or(f64::NAN, |p| p.mean)
-        };
-        for ens in names
-            .iter()
+        let ensembles: Vec<String> = names
+            .into_iter()
             .filter(|n| n.starts_with("bd-") || n.starts_with("mp-"))
-        {
-            report.claims.push(Claim::new(
-                &format!("{}-{ens}-beats-dagger-bc", task.env),
-                format!(
-                    "{}: with the narrow learner {ens} ends above DAgger and BC",
-                    task.env
-                ),
-                fin(ens) > fin("dagger") && fin(ens) > fin("bc"),
-                format!(
-                    "{ens} {:.1}, dagger {:.1}, bc {:.1}",
-                    fin(ens),
-                    fin("dagger"),
-                    fin("bc")
-                ),
-            ));
-        }
+            .collect();
+        ensemble_claims(&mut report, task.env, &n, &ensembles);
         compute.push((task.env.to_owned(), format!("1x{}", task.narrow), n.records));
     }
     compute_section(dir, &compute, &mut report)?;
@@ -336,7 +286,8 @@ fn compute_section(
                 } else {
                     f64::NAN
                 };
-                per.push((q as f64, per_annotation * 1e3));
+                // `+ 0.0` turns the empty sum's -0.0 into 0.
+                per.push((q as f64, per_annotation * 1e3 + 0.0));
                 prev = q;
             }
             growth_rows.push(

@@ -7,8 +7,8 @@ use std::path::Path;
 use crate::config::{Algo, EnsembleConfig, PoolSource, RunConfig};
 use crate::error::LearnerError;
 
-use super::task::{annotations_to_match, compare_task, costs_where_best, curve};
-use super::{Claim, Lab, Scale, Study, StudyReport};
+use super::task::{compare_task, ensemble_claims, realizable_claims};
+use super::{Lab, Scale, Study, StudyReport};
 
 /// One task's settings.
 #[derive(Debug, Clone, PartialEq)]
@@ -67,8 +67,8 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
     }
     let mut report = StudyReport::new(Study::Classic, lab.scale);
     report.notes.push(format!(
-        "{seeds} seeds per algorithm; offline 1 / interactive 2 credits per state; evaluation every \
-         1/20 of the budget's annotations on {episodes} episodes; realizable learner: MLP 2x64 tanh \
+        "{seeds} seeds per algorithm; offline 1 / interactive 2 credits per state; evaluation \
+         about 30 times per run on {episodes} episodes; realizable learner: MLP 2x64 tanh \
          (the class's defaults), non-realizable: one tanh layer of {NARROW} units"
     ));
     for task in &tasks {
@@ -95,38 +95,7 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
             seeds,
             &mut report,
         )?;
-        if let Some((needed, bc)) = annotations_to_match(&r.by_count, "stagger", "bc") {
-            report.claims.push(Claim::new(
-                &format!("{}-stagger-half-of-bc", task.env),
-                format!(
-                    "{}: Stagger reaches BC's final return with 50 % or fewer of BC's annotations",
-                    task.env
-                ),
-                needed.is_some_and(|n| 2 * n <= bc),
-                format!(
-                    "Stagger needs {}, BC used {bc}",
-                    needed.map_or("more than its budget".into(), |n| n.to_string())
-                ),
-            ));
-        }
-        let best = costs_where_best(&r.by_cost, "warm-stagger", &["bc", "stagger"]);
-        report.claims.push(Claim::new(
-            &format!("{}-warm-cost-efficient", task.env),
-            format!(
-                "{}: at C = 2 Warm-Stagger is above both BC and Stagger at some cost",
-                task.env
-            ),
-            !best.is_empty(),
-            if best.is_empty() {
-                "at no evaluated cost".into()
-            } else {
-                format!(
-                    "at {} of its evaluated costs, first at {}",
-                    best.len(),
-                    best[0]
-                )
-            },
-        ));
+        realizable_claims(&mut report, task.env, &r);
         let mut narrow = base.clone();
         narrow.learner.hidden = Some(vec![NARROW]);
         narrow.ensemble = EnsembleConfig {
@@ -151,27 +120,12 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
             seeds,
             &mut report,
         )?;
-        let fin = |a: &str| {
-            curve(&n.by_cost, a)
-                .and_then(|c| c.points.last())
-                .map_or(f64::NAN, |p| p.mean)
-        };
-        for ens in ["bootstrap-dagger", "mftpl"] {
-            report.claims.push(Claim::new(
-                &format!("{}-{ens}-beats-dagger-bc", task.env),
-                format!(
-                    "{}: with the narrow learner {ens} ends above DAgger and BC",
-                    task.env
-                ),
-                fin(ens) > fin("dagger") && fin(ens) > fin("bc"),
-                format!(
-                    "{ens} {:.1}, dagger {:.1}, bc {:.1}",
-                    fin(ens),
-                    fin("dagger"),
-                    fin("bc")
-                ),
-            ));
-        }
+        ensemble_claims(
+            &mut report,
+            task.env,
+            &n,
+            &["bootstrap-dagger".to_string(), "mftpl".to_string()],
+        );
     }
     Ok(report)
 }

@@ -13,7 +13,7 @@ use crate::resources::RunCost;
 use crate::run_loop::FitTime;
 
 use super::reach::{self, by_annotations};
-use super::{Lab, StudyReport, md_table, report_err};
+use super::{Claim, Lab, StudyReport, md_table, report_err};
 
 /// What one run cost and how its fits grew (study 6 reads these).
 #[derive(Debug, Clone, serde::Serialize)]
@@ -129,6 +129,63 @@ pub fn compare_task(
         by_count,
         by_cost,
     })
+}
+
+/// The papers' two claims about a realizable comparison of `bc`, `stagger` and `warm-stagger` on
+/// `env`: Stagger matches BC with half the annotations; at C = 2 Warm-Stagger is above both at some
+/// cost.
+pub fn realizable_claims(report: &mut StudyReport, env: &str, r: &TaskResult) {
+    if let Some((needed, bc)) = annotations_to_match(&r.by_count, "stagger", "bc") {
+        report.claims.push(Claim::new(
+            &format!("{env}-stagger-half-of-bc"),
+            format!(
+                "{env}: Stagger reaches BC's final return with 50 % or fewer of BC's annotations"
+            ),
+            needed.is_some_and(|n| 2 * n <= bc),
+            format!(
+                "Stagger needs {}, BC used {bc}",
+                needed.map_or("more than its budget".into(), |n| n.to_string())
+            ),
+        ));
+    }
+    let best = costs_where_best(&r.by_cost, "warm-stagger", &["bc", "stagger"]);
+    report.claims.push(Claim::new(
+        &format!("{env}-warm-cost-efficient"),
+        format!("{env}: at C = 2 Warm-Stagger is above both BC and Stagger at some cost"),
+        !best.is_empty(),
+        if best.is_empty() {
+            "at no evaluated cost".into()
+        } else {
+            format!(
+                "at {} of its evaluated costs, first at {}",
+                best.len(),
+                best[0]
+            )
+        },
+    ));
+}
+
+/// The papers' claim about a non-realizable comparison on `env`: each of `ensembles` ends above
+/// both `dagger` and `bc`.
+pub fn ensemble_claims(report: &mut StudyReport, env: &str, n: &TaskResult, ensembles: &[String]) {
+    let fin = |a: &str| {
+        curve(&n.by_cost, a)
+            .and_then(|c| c.points.last())
+            .map_or(f64::NAN, |p| p.mean)
+    };
+    for ens in ensembles {
+        report.claims.push(Claim::new(
+            &format!("{env}-{ens}-beats-dagger-bc"),
+            format!("{env}: with the narrow learner {ens} ends above DAgger and BC"),
+            fin(ens) > fin("dagger") && fin(ens) > fin("bc"),
+            format!(
+                "{ens} {:.1}, dagger {:.1}, bc {:.1}",
+                fin(ens),
+                fin("dagger"),
+                fin("bc")
+            ),
+        ));
+    }
 }
 
 /// The final-return table.

@@ -21,7 +21,7 @@ use crate::report::{self, BandOptions, PlotOptions, expert_threshold};
 
 use super::figure::{self, Axes, Series};
 use super::reach::{self, by_annotations};
-use super::{Claim, Lab, Scale, Study, StudyReport, md_table};
+use super::{Claim, Lab, Scale, Study, StudyReport};
 
 /// One size of the toy and its runs.
 #[derive(Debug, Clone, PartialEq)]
@@ -259,31 +259,7 @@ fn run_size(
             "Size {index} ({}): final return, expert {expert:.1}",
             size.env
         ),
-        md_table(
-            &[
-                "algorithm",
-                "seeds",
-                "final mean",
-                "80 % band",
-                "offline",
-                "interactive",
-                "cost",
-            ],
-            &rows
-                .iter()
-                .map(|r| {
-                    vec![
-                        r.algo.clone(),
-                        r.seeds.to_string(),
-                        format!("{:.1}", r.final_mean),
-                        format!("[{:.1}, {:.1}]", r.final_lo, r.final_hi),
-                        r.offline.to_string(),
-                        r.interactive.to_string(),
-                        r.cost.to_string(),
-                    ]
-                })
-                .collect::<Vec<_>>(),
-        ),
+        super::task::final_table(&rows),
     ));
     report.tables.push((
         format!("Size {index}: first reaching 95 % of the expert"),
