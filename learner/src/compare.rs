@@ -88,6 +88,8 @@ pub struct CompareResult {
     pub curve: Vec<CurvePoint>,
     /// The plot's path.
     pub plot: PathBuf,
+    /// The expert's return: the mean over the runs' reference returns (None if none was known).
+    pub expert_return: Option<f64>,
 }
 
 /// Makes one annotator connection per worker.
@@ -252,6 +254,7 @@ pub fn compare_observed(
         table,
         curve,
         plot,
+        expert_return,
     })
 }
 

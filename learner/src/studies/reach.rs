@@ -2,7 +2,7 @@
 //! mean curve over seeds first reaches 95 % of the expert's return ([`expert_threshold`]), or "not
 //! within budget".
 
-use crate::report::{BandOptions, CurvePoint, aggregate_curves, expert_threshold};
+use crate::report::{AlgoCurve, BandOptions, CurvePoint, aggregate_curves, expert_threshold};
 
 use super::md_table;
 
@@ -35,14 +35,23 @@ pub fn by_annotations(points: &[CurvePoint]) -> Vec<CurvePoint> {
 
 /// The first-reach row of every algorithm of `points` against `expert_return`.
 pub fn first_reach(points: &[CurvePoint], expert_return: f64) -> Vec<Reach> {
-    let threshold = expert_threshold(expert_return);
     let options = BandOptions::default();
     let by_cost = aggregate_curves(points, &options).unwrap_or_default();
     let by_count = aggregate_curves(&by_annotations(points), &options).unwrap_or_default();
+    from_curves(&by_cost, &by_count, expert_return)
+}
+
+/// [`first_reach`] from the mean curves already aggregated against cost and against annotations.
+pub fn from_curves(
+    by_cost: &[AlgoCurve],
+    by_count: &[AlgoCurve],
+    expert_return: f64,
+) -> Vec<Reach> {
+    let threshold = expert_threshold(expert_return);
     by_cost
         .iter()
         .map(|c| {
-            let first = |curve: &crate::report::AlgoCurve| {
+            let first = |curve: &AlgoCurve| {
                 curve
                     .points
                     .iter()

@@ -8,7 +8,7 @@ use std::sync::Mutex;
 use crate::compare::{CompareConfig, CompareResult};
 use crate::config::RunConfig;
 use crate::error::LearnerError;
-use crate::report::{self, AlgoCurve, BandOptions, CurvePoint, PlotOptions, SummaryRow};
+use crate::report::{self, AlgoCurve, BandOptions, PlotOptions, SummaryRow};
 use crate::resources::RunCost;
 use crate::run_loop::FitTime;
 
@@ -72,15 +72,11 @@ pub fn compare_task(
             annotations: r.tally.annotations(),
         });
     })?;
-    let expert = {
-        let e: Vec<f64> = result.runs.iter().filter_map(|r| r.expert_return).collect();
-        if e.is_empty() {
-            return Err(LearnerError::Setup(format!(
-                "{tag}: the server published no reference return for the expert"
-            )));
-        }
-        e.iter().sum::<f64>() / e.len() as f64
-    };
+    let expert = result.expert_return.ok_or_else(|| {
+        LearnerError::Setup(format!(
+            "{tag}: the server published no reference return for the expert"
+        ))
+    })?;
     let by_count_file = format!("{tag}-return-by-annotations.png");
     report::plot_curves_with(
         &dir.join(&by_count_file),
@@ -110,15 +106,15 @@ pub fn compare_task(
         format!("{title}: final return (expert {expert:.1})"),
         final_table(&rows),
     ));
-    report.tables.push((
-        format!("{title}: first reaching 95 % of the expert"),
-        reach::table(&reach::first_reach(&result.curve, expert), expert),
-    ));
     let by_cost = report::aggregate_curves(&result.curve, &BandOptions::default())
         .map_err(|e| report_err(dir, e))?;
     let by_count =
         report::aggregate_curves(&by_annotations(&result.curve), &BandOptions::default())
             .map_err(|e| report_err(dir, e))?;
+    report.tables.push((
+        format!("{title}: first reaching 95 % of the expert"),
+        reach::table(&reach::from_curves(&by_cost, &by_count, expert), expert),
+    ));
     let mut records = records.into_inner().expect("records");
     records.sort_by(|a, b| (a.algo.as_str(), a.seed).cmp(&(b.algo.as_str(), b.seed)));
     Ok(TaskResult {
@@ -266,9 +262,4 @@ pub fn costs_where_best(by_cost: &[AlgoCurve], warm: &str, others: &[&str]) -> V
         })
         .map(|p| p.cost)
         .collect()
-}
-
-/// Curve points of one variant (for tests and tables).
-pub fn points_of<'a>(points: &'a [CurvePoint], algo: &str) -> Vec<&'a CurvePoint> {
-    points.iter().filter(|p| p.algo == algo).collect()
 }

@@ -177,10 +177,9 @@ fn run_size(
             .expect("coverage")
             .push((r.config.display_name(), at));
     })?;
-    let expert = {
-        let e: Vec<f64> = result.runs.iter().filter_map(|r| r.expert_return).collect();
-        e.iter().sum::<f64>() / e.len().max(1) as f64
-    };
+    let expert = result
+        .expert_return
+        .ok_or_else(|| LearnerError::Setup(format!("{}: no expert return was known", size.env)))?;
     // Figures: return against cost and against annotations, coverage of E and E'.
     let tag = format!("size-{index}");
     let by_count = format!("{tag}-return-by-annotations.png");
