@@ -190,7 +190,6 @@ impl Space {
 
 /// An action: a discrete index or a continuous vector.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[cfg_attr(feature = "utoipa", derive(utoipa::ToSchema))]
 #[serde(untagged)]
 pub enum Action {
     /// Index into a discrete action space.
@@ -198,6 +197,37 @@ pub enum Action {
     /// A point of a box action space.
     Continuous(Vec<f32>),
 }
+
+/// The schema of [`Action`], written out because the derive cannot bound a variant's integer: an
+/// index is at most `usize::MAX` (a larger one does not deserialize).
+#[cfg(feature = "utoipa")]
+impl utoipa::PartialSchema for Action {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        use utoipa::openapi::schema::{
+            ArrayBuilder, KnownFormat, ObjectBuilder, OneOfBuilder, SchemaFormat, Type,
+        };
+        let index = ObjectBuilder::new()
+            .schema_type(Type::Integer)
+            .minimum(Some(0))
+            .maximum(Some(usize::MAX))
+            .description(Some("Index into a discrete action space."));
+        let point = ArrayBuilder::new()
+            .items(
+                ObjectBuilder::new()
+                    .schema_type(Type::Number)
+                    .format(Some(SchemaFormat::KnownFormat(KnownFormat::Float))),
+            )
+            .description(Some("A point of a box action space."));
+        OneOfBuilder::new()
+            .item(index)
+            .item(point)
+            .description(Some("An action: a discrete index or a continuous vector."))
+            .into()
+    }
+}
+
+#[cfg(feature = "utoipa")]
+impl utoipa::ToSchema for Action {}
 
 impl Action {
     /// The deterministic action of a policy's output `y` in `space`: for a discrete space the

@@ -200,14 +200,20 @@ async fn the_runs_of_an_account_are_paged_over_http() {
     seen.sort();
     opened.sort();
     assert_eq!(seen, opened);
-    for bad in ["limit=0", "limit=5000", "after=run_unknown", "colour=red"] {
+    for (bad, want) in [
+        ("limit=0", StatusCode::BAD_REQUEST),
+        ("limit=5000", StatusCode::BAD_REQUEST),
+        ("colour=red", StatusCode::BAD_REQUEST),
+        // A cursor that is no run of the account names nothing.
+        ("after=run_unknown", StatusCode::NOT_FOUND),
+    ] {
         let (status, _, body) = get(
             &t,
             &format!("/v1/dashboard/accounts/{account}/runs?{bad}"),
             Some(&key),
         )
         .await;
-        assert_eq!(status, StatusCode::BAD_REQUEST, "{bad}: {body}");
+        assert_eq!(status, want, "{bad}: {body}");
     }
 }
 

@@ -581,15 +581,24 @@ async fn every_error_has_its_status_and_json_body_and_charges_nothing() {
         400,
         "invalid_argument",
     );
-    for bad in ["before=3", "order=newest&after=3"] {
-        assert_error(
-            &h.get(
-                &format!("/v1/dashboard/runs/{run}/entries?{bad}"),
-                Some(&key),
-            )
-            .await,
-            400,
-            "invalid_argument",
+    // Either order takes both bounds: the other order's cursor is where the pages end.
+    let all = h
+        .ok_get(&format!("/v1/dashboard/runs/{run}/entries"), &key)
+        .await;
+    let first = all["entries"][0]["entry_id"].as_u64().expect("an entry");
+    for (bounds, kept) in [
+        (format!("before={first}"), 0),
+        (format!("before={}", first + 1), 1),
+        (format!("order=newest&after={first}"), 0),
+        (format!("order=newest&after={}", first - 1), 1),
+    ] {
+        let page = h
+            .ok_get(&format!("/v1/dashboard/runs/{run}/entries?{bounds}"), &key)
+            .await;
+        assert_eq!(
+            page["entries"].as_array().unwrap().len(),
+            kept,
+            "{bounds}: {page}"
         );
     }
     assert_error(
@@ -644,6 +653,57 @@ async fn a_key_in_flight_is_refused_with_409_and_charged_once() {
         charged,
         "charged exactly once"
     );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_integer_written_with_a_zero_fraction_is_that_integer() {
+    let t = TestServer::start().await;
+    let h = Http::new(&t);
+    let admin = t.server().admin_key().to_owned();
+    let (acc, key) = h.account(&admin, "floats", 10_000).await;
+    let run = h.open(&key, "cartpole", None).await;
+    let path = format!("/v1/runs/{run}/demonstrate");
+    let first = h
+        .ok_post(
+            &path,
+            &key,
+            &json!({"idempotency_key": "d", "episodes": 1, "seed": 7}),
+        )
+        .await;
+    // The same payload (a replay, not a mismatch), whichever way its integers are written.
+    let again = h
+        .ok_post(
+            &path,
+            &key,
+            &json!({"idempotency_key": "d", "episodes": 1.0, "seed": 7e0}),
+        )
+        .await;
+    assert_eq!(again["replayed"], true, "{again}");
+    assert_eq!(
+        again["trajectories"][0]["steps"],
+        first["trajectories"][0]["steps"]
+    );
+    let topped = h
+        .ok_post(
+            &format!("/v1/admin/accounts/{acc}/top-up"),
+            &admin,
+            &json!({"amount": 2.5e1}),
+        )
+        .await;
+    assert_eq!(u(&topped["budget"]), 10_025);
+    // A fraction is no integer, nor is a float past 2^53 (it no longer says which integer).
+    for amount in [json!(2.5), json!(9007199254740994.0)] {
+        assert_error(
+            &h.post(
+                &format!("/v1/admin/accounts/{acc}/top-up"),
+                Some(&admin),
+                &json!({"amount": amount}),
+            )
+            .await,
+            400,
+            "malformed_request",
+        );
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -797,6 +857,17 @@ async fn dashboard_numbers_equal_the_ledger() {
         .map(|b| u(&b["spent"]))
         .sum();
     assert_eq!(total, spent);
+    // Empty ids are absent ones, as in the gRPC messages; an empty range has no buckets.
+    let empty_ids = h
+        .ok_get("/v1/dashboard/series?bucket=60s&run_id=&account_id=", &key)
+        .await;
+    assert_eq!(empty_ids["buckets"], own["buckets"]);
+    for range in ["from_ms=5&to_ms=5", "from_ms=9&to_ms=-9"] {
+        let none = h
+            .ok_get(&format!("/v1/dashboard/series?run_id={run}&{range}"), &key)
+            .await;
+        assert_eq!(none["buckets"], json!([]), "{range}");
+    }
 
     // The runs list, and who sees what: an account only itself, the admin everything.
     let runs = h
@@ -904,7 +975,11 @@ async fn metrics_count_requests_annotations_credits_and_errors() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn openapi_document_parses_and_lists_the_routes() {
-    let t = TestServer::start().await;
+    let t = TestServer::start_with(|c| {
+        c.limits.max_batch = 123;
+        c.limits.max_demo_episodes = 9;
+    })
+    .await;
     let h = Http::new(&t);
     let text = h.text("/openapi.json").await;
     let doc: Value = serde_json::from_str(&text).expect("the document is JSON");
@@ -960,6 +1035,13 @@ async fn openapi_document_parses_and_lists_the_routes() {
             .unwrap()
             .contains(&json!("states"))
     );
+    // The bounds this server enforces are its own configuration's.
+    assert_eq!(body["properties"]["states"]["maxItems"], 123);
+    let demo = &doc["components"]["schemas"]["DemonstrateBody"];
+    assert_eq!(demo["properties"]["episodes"]["maximum"], 9);
+    for status in ["413", "415", "429", "503"] {
+        assert!(annotate["responses"][status].is_object(), "{status}");
+    }
     // Health endpoints answer as documented.
     assert_eq!(h.text("/healthz").await, "ok");
     assert_eq!(h.text("/readyz").await, "ready");

@@ -10,6 +10,7 @@ use axum::extract::State;
 
 use super::error::ApiError;
 use super::extract::{Auth, Body, Path};
+use super::openapi::{Authenticated, JsonBody};
 use super::schema::{AccountList, AnnotateBody, DemonstrateBody, ErrorBody, TopUpBody};
 use crate::service::{
     AccountView, AnnotateParams, Annotation, CatalogView, CreatedAccount, DemonstrateParams,
@@ -23,8 +24,8 @@ pub type ApiResult<T> = Result<Json<T>, ApiError>;
 /// Lists the experts and environments, with their spaces and default prices.
 #[utoipa::path(get, path = "/catalog", tag = "annotation",
     responses(
+        Authenticated,
         (status = 200, description = "The catalogue", body = CatalogView),
-        (status = 401, description = "Missing or unknown key", body = ErrorBody),
     ),
     security(("bearer" = [])))]
 pub async fn catalog(State(s): State<AppState>, Auth(_caller): Auth) -> ApiResult<CatalogView> {
@@ -35,9 +36,9 @@ pub async fn catalog(State(s): State<AppState>, Auth(_caller): Auth) -> ApiResul
 #[utoipa::path(post, path = "/runs", tag = "annotation",
     request_body = OpenRun,
     responses(
+        Authenticated, JsonBody,
         (status = 200, description = "The new run", body = RunView),
         (status = 400, description = "Malformed body or expert/environment mismatch", body = ErrorBody),
-        (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "The admin key has no account", body = ErrorBody),
         (status = 404, description = "Unknown expert or environment", body = ErrorBody),
     ),
@@ -54,8 +55,8 @@ pub async fn open_run(
 #[utoipa::path(get, path = "/runs/{run_id}", tag = "annotation",
     params(("run_id" = String, Path, description = "Run identifier")),
     responses(
+        Authenticated,
         (status = 200, description = "The run", body = RunView),
-        (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "Another account's run", body = ErrorBody),
         (status = 404, description = "Unknown run", body = ErrorBody),
     ),
@@ -72,8 +73,8 @@ pub async fn get_run(
 #[utoipa::path(post, path = "/runs/{run_id}/close", tag = "annotation",
     params(("run_id" = String, Path, description = "Run identifier")),
     responses(
+        Authenticated,
         (status = 200, description = "The closed run", body = RunView),
-        (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "Another account's run", body = ErrorBody),
         (status = 404, description = "Unknown run", body = ErrorBody),
     ),
@@ -92,9 +93,9 @@ pub async fn close_run(
     params(("run_id" = String, Path, description = "Run identifier")),
     request_body = DemonstrateBody,
     responses(
+        Authenticated, JsonBody,
         (status = 200, description = "The trajectories (charged, or replayed)", body = Demonstration),
-        (status = 400, description = "Malformed body, bad episode count, no environment", body = ErrorBody),
-        (status = 401, description = "Missing or unknown key", body = ErrorBody),
+        (status = 400, description = "Malformed body, or an expert that does not demonstrate (no environment, or answered by people or a worker)", body = ErrorBody),
         (status = 402, description = "Over budget; nothing charged", body = ErrorBody),
         (status = 403, description = "Another account's run", body = ErrorBody),
         (status = 404, description = "Unknown run", body = ErrorBody),
@@ -124,14 +125,14 @@ pub async fn demonstrate(
     params(("run_id" = String, Path, description = "Run identifier")),
     request_body = AnnotateBody,
     responses(
+        Authenticated, JsonBody,
         (status = 200, description = "One action per state (charged, or replayed)", body = Annotation),
-        (status = 400, description = "Malformed body, or a state outside the observation space", body = ErrorBody),
-        (status = 401, description = "Missing or unknown key", body = ErrorBody),
+        (status = 400, description = "Malformed body, or a state outside the run's expert's observation space", body = ErrorBody),
         (status = 402, description = "Over budget; nothing charged", body = ErrorBody),
         (status = 403, description = "Another account's run", body = ErrorBody),
         (status = 404, description = "Unknown run", body = ErrorBody),
         (status = 409, description = "Same key in flight, or run closed", body = ErrorBody),
-        (status = 413, description = "Batch or body over the limit", body = ErrorBody),
+        (status = 413, description = "Batch over `limits.max_batch`, or body over the limit", body = ErrorBody),
         (status = 422, description = "Key reused with another payload", body = ErrorBody),
     ),
     security(("bearer" = [])))]
@@ -160,8 +161,8 @@ pub async fn annotate(
 #[utoipa::path(get, path = "/runs/{run_id}/usage", tag = "annotation",
     params(("run_id" = String, Path, description = "Run identifier")),
     responses(
+        Authenticated,
         (status = 200, description = "Spending of the run", body = UsageView),
-        (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "Another account's run", body = ErrorBody),
         (status = 404, description = "Unknown run", body = ErrorBody),
     ),
@@ -177,8 +178,8 @@ pub async fn run_usage(
 /// Usage of the calling account.
 #[utoipa::path(get, path = "/usage", tag = "annotation",
     responses(
+        Authenticated,
         (status = 200, description = "Spending of the account", body = UsageView),
-        (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "The admin key has no account", body = ErrorBody),
     ),
     security(("bearer" = [])))]
@@ -190,9 +191,9 @@ pub async fn account_usage(State(s): State<AppState>, Auth(caller): Auth) -> Api
 #[utoipa::path(post, path = "/admin/accounts", tag = "admin",
     request_body = NewAccountParams,
     responses(
+        Authenticated, JsonBody,
         (status = 200, description = "The account and its key", body = CreatedAccount),
         (status = 400, description = "Malformed body", body = ErrorBody),
-        (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "Not the admin key", body = ErrorBody),
     ),
     security(("bearer" = [])))]
@@ -207,8 +208,8 @@ pub async fn create_account(
 /// Lists every account (admin key).
 #[utoipa::path(get, path = "/admin/accounts", tag = "admin",
     responses(
+        Authenticated,
         (status = 200, description = "All accounts", body = AccountList),
-        (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "Not the admin key", body = ErrorBody),
     ),
     security(("bearer" = [])))]
@@ -225,11 +226,12 @@ pub async fn list_accounts(
     params(("account_id" = String, Path, description = "Account identifier")),
     request_body = TopUpBody,
     responses(
+        Authenticated, JsonBody,
         (status = 200, description = "The account after the top-up", body = AccountView),
-        (status = 400, description = "Malformed body or zero amount", body = ErrorBody),
-        (status = 401, description = "Missing or unknown key", body = ErrorBody),
+        (status = 400, description = "Malformed body, or a budget that would pass 2^63 - 1", body = ErrorBody),
         (status = 403, description = "Not the admin key", body = ErrorBody),
         (status = 404, description = "Unknown account", body = ErrorBody),
+        (status = 422, description = "Key used before with another amount", body = ErrorBody),
     ),
     security(("bearer" = [])))]
 pub async fn top_up(

@@ -9,6 +9,7 @@ use utoipa::{IntoParams, ToSchema};
 
 use super::api::ApiResult;
 use super::extract::{Annotator, Auth, Body, Path, Query};
+use super::openapi::{Authenticated, JsonBody};
 use super::schema::ErrorBody;
 use crate::experts::human::{HumanStats, LabelReceipt, PendingItem};
 use crate::state::AppState;
@@ -18,7 +19,9 @@ use crate::state::AppState;
 #[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct QueueParams {
-    /// Most states to return, oldest first (1 to 100, default 20).
+    /// Most states to return, oldest first (1 to 100, default 20; others are taken as the
+    /// nearest of those).
+    #[param(maximum = 18446744073709551615_usize)]
     pub limit: Option<usize>,
 }
 
@@ -44,6 +47,7 @@ pub struct GiveLabel {
     params(QueueParams),
     responses(
         (status = 200, description = "The waiting states", body = HumanQueue),
+        (status = 400, description = "Malformed query", body = ErrorBody),
         (status = 401, description = "Not an annotator's key", body = ErrorBody),
     ),
     security(("bearer" = [])))]
@@ -60,11 +64,13 @@ pub async fn queue(
 
 /// Labels one waiting state. Its request is charged when its last state is labelled.
 #[utoipa::path(post, path = "/human/items/{id}/label", tag = "human",
-    params(("id" = u64, Path, description = "The waiting state's id")),
+    params(("id" = u64, Path, description = "The waiting state's id",
+        maximum = 18446744073709551615_u64)),
     request_body = GiveLabel,
     responses(
+        JsonBody,
         (status = 200, description = "Labelled", body = LabelReceipt),
-        (status = 400, description = "The action is not in the action space", body = ErrorBody),
+        (status = 400, description = "Malformed body or id, or the action is not in the action space", body = ErrorBody),
         (status = 401, description = "Not an annotator's key", body = ErrorBody),
         (status = 404, description = "Not waiting (labelled already, or expired)", body = ErrorBody),
     ),
@@ -82,8 +88,8 @@ pub async fn label(
 /// annotator's labels in total and in the last minute.
 #[utoipa::path(get, path = "/dashboard/human", tag = "dashboard",
     responses(
+        Authenticated,
         (status = 200, description = "Queues and annotators", body = HumanStats),
-        (status = 401, description = "Missing or unknown key", body = ErrorBody),
         (status = 403, description = "Not the admin key", body = ErrorBody),
     ),
     security(("bearer" = [])))]

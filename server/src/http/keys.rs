@@ -7,6 +7,7 @@ use axum::extract::State;
 
 use super::api::ApiResult;
 use super::extract::{Auth, Body, Path};
+use super::openapi::{Authenticated, JsonBody};
 use super::schema::{ErrorBody, KeyList, NewKeyBody};
 use crate::service::{CreatedKey, KeyView, RotatedKey};
 use crate::state::AppState;
@@ -17,9 +18,9 @@ use crate::state::AppState;
     params(("account_id" = String, Path, description = "Account identifier")),
     request_body = NewKeyBody,
     responses(
+        Authenticated, JsonBody,
         (status = 200, description = "The new key, shown once", body = CreatedKey),
         (status = 400, description = "Malformed body or label too long", body = ErrorBody),
-        (status = 401, description = "Missing, unknown or revoked key", body = ErrorBody),
         (status = 403, description = "Not the admin key", body = ErrorBody),
         (status = 404, description = "Unknown account", body = ErrorBody),
     ),
@@ -41,8 +42,8 @@ pub async fn create_key(
 #[utoipa::path(get, path = "/admin/accounts/{account_id}/keys", tag = "admin",
     params(("account_id" = String, Path, description = "Account identifier")),
     responses(
+        Authenticated,
         (status = 200, description = "The account's keys", body = KeyList),
-        (status = 401, description = "Missing, unknown or revoked key", body = ErrorBody),
         (status = 403, description = "Not the admin key", body = ErrorBody),
         (status = 404, description = "Unknown account", body = ErrorBody),
     ),
@@ -64,8 +65,8 @@ pub async fn list_keys(
         ("key_id" = String, Path, description = "Key identifier"),
     ),
     responses(
+        Authenticated,
         (status = 200, description = "The revoked key", body = KeyView),
-        (status = 401, description = "Missing, unknown or revoked key", body = ErrorBody),
         (status = 403, description = "Not the admin key", body = ErrorBody),
         (status = 404, description = "Unknown account, or no such key of it", body = ErrorBody),
     ),
@@ -88,9 +89,9 @@ pub async fn revoke_key(
         ("key_id" = String, Path, description = "Key identifier"),
     ),
     responses(
+        Authenticated,
         (status = 200, description = "The new key, shown once, and the revoked one", body = RotatedKey),
         (status = 400, description = "The key is revoked already", body = ErrorBody),
-        (status = 401, description = "Missing, unknown or revoked key", body = ErrorBody),
         (status = 403, description = "Not the admin key", body = ErrorBody),
         (status = 404, description = "Unknown account, or no such key of it", body = ErrorBody),
     ),

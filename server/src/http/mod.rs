@@ -27,14 +27,14 @@ mod openapi;
 mod page;
 pub mod schema;
 
-use std::sync::OnceLock;
+use std::sync::Arc;
 use std::time::Instant;
 
-use axum::Router;
 use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
 use axum::http::{StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
+use axum::{Extension, Router};
 use utoipa::OpenApi;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
@@ -45,25 +45,35 @@ pub use openapi::ApiDoc;
 
 use schema::ErrorBody;
 
+use crate::config::Limits;
 use crate::state::AppState;
 
 /// The HTTP router of a server.
 pub fn router(state: AppState) -> Router {
     crate::metrics::init();
     let max_body = state.config.limits.max_message_bytes;
-    let (router, _) = api_router().split_for_parts();
+    let (router, doc) = api_router().split_for_parts();
+    let doc = OpenApiJson(Arc::from(
+        openapi::document(doc, &state.config.limits).to_string(),
+    ));
     router
         .route_layer(middleware::from_fn(track))
         .fallback(error::no_route)
         .method_not_allowed_fallback(error::method_not_allowed)
         .layer(DefaultBodyLimit::max(max_body))
+        .layer(Extension(doc))
         .with_state(state)
 }
 
-/// The OpenAPI document of [`router`] (the same for every server).
-pub fn openapi() -> utoipa::openapi::OpenApi {
-    api_router().split_for_parts().1
+/// The OpenAPI document of [`router`] for a server with `limits` (the bounds of its annotate and
+/// demonstrate bodies follow them).
+pub fn openapi(limits: &Limits) -> serde_json::Value {
+    openapi::document(api_router().split_for_parts().1, limits)
 }
+
+/// The rendered document a router serves.
+#[derive(Debug, Clone)]
+struct OpenApiJson(Arc<str>);
 
 fn api_router() -> OpenApiRouter<AppState> {
     let v1 = OpenApiRouter::new()
@@ -148,9 +158,11 @@ async fn readyz(State(state): State<AppState>) -> (StatusCode, &'static str) {
 }
 
 /// Prometheus metrics in the text exposition format. Open to anyone who reaches the port unless
-/// the server is configured with `public_metrics = false`; then only with the admin key.
+/// the server is configured with `public_metrics = false`; then only with the admin key (and the
+/// statuses of an authenticated route).
 #[utoipa::path(get, path = "/metrics", tag = "operations",
     responses(
+        openapi::Authenticated,
         (status = 200, description = "Metrics", body = String,
             content_type = "text/plain; version=0.0.4"),
         (status = 401, description = "Restricted and no admin key", body = ErrorBody),
@@ -181,23 +193,22 @@ async fn metrics_text(
 /// This OpenAPI document.
 #[utoipa::path(get, path = "/openapi.json", tag = "operations",
     responses((status = 200, description = "The OpenAPI document", body = Object)))]
-async fn openapi_json() -> impl IntoResponse {
-    static DOC: OnceLock<String> = OnceLock::new();
-    let doc = DOC.get_or_init(|| {
-        openapi()
-            .to_json()
-            .unwrap_or_else(|e| format!(r#"{{"error":"cannot render the document: {e}"}}"#))
-    });
-    ([(header::CONTENT_TYPE, "application/json")], doc.as_str())
+async fn openapi_json(Extension(doc): Extension<OpenApiJson>) -> impl IntoResponse {
+    (
+        [(header::CONTENT_TYPE, "application/json")],
+        doc.0.to_string(),
+    )
 }
 
 #[cfg(test)]
 mod tests {
+    use serde_json::json;
+
     use super::*;
 
     #[test]
     fn the_document_lists_every_route_with_the_bearer_scheme() {
-        let doc = serde_json::to_value(openapi()).unwrap();
+        let doc = openapi(&Limits::default());
         let paths = doc["paths"].as_object().unwrap();
         for p in [
             "/v1/catalog",
@@ -253,9 +264,126 @@ mod tests {
         }
     }
 
+    /// Every `$ref` of `v`.
+    fn refs(v: &serde_json::Value, out: &mut Vec<String>) {
+        match v {
+            serde_json::Value::Object(m) => {
+                for (k, x) in m {
+                    match x {
+                        serde_json::Value::String(r) if k == "$ref" => out.push(r.clone()),
+                        _ => refs(x, out),
+                    }
+                }
+            }
+            serde_json::Value::Array(items) => items.iter().for_each(|x| refs(x, out)),
+            _ => {}
+        }
+    }
+
+    #[test]
+    fn the_document_says_every_status_and_bound() {
+        let limits = Limits {
+            max_batch: 77,
+            max_demo_episodes: 5,
+            ..Limits::default()
+        };
+        let doc = openapi(&limits);
+        let text = doc.to_string();
+        // Every reference resolves (a query parameter's enum once pointed at nothing).
+        let mut all = Vec::new();
+        refs(&doc, &mut all);
+        for r in all {
+            let name = r.strip_prefix("#/components/schemas/").expect(&r);
+            assert!(doc["components"]["schemas"][name].is_object(), "{r}");
+        }
+        assert!(
+            !text.contains("u-int"),
+            "utoipa's spelling of uint64 is left"
+        );
+        // The bounds that follow the configuration.
+        let schemas = &doc["components"]["schemas"];
+        assert_eq!(
+            schemas["AnnotateBody"]["properties"]["states"]["maxItems"],
+            77
+        );
+        assert_eq!(
+            schemas["AnnotateBody"]["properties"]["states"]["minItems"],
+            1
+        );
+        let episodes = &schemas["DemonstrateBody"]["properties"]["episodes"];
+        assert_eq!(
+            (&episodes["minimum"], &episodes["maximum"]),
+            (&json!(1), &json!(5))
+        );
+        let seed = &schemas["DemonstrateBody"]["properties"]["seed"];
+        assert_eq!(
+            (&seed["format"], &seed["maximum"]),
+            (&json!("uint64"), &json!(u64::MAX))
+        );
+        assert_eq!(schemas["TopUpBody"]["properties"]["amount"]["minimum"], 1);
+        assert_eq!(
+            schemas["TopUpBody"]["properties"]["amount"]["maximum"],
+            i64::MAX
+        );
+        assert_eq!(
+            schemas["RequiredText"]["maxLength"],
+            crate::service::MAX_TEXT
+        );
+        for (body, field, text) in [
+            ("AnnotateBody", "idempotency_key", "RequiredText"),
+            ("DemonstrateBody", "idempotency_key", "RequiredText"),
+            ("NewAccountParams", "name", "RequiredText"),
+            ("TopUpBody", "idempotency_key", "Text"),
+            ("OpenRun", "label", "Text"),
+            ("NewKeyBody", "label", "Text"),
+        ] {
+            assert_eq!(
+                schemas[body]["properties"][field]["$ref"],
+                format!("#/components/schemas/{text}"),
+                "{body}.{field}"
+            );
+        }
+        // Every route with a JSON body answers 413 and 415; every route behind the bearer key,
+        // 401, 429, 500 and 503 (the annotation page's routes take annotator keys: 401 alone).
+        let mut bodies = 0;
+        for (path, item) in doc["paths"].as_object().unwrap() {
+            for (method, op) in item.as_object().unwrap() {
+                let has = |status: &str| op["responses"][status].is_object();
+                if op["requestBody"].is_object() {
+                    bodies += 1;
+                    for status in ["400", "413", "415"] {
+                        assert!(has(status), "{method} {path}: {status}");
+                    }
+                }
+                if op["security"].is_array() {
+                    let statuses: &[&str] = if path.starts_with("/v1/human/") {
+                        &["401"]
+                    } else {
+                        &["401", "429", "500", "503"]
+                    };
+                    for status in statuses {
+                        assert!(has(status), "{method} {path}: {status}");
+                    }
+                }
+            }
+        }
+        assert_eq!(bodies, 7);
+        let queue = &doc["paths"]["/v1/dashboard/runs/{run_id}/entries"]["get"]["parameters"];
+        let limit = queue
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|p| p["name"] == "limit")
+            .unwrap();
+        assert_eq!(
+            (&limit["schema"]["minimum"], &limit["schema"]["maximum"]),
+            (&json!(1), &json!(1000))
+        );
+    }
+
     #[test]
     fn the_schemas_say_what_the_json_holds() {
-        let doc = serde_json::to_value(openapi()).unwrap();
+        let doc = openapi(&Limits::default());
         let schemas = &doc["components"]["schemas"];
         // serde_json writes an infinite f32 as null, so an unbounded box dimension is null.
         let boxed = schemas["Space"]["oneOf"]

@@ -127,7 +127,8 @@ pub async fn index() -> Response {
 #[utoipa::path(get, path = "/dashboard/assets/{file}", tag = "dashboard",
     params(("file" = String, Path, description = "File name")),
     responses(
-        (status = 200, description = "The file", body = String),
+        (status = 200, description = "The file", content(
+            (String = "text/javascript"), (String = "text/css"), (String = "text/plain"))),
         (status = 404, description = "No such file", body = super::schema::ErrorBody),
     ))]
 pub async fn asset(Path(file): Path<String>) -> Result<Response, ApiError> {
@@ -148,7 +149,8 @@ pub async fn annotate_index() -> Response {
 #[utoipa::path(get, path = "/annotate/assets/{file}", tag = "human",
     params(("file" = String, Path, description = "File name")),
     responses(
-        (status = 200, description = "The file", body = String),
+        (status = 200, description = "The file", content(
+            (String = "text/javascript"), (String = "text/css"))),
         (status = 404, description = "No such file", body = super::schema::ErrorBody),
     ))]
 pub async fn annotate_asset(Path(file): Path<String>) -> Result<Response, ApiError> {

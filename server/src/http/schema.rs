@@ -30,10 +30,14 @@ pub struct ErrorDetail {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct AnnotateBody {
-    /// Client-chosen idempotency key: a retry with the same key and states replays the stored
-    /// labels without charging again; the same key with other states is refused with 422.
+    /// Client-chosen idempotency key (not blank, at most 256 characters): a retry with the same
+    /// key and states replays the stored labels without charging again; the same key with other
+    /// states is refused with 422.
+    #[schema(value_type = crate::service::RequiredText)]
     pub idempotency_key: String,
-    /// States to label, each a vector of finite numbers in the expert's observation space.
+    /// States to label, each a vector of finite numbers in the run's expert's observation space
+    /// (the document a server serves says how many it takes).
+    #[schema(min_items = 1)]
     pub states: Vec<Vec<f32>>,
 }
 
@@ -42,10 +46,13 @@ pub struct AnnotateBody {
 #[serde(deny_unknown_fields)]
 pub struct DemonstrateBody {
     /// Client-chosen idempotency key (same rules as for annotate).
+    #[schema(value_type = crate::service::RequiredText)]
     pub idempotency_key: String,
-    /// Number of episodes the server rolls out.
+    /// Number of episodes the server rolls out (at most its `limits.max_demo_episodes`).
+    #[schema(minimum = 1)]
     pub episodes: u32,
     /// Rollout seed; the same seed gives the same trajectories.
+    #[schema(maximum = 18446744073709551615_u64)]
     pub seed: u64,
     /// Sampling mode (default `full`).
     #[serde(default)]
@@ -56,10 +63,13 @@ pub struct DemonstrateBody {
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct TopUpBody {
-    /// Credits to add (positive).
+    /// Credits to add (positive; the budget stays at most 2^63 - 1).
+    #[schema(minimum = 1, maximum = 9223372036854775807_i64)]
     pub amount: u64,
-    /// When given, the top-up is applied once however often it is retried.
+    /// When given (at most 256 characters), the top-up is applied once however often it is
+    /// retried.
     #[serde(default)]
+    #[schema(value_type = crate::service::Text)]
     pub idempotency_key: String,
 }
 
@@ -74,8 +84,9 @@ pub struct AccountList {
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct NewKeyBody {
-    /// Free text naming the key's holder or use (at most 256 bytes; default empty).
+    /// Free text naming the key's holder or use (at most 256 characters; default empty).
     #[serde(default)]
+    #[schema(value_type = crate::service::Text)]
     pub label: String,
 }
 

@@ -2,7 +2,7 @@
 
 use super::Service;
 use super::types::*;
-use super::validate::{check_credits, check_text, new_id, now_ms};
+use super::validate::{check_credits, check_id, check_text, new_id, now_ms};
 use crate::auth;
 use crate::error::ServiceError;
 use crate::ledger::NewAccount;
@@ -52,6 +52,7 @@ impl Service {
         idempotency_key: &str,
     ) -> Result<AccountView, ServiceError> {
         Self::require_admin(caller)?;
+        check_id("account", account_id)?;
         check_text("idempotency_key", idempotency_key, false)?;
         if amount == 0 {
             return Err(ServiceError::InvalidArgument(

@@ -3,6 +3,7 @@
 
 use super::Service;
 use super::types::*;
+use super::validate::check_id;
 use crate::error::ServiceError;
 use crate::ledger::Scope;
 
@@ -21,6 +22,7 @@ impl Service {
         account_id: &str,
     ) -> Result<AccountSummary, ServiceError> {
         Self::require_reader(caller, account_id)?;
+        check_id("account", account_id)?;
         let account = self
             .ledger
             .account(account_id)
@@ -45,16 +47,18 @@ impl Service {
     ) -> Result<RunsPage, ServiceError> {
         Self::require_reader(caller, account_id)?;
         let limit = page_limit(page.limit)?;
+        check_id("account", account_id)?;
         if self.ledger.account(account_id).await?.is_none() {
             return Err(ServiceError::NotFound(format!("account {account_id:?}")));
         }
         if let Some(after) = &page.after {
-            // A cursor is a run of this account; anything else is a bad request, not an empty page.
+            check_id("run", after)?;
+            // A cursor is a run of this account; another names nothing here (not an empty page).
             match self.ledger.run(after).await? {
                 Some(r) if r.account_id == account_id => {}
                 _ => {
-                    return Err(ServiceError::InvalidArgument(format!(
-                        "after {after:?} is not a run of account {account_id}"
+                    return Err(ServiceError::NotFound(format!(
+                        "run {after:?} (the cursor `after`) of account {account_id}"
                     )));
                 }
             }
@@ -105,25 +109,21 @@ impl Service {
         }
         let from_ms = q.from_ms.unwrap_or(0);
         let to_ms = q.to_ms.unwrap_or(i64::MAX);
-        if from_ms >= to_ms {
-            return Err(ServiceError::InvalidArgument(
-                "from_ms must be before to_ms".into(),
-            ));
-        }
         let scope = match (&q.run_id, &q.account_id) {
             (Some(run_id), account) => {
                 let r = self.readable_run(caller, run_id).await?;
                 if let Some(a) = account
                     && a != &r.account_id
                 {
-                    return Err(ServiceError::InvalidArgument(format!(
-                        "run {run_id} does not belong to account {a}"
+                    return Err(ServiceError::NotFound(format!(
+                        "run {run_id:?} of account {a:?}"
                     )));
                 }
                 Scope::Run(run_id.clone())
             }
             (None, Some(a)) => {
                 Self::require_reader(caller, a)?;
+                check_id("account", a)?;
                 Scope::Account(a.clone())
             }
             (None, None) => match caller {
@@ -135,10 +135,14 @@ impl Service {
                 }
             },
         };
-        let raw = self
-            .ledger
-            .series(scope.clone(), bucket_ms, from_ms, to_ms)
-            .await?;
+        // An empty range holds no charges.
+        let raw = if from_ms < to_ms {
+            self.ledger
+                .series(scope.clone(), bucket_ms, from_ms, to_ms)
+                .await?
+        } else {
+            Vec::new()
+        };
         if let (Some(first), Some(last)) = (raw.first(), raw.last())
             && (last.start_ms - first.start_ms) / bucket_ms > MAX_BUCKETS
         {
@@ -174,8 +178,9 @@ impl Service {
         })
     }
 
-    /// One page of a run's ledger entries, oldest first (paged with `after`) or newest first
-    /// (paged with `before`).
+    /// One page of a run's ledger entries with an `entry_id` between `after` and `before`
+    /// (exclusive, either optional), oldest first (paged with `after`) or newest first (paged with
+    /// `before`); the other bound is where the pages end.
     pub async fn ledger_entries(
         &self,
         caller: &Caller,
@@ -183,31 +188,24 @@ impl Service {
         page: PageQuery,
     ) -> Result<EntriesPage, ServiceError> {
         let limit = page_limit(page.limit)?;
-        match (page.order, page.after, page.before) {
-            (EntryOrder::Oldest, _, Some(_)) => {
-                return Err(ServiceError::InvalidArgument(
-                    "before pages the newest entries first: give order=newest with it".into(),
-                ));
-            }
-            (EntryOrder::Newest, Some(_), _) => {
-                return Err(ServiceError::InvalidArgument(
-                    "after pages the oldest entries first: newest first pages with before".into(),
-                ));
-            }
-            _ => {}
-        }
         self.readable_run(caller, run_id).await?;
-        // One extra row tells whether another page follows.
+        let after = page.after.unwrap_or(0);
+        let before = page.before.unwrap_or(u64::MAX);
+        // One extra row tells whether another page follows. The pages run from the cursor's
+        // bound towards the other, so the entries past the other bound come last: cut them.
         let mut entries = match page.order {
             EntryOrder::Oldest => {
-                self.ledger
-                    .entries(run_id, page.after.unwrap_or(0), limit + 1)
-                    .await?
+                let mut e = self.ledger.entries(run_id, after, limit + 1).await?;
+                e.retain(|e| e.entry_id < before);
+                e
             }
             EntryOrder::Newest => {
-                self.ledger
-                    .entries_before(run_id, page.before.unwrap_or(u64::MAX), limit + 1)
-                    .await?
+                let mut e = self
+                    .ledger
+                    .entries_before(run_id, before, limit + 1)
+                    .await?;
+                e.retain(|e| e.entry_id > after);
+                e
             }
         };
         let more = entries.len() > limit as usize;

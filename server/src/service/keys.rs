@@ -8,7 +8,7 @@
 
 use super::Service;
 use super::types::*;
-use super::validate::{check_text, new_id, now_ms};
+use super::validate::{check_id, check_text, new_id, now_ms};
 use crate::auth;
 use crate::error::ServiceError;
 use crate::ledger::{KeyRotation, NewApiKey};
@@ -23,6 +23,7 @@ impl Service {
         label: &str,
     ) -> Result<CreatedKey, ServiceError> {
         Self::require_admin(caller)?;
+        check_id("account", account_id)?;
         check_text("label", label, false)?;
         let (new, api_key) = Self::new_key(account_id, label);
         let key = self.ledger.create_key(new).await?;
@@ -39,6 +40,7 @@ impl Service {
         account_id: &str,
     ) -> Result<Vec<KeyView>, ServiceError> {
         Self::require_admin(caller)?;
+        check_id("account", account_id)?;
         Ok(self
             .ledger
             .list_keys(account_id)
@@ -57,6 +59,8 @@ impl Service {
         key_id: &str,
     ) -> Result<KeyView, ServiceError> {
         Self::require_admin(caller)?;
+        check_id("account", account_id)?;
+        check_id("key", key_id)?;
         let key = self.ledger.revoke_key(account_id, key_id, now_ms()).await?;
         self.forget_key(&key.key_hash);
         Ok(key.into())
@@ -72,6 +76,8 @@ impl Service {
         key_id: &str,
     ) -> Result<RotatedKey, ServiceError> {
         Self::require_admin(caller)?;
+        check_id("account", account_id)?;
+        check_id("key", key_id)?;
         let api_key = auth::generate_key(auth::ACCOUNT_KEY_PREFIX);
         let rotation = KeyRotation {
             account_id: account_id.to_owned(),

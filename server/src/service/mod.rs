@@ -57,7 +57,7 @@ pub use access::KEY_CACHE_TTL;
 pub use demo::episode_seed;
 pub use human::MAX_QUEUE_PAGE;
 pub use types::*;
-pub use validate::now_ms;
+pub use validate::{MAX_TEXT, RequiredText, Text, now_ms};
 
 /// Most runs the service keeps in memory (about 200 bytes each).
 pub const RUN_CACHE_CAPACITY: usize = 65_536;

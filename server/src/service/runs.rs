@@ -2,7 +2,7 @@
 
 use super::Service;
 use super::types::*;
-use super::validate::{check_credits, check_text, new_id, now_ms};
+use super::validate::{check_credits, check_id, check_text, new_id, now_ms};
 use crate::error::ServiceError;
 use crate::ledger::{RunRecord, Scope};
 
@@ -17,6 +17,7 @@ impl Service {
                 "run_id must not be empty".into(),
             ));
         }
+        check_id("run", run_id)?;
         let r = self
             .ledger
             .run(run_id)

@@ -237,25 +237,40 @@ async fn dashboard_queries_come_from_the_ledger_and_respect_ownership() {
     }
     seen.reverse();
     assert_eq!(newest, seen);
-    // A cursor of the other order is refused, not ignored.
-    for (order, after, before) in [
-        (EntryOrder::Oldest, None, Some(3)),
-        (EntryOrder::Newest, Some(3), None),
-    ] {
-        assert!(matches!(
-            s.ledger_entries(
-                &alice,
-                &run.run_id,
-                PageQuery {
-                    after,
-                    before,
-                    order,
-                    limit: None
-                }
-            )
-            .await,
-            Err(ServiceError::InvalidArgument(_))
-        ));
+    // The other order's cursor is where the pages end: both bounds hold in either order, and the
+    // pages stop at the bound (pages of 2 over the 4 entries between the oldest and the newest).
+    let mut ids = newest.clone();
+    ids.sort();
+    let (low, high) = (ids[0], ids[5]);
+    for order in [EntryOrder::Oldest, EntryOrder::Newest] {
+        let (mut after, mut before) = (Some(low), Some(high));
+        let mut got = Vec::new();
+        loop {
+            let page = s
+                .ledger_entries(
+                    &alice,
+                    &run.run_id,
+                    PageQuery {
+                        after,
+                        before,
+                        order,
+                        limit: Some(2),
+                    },
+                )
+                .await
+                .unwrap();
+            got.extend(page.entries.iter().map(|e| e.entry_id));
+            match (order, page.next_after, page.next_before) {
+                (EntryOrder::Oldest, Some(a), None) => after = Some(a),
+                (EntryOrder::Newest, None, Some(b)) => before = Some(b),
+                (_, None, None) => break,
+                other => panic!("{other:?}"),
+            }
+        }
+        if order == EntryOrder::Newest {
+            got.reverse();
+        }
+        assert_eq!(got, ids[1..5], "{order:?}");
     }
 
     // Bob sees none of it; the admin sees all of it.
@@ -771,17 +786,18 @@ async fn the_runs_of_an_account_come_in_pages() {
     seen.sort();
     opened.sort();
     assert_eq!(seen, opened);
-    for bad in [
-        page(Some(bobs.clone()), None),
-        page(Some("run_nope".into()), None),
-        page(None, Some(0)),
-        page(None, Some(1001)),
+    for (bad, category) in [
+        // A cursor names a run of the account: another account's, or none, names nothing here.
+        (page(Some(bobs.clone()), None), "not_found"),
+        (page(Some("run_nope".into()), None), "not_found"),
+        (page(None, Some(0)), "invalid_argument"),
+        (page(None, Some(1001)), "invalid_argument"),
     ] {
         let e = s
             .list_runs(&alice, &alice_id, bad.clone())
             .await
             .unwrap_err();
-        assert_eq!(e.category().as_str(), "invalid_argument", "{bad:?}");
+        assert_eq!(e.category().as_str(), category, "{bad:?}");
     }
     assert!(matches!(
         s.list_runs(&alice, &bob_id, page(None, None)).await,

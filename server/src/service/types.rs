@@ -159,16 +159,18 @@ impl RunView {
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct OpenRun {
-    /// Expert name (see the catalogue).
+    /// Expert name (see the catalogue; another name: 404).
     pub expert: String,
     /// Environment name; absent or empty: the expert's own.
     #[serde(default)]
     pub environment: Option<String>,
     /// Spending cap of the run, in credits.
     #[serde(default)]
+    #[schema(maximum = 9223372036854775807_i64)]
     pub budget_cap: Option<u64>,
-    /// Free text shown on dashboards.
+    /// Free text shown on dashboards (at most 256 characters).
     #[serde(default)]
+    #[schema(value_type = super::validate::Text)]
     pub label: String,
 }
 
@@ -230,15 +232,19 @@ pub struct Demonstration {
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct NewAccountParams {
-    /// Display name.
+    /// Display name (not blank, at most 256 characters).
+    #[schema(value_type = super::validate::RequiredText)]
     pub name: String,
     /// Initial budget in credits.
+    #[schema(maximum = 9223372036854775807_i64)]
     pub budget: u64,
     /// Offline price override for this account's new runs.
     #[serde(default)]
+    #[schema(maximum = 9223372036854775807_i64)]
     pub offline_price: Option<u64>,
     /// Interactive price override for this account's new runs.
     #[serde(default)]
+    #[schema(maximum = 9223372036854775807_i64)]
     pub interactive_price: Option<u64>,
 }
 
@@ -381,12 +387,12 @@ pub enum EntryOrder {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct PageQuery {
-    /// Oldest first: return entries with `entry_id` greater than this (the previous page's
-    /// `next_after`).
+    /// Only entries with an `entry_id` greater than this: oldest first, the previous page's
+    /// `next_after`; newest first, where the pages end.
     #[serde(default)]
     pub after: Option<u64>,
-    /// Newest first: return entries with `entry_id` smaller than this (the previous page's
-    /// `next_before`).
+    /// Only entries with an `entry_id` smaller than this: newest first, the previous page's
+    /// `next_before`; oldest first, where the pages end.
     #[serde(default)]
     pub before: Option<u64>,
     /// Page size (default 100, at most 1000).
