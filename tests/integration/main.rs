@@ -15,6 +15,7 @@ mod keys;
 mod learner_e2e;
 mod load_tool;
 mod onnx_expert;
+mod openapi_conformance;
 mod python_client;
 mod replicas;
 mod server_grpc;
