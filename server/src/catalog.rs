@@ -8,7 +8,7 @@ use std::sync::{Arc, OnceLock};
 use stagger_core::{Env, EnvFault, Expert, FaultKind, Space};
 
 use crate::config::ServerConfig;
-use crate::experts::{HumanDesk, Labeller};
+use crate::experts::{DeskLimits, HumanDesk, Labeller};
 
 /// Makes a fresh, time-limited environment (a bridged one can fail to start).
 pub type EnvFactory = Arc<dyn Fn() -> Result<Box<dyn Env>, EnvFault> + Send + Sync>;
@@ -275,6 +275,10 @@ impl Catalog {
     /// and described, human experts queued on this catalogue's desk).
     pub async fn configured(config: &ServerConfig) -> Result<Self, CatalogError> {
         let mut catalog = Self::builtin(config.experts.as_deref())?;
+        catalog.desk = HumanDesk::with_limits(DeskLimits {
+            requests_per_account: config.limits.max_human_requests_per_account,
+            states_per_account: config.limits.max_human_states_per_account,
+        });
         for name in &config.environments {
             let toy = name.starts_with(stagger_core::registry::TOY_PREFIX);
             if !name.starts_with("gym:") && !toy {
@@ -333,6 +337,22 @@ impl Catalog {
             )
             .await?;
             catalog = catalog.with_expert(spec);
+        }
+        for (annotator, a) in &config.annotators {
+            for name in a.experts.iter().flatten() {
+                let human = catalog
+                    .expert(name)
+                    .is_some_and(|e| matches!(e.labeller, Labeller::Human(_)));
+                if !human {
+                    return Err(CatalogError::Expert {
+                        name: name.clone(),
+                        message: format!(
+                            "is listed for annotator {annotator:?} but is not a human expert \
+                             ([[expert]] with kind = \"human\")"
+                        ),
+                    });
+                }
+            }
         }
         Ok(catalog)
     }

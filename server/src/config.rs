@@ -17,7 +17,8 @@ use serde::{Deserialize, Serialize};
 mod experts;
 mod network;
 pub use experts::{
-    DEFAULT_HUMAN_DEADLINE_MS, DEFAULT_WORKER_DEADLINE_MS, DeclaredExpert, ExpertSource, RawExpert,
+    AnnotatorConfig, DEFAULT_HUMAN_DEADLINE_MS, DEFAULT_WORKER_DEADLINE_MS, DeclaredExpert,
+    ExpertSource, RawAnnotator, RawExpert,
 };
 pub use network::{MAX_DURATION_MS, NetworkConfig, RawNetwork};
 
@@ -120,6 +121,14 @@ pub struct Limits {
     /// Rollouts running at once on the whole server; more wait their turn. Default 0: one per
     /// CPU core.
     pub max_rollouts: u32,
+    /// Most states in one annotate request on an expert answered by people (each is a person's
+    /// time, and a request is paid only when every state is labelled). Default 16.
+    pub max_human_batch: usize,
+    /// Requests one account may have waiting for people at once; more are refused as rate
+    /// limited. Default 4.
+    pub max_human_requests_per_account: usize,
+    /// States one account may have waiting for people at once. Default 64.
+    pub max_human_states_per_account: usize,
 }
 
 impl Default for Limits {
@@ -133,6 +142,9 @@ impl Default for Limits {
             rate_burst: 0,
             max_demos_per_account: 2,
             max_rollouts: 0,
+            max_human_batch: 16,
+            max_human_requests_per_account: 4,
+            max_human_states_per_account: 64,
         }
     }
 }
@@ -162,9 +174,10 @@ pub struct ServerConfig {
     /// Experts declared in `[[expert]]` tables (ONNX files, worker processes, people), always
     /// served beside the built-in ones.
     pub declared_experts: Vec<DeclaredExpert>,
-    /// Who may answer on the annotation page of human experts: name -> SHA-256 hex of the key.
-    /// The admin key may answer too (as `admin`).
-    pub annotators: BTreeMap<String, String>,
+    /// Who may answer on the annotation page of human experts: name -> SHA-256 hex of the key and
+    /// the human experts they answer for (all when not said). The admin key may answer too (as
+    /// `admin`, for every human expert).
+    pub annotators: BTreeMap<String, AnnotatorConfig>,
     /// More environments to demonstrate in, beyond the built-in ones: Gymnasium ids through the
     /// environment bridge (`gym:CartPole-v1`, `gym:LunarLander-v3{"continuous": true}`). Each is
     /// started once when the server starts, so an unknown id is an error then. Clients cannot name
@@ -225,10 +238,15 @@ impl ServerConfig {
             || l.max_demo_episodes == 0
             || l.max_group_commit == 0
             || l.max_demos_per_account == 0
+            || l.max_human_batch == 0
+            || l.max_human_requests_per_account == 0
+            || l.max_human_states_per_account == 0
         {
             return Err(ConfigError::Invalid(
-                "limits.max_batch, limits.max_demo_episodes, limits.max_group_commit and \
-                 limits.max_demos_per_account must be at least 1"
+                "limits.max_batch, limits.max_demo_episodes, limits.max_group_commit, \
+                 limits.max_demos_per_account, limits.max_human_batch, \
+                 limits.max_human_requests_per_account and limits.max_human_states_per_account \
+                 must be at least 1"
                     .into(),
             ));
         }
@@ -410,7 +428,7 @@ pub struct RawConfig {
     pub declared_experts: Vec<RawExpert>,
     /// See [`ServerConfig::annotators`] (file only).
     #[serde(default)]
-    pub annotators: BTreeMap<String, String>,
+    pub annotators: BTreeMap<String, RawAnnotator>,
     /// See [`ServerConfig::environments`].
     pub environments: Option<Vec<String>>,
     /// See [`ServerConfig::public_metrics`].
@@ -453,6 +471,12 @@ pub struct RawLimits {
     pub max_demos_per_account: Option<u32>,
     /// See [`Limits::max_rollouts`].
     pub max_rollouts: Option<u32>,
+    /// See [`Limits::max_human_batch`].
+    pub max_human_batch: Option<usize>,
+    /// See [`Limits::max_human_requests_per_account`].
+    pub max_human_requests_per_account: Option<usize>,
+    /// See [`Limits::max_human_states_per_account`].
+    pub max_human_states_per_account: Option<usize>,
 }
 
 impl RawConfig {
@@ -571,6 +595,18 @@ impl RawConfig {
             other.limits.max_demos_per_account,
         );
         over(&mut self.limits.max_rollouts, other.limits.max_rollouts);
+        over(
+            &mut self.limits.max_human_batch,
+            other.limits.max_human_batch,
+        );
+        over(
+            &mut self.limits.max_human_requests_per_account,
+            other.limits.max_human_requests_per_account,
+        );
+        over(
+            &mut self.limits.max_human_states_per_account,
+            other.limits.max_human_states_per_account,
+        );
         over(&mut self.experts, other.experts);
         self.declared_experts.extend(other.declared_experts);
         self.annotators.extend(other.annotators);
@@ -616,6 +652,15 @@ impl RawConfig {
                     .max_demos_per_account
                     .unwrap_or(dl.max_demos_per_account),
                 max_rollouts: self.limits.max_rollouts.unwrap_or(dl.max_rollouts),
+                max_human_batch: self.limits.max_human_batch.unwrap_or(dl.max_human_batch),
+                max_human_requests_per_account: self
+                    .limits
+                    .max_human_requests_per_account
+                    .unwrap_or(dl.max_human_requests_per_account),
+                max_human_states_per_account: self
+                    .limits
+                    .max_human_states_per_account
+                    .unwrap_or(dl.max_human_states_per_account),
             },
             experts: self.experts,
             declared_experts,

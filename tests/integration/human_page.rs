@@ -12,7 +12,7 @@ use fantoccini::Locator;
 use serde_json::json;
 use stagger_core::registry;
 use stagger_proto::v1 as pb;
-use stagger_server::config::{DeclaredExpert, ExpertSource};
+use stagger_server::config::{AnnotatorConfig, DeclaredExpert, ExpertSource};
 
 use crate::browser::{Driver, browser, click, eventually, js, sign_in, text_of, visible};
 use crate::harness::{TestServer, annotate, cartpole_states, discrete, open_run_of, usage};
@@ -60,8 +60,10 @@ async fn people_label_on_the_annotation_page_and_the_learner_gets_their_actions(
             human("pendulum-people", "pendulum", 30_000),
             human("impatient-people", "cartpole", 1_500),
         ];
-        c.annotators
-            .insert("alice".into(), stagger_server::auth::hash_key(ALICE_KEY));
+        c.annotators.insert(
+            "alice".into(),
+            AnnotatorConfig::for_every_expert(stagger_server::auth::hash_key(ALICE_KEY)),
+        );
         c.prices.interactive = 3;
     })
     .await;
@@ -282,5 +284,102 @@ async fn people_label_on_the_annotation_page_and_the_learner_gets_their_actions(
     .await;
     assert_eq!(labels, "4");
     assert!(visible(&b, "human").await);
+    b.close().await.unwrap();
+}
+
+/// A state that leaves while the person looks at it (another annotator labelled it) is replaced
+/// with its actions disarmed for a moment, and every action button names the state it was drawn
+/// for, so a click already on its way cannot label a state nobody has seen; a state that still
+/// waits is never swapped for another.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_state_is_never_swapped_under_a_pending_click() {
+    let ts = TestServer::start_with(|c| {
+        c.declared_experts = vec![human("cartpole-people", "cartpole", 30_000)];
+        c.annotators.insert(
+            "alice".into(),
+            AnnotatorConfig::for_every_expert(stagger_server::auth::hash_key(ALICE_KEY)),
+        );
+    })
+    .await;
+    let (_, key) = ts.account("learner", 1_000).await;
+    let mut c = ts.client(Some(&key)).await;
+    let base = ts.server().http_url();
+    let http = reqwest::Client::new();
+    let run = open_run_of(&mut c, "cartpole-people").await;
+    let states = cartpole_states(3, 9);
+    let asking = {
+        let (mut c, run, states) = (c.clone(), run.clone(), states.clone());
+        tokio::spawn(async move { annotate(&mut c, &run, "swap-1", &states).await })
+    };
+    let driver = Driver::start();
+    let b = browser(&driver).await;
+    b.goto(&format!("{base}/annotate?refresh=100&guard=1500"))
+        .await
+        .unwrap();
+    sign_in(&b, ALICE_KEY).await;
+    let (first, _) = shown_item(&b, None).await;
+    let armed = || async {
+        js(
+            &b,
+            r#"const b = [...document.querySelectorAll('#discrete-actions button')];
+               return { armed: document.getElementById('item').dataset.armed,
+                        disabled: b.map(x => x.disabled),
+                        items: b.map(x => Number(x.dataset.item)) };"#,
+        )
+        .await
+    };
+    let v = armed().await;
+    assert_eq!(v["armed"], json!("1"), "{v}");
+    assert_eq!(v["items"], json!([first, first]));
+
+    // Someone else labels the shown state: the page moves on, disarmed.
+    let label = |id: u64| {
+        let (http, base) = (http.clone(), base.clone());
+        let admin = ts.server().admin_key().to_owned();
+        async move {
+            http.post(format!("{base}/v1/human/items/{id}/label"))
+                .bearer_auth(admin)
+                .json(&json!({ "action": 0 }))
+                .send()
+                .await
+                .unwrap()
+                .status()
+                .as_u16()
+        }
+    };
+    assert_eq!(label(first).await, 200);
+    let (second, _) = shown_item(&b, Some(first)).await;
+    let v = armed().await;
+    assert_eq!(v["armed"], json!("0"), "{v}");
+    assert_eq!(v["disabled"], json!([true, true]));
+    assert_eq!(v["items"], json!([second, second]));
+    // A click now (one meant for the departed state) labels nothing.
+    js(
+        &b,
+        "document.querySelector('#discrete-actions button[data-action=\"1\"]').click(); return 0;",
+    )
+    .await;
+    let queue: serde_json::Value = http
+        .get(format!("{base}/v1/human/queue"))
+        .bearer_auth(ALICE_KEY)
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(queue["items"].as_array().unwrap().len(), 2);
+    // Once armed, the person's own click labels the state shown, and the next one comes armed.
+    eventually("the actions armed again", || async {
+        (armed().await["armed"] == json!("1")).then_some(())
+    })
+    .await;
+    click(&b, "#discrete-actions button[data-action=\"1\"]").await;
+    let (third, _) = shown_item(&b, Some(second)).await;
+    assert_eq!(armed().await["armed"], json!("1"));
+    click(&b, "#discrete-actions button[data-action=\"1\"]").await;
+    let answer = asking.await.unwrap().expect("answered");
+    assert_eq!(discrete(&answer.actions), vec![0, 1, 1]);
+    assert!(third > second && second > first);
     b.close().await.unwrap();
 }

@@ -11,6 +11,7 @@ mod grpc_conveniences;
 mod harness;
 mod hostile;
 mod human_page;
+mod human_queue;
 mod keys;
 mod learner_e2e;
 mod load_tool;

@@ -1,17 +1,26 @@
 // The annotation page of the human experts: plain JavaScript over /v1/human. The annotator's key
 // is kept in this tab's session storage and sent as `Authorization: Bearer`; it never goes into a
-// URL. The page shows the oldest waiting state, draws it when its environment has a drawing
-// (draw.js), and sends the chosen action; the learner's request is charged when its last state is
-// labelled, and the next waiting state appears.
+// URL. The page shows a waiting state (the server hands them out in turns across the accounts
+// that asked), draws it when its environment has a drawing (draw.js), and sends the chosen
+// action; the learner's request is charged when its last state is labelled.
+//
+// A click labels the state the person saw: every action button and the box form carry the id of
+// the state they were drawn for, the shown state stays while it is still waiting (a queue read
+// never swaps it for another), and when it leaves under the person's eyes (labelled by another
+// annotator, or expired) the next one appears with its actions disabled for a moment, so that a
+// click already on its way cannot land on a state nobody has looked at.
 //
 // Page options (query string of /annotate, none of them secret):
 //   refresh=MS   how often the queue is read (default 500, at least 100)
+//   guard=MS     how long the actions of a state that replaced a departed one stay disabled
+//                (default 700)
 "use strict";
 
 (function () {
   const KEY_STORAGE = "stagger.annotate.key";
   const params = new URLSearchParams(window.location.search);
   const REFRESH_MS = Math.max(100, Number(params.get("refresh")) || 500);
+  const GUARD_MS = Math.max(0, Number(params.get("guard") ?? 700));
   const NAMES = {
     cartpole: { state: ["cart position", "cart velocity", "pole angle", "pole angular velocity"],
       actions: ["push left", "push right"] },
@@ -22,7 +31,9 @@
   };
 
   const $ = (id) => document.getElementById(id);
-  const state = { key: null, item: null, timer: null, labels: 0, busy: false };
+  const state = {
+    key: null, item: null, timer: null, labels: 0, busy: false, guard: null, labelledShown: false,
+  };
 
   // The key goes only into the Authorization header (api.js).
   const api = (path, body) => window.StaggerApi.request(state.key, path, body);
@@ -31,12 +42,23 @@
     return NAMES[item.environment] || null;
   }
 
-  function showItem(item) {
+  // Enables or disables the actions of the shown state.
+  function armActions(armed) {
+    $("item").dataset.armed = armed ? "1" : "0";
+    document.querySelectorAll("#discrete-actions button, #box-send").forEach((b) => {
+      b.disabled = !armed;
+    });
+  }
+
+  // Shows `item`; `guarded`: it replaces a state that left without this person labelling it.
+  function showItem(item, guarded) {
     state.item = item;
+    clearTimeout(state.guard);
     $("idle").hidden = item !== null;
     $("item").hidden = item === null;
     if (item === null) return;
     $("item").dataset.id = String(item.id);
+    $("box-action").dataset.item = String(item.id);
     $("item-title").textContent = item.expert + " · " + (item.environment || "no environment") +
       " · run " + item.run_id + " · state " + (item.index + 1) + " of " + item.of;
     const known = names(item);
@@ -68,8 +90,9 @@
         const button = document.createElement("button");
         button.type = "button";
         button.dataset.action = String(a);
+        button.dataset.item = String(item.id);
         button.textContent = a + (known && known.actions[a] ? " · " + known.actions[a] : "");
-        button.addEventListener("click", () => send(a));
+        button.addEventListener("click", () => send(item.id, a));
         buttons.appendChild(button);
       }
     } else {
@@ -94,15 +117,26 @@
     }
     $("expires").textContent = "Its request gives up in " +
       Math.round(item.expires_in_ms / 1000) + " s.";
+    if (guarded && GUARD_MS > 0) {
+      armActions(false);
+      $("desk-error").textContent = "The state you were looking at was labelled by someone " +
+        "else or gave up; this is another one.";
+      state.guard = setTimeout(() => armActions(true), GUARD_MS);
+    } else {
+      armActions(true);
+    }
   }
 
-  async function send(action) {
-    if (!state.item || state.busy) return;
+  // Labels item `id`, the one the clicked control was drawn for.
+  async function send(id, action) {
+    if (!state.item || state.busy || state.item.id !== id) return;
+    if ($("item").dataset.armed !== "1") return;
     state.busy = true;
-    const id = state.item.id;
     try {
       await api("/v1/human/items/" + id + "/label", { action: action });
       state.labels += 1;
+      // This person labelled the shown state: the next one is not a surprise.
+      state.labelledShown = true;
       $("done").dataset.labels = String(state.labels);
       $("done").textContent = "You labelled " + state.labels + " state" +
         (state.labels === 1 ? "" : "s") + " in this tab.";
@@ -120,14 +154,20 @@
   async function refresh() {
     if (!state.key) return;
     try {
-      const queue = await api("/v1/human/queue?limit=20");
+      const queue = await api("/v1/human/queue?limit=100");
       $("who").textContent = "annotator " + queue.annotator;
       $("queue-size").dataset.pending = String(queue.items.length);
       $("queue-size").textContent = queue.items.length + " waiting";
-      const first = queue.items.length ? queue.items[0] : null;
-      if (!first || !state.item || first.id !== state.item.id) showItem(first);
-      else $("expires").textContent = "Its request gives up in " +
-        Math.round(first.expires_in_ms / 1000) + " s.";
+      // The shown state stays while it waits; only a departed one is replaced.
+      const still = state.item && queue.items.find((i) => i.id === state.item.id);
+      if (still) {
+        $("expires").textContent = "Its request gives up in " +
+          Math.round(still.expires_in_ms / 1000) + " s.";
+      } else {
+        const departed = state.item !== null && !state.labelledShown;
+        state.labelledShown = false;
+        showItem(queue.items.length ? queue.items[0] : null, departed);
+      }
       return queue;
     } catch (e) {
       if (e.status === 401) signOut(e.message);
@@ -184,7 +224,7 @@
     event.preventDefault();
     const values = Array.from($("box-inputs").querySelectorAll("input"))
       .map((input) => Number(input.value));
-    send(values);
+    send(Number($("box-action").dataset.item), values);
   });
 
   const saved = sessionStorage.getItem(KEY_STORAGE);

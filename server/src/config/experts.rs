@@ -24,7 +24,8 @@
 //! deadline_ms = 50000              # under network.request_timeout_ms
 //!
 //! [annotators]                      # who may answer on the annotation page
-//! alice = "<sha256 hex of alice's key>"
+//! alice = "<sha256 hex of alice's key>"                  # every human expert
+//! bob = { key_sha256 = "<sha256 hex>", experts = ["cartpole-human"] }  # these only
 //! ```
 //!
 //! Without an environment an expert labels submitted states only, and declares its spaces
@@ -282,12 +283,69 @@ pub fn validate_declared(
     Ok(out)
 }
 
-/// Validates `[annotators]`: name -> SHA-256 of the key, 64 lowercase hex digits.
+/// One `[annotators]` entry as written: the key's hash alone (every human expert), or a table
+/// with the hash and the human experts the annotator answers for.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(untagged)]
+pub enum RawAnnotator {
+    /// `name = "<sha256>"`.
+    Hash(String),
+    /// `name = { key_sha256 = "<sha256>", experts = ["..."] }`.
+    Scoped {
+        /// SHA-256 hex of the key.
+        key_sha256: String,
+        /// The human experts they answer for.
+        experts: Vec<String>,
+    },
+}
+
+impl From<String> for RawAnnotator {
+    fn from(hash: String) -> Self {
+        Self::Hash(hash)
+    }
+}
+
+/// A validated annotator: who may answer on the annotation page, and for which experts.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AnnotatorConfig {
+    /// SHA-256 hex of the key (64 lowercase digits).
+    pub key_sha256: String,
+    /// The human experts they see and label; `None`: every one.
+    pub experts: Option<Vec<String>>,
+}
+
+impl AnnotatorConfig {
+    /// An annotator of every human expert, by the hash of their key.
+    pub fn for_every_expert(key_sha256: impl Into<String>) -> Self {
+        Self {
+            key_sha256: key_sha256.into(),
+            experts: None,
+        }
+    }
+}
+
+/// Validates `[annotators]`: name -> SHA-256 of the key (64 lowercase hex digits), optionally with
+/// the experts the annotator answers for (checked against the catalogue at start).
 pub fn validate_annotators(
-    raw: BTreeMap<String, String>,
-) -> Result<BTreeMap<String, String>, ConfigError> {
+    raw: BTreeMap<String, RawAnnotator>,
+) -> Result<BTreeMap<String, AnnotatorConfig>, ConfigError> {
     let mut out = BTreeMap::new();
-    for (name, hash) in raw {
+    for (name, entry) in raw {
+        let (hash, experts) = match entry {
+            RawAnnotator::Hash(h) => (h, None),
+            RawAnnotator::Scoped {
+                key_sha256,
+                experts,
+            } => {
+                if experts.is_empty() {
+                    return Err(ConfigError::Invalid(format!(
+                        "annotators.{name}.experts is empty: list the human experts they \
+                         answer for, or give the key's hash alone for every one"
+                    )));
+                }
+                (key_sha256, Some(experts))
+            }
+        };
         if name.is_empty() || name.len() > 64 || name.chars().any(|c| c.is_whitespace()) {
             return Err(ConfigError::Invalid(format!(
                 "annotator name {name:?} must be 1 to 64 characters without whitespace"
@@ -300,7 +358,13 @@ pub fn validate_annotators(
                  `printf %s KEY | sha256sum`), not the key itself"
             )));
         }
-        out.insert(name, hash);
+        out.insert(
+            name,
+            AnnotatorConfig {
+                key_sha256: hash,
+                experts,
+            },
+        );
     }
     Ok(out)
 }
@@ -341,6 +405,7 @@ deadline_ms = 1500
 
 [annotators]
 alice = "2CF24DBA5FB0A30E26E83B2AC5B9E29E1B161E5C1FA7425E73043362938B9824"
+bob = { key_sha256 = "2cf24dba5fb0a30e26e83b2ac5b9e29e1b161e5c1fa7425e73043362938b9824", experts = ["c"] }
 "#,
         )
         .unwrap();
@@ -372,8 +437,11 @@ alice = "2CF24DBA5FB0A30E26E83B2AC5B9E29E1B161E5C1FA7425E73043362938B9824"
         );
         assert_eq!(
             c.annotators["alice"],
-            "2cf24dba5fb0a30e26e83b2ac5b9e29e1b161e5c1fa7425e73043362938b9824"
+            AnnotatorConfig::for_every_expert(
+                "2cf24dba5fb0a30e26e83b2ac5b9e29e1b161e5c1fa7425e73043362938b9824"
+            )
         );
+        assert_eq!(c.annotators["bob"].experts, Some(vec!["c".to_owned()]));
     }
 
     #[test]
@@ -443,5 +511,10 @@ alice = "2CF24DBA5FB0A30E26E83B2AC5B9E29E1B161E5C1FA7425E73043362938B9824"
         assert!(load(both).unwrap_err().to_string().contains("one place"));
         let plain_key = "[annotators]\nalice = \"not-a-hash-but-the-key\"\n";
         assert!(load(plain_key).unwrap_err().to_string().contains("SHA-256"));
+        let no_experts = format!(
+            "[annotators]\nbob = {{ key_sha256 = \"{}\", experts = [] }}\n",
+            "0".repeat(64)
+        );
+        assert!(load(&no_experts).unwrap_err().to_string().contains("empty"));
     }
 }

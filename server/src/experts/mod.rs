@@ -17,7 +17,7 @@ use std::sync::Arc;
 use stagger_core::{Action, Expert, Space};
 
 pub use declared::{declared_expert, spaces_fit};
-pub use human::{HumanDesk, HumanExpert};
+pub use human::{AnnotatorScope, DeskLimits, HumanDesk, HumanExpert, LabelRequest};
 pub use worker::WorkerExpert;
 
 use crate::error::ServiceError;
@@ -53,11 +53,13 @@ impl Labeller {
     }
 
     /// Labels a batch of states (already checked against the observation space), one action per
-    /// state, each checked against `action_space`. `run_id` is shown to the people of a human
-    /// expert. An error means nothing was delivered, and so nothing may be charged.
+    /// state, each checked against `action_space`. `ask` says whose request it is (a human
+    /// expert's queue bounds accounts, takes them in turns, shows the run and keeps given labels
+    /// for a retry under the same key). An error means nothing was delivered, and so nothing may
+    /// be charged.
     pub async fn label(
         &self,
-        run_id: &str,
+        ask: &LabelRequest,
         states: Vec<Vec<f32>>,
         action_space: &Space,
     ) -> Result<Vec<Action>, ServiceError> {
@@ -92,7 +94,7 @@ impl Labeller {
                 return Ok(actions);
             }
             Self::Worker(worker) => worker.act(&states).await?,
-            Self::Human(human) => human.label(run_id, states).await?,
+            Self::Human(human) => human.label(ask, states).await?,
         };
         if actions.len() != count {
             return Err(ServiceError::Internal(format!(

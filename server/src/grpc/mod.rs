@@ -173,20 +173,32 @@ impl Annotation for AnnotationGrpc {
         let (tx, rx) = tokio::sync::mpsc::channel(16);
         tokio::spawn(async move {
             while let Some(msg) = inbound.next().await {
-                let out = match msg {
-                    // Each message checks its key again (a revoked key stops the stream) and
-                    // counts against the account's request rate.
-                    Ok(m) => match service.reauthenticate(&c, authorization.as_deref()).await {
-                        Ok(()) => service
-                            .annotate(&c, convert::annotate(m))
-                            .await
-                            .map(convert::annotation)
-                            .map_err(Status::from),
-                        Err(e) => Err(Status::from(e)),
-                    },
-                    // The client went away or sent garbage: nothing to answer.
-                    Err(_) => break,
+                let answer = async {
+                    match msg {
+                        // Each message checks its key again (a revoked key stops the stream) and
+                        // counts against the account's request rate.
+                        Ok(m) => Some(
+                            match service.reauthenticate(&c, authorization.as_deref()).await {
+                                Ok(()) => service
+                                    .annotate(&c, convert::annotate(m))
+                                    .await
+                                    .map(convert::annotation)
+                                    .map_err(Status::from),
+                                Err(e) => Err(Status::from(e)),
+                            },
+                        ),
+                        // The client went away or sent garbage: nothing to answer.
+                        Err(_) => None,
+                    }
                 };
+                // A client that goes away cancels the request in progress, as a unary caller
+                // does: its states leave a human expert's queue and nothing is charged (a charge
+                // already committed stands, and its key replays).
+                let out = tokio::select! {
+                    out = answer => out,
+                    () = tx.closed() => None,
+                };
+                let Some(out) = out else { break };
                 let failed = out.is_err();
                 if tx.send(out).await.is_err() || failed {
                     break;

@@ -41,7 +41,7 @@ impl FromRequestParts<AppState> for Auth {
 /// The annotator of `Authorization: Bearer <key>` on the annotation page's endpoints (a key of
 /// the configuration's `[annotators]`, or the admin key as `admin`).
 #[derive(Debug, Clone)]
-pub struct Annotator(pub String);
+pub struct Annotator(pub crate::experts::AnnotatorScope);
 
 impl FromRequestParts<AppState> for Annotator {
     type Rejection = ApiError;

@@ -18,7 +18,7 @@ use crate::state::AppState;
 #[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct QueueParams {
-    /// Most states to return, oldest first (1 to 100, default 20).
+    /// Most states to return, in turns across accounts (1 to 100, default 20).
     pub limit: Option<usize>,
 }
 
@@ -27,7 +27,8 @@ pub struct QueueParams {
 pub struct HumanQueue {
     /// The signed-in annotator.
     pub annotator: String,
-    /// The oldest waiting states, oldest first.
+    /// Waiting states of the experts the annotator answers for, in turns across the accounts
+    /// that asked (each account's oldest first).
     pub items: Vec<PendingItem>,
 }
 
@@ -39,7 +40,7 @@ pub struct GiveLabel {
     pub action: Action,
 }
 
-/// The states waiting for a person, oldest first.
+/// The states waiting for a person, in turns across accounts.
 #[utoipa::path(get, path = "/human/queue", tag = "human",
     params(QueueParams),
     responses(
@@ -53,8 +54,8 @@ pub async fn queue(
     Query(q): Query<QueueParams>,
 ) -> ApiResult<HumanQueue> {
     Ok(Json(HumanQueue {
-        items: s.service.human_queue(q.limit.unwrap_or(20)),
-        annotator,
+        items: s.service.human_queue(&annotator, q.limit.unwrap_or(20)),
+        annotator: annotator.name,
     }))
 }
 

@@ -8,15 +8,18 @@
 //!
 //! The one operation that matters is [`Ledger::charge`]: idempotency check, budget check (account and run
 //! cap) and insert happen atomically, and the returned future resolves only after the charge is durable.
-//! [`Ledger::claim_key`] marks a key in flight for every server on the ledger.
+//! [`Ledger::claim_key`] marks a key in flight for every server on the ledger, and [`Ledger::hold`]
+//! sets credits aside for it before work that costs someone's time.
 
 mod claim;
 #[cfg(test)]
 pub(crate) mod fixtures;
+mod hold;
 pub mod postgres;
 mod sqlite;
 
 pub use claim::KeyClaim;
+pub use hold::{Hold, HoldRequest};
 pub use postgres::PostgresLedger;
 pub use sqlite::SqliteLedger;
 /// Counts and costs by kind, what [`Ledger::totals`] sums the charges to.
@@ -388,6 +391,13 @@ pub trait Ledger: Send + Sync + 'static {
     ) -> BoxFuture<'_, LedgerResult<Option<KeyClaim>>> {
         Box::pin(std::future::ready(Ok(Some(KeyClaim::local()))))
     }
+    /// Sets `request.amount` credits aside for the key in flight (claimed by this server with
+    /// [`Ledger::claim_key`]), after checking them against what the account's budget and the
+    /// run's cap leave once every charge and every other hold is counted; every charge and hold
+    /// after it counts it in turn. The key's own charge consumes the hold in its transaction;
+    /// dropping the [`Hold`] releases it otherwise. Refused with `NotFound` (no such run of the
+    /// account), `RunClosed` or `BudgetExhausted`, holding nothing.
+    fn hold(&self, request: HoldRequest) -> BoxFuture<'_, LedgerResult<Hold>>;
     /// Whether the storage answers now (the readiness probe asks). An embedded ledger that opened
     /// is always there: this default says so.
     fn ping(&self) -> BoxFuture<'_, LedgerResult<()>> {

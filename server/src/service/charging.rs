@@ -11,7 +11,7 @@ use super::idempotency::{
 use super::types::*;
 use super::validate::check_text;
 use crate::error::ServiceError;
-use crate::experts::Labeller;
+use crate::experts::{LabelRequest, Labeller};
 use crate::ledger::IdempotencyRecord;
 
 /// Stored response of an annotate request (replayed byte for byte).
@@ -54,6 +54,15 @@ impl Service {
                 .check(s)
                 .map_err(|source| ServiceError::InvalidState { index, source })?;
         }
+        if matches!(expert.labeller, Labeller::Human(_))
+            && p.states.len() > self.config.limits.max_human_batch
+        {
+            return Err(ServiceError::InvalidArgument(format!(
+                "batch of {} states exceeds the limit of {} for an expert answered by people                  (limits.max_human_batch)",
+                p.states.len(),
+                self.config.limits.max_human_batch
+            )));
+        }
         let check = match expert.labeller {
             // Labelling again is cheaper than a round trip to the ledger before it.
             Labeller::InProcess(_) => KeyCheck::InCharge,
@@ -65,18 +74,24 @@ impl Service {
             },
         };
         let ask_again = matches!(check, KeyCheck::InCharge);
+        let payload_hash = annotate_hash(&run.run_id, &p.states);
+        let ask = LabelRequest {
+            account: account.to_owned(),
+            run_id: run.run_id.clone(),
+            key: p.idempotency_key.clone(),
+            payload_hash: payload_hash.clone(),
+        };
         let charge = Charge {
             run: &run,
             account,
             kind: AnnotationKind::Interactive,
             key: &p.idempotency_key,
-            payload_hash: annotate_hash(&run.run_id, &p.states),
+            payload_hash,
             check,
         };
         let states = p.states;
         let labeller = expert.labeller.clone();
         let action_space = expert.action_space.clone();
-        let run_id = run.run_id.clone();
         let work = |left: Option<Left>| async move {
             let count = states.len() as u64;
             if left.is_none() && !ask_again {
@@ -88,7 +103,7 @@ impl Service {
                     response: Vec::new(),
                 });
             }
-            let actions = labeller.label(&run_id, states, &action_space).await?;
+            let actions = labeller.label(&ask, states, &action_space).await?;
             let stored = StoredAnnotation { actions };
             let response = serde_json::to_vec(&stored)
                 .map_err(|e| ServiceError::Internal(format!("encoding response: {e}")))?;

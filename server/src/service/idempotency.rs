@@ -20,7 +20,9 @@ use super::Service;
 use super::types::{DemoMode, DemonstrateParams};
 use super::validate::now_ms;
 use crate::error::ServiceError;
-use crate::ledger::{ChargeOutcome, ChargeRequest, IdempotencyRecord, RunRecord};
+use crate::ledger::{
+    ChargeOutcome, ChargeRequest, Hold, HoldRequest, IdempotencyRecord, RunRecord,
+};
 
 /// When a charging operation learns that its key was used before.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -29,9 +31,11 @@ pub(super) enum KeyCheck {
     /// right when the work costs less than a ledger round trip (labelling a batch of states).
     InCharge,
     /// From a read of the key's record before the work, for work that is expensive (rolling out
-    /// whole episodes): a mismatched payload, a new key on a closed run, or a new key whose request
-    /// costs at least `least_cost` credits when less is left, is refused before any of it, and a
-    /// replay skips the charge. The charge still checks the key and the budget atomically.
+    /// whole episodes, a person's or a worker's time): a mismatched payload, a new key on a
+    /// closed run, or a new key whose request costs at least `least_cost` credits when less is
+    /// left, is refused before any of it, and a replay skips the charge. A new key holds
+    /// `least_cost` credits in the ledger until its charge ([`Hold`]), so concurrent requests
+    /// cannot all pass the check. The charge still checks the key and the budget atomically.
     BeforeWork {
         /// The least the request can cost whatever the work delivers (0: no early budget check).
         least_cost: u64,
@@ -146,6 +150,8 @@ impl Service {
             });
         };
         let mut left = None;
+        // Dropped before the claim: the credits set aside for the work, until its charge.
+        let mut _held: Option<Hold> = None;
         let first = match c.check {
             KeyCheck::InCharge => None,
             KeyCheck::BeforeWork { least_cost } => {
@@ -159,19 +165,23 @@ impl Service {
                             run_id: c.run.run_id.clone(),
                         });
                     }
+                    // Reserve before work: the least the request costs is held, so that
+                    // concurrent requests cannot all pass a budget that pays for one of them.
                     None => {
-                        let (usage, scope) = self.run_budget(c.run).await?;
-                        if usage.remaining < least_cost {
-                            return Err(ServiceError::BudgetExhausted {
-                                scope,
-                                remaining: usage.remaining,
-                                requested: least_cost,
-                            });
-                        }
+                        let hold = self
+                            .ledger
+                            .hold(HoldRequest {
+                                account_id: c.account.to_owned(),
+                                run_id: c.run.run_id.clone(),
+                                idempotency_key: c.key.to_owned(),
+                                amount: least_cost,
+                            })
+                            .await?;
                         left = Some(Left {
-                            credits: usage.remaining,
-                            scope,
+                            credits: hold.left,
+                            scope: hold.scope,
                         });
+                        _held = Some(hold);
                     }
                 }
                 first

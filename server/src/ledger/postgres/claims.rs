@@ -19,7 +19,7 @@ use tokio_postgres::{Client, NoTls};
 
 use super::rows::pg_error;
 use super::{CONNECT_TIMEOUT, OP_TIMEOUT};
-use crate::ledger::{KeyClaim, LedgerError, LedgerResult};
+use crate::ledger::{Hold, HoldRequest, KeyClaim, LedgerError, LedgerResult};
 
 /// Age after which a claim is stale whoever holds it (longer than any request's work).
 pub const CLAIM_TTL: Duration = Duration::from_secs(600);
@@ -36,6 +36,10 @@ enum Msg {
     Release {
         account: String,
         key: String,
+    },
+    Hold {
+        request: HoldRequest,
+        reply: oneshot::Sender<LedgerResult<Hold>>,
     },
     Stop(oneshot::Sender<()>),
 }
@@ -79,6 +83,20 @@ impl Claims {
         }
     }
 
+    /// Holds credits for a key this server claimed (see [`Ledger::hold`](crate::ledger::Ledger::hold)):
+    /// on the claims connection, which holds the claim whose row carries the hold.
+    pub(super) fn hold(
+        &self,
+        request: HoldRequest,
+    ) -> impl Future<Output = LedgerResult<Hold>> + Send + 'static {
+        let (reply, answer) = oneshot::channel();
+        let sent = self.tx.send(Msg::Hold { request, reply });
+        async move {
+            sent.map_err(|_| LedgerError::Closed)?;
+            answer.await.map_err(|_| LedgerError::Closed)?
+        }
+    }
+
     /// Sends the releases queued and stops the task.
     pub(super) async fn stop(&self) {
         let (ack, done) = oneshot::channel();
@@ -95,6 +113,7 @@ struct Holder {
     start: String,
     claim: tokio_postgres::Statement,
     release: tokio_postgres::Statement,
+    hold: tokio_postgres::Statement,
 }
 
 async fn connect(config: &tokio_postgres::Config) -> LedgerResult<Holder> {
@@ -110,7 +129,9 @@ async fn connect(config: &tokio_postgres::Config) -> LedgerResult<Holder> {
     let me = client.query_one(WHO_AM_I, &[]).await.map_err(pg_error)?;
     let claim = client.prepare(CLAIM).await.map_err(pg_error)?;
     let release = client.prepare(RELEASE).await.map_err(pg_error)?;
+    let hold = client.prepare(HOLD).await.map_err(pg_error)?;
     Ok(Holder {
+        hold,
         pid: me.get(0),
         start: me.get(1),
         client,
@@ -129,7 +150,7 @@ SELECT u.a, u.k, $4, $5::text::timestamptz, now()
 FROM unnest($1::text[], $2::text[]) AS u(a, k)
 ON CONFLICT (account_id, idempotency_key) DO UPDATE
 SET holder_pid = EXCLUDED.holder_pid, holder_start = EXCLUDED.holder_start,
-    claimed_at = EXCLUDED.claimed_at
+    claimed_at = EXCLUDED.claimed_at, held = 0, run_id = NULL
 WHERE (c.holder_pid = EXCLUDED.holder_pid AND c.holder_start = EXCLUDED.holder_start)
    OR c.claimed_at < now() - make_interval(secs => $3)
    OR NOT EXISTS (SELECT 1 FROM pg_stat_activity s
@@ -140,6 +161,8 @@ const RELEASE: &str = "\
 DELETE FROM key_claims c USING unnest($1::text[], $2::text[]) AS u(a, k)
 WHERE c.account_id = u.a AND c.idempotency_key = u.k AND c.holder_pid = pg_backend_pid()";
 
+const HOLD: &str = "SELECT outcome, remaining, scope FROM stagger_hold($1, $2, $3, $4)";
+
 async fn claims_loop(
     config: tokio_postgres::Config,
     mut client: Option<Holder>,
@@ -148,6 +171,7 @@ async fn claims_loop(
     while let Some(first) = rx.recv().await {
         let mut claims: Vec<(String, String, oneshot::Sender<LedgerResult<bool>>)> = Vec::new();
         let mut releases: Vec<(String, String)> = Vec::new();
+        let mut holds: Vec<(HoldRequest, oneshot::Sender<LedgerResult<Hold>>)> = Vec::new();
         let mut stop = None;
         let mut next = Some(first);
         let mut handled = 0;
@@ -159,6 +183,7 @@ async fn claims_loop(
                     reply,
                 } => claims.push((account, key, reply)),
                 Msg::Release { account, key } => releases.push((account, key)),
+                Msg::Hold { request, reply } => holds.push((request, reply)),
                 Msg::Stop(ack) => {
                     stop = Some(ack);
                     break;
@@ -191,6 +216,18 @@ async fn claims_loop(
                     let _ = reply.send(Err(e.clone()));
                 }
             }
+        }
+        // Holds after the round's claims and releases, one statement each (each locks its
+        // account and run rows).
+        for (request, reply) in holds {
+            let held = tokio::time::timeout(OP_TIMEOUT, hold(&client, &request))
+                .await
+                .unwrap_or_else(|_| {
+                    Err(LedgerError::Unavailable(
+                        "the database did not answer a hold in time".into(),
+                    ))
+                });
+            let _ = reply.send(held);
         }
         if let Some(ack) = stop {
             let _ = ack.send(());
@@ -245,4 +282,50 @@ async fn round(
         .iter()
         .map(|r| (r.get::<_, String>(0), r.get::<_, String>(1)))
         .collect())
+}
+
+/// Runs one hold on the claims connection.
+async fn hold(client: &Option<Holder>, h: &HoldRequest) -> LedgerResult<Hold> {
+    let Some(holder) = client.as_ref().filter(|h| !h.client.is_closed()) else {
+        // The connection that held the key's claim is gone, and the claim with it.
+        return Err(lost(h));
+    };
+    let amount = i64::try_from(h.amount).unwrap_or(i64::MAX);
+    let row = holder
+        .client
+        .query_one(
+            &holder.hold,
+            &[&h.account_id, &h.run_id, &h.idempotency_key, &amount],
+        )
+        .await
+        .map_err(pg_error)?;
+    let outcome: String = row.get(0);
+    let remaining = row.get::<_, Option<i64>>(1).unwrap_or(0).max(0) as u64;
+    let scope = match row.get::<_, Option<String>>(2).as_deref() {
+        Some("run") => "run",
+        _ => "account",
+    };
+    match outcome.as_str() {
+        "held" => Ok(Hold::carried(remaining, scope)),
+        "no_run" => Err(LedgerError::NotFound(format!("run {}", h.run_id))),
+        "closed" => Err(LedgerError::RunClosed {
+            run_id: h.run_id.clone(),
+        }),
+        "account_budget" | "run_budget" => Err(LedgerError::BudgetExhausted {
+            scope,
+            remaining,
+            requested: h.amount,
+        }),
+        "lost" => Err(lost(h)),
+        other => Err(LedgerError::Storage(format!(
+            "stagger_hold answered {other:?}"
+        ))),
+    }
+}
+
+fn lost(h: &HoldRequest) -> LedgerError {
+    LedgerError::Unavailable(format!(
+        "the claim of key {:?} was lost with its database connection; retry",
+        h.idempotency_key
+    ))
 }

@@ -16,7 +16,7 @@ mod embedded {
 }
 
 /// The newest migration this server knows (the schema version it creates).
-pub const VERSION: i32 = 1;
+pub const VERSION: i32 = 2;
 
 /// Key of the advisory lock migrations run under ("stagger\0" as a number).
 const MIGRATION_LOCK: i64 = 0x7374_6167_6765_7200;

@@ -39,9 +39,9 @@ use tokio::sync::mpsc;
 use tokio_postgres::NoTls;
 
 use super::{
-    AccountRecord, ApiKeyRecord, ChargeOutcome, ChargeRequest, IdempotencyRecord, KeyClaim,
-    KeyRotation, Ledger, LedgerEntry, LedgerError, LedgerResult, NewAccount, NewApiKey, RunCounts,
-    RunRecord, Scope, SeriesBucket, Totals,
+    AccountRecord, ApiKeyRecord, ChargeOutcome, ChargeRequest, Hold, HoldRequest,
+    IdempotencyRecord, KeyClaim, KeyRotation, Ledger, LedgerEntry, LedgerError, LedgerResult,
+    NewAccount, NewApiKey, RunCounts, RunRecord, Scope, SeriesBucket, Totals,
 };
 use rows::{account_row, key_row, pg_error, run_row, to_i64, totals_from};
 
@@ -759,6 +759,10 @@ impl Ledger for PostgresLedger {
         key: &str,
     ) -> BoxFuture<'_, LedgerResult<Option<KeyClaim>>> {
         Box::pin(self.claims.claim(account_id, key))
+    }
+
+    fn hold(&self, request: HoldRequest) -> BoxFuture<'_, LedgerResult<Hold>> {
+        Box::pin(self.claims.hold(request))
     }
 
     fn ping(&self) -> BoxFuture<'_, LedgerResult<()>> {

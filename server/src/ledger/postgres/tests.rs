@@ -3,7 +3,7 @@
 use std::sync::Arc;
 
 use super::*;
-use crate::ledger::fixtures::{account, charge, check_charge_contract, run};
+use crate::ledger::fixtures::{account, charge, check_charge_contract, check_hold_contract, run};
 
 /// Another ledger (a replica) on `db`.
 async fn connect(db: &ScratchDatabase) -> PostgresLedger {
@@ -287,4 +287,47 @@ async fn a_key_repeated_within_one_group_is_charged_once_and_answered_as_its_ret
     }
     assert_eq!(l.run("r").await.unwrap().unwrap().spent, 8);
     assert_eq!(l.entries("r", 0, 10).await.unwrap().len(), 2);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn holds_count_against_other_charges_until_charged_or_released() {
+    let (_db, l) = fresh().await;
+    check_hold_contract(&l).await;
+    let c = l.conn().await.unwrap();
+    let held: i64 = c
+        .query_one("SELECT coalesce(sum(held), 0)::bigint FROM key_claims", &[])
+        .await
+        .unwrap()
+        .get(0);
+    assert_eq!(held, 0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_hold_made_on_one_replica_counts_on_another() {
+    let (db, a) = fresh().await;
+    let b = connect(&db).await;
+    a.create_account(account("a", 10)).await.unwrap();
+    a.open_run(run("r", "a", None)).await.unwrap();
+    let _claim = a.claim_key("a", "k").await.unwrap().unwrap();
+    let _hold = a
+        .hold(HoldRequest {
+            account_id: "a".into(),
+            run_id: "r".into(),
+            idempotency_key: "k".into(),
+            amount: 8,
+        })
+        .await
+        .unwrap();
+    assert_eq!(
+        b.charge(charge("r", "a", "other", 2, 1)).await.unwrap_err(),
+        LedgerError::BudgetExhausted {
+            scope: "account",
+            remaining: 2,
+            requested: 4
+        }
+    );
+    assert!(matches!(
+        b.charge(charge("r", "a", "fits", 1, 2)).await.unwrap(),
+        ChargeOutcome::Charged { amount: 2, .. }
+    ));
 }

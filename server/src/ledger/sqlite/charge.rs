@@ -63,6 +63,9 @@ pub(super) fn apply(w: &mut Writer, c: &ChargeRequest) -> LedgerResult<ChargeOut
             })
         };
     }
+    // The key's own hold becomes this charge; every other hold still counts against it.
+    let mut holds = w.holds.lock();
+    holds.remove(&c.account_id, &c.idempotency_key, None);
     let run = w
         .balances
         .load_run(&w.conn, &c.run_id)
@@ -74,14 +77,21 @@ pub(super) fn apply(w: &mut Writer, c: &ChargeRequest) -> LedgerResult<ChargeOut
             run_id: c.run_id.clone(),
         });
     }
-    let run_left = run.cap.map(|cap| cap.saturating_sub(run.spent));
+    let run_left = run.cap.map(|cap| {
+        cap.saturating_sub(run.spent)
+            .saturating_sub(holds.of_run(&c.run_id))
+    });
     let account = w
         .balances
         .load_account(&w.conn, &c.account_id)
         .map_err(storage)?
         .ok_or_else(|| LedgerError::NotFound(format!("account {}", c.account_id)))?;
     let amount = c.count.saturating_mul(c.unit_price);
-    let account_left = account.budget.saturating_sub(account.spent);
+    let account_left = account
+        .budget
+        .saturating_sub(account.spent)
+        .saturating_sub(holds.of_account(&c.account_id));
+    drop(holds);
     if amount > account_left {
         return Err(LedgerError::BudgetExhausted {
             scope: "account",

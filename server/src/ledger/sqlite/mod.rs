@@ -27,6 +27,7 @@
 mod api_keys;
 mod balances;
 mod charge;
+mod holds;
 mod keys;
 mod schema;
 mod writer;
@@ -43,9 +44,9 @@ use stagger_core::AnnotationKind;
 use tokio::sync::oneshot;
 
 use super::{
-    AccountRecord, ApiKeyRecord, ChargeOutcome, ChargeRequest, IdempotencyRecord, KeyRotation,
-    Ledger, LedgerEntry, LedgerError, LedgerResult, NewAccount, NewApiKey, RunCounts, RunRecord,
-    Scope, SeriesBucket, Totals,
+    AccountRecord, ApiKeyRecord, ChargeOutcome, ChargeRequest, Hold, HoldRequest,
+    IdempotencyRecord, KeyRotation, Ledger, LedgerEntry, LedgerError, LedgerResult, NewAccount,
+    NewApiKey, RunCounts, RunRecord, Scope, SeriesBucket, Totals,
 };
 use schema::open_connection;
 use writer::{JobKind, Msg, Writer};
@@ -53,6 +54,7 @@ use writer::{JobKind, Msg, Writer};
 /// The embedded SQLite ledger.
 pub struct SqliteLedger {
     tx: mpsc::Sender<Msg>,
+    holds: Arc<Mutex<holds::Holds>>,
     readers: Arc<Mutex<Vec<Connection>>>,
     path: std::path::PathBuf,
     writer: Mutex<Option<JoinHandle<()>>>,
@@ -239,10 +241,12 @@ impl SqliteLedger {
             })?;
         let (tx, rx) = mpsc::channel();
         let max_group = max_group.max(1);
+        let holds = Arc::new(Mutex::new(holds::Holds::default()));
         let state = Writer {
             conn,
             keys,
             balances: Default::default(),
+            holds: holds.clone(),
             added: Vec::new(),
             _lock: lock,
         };
@@ -254,6 +258,7 @@ impl SqliteLedger {
             .map_err(|e| LedgerError::Storage(format!("cannot start the writer thread: {e}")))?;
         Ok(Self {
             tx,
+            holds,
             readers: Arc::new(Mutex::new(Vec::new())),
             path: path.to_owned(),
             writer: Mutex::new(Some(writer)),
@@ -575,6 +580,22 @@ impl Ledger for SqliteLedger {
         )
     }
 
+    fn hold(&self, request: HoldRequest) -> BoxFuture<'_, LedgerResult<Hold>> {
+        let holds = self.holds.clone();
+        let (account, key) = (request.account_id.clone(), request.idempotency_key.clone());
+        // Made by the writer between charges, so its check and theirs see each other.
+        let granted = self.queue(
+            move |w: &mut Writer| holds::take(w, &request),
+            JobKind::Charge,
+        );
+        Box::pin(async move {
+            let g = granted.await?;
+            Ok(Hold::new(g.left, g.scope, move || {
+                holds.lock().remove(&account, &key, Some(g.token));
+            }))
+        })
+    }
+
     fn totals(&self, scope: Scope) -> BoxFuture<'_, LedgerResult<Totals>> {
         self.read(move |conn| match &scope {
             Scope::Run(id) => totals_query(
@@ -735,7 +756,17 @@ pub(super) mod tests {
             .filter(|k| k.revoked_at_ms.is_none())
     }
 
-    use crate::ledger::fixtures::{account, charge, check_charge_contract, run};
+    use crate::ledger::fixtures::{
+        account, charge, check_charge_contract, check_hold_contract, run,
+    };
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn holds_count_against_other_charges_until_charged_or_released() {
+        let dir = tempfile::tempdir().unwrap();
+        let l = SqliteLedger::open(&dir.path().join("ledger.sqlite"), 64).unwrap();
+        check_hold_contract(&l).await;
+        assert_eq!(l.holds.lock().len(), 0);
+    }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn charges_are_atomic_idempotent_and_survive_reopening() {

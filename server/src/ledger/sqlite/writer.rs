@@ -10,14 +10,16 @@
 //! savepoint; `Plain` jobs are arbitrary SQL in their own savepoint, run after the cached balances
 //! are written, and the cache is dropped after them.
 
-use std::sync::mpsc;
+use std::sync::{Arc, mpsc};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use parking_lot::Mutex;
 use rusqlite::Connection;
 use tokio::sync::oneshot;
 
 use super::balances::Balances;
+use super::holds::Holds;
 use super::keys::KeyIndex;
 use crate::ledger::{LedgerError, LedgerResult};
 
@@ -32,6 +34,8 @@ pub(super) struct Writer {
     pub conn: Connection,
     pub keys: KeyIndex,
     pub balances: Balances,
+    /// Credits held for requests in flight (shared with the ledger, whose holds release them).
+    pub holds: Arc<Mutex<Holds>>,
     /// Key-index entries added by the open group (undone if it rolls back).
     pub added: Vec<(u64, i64)>,
     /// The exclusive lock on the ledger (see `SqliteLedger::open`), released when the writer ends.
