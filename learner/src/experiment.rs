@@ -6,7 +6,7 @@ use serde::Serialize;
 use stagger_core::registry::{self, EnvEntry};
 use std::sync::Arc;
 
-use stagger_core::{Dataset, LossKind, Model, PolicyClass, Space};
+use stagger_core::{AnnotationKind, Dataset, LossKind, Model, PolicyClass, Space};
 
 use crate::algos;
 use crate::annotator::{Annotator, Prices, RunInfo, RunSpec, Usage};
@@ -452,7 +452,10 @@ fn run_session(
         )?;
     }
     if let Some(episodes) = inputs.pool_demos {
-        let needed = u64::from(episodes) * inputs.horizon as u64 * inputs.run.prices.offline;
+        let needed = inputs.run.prices.cost(
+            AnnotationKind::Offline,
+            u64::from(episodes) * inputs.horizon as u64,
+        );
         if needed >= config.budget {
             return Err(LearnerError::BudgetTooSmall {
                 what: format!(

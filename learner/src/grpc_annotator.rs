@@ -17,7 +17,7 @@ use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Certificate, Channel, ClientTlsConfig, Endpoint};
 use tonic::{Code, Request, Status};
 
-use stagger_core::Action;
+use stagger_core::{Action, AnnotationKind};
 
 use crate::annotator::{
     Annotator, AnnotatorError, DemoMode, Demonstration, Labels, Prices, RunInfo, RunSpec, Usage,
@@ -491,7 +491,7 @@ impl Annotator for GrpcAnnotator {
             key: Some(key),
         };
         // The price is fixed for the run, so the charge is known; the server's figure must agree.
-        let charged = demo.states() * run.prices.offline;
+        let charged = run.prices.cost(AnnotationKind::Offline, demo.states());
         if !replayed && reported != charged {
             return Err(AnnotatorError::Malformed(format!(
                 "server charged {reported} credits for {} offline states at {} each",
@@ -528,7 +528,9 @@ impl Annotator for GrpcAnnotator {
                 resp.actions.len()
             )));
         }
-        let charged = states.len() as u64 * run.prices.interactive;
+        let charged = run
+            .prices
+            .cost(AnnotationKind::Interactive, states.len() as u64);
         if resp.charged != charged {
             return Err(AnnotatorError::Malformed(format!(
                 "server charged {} credits for {} interactive states at {} each",

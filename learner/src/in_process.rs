@@ -3,7 +3,7 @@
 
 use std::sync::Arc;
 
-use stagger_core::{Env, Expert};
+use stagger_core::{AnnotationKind, Env, Expert};
 
 use crate::annotator::{
     Annotator, AnnotatorError, DemoMode, Demonstration, Labels, Prices, RunInfo, RunSpec, Usage,
@@ -52,7 +52,7 @@ impl InProcessAnnotator {
     }
 
     fn charge(&mut self, offline: u64, interactive: u64) -> Result<u64, AnnotatorError> {
-        let cost = offline * self.prices.offline + interactive * self.prices.interactive;
+        let cost = self.prices.cost_of(offline, interactive);
         let limit = self.limit();
         if self.usage.spent + cost > limit {
             return Err(AnnotatorError::BudgetExhausted(format!(
@@ -63,8 +63,8 @@ impl InProcessAnnotator {
         self.usage.spent += cost;
         self.usage.offline_count += offline;
         self.usage.interactive_count += interactive;
-        self.usage.offline_cost += offline * self.prices.offline;
-        self.usage.interactive_cost += interactive * self.prices.interactive;
+        self.usage.offline_cost += self.prices.cost(AnnotationKind::Offline, offline);
+        self.usage.interactive_cost += self.prices.cost(AnnotationKind::Interactive, interactive);
         Ok(cost)
     }
 }

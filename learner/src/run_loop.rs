@@ -357,11 +357,7 @@ impl<'a> Session<'a> {
     }
     /// How many states of `kind` the remaining budget pays for.
     pub fn affordable(&self, kind: AnnotationKind) -> u64 {
-        let price = match kind {
-            AnnotationKind::Offline => self.run.prices.offline,
-            AnnotationKind::Interactive => self.run.prices.interactive,
-        };
-        self.remaining().checked_div(price).unwrap_or(u64::MAX)
+        self.run.prices.affordable(kind, self.remaining())
     }
 
     /// A fresh episode of the learner's environment, with its seed drawn from the run seed.
@@ -567,10 +563,7 @@ impl<'a> Session<'a> {
 
     /// Records `item`, the `index`-th state of the last paid request, as bought.
     fn record(&mut self, item: &LabeledState, index: u32, split: Split) {
-        let unit_cost = match item.kind {
-            AnnotationKind::Offline => self.run.prices.offline,
-            AnnotationKind::Interactive => self.run.prices.interactive,
-        };
+        let unit_cost = self.run.prices.of(item.kind);
         self.purchases.push(Purchase {
             run_id: self.run.run_id.clone(),
             request: self.requests,

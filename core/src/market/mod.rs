@@ -4,7 +4,8 @@
 //! every side at once (and the protobuf conversions in `stagger-proto` break the build until it is
 //! carried over the wire).
 //!
-//! - [`prices`]: [`Prices`], credits per offline and per interactive state.
+//! - [`prices`]: [`Prices`], credits per offline and per interactive state, and what a number of
+//!   states costs (the one price rule).
 //! - [`usage`]: [`Totals`] (counts and costs by kind) and [`Usage`] (totals against a budget).
 //! - [`demo`]: [`DemoMode`], [`DemoStep`], [`DemoTrajectory`], a delivered expert demonstration,
 //!   and [`roll_out_demonstration`], the one way one is rolled out (by the server and by the

@@ -2,6 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::AnnotationKind;
+
 /// Counts and costs of charged states by kind (what a ledger sums its charges to).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Totals {
@@ -19,6 +21,18 @@ impl Totals {
     /// Credits spent in total.
     pub fn spent(&self) -> u64 {
         self.offline_cost + self.interactive_cost
+    }
+
+    /// Adds `count` states of `kind` that cost `cost` credits.
+    pub fn add(&mut self, kind: AnnotationKind, count: u64, cost: u64) {
+        let (n, c) = match kind {
+            AnnotationKind::Offline => (&mut self.offline_count, &mut self.offline_cost),
+            AnnotationKind::Interactive => {
+                (&mut self.interactive_count, &mut self.interactive_cost)
+            }
+        };
+        *n = n.saturating_add(count);
+        *c = c.saturating_add(cost);
     }
 }
 

@@ -4,6 +4,8 @@
 //! run's annotations are offline states, one uniformly drawn state per expert trajectory (the
 //! papers' meaning), or, as an option, the first `1/k` of the budget's credits.
 
+use stagger_core::AnnotationKind;
+
 use crate::annotator::{DemoMode, Prices};
 use crate::config::WarmStart;
 use crate::error::LearnerError;
@@ -21,7 +23,10 @@ pub fn check_budget(
 ) -> Result<(), LearnerError> {
     match start {
         WarmStart::Episodes { episodes } => {
-            let needed = u64::from(episodes) * horizon as u64 * prices.offline;
+            let needed = prices.cost(
+                AnnotationKind::Offline,
+                u64::from(episodes) * horizon as u64,
+            );
             if needed > budget {
                 return Err(LearnerError::BudgetTooSmall {
                     what: format!(

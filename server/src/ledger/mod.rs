@@ -223,6 +223,23 @@ pub struct ChargeRequest {
     pub at_ms: i64,
 }
 
+impl ChargeRequest {
+    /// Credits the charge costs (the price rule of `stagger_core::market`).
+    pub fn amount(&self) -> u64 {
+        stagger_core::market::prices::amount(self.count, self.unit_price)
+    }
+}
+
+impl RunRecord {
+    /// The run's prices, fixed at open.
+    pub fn prices(&self) -> stagger_core::market::Prices {
+        stagger_core::market::Prices {
+            offline: self.offline_price,
+            interactive: self.interactive_price,
+        }
+    }
+}
+
 /// A stored idempotency record.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct IdempotencyRecord {

@@ -5,9 +5,7 @@ use stagger_core::{Action, AnnotationKind, DemoSpec};
 
 use super::Service;
 use super::demo;
-use super::idempotency::{
-    Charge, KeyCheck, Left, Settled, Work, annotate_hash, demonstrate_hash, unit_price,
-};
+use super::idempotency::{Charge, KeyCheck, Left, Settled, Work, annotate_hash, demonstrate_hash};
 use super::types::*;
 use super::validate::check_text;
 use crate::error::ServiceError;
@@ -69,8 +67,9 @@ impl Service {
             // A person's or a worker's time is not spent on a request that cannot be paid for,
             // nor on a replay: the key and the budget are read first.
             Labeller::Worker(_) | Labeller::Human(_) => KeyCheck::BeforeWork {
-                least_cost: (p.states.len() as u64)
-                    .saturating_mul(unit_price(&run, AnnotationKind::Interactive)),
+                least_cost: run
+                    .prices()
+                    .cost(AnnotationKind::Interactive, p.states.len() as u64),
             },
         };
         let ask_again = matches!(check, KeyCheck::InCharge);
@@ -166,7 +165,7 @@ impl Service {
             .served_environment(&run)
             .map_err(regenerated_by)?
             .clone();
-        let price = unit_price(&run, AnnotationKind::Offline);
+        let price = run.prices().of(AnnotationKind::Offline);
         let charge = Charge {
             run: &run,
             account,
@@ -176,7 +175,9 @@ impl Service {
             // A rollout of up to `max_demo_episodes` episodes costs far more than one read, and
             // every episode delivers at least one state.
             check: KeyCheck::BeforeWork {
-                least_cost: u64::from(p.episodes).saturating_mul(price),
+                least_cost: run
+                    .prices()
+                    .cost(AnnotationKind::Offline, u64::from(p.episodes)),
             },
         };
         let spec = DemoSpec {

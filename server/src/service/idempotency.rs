@@ -202,7 +202,7 @@ impl Service {
                 account_id: c.account.to_owned(),
                 kind: c.kind,
                 count,
-                unit_price: unit_price(c.run, c.kind),
+                unit_price: c.run.prices().of(c.kind),
                 idempotency_key: c.key.to_owned(),
                 payload_hash: c.payload_hash.clone(),
                 response,
@@ -223,14 +223,6 @@ impl Service {
                 Ok(Settled::Replayed { value, first })
             }
         }
-    }
-}
-
-/// The run's price of one state of `kind`, fixed when the run was opened.
-pub(super) fn unit_price(run: &RunRecord, kind: AnnotationKind) -> u64 {
-    match kind {
-        AnnotationKind::Offline => run.offline_price,
-        AnnotationKind::Interactive => run.interactive_price,
     }
 }
 

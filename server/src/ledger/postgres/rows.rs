@@ -62,12 +62,7 @@ pub(super) fn totals_from(t: &mut Totals, rows: &[Row], first: usize) -> LedgerR
         let kind = kind_from(r.get::<_, &str>(first))?;
         let count = r.get::<_, i64>(first + 1) as u64;
         let cost = r.get::<_, i64>(first + 2) as u64;
-        match kind {
-            AnnotationKind::Offline => (t.offline_count, t.offline_cost) = (count, cost),
-            AnnotationKind::Interactive => {
-                (t.interactive_count, t.interactive_cost) = (count, cost)
-            }
-        }
+        t.add(kind, count, cost);
     }
     Ok(())
 }

@@ -143,7 +143,7 @@ async fn apply(
     // A value the database cannot hold refuses that charge only.
     let mut refused: Vec<Option<LedgerError>> = vec![None; n];
     for (i, c) in charges.iter().enumerate() {
-        let total = c.count.saturating_mul(c.unit_price);
+        let total = c.amount();
         let (Ok(count_i), Ok(price_i)) = (i64::try_from(c.count), i64::try_from(c.unit_price))
         else {
             refused[i] = Some(LedgerError::Invalid(format!(

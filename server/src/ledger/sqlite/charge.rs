@@ -86,7 +86,7 @@ pub(super) fn apply(w: &mut Writer, c: &ChargeRequest) -> LedgerResult<ChargeOut
         .load_account(&w.conn, &c.account_id)
         .map_err(storage)?
         .ok_or_else(|| LedgerError::NotFound(format!("account {}", c.account_id)))?;
-    let amount = c.count.saturating_mul(c.unit_price);
+    let amount = c.amount();
     let account_left = account
         .budget
         .saturating_sub(account.spent)

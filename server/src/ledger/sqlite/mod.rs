@@ -321,12 +321,7 @@ fn totals_query(conn: &Connection, sql: &str, id: &str) -> rusqlite::Result<Tota
     while let Some(r) = rows.next()? {
         let kind = kind_from(&r.get::<_, String>(0)?)?;
         let (count, cost) = (r.get::<_, i64>(1)? as u64, r.get::<_, i64>(2)? as u64);
-        match kind {
-            AnnotationKind::Offline => (t.offline_count, t.offline_cost) = (count, cost),
-            AnnotationKind::Interactive => {
-                (t.interactive_count, t.interactive_cost) = (count, cost)
-            }
-        }
+        t.add(kind, count, cost);
     }
     Ok(t)
 }
@@ -662,12 +657,7 @@ impl Ledger for SqliteLedger {
                     });
                 }
                 let t = &mut out.last_mut().expect("pushed above").totals;
-                match kind {
-                    AnnotationKind::Offline => (t.offline_count, t.offline_cost) = (count, cost),
-                    AnnotationKind::Interactive => {
-                        (t.interactive_count, t.interactive_cost) = (count, cost)
-                    }
-                }
+                t.add(kind, count, cost);
             }
             Ok(out)
         })
