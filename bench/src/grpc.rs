@@ -118,7 +118,7 @@ impl GrpcClient {
         let space = info
             .observation_space
             .ok_or_else(|| bad_response("the catalogue has no observation space"))?;
-        Space::try_from(space).map_err(bad_response)
+        Space::try_from(space).map_err(|e| bad_response(e.to_string()))
     }
 
     /// Opens a run.

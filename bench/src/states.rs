@@ -5,81 +5,44 @@
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-use serde::Deserialize;
-use stagger_proto::v1 as pb;
+pub use stagger_core::Space;
 
-/// An observation space, as the catalogue describes it.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(tag = "type", rename_all = "snake_case")]
-pub enum Space {
-    /// Integers `0..n`; a state is a vector of length 1 holding the index.
-    Discrete {
-        /// Number of elements.
-        n: u64,
-    },
-    /// A box of `f32` vectors; `None` (JSON `null`) and infinite bounds are unbounded.
-    Box {
-        /// Lower bounds.
-        low: Vec<Option<f32>>,
-        /// Upper bounds.
-        high: Vec<Option<f32>>,
-    },
-}
-
-impl TryFrom<pb::Space> for Space {
-    type Error = String;
-
-    fn try_from(s: pb::Space) -> Result<Self, String> {
-        match s.kind {
-            Some(pb::space::Kind::Discrete(d)) => Ok(Space::Discrete { n: u64::from(d.n) }),
-            Some(pb::space::Kind::Box(b)) => Ok(Space::Box {
-                low: b.low.into_iter().map(Some).collect(),
-                high: b.high.into_iter().map(Some).collect(),
-            }),
-            None => Err("the catalogue sent a space without a kind".into()),
-        }
-    }
-}
-
-impl Space {
-    /// `n` states inside the space, drawn from `seed`: uniform in the middle 90 % of each bounded
-    /// dimension, within 1 of zero (or of the bound nearest zero) in an unbounded or very wide one
-    /// (a bound of `f32::MAX` is how an unbounded dimension is often written).
-    pub fn sample(&self, n: usize, seed: u64) -> Result<Vec<Vec<f32>>, String> {
-        let mut rng = StdRng::seed_from_u64(seed);
-        match self {
-            Space::Discrete { n: 0 } => Err("an empty discrete space has no states".into()),
-            Space::Discrete { n: k } => Ok((0..n)
-                .map(|_| vec![rng.random_range(0..*k) as f32])
-                .collect()),
-            Space::Box { low, high } => {
-                if low.len() != high.len() {
-                    return Err("a box space with bounds of different lengths".into());
-                }
-                let mut bounds = Vec::with_capacity(low.len());
-                for (l, h) in low.iter().zip(high) {
-                    let l = l.map_or(f64::NEG_INFINITY, f64::from);
-                    let h = h.map_or(f64::INFINITY, f64::from);
-                    if l.is_nan() || h.is_nan() || l > h {
-                        return Err("a box space with a lower bound above its upper bound".into());
-                    }
-                    bounds.push(sampling_range(l, h));
-                }
-                Ok((0..n)
-                    .map(|_| {
-                        bounds
-                            .iter()
-                            .map(|&(l, h)| {
-                                if l == h {
-                                    l as f32
-                                } else {
-                                    rng.random_range(l..=h) as f32
-                                }
-                            })
-                            .collect()
-                    })
-                    .collect())
+/// `n` states inside `space`, drawn from `seed`: uniform in the middle 90 % of each bounded
+/// dimension, within 1 of zero (or of the bound nearest zero) in an unbounded or very wide one (a
+/// bound of `f32::MAX` is how an unbounded dimension is often written).
+pub fn sample(space: &Space, n: usize, seed: u64) -> Result<Vec<Vec<f32>>, String> {
+    let mut rng = StdRng::seed_from_u64(seed);
+    match space {
+        Space::Discrete { n: 0 } => Err("an empty discrete space has no states".into()),
+        Space::Discrete { n: k } => Ok((0..n)
+            .map(|_| vec![rng.random_range(0..*k) as f32])
+            .collect()),
+        Space::Box { low, high } => {
+            if low.len() != high.len() {
+                return Err("a box space with bounds of different lengths".into());
             }
+            let mut bounds = Vec::with_capacity(low.len());
+            for (&l, &h) in low.iter().zip(high) {
+                let (l, h) = (f64::from(l), f64::from(h));
+                if l.is_nan() || h.is_nan() || l > h {
+                    return Err("a box space with a lower bound above its upper bound".into());
+                }
+                bounds.push(sampling_range(l, h));
+            }
+            Ok((0..n)
+                .map(|_| {
+                    bounds
+                        .iter()
+                        .map(|&(l, h)| {
+                            if l == h {
+                                l as f32
+                            } else {
+                                rng.random_range(l..=h) as f32
+                            }
+                        })
+                        .collect()
+                })
+                .collect())
         }
     }
 }
@@ -151,7 +114,7 @@ mod tests {
             r#"{"type":"box","low":[-4.8,null,-0.42,null],"high":[4.8,null,0.42,null]}"#,
         )
         .unwrap();
-        let states = space.sample(1000, 7).unwrap();
+        let states = sample(&space, 1000, 7).unwrap();
         assert_eq!(states.len(), 1000);
         for s in &states {
             assert_eq!(s.len(), 4);
@@ -159,14 +122,14 @@ mod tests {
         }
         // Not all the same.
         assert!(states.iter().any(|s| s != &states[0]));
-        assert_eq!(space.sample(10, 7).unwrap(), states[..10].to_vec());
+        assert_eq!(sample(&space, 10, 7).unwrap(), states[..10].to_vec());
         // Bounds of f32::MAX (an unbounded dimension as some servers write it), one-sided and
         // degenerate bounds.
         let wide = Space::Box {
-            low: vec![Some(-f32::MAX), Some(5.0), None, Some(2.0)],
-            high: vec![Some(f32::MAX), None, Some(-3.0), Some(2.0)],
+            low: vec![-f32::MAX, 5.0, f32::NEG_INFINITY, 2.0],
+            high: vec![f32::MAX, f32::INFINITY, -3.0, 2.0],
         };
-        for s in wide.sample(500, 3).unwrap() {
+        for s in sample(&wide, 500, 3).unwrap() {
             assert!(s.iter().all(|v| v.is_finite()), "{s:?}");
             assert!(s[0].abs() <= 1.0, "{s:?}");
             assert!((5.0..=6.0).contains(&s[1]), "{s:?}");
@@ -174,19 +137,18 @@ mod tests {
             assert_eq!(s[3], 2.0);
         }
         let inverted = Space::Box {
-            low: vec![Some(1.0)],
-            high: vec![Some(0.0)],
+            low: vec![1.0],
+            high: vec![0.0],
         };
-        assert!(inverted.sample(1, 1).is_err());
+        assert!(sample(&inverted, 1, 1).is_err());
         let discrete = Space::Discrete { n: 3 };
         assert!(
-            discrete
-                .sample(100, 1)
+            sample(&discrete, 100, 1)
                 .unwrap()
                 .iter()
                 .all(|s| s.len() == 1 && (0.0..3.0).contains(&s[0]))
         );
-        assert!(Space::Discrete { n: 0 }.sample(1, 1).is_err());
+        assert!(sample(&Space::Discrete { n: 0 }, 1, 1).is_err());
     }
 
     #[test]

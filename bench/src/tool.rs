@@ -152,8 +152,7 @@ pub async fn run(cfg: &ToolConfig) -> Result<Report, ToolError> {
                 .observation_space(&run.expert)
                 .await
                 .map_err(setup("reading the catalogue"))?;
-            space
-                .sample(cfg.states.max(1), cfg.seed)
+            crate::states::sample(&space, cfg.states.max(1), cfg.seed)
                 .and_then(StateSet::new)
                 .map_err(ToolError::Invalid)?
         }

@@ -3,58 +3,10 @@
 //! reported (spending). Anything else, a charge whose answer never arrived, a label that was not
 //! charged, is a mismatch.
 
-use serde::{Deserialize, Serialize};
-use stagger_proto::v1 as pb;
+use serde::Serialize;
 
 /// Spending of a run or an account, as `GetUsage` and `GET /v1/.../usage` report it.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Usage {
-    /// Credits available in this scope.
-    pub budget: u64,
-    /// Credits spent.
-    pub spent: u64,
-    /// Credits that can still be spent.
-    pub remaining: u64,
-    /// Offline (demonstration) states charged.
-    pub offline_count: u64,
-    /// Interactive states charged.
-    pub interactive_count: u64,
-    /// Credits for offline states.
-    pub offline_cost: u64,
-    /// Credits for interactive states.
-    pub interactive_cost: u64,
-}
-
-impl From<pb::Usage> for Usage {
-    fn from(u: pb::Usage) -> Self {
-        Self {
-            budget: u.budget,
-            spent: u.spent,
-            remaining: u.remaining,
-            offline_count: u.offline_count,
-            interactive_count: u.interactive_count,
-            offline_cost: u.offline_cost,
-            interactive_cost: u.interactive_cost,
-        }
-    }
-}
-
-impl std::ops::Add for Usage {
-    type Output = Usage;
-
-    /// The usage of two disjoint scopes together (several runs of one load).
-    fn add(self, o: Usage) -> Usage {
-        Usage {
-            budget: self.budget + o.budget,
-            spent: self.spent + o.spent,
-            remaining: self.remaining + o.remaining,
-            offline_count: self.offline_count + o.offline_count,
-            interactive_count: self.interactive_count + o.interactive_count,
-            offline_cost: self.offline_cost + o.offline_cost,
-            interactive_cost: self.interactive_cost + o.interactive_cost,
-        }
-    }
-}
+pub use stagger_core::market::Usage;
 
 /// What the clients received in responses that were not replays (a replay charges nothing).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]

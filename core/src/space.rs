@@ -17,11 +17,32 @@ pub enum Space {
     Box {
         /// Lower bounds, one per dimension (`null` in JSON: minus infinity).
         #[cfg_attr(feature = "utoipa", schema(value_type = Vec<Option<f32>>))]
+        #[serde(deserialize_with = "bounds::lower")]
         low: Vec<f32>,
         /// Upper bounds, one per dimension (`null` in JSON: plus infinity).
         #[cfg_attr(feature = "utoipa", schema(value_type = Vec<Option<f32>>))]
+        #[serde(deserialize_with = "bounds::upper")]
         high: Vec<f32>,
     },
+}
+
+/// Box bounds as JSON writes them: `null` is the infinite bound of its side, so a space reads
+/// back what it wrote.
+mod bounds {
+    use serde::{Deserialize, Deserializer};
+
+    fn read<'de, D: Deserializer<'de>>(d: D, infinite: f32) -> Result<Vec<f32>, D::Error> {
+        let v: Vec<Option<f32>> = Vec::deserialize(d)?;
+        Ok(v.into_iter().map(|b| b.unwrap_or(infinite)).collect())
+    }
+
+    pub(super) fn lower<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f32>, D::Error> {
+        read(d, f32::NEG_INFINITY)
+    }
+
+    pub(super) fn upper<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f32>, D::Error> {
+        read(d, f32::INFINITY)
+    }
 }
 
 /// Why a vector is not an element of a space.
@@ -245,6 +266,20 @@ impl Action {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_box_with_infinite_bounds_reads_back_its_json() {
+        let s = Space::Box {
+            low: vec![-1.0, f32::NEG_INFINITY],
+            high: vec![f32::INFINITY, 2.5],
+        };
+        let json = serde_json::to_string(&s).unwrap();
+        assert_eq!(
+            json,
+            r#"{"type":"box","low":[-1.0,null],"high":[null,2.5]}"#
+        );
+        assert_eq!(serde_json::from_str::<Space>(&json).unwrap(), s);
+    }
 
     #[test]
     fn box_rejects_bad_vectors() {

@@ -81,6 +81,23 @@ impl Usage {
     }
 }
 
+impl std::ops::Add for Usage {
+    type Output = Usage;
+
+    /// The usage of two disjoint scopes together (several runs of one load, say).
+    fn add(self, o: Usage) -> Usage {
+        Usage {
+            budget: self.budget + o.budget,
+            spent: self.spent + o.spent,
+            remaining: self.remaining + o.remaining,
+            offline_count: self.offline_count + o.offline_count,
+            interactive_count: self.interactive_count + o.interactive_count,
+            offline_cost: self.offline_cost + o.offline_cost,
+            interactive_cost: self.interactive_cost + o.interactive_cost,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
