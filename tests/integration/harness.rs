@@ -381,3 +381,19 @@ pub async fn scrape(server: &LocalServer) -> String {
         .await
         .expect("metrics text")
 }
+
+/// A human expert of `environment` answering within `deadline_ms`, as an `[[expert]]` table.
+pub fn human_expert(
+    name: &str,
+    environment: &str,
+    deadline_ms: u64,
+) -> stagger_server::config::DeclaredExpert {
+    stagger_server::config::DeclaredExpert {
+        name: name.into(),
+        environment: Some(environment.into()),
+        description: None,
+        observation_space: None,
+        action_space: None,
+        source: stagger_server::config::ExpertSource::Human { deadline_ms },
+    }
+}

@@ -12,23 +12,14 @@ use fantoccini::Locator;
 use serde_json::json;
 use stagger_core::registry;
 use stagger_proto::v1 as pb;
-use stagger_server::config::{AnnotatorConfig, DeclaredExpert, ExpertSource};
+use stagger_server::config::AnnotatorConfig;
 
 use crate::browser::{Driver, browser, click, eventually, js, sign_in, text_of, visible};
-use crate::harness::{TestServer, annotate, cartpole_states, discrete, open_run_of, usage};
+use crate::harness::{
+    TestServer, annotate, cartpole_states, discrete, human_expert as human, open_run_of, usage,
+};
 
 const ALICE_KEY: &str = "alice-annotator-key-0001";
-
-fn human(name: &str, environment: &str, deadline_ms: u64) -> DeclaredExpert {
-    DeclaredExpert {
-        name: name.into(),
-        environment: Some(environment.into()),
-        description: None,
-        observation_space: None,
-        action_space: None,
-        source: ExpertSource::Human { deadline_ms },
-    }
-}
 
 /// The waiting state the page shows: (item id, values), once it shows one other than `after`.
 async fn shown_item(b: &fantoccini::Client, after: Option<u64>) -> (u64, Vec<f32>) {

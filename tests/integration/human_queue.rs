@@ -9,19 +9,11 @@ use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
 use stagger_proto::v1 as pb;
-use stagger_server::config::{DeclaredExpert, ExpertSource};
 
-use crate::harness::{TestServer, annotate, discrete, open_run_of, pb_states, usage};
+use crate::harness::{TestServer, annotate, discrete, human_expert, open_run_of, pb_states, usage};
 
-fn people(name: &str, deadline_ms: u64) -> DeclaredExpert {
-    DeclaredExpert {
-        name: name.into(),
-        environment: Some("cartpole".into()),
-        description: None,
-        observation_space: None,
-        action_space: None,
-        source: ExpertSource::Human { deadline_ms },
-    }
+fn people(name: &str, deadline_ms: u64) -> stagger_server::config::DeclaredExpert {
+    human_expert(name, "cartpole", deadline_ms)
 }
 
 /// A person at the annotation API (the admin key answers for every human expert).

@@ -3,6 +3,7 @@
 
 use rusqlite::{OptionalExtension, params};
 
+use super::holds::Left;
 use super::writer::Writer;
 use super::{storage, to_i64};
 use crate::ledger::{ChargeOutcome, ChargeRequest, IdempotencyRecord, LedgerError, LedgerResult};
@@ -64,49 +65,11 @@ pub(super) fn apply(w: &mut Writer, c: &ChargeRequest) -> LedgerResult<ChargeOut
         };
     }
     // The key's own hold becomes this charge; every other hold still counts against it.
-    let mut holds = w.holds.lock();
-    holds.remove(&c.account_id, &c.idempotency_key, None);
-    let run = w
-        .balances
-        .load_run(&w.conn, &c.run_id)
-        .map_err(storage)?
-        .filter(|r| r.account_id == c.account_id)
-        .ok_or_else(|| LedgerError::NotFound(format!("run {}", c.run_id)))?;
-    if run.closed {
-        return Err(LedgerError::RunClosed {
-            run_id: c.run_id.clone(),
-        });
-    }
-    let run_left = run.cap.map(|cap| {
-        cap.saturating_sub(run.spent)
-            .saturating_sub(holds.of_run(&c.run_id))
-    });
-    let account = w
-        .balances
-        .load_account(&w.conn, &c.account_id)
-        .map_err(storage)?
-        .ok_or_else(|| LedgerError::NotFound(format!("account {}", c.account_id)))?;
     let amount = c.amount();
-    let account_left = account
-        .budget
-        .saturating_sub(account.spent)
-        .saturating_sub(holds.of_account(&c.account_id));
-    drop(holds);
-    if amount > account_left {
-        return Err(LedgerError::BudgetExhausted {
-            scope: "account",
-            remaining: account_left,
-            requested: amount,
-        });
-    }
-    if let Some(run_left) = run_left
-        && amount > run_left
     {
-        return Err(LedgerError::BudgetExhausted {
-            scope: "run",
-            remaining: run_left,
-            requested: amount,
-        });
+        let mut holds = w.holds.lock();
+        holds.remove(&c.account_id, &c.idempotency_key, None);
+        Left::of(&mut w.balances, &w.conn, &holds, &c.account_id, &c.run_id)?.check(amount)?;
     }
     let amount_i = to_i64(amount, "amount")?;
     let count_i = to_i64(c.count, "count")?;

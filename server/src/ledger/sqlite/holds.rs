@@ -7,6 +7,9 @@
 
 use std::collections::HashMap;
 
+use rusqlite::Connection;
+
+use super::balances::Balances;
 use super::storage;
 use super::writer::Writer;
 use crate::ledger::{HoldRequest, LedgerError, LedgerResult};
@@ -84,6 +87,73 @@ impl Holds {
     }
 }
 
+/// What the account and the run leave to a new charge or hold, after their charges and every
+/// hold in `holds`.
+pub(super) struct Left {
+    account: u64,
+    run: Option<u64>,
+}
+
+impl Left {
+    /// What the account and the run (owned by `account_id`, open) leave; `NotFound` or
+    /// `RunClosed` otherwise.
+    pub(super) fn of(
+        balances: &mut Balances,
+        conn: &Connection,
+        holds: &Holds,
+        account_id: &str,
+        run_id: &str,
+    ) -> LedgerResult<Self> {
+        let run = balances
+            .load_run(conn, run_id)
+            .map_err(storage)?
+            .filter(|r| r.account_id == account_id)
+            .ok_or_else(|| LedgerError::NotFound(format!("run {run_id}")))?;
+        if run.closed {
+            return Err(LedgerError::RunClosed {
+                run_id: run_id.to_owned(),
+            });
+        }
+        let run = run.cap.map(|cap| {
+            cap.saturating_sub(run.spent)
+                .saturating_sub(holds.of_run(run_id))
+        });
+        let account = balances
+            .load_account(conn, account_id)
+            .map_err(storage)?
+            .ok_or_else(|| LedgerError::NotFound(format!("account {account_id}")))?;
+        let account = account
+            .budget
+            .saturating_sub(account.spent)
+            .saturating_sub(holds.of_account(account_id));
+        Ok(Self { account, run })
+    }
+
+    /// Refuses `amount` when the account (checked first) or the run cannot pay it.
+    pub(super) fn check(&self, amount: u64) -> LedgerResult<()> {
+        let refuse = |scope, remaining| LedgerError::BudgetExhausted {
+            scope,
+            remaining,
+            requested: amount,
+        };
+        if amount > self.account {
+            return Err(refuse("account", self.account));
+        }
+        match self.run {
+            Some(run) if amount > run => Err(refuse("run", run)),
+            _ => Ok(()),
+        }
+    }
+
+    /// The least of the two, and which budget it is.
+    fn least(&self) -> (u64, &'static str) {
+        match self.run {
+            Some(r) if r < self.account => (r, "run"),
+            _ => (self.account, "account"),
+        }
+    }
+}
+
 /// What a hold granted: its token, the credits left to its request and their scope.
 pub(super) struct Granted {
     pub token: u64,
@@ -96,42 +166,10 @@ pub(super) fn take(w: &mut Writer, h: &HoldRequest) -> LedgerResult<Granted> {
     let mut holds = w.holds.lock();
     // A key holds once: what it held before (none, for a key in flight) is not counted against it.
     holds.remove(&h.account_id, &h.idempotency_key, None);
-    let run = w
-        .balances
-        .load_run(&w.conn, &h.run_id)
-        .map_err(storage)?
-        .filter(|r| r.account_id == h.account_id)
-        .ok_or_else(|| LedgerError::NotFound(format!("run {}", h.run_id)))?;
-    if run.closed {
-        return Err(LedgerError::RunClosed {
-            run_id: h.run_id.clone(),
-        });
-    }
-    let run_left = run.cap.map(|cap| {
-        cap.saturating_sub(run.spent)
-            .saturating_sub(holds.of_run(&h.run_id))
-    });
-    let account = w
-        .balances
-        .load_account(&w.conn, &h.account_id)
-        .map_err(storage)?
-        .ok_or_else(|| LedgerError::NotFound(format!("account {}", h.account_id)))?;
-    let account_left = account
-        .budget
-        .saturating_sub(account.spent)
-        .saturating_sub(holds.of_account(&h.account_id));
-    let (left, scope) = match run_left {
-        Some(r) if r < account_left => (r, "run"),
-        _ => (account_left, "account"),
-    };
-    if h.amount > left {
-        return Err(LedgerError::BudgetExhausted {
-            scope,
-            remaining: left,
-            requested: h.amount,
-        });
-    }
+    let left = Left::of(&mut w.balances, &w.conn, &holds, &h.account_id, &h.run_id)?;
+    left.check(h.amount)?;
     let token = holds.insert(&h.account_id, &h.run_id, &h.idempotency_key, h.amount);
+    let (left, scope) = left.least();
     Ok(Granted { token, left, scope })
 }
 
