@@ -18,6 +18,7 @@ use crate::error::ServiceError;
 use crate::ledger::postgres::PostgresOptions;
 use crate::ledger::{Ledger, LedgerError, PostgresLedger, SqliteLedger};
 use crate::net::accept::AcceptSettings;
+use crate::net::descriptors::{self, NoDescriptors, Reserve};
 use crate::net::limit::ConnectionLimit;
 use crate::net::tls::{Tls, TlsError};
 use crate::service::{Caller, NewAccountParams, Service};
@@ -55,6 +56,9 @@ pub enum ServerError {
     /// The TLS certificate or key could not be loaded.
     #[error(transparent)]
     Tls(#[from] TlsError),
+    /// The open-file limit leaves no descriptor for connections.
+    #[error(transparent)]
+    FileLimit(#[from] NoDescriptors),
 }
 
 /// The TLS acceptors of `net`, when TLS is configured.
@@ -63,6 +67,52 @@ fn load_tls(net: &NetworkConfig) -> Result<Option<Tls>, ServerError> {
         Some((cert, key)) => Some(Tls::load(cert, key)?),
         None => None,
     })
+}
+
+/// Listeners the server serves (gRPC and HTTP), each with its own connection cap.
+const LISTENERS: usize = 2;
+
+/// What `service` needs in file descriptors besides connections, by source (the rule is in
+/// `net::descriptors`; the descriptors open now are counted when the caps are fitted).
+fn descriptor_reserve(service: &Service) -> Reserve {
+    let config = service.config();
+    let catalog = service.catalog_ref();
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as u64;
+    // A bridged environment costs workers only when some served expert can demonstrate in it.
+    let bridged = catalog
+        .envs()
+        .filter(|env| env.bridged)
+        .filter(|env| {
+            catalog.experts().any(|e| {
+                e.in_process().is_some()
+                    && crate::experts::spaces_fit(
+                        (&env.observation_space, &env.action_space),
+                        (&e.observation_space, &e.action_space),
+                    )
+            })
+        })
+        .count() as u64;
+    let rollouts = match config.limits.max_rollouts {
+        0 => cores,
+        n => u64::from(n),
+    };
+    Reserve {
+        open: 0,
+        ledger_connections: if config.ledger.is_some() {
+            PostgresOptions::default().pool_size as u64 + 1
+        } else {
+            0
+        },
+        worker_experts: catalog
+            .experts()
+            .filter(|e| matches!(e.labeller, crate::experts::Labeller::Worker(_)))
+            .count() as u64,
+        bridge_workers: if bridged > 0 {
+            bridged * cores + rollouts
+        } else {
+            0
+        },
+    }
 }
 
 /// A service ready to serve, with its admin key.
@@ -130,6 +180,18 @@ pub async fn serve(
     http: TcpListener,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServerError> {
+    let net = service.config().network.clone();
+    let tls = load_tls(&net)?;
+    // Before anything is accepted: the soft limit raised as far as allowed, the caps clamped to
+    // what it leaves (`net::descriptors`).
+    let caps = match descriptors::fit(net.max_connections, LISTENERS, descriptor_reserve(&service))
+    {
+        Ok(caps) => caps,
+        Err(e) => {
+            service.ledger().shutdown().await;
+            return Err(e.into());
+        }
+    };
     let state = AppState::new(service.clone());
     let (stop_tx, stop_rx) = watch::channel(false);
     let stop_tx = Arc::new(stop_tx);
@@ -151,21 +213,18 @@ pub async fn serve(
         let _ = rx.wait_for(|s| *s).await;
     };
 
-    let net = service.config().network.clone();
-    let tls = load_tls(&net)?;
     let accept = |listener: TcpListener, name: &'static str, tls: Option<TlsAcceptor>| {
         crate::net::accept::spawn(
             listener,
             AcceptSettings {
                 listener: name,
-                limit: ConnectionLimit::new(net.max_connections),
+                limit: ConnectionLimit::new(caps.per_listener),
                 idle_timeout: net.idle_timeout(),
                 tls,
                 handshake_timeout: net.header_read_timeout(),
             },
         )
     };
-    crate::net::warn_if_cap_exceeds_file_limit(net.max_connections);
 
     let (annotation, admin) = crate::grpc::services(service.clone());
     let health = crate::grpc::health::health(service.clone(), stop_rx.clone()).await;

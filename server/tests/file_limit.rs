@@ -1,6 +1,8 @@
-//! The real `stagger-server` binary under a low open-file limit: more connections than it has file
+//! The real `stagger-server` binary out of file descriptors: more connections than it has
 //! descriptors must not make it spin (its accept loops back off on EMFILE), and once the clients
-//! leave it serves gRPC and HTTP again.
+//! leave it serves gRPC and HTTP again. The server fits its connection caps to the open-file limit
+//! it starts with (`server/tests/process/file_limits.rs`), so here the limit is lowered under the
+//! running process (prlimit), below what its caps were fitted to: descriptors nobody foresaw.
 
 #![cfg(target_os = "linux")]
 
@@ -79,7 +81,7 @@ async fn more_connections_than_file_descriptors_do_not_make_the_server_spin() {
     let dir = tempfile::tempdir().unwrap();
     let mut child = Command::new("sh")
         .arg("-c")
-        .arg(r#"ulimit -n 128 && exec "$0" "$@""#)
+        .arg(r#"ulimit -S -n 1024 && ulimit -H -n 1024 && exec "$0" "$@""#)
         .arg(env!("CARGO_BIN_EXE_stagger-server"))
         .args(["--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0"])
         .arg("--data-dir")
@@ -118,13 +120,27 @@ async fn more_connections_than_file_descriptors_do_not_make_the_server_spin() {
         panic!("no addresses in {line:?}")
     };
     assert!(healthz(http));
+    // Fitted to 1024 the caps stay at their default of 400; now only 128 descriptors are left.
+    rlimit::prlimit(
+        pid as libc::pid_t,
+        rlimit::Resource::NOFILE,
+        Some((128, 128)),
+        None,
+    )
+    .expect("prlimit lowers the server's open-file limit");
 
-    // 200 silent connections: the server can take some 100 before it runs out of descriptors;
-    // the rest wait in the listen backlog (128), which keeps the listener readable.
+    // 200 silent connections: the server can take some 100 before it runs out of descriptors
+    // (well under its cap of 400); the rest wait in the listen backlog, which keeps the listener
+    // readable.
     let held: Vec<TcpStream> = (0..200)
         .map(|_| TcpStream::connect_timeout(&grpc, Duration::from_secs(2)).expect("connects"))
         .collect();
     tokio::time::sleep(Duration::from_millis(500)).await;
+    // Every descriptor in use: the accept loops are failing with EMFILE, not refusing at the cap.
+    let open = std::fs::read_dir(format!("/proc/{pid}/fd"))
+        .unwrap()
+        .count();
+    assert!(open >= 126, "{open} descriptors open, limit 128");
     let before = cpu_seconds(pid);
     let start = Instant::now();
     tokio::time::sleep(Duration::from_secs(2)).await;
@@ -147,5 +163,5 @@ async fn more_connections_than_file_descriptors_do_not_make_the_server_spin() {
     }
     assert!(grpc_ok, "gRPC is not served after the connections closed");
     assert!(http_ok, "HTTP is not served after the connections closed");
-    eprintln!("CPU while out of descriptors: {used:.3} s in {wall:.2} s");
+    eprintln!("CPU while out of descriptors ({open} open, limit 128): {used:.3} s in {wall:.2} s");
 }

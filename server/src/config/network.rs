@@ -26,9 +26,11 @@ pub struct NetworkConfig {
     /// longer than `http2_keepalive_interval_ms`. Default 120 000 ms.
     pub idle_timeout_ms: u64,
     /// Most open connections per listener; over the cap a new connection is accepted and closed at
-    /// once. Both listeners together can hold twice this, so keep `2 * max_connections + 64` under
-    /// the process's open-file limit (`ulimit -n`; the rest covers the ledger's files). Default
-    /// 400, which fits the common soft limit of 1024.
+    /// once. Each connection holds a file descriptor and both listeners together can hold twice
+    /// this, so at start the server raises its soft open-file limit toward the hard limit as far
+    /// as `2 * max_connections` plus its own descriptors need, and lowers the cap of each listener
+    /// to what the limit leaves when that is less (logged; the rule is in
+    /// `crate::net::descriptors`). Default 400, which fits a soft limit of 1024 unchanged.
     pub max_connections: usize,
     /// Interval of the HTTP/2 pings the server sends on an open connection (both listeners).
     /// Default 30 000 ms.

@@ -3,6 +3,8 @@
 //! - [`accept`]: the accept loop, which backs off instead of spinning when the process runs out of
 //!   file descriptors, and hands wrapped connections to the HTTP server on a channel.
 //! - [`limit`]: the cap on open connections per listener.
+//! - [`descriptors`]: the open-file budget: the soft limit raised at start and the caps clamped
+//!   to what it leaves after the server's own descriptors.
 //! - [`idle`]: closes a connection without traffic for `network.idle_timeout_ms`.
 //! - `linger`: closes a connection without a TCP reset, so the tail of a response is not lost.
 //! - [`tls`]: rustls (ring provider) from PEM files, the handshake under a timeout.
@@ -12,6 +14,7 @@
 //! The gRPC listener feeds the same [`Conn`]s to tonic (`serve_with_incoming_shutdown`).
 
 pub mod accept;
+pub mod descriptors;
 pub(crate) mod http;
 pub mod idle;
 pub mod limit;
@@ -129,42 +132,6 @@ impl AsyncWrite for Conn {
         match &mut self.io {
             ConnIo::Plain(s) => Pin::new(s).poll_shutdown(cx),
             ConnIo::Tls(s) => Pin::new(s.as_mut()).poll_shutdown(cx),
-        }
-    }
-}
-
-/// The process's soft open-file limit, where the system tells it (Linux `/proc/self/limits`).
-pub fn open_file_limit() -> Option<u64> {
-    let limits = std::fs::read_to_string("/proc/self/limits").ok()?;
-    let line = limits.lines().find(|l| l.starts_with("Max open files"))?;
-    line.split_whitespace().nth(3)?.parse().ok()
-}
-
-/// Warns when both listeners at their cap could exhaust the open-file limit (then the accept
-/// loops back off, see [`accept`], and the ledger may fail to open a file).
-pub fn warn_if_cap_exceeds_file_limit(max_connections: usize) {
-    let Some(limit) = open_file_limit() else {
-        return;
-    };
-    let needed = (max_connections as u64)
-        .saturating_mul(2)
-        .saturating_add(64);
-    if needed > limit {
-        tracing::warn!(
-            open_file_limit = limit,
-            max_connections,
-            "2 x network.max_connections + 64 exceeds the open-file limit: raise `ulimit -n` or \
-             lower network.max_connections"
-        );
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn the_open_file_limit_is_read_on_linux() {
-        if cfg!(target_os = "linux") {
-            assert!(super::open_file_limit().is_some_and(|n| n > 0));
         }
     }
 }

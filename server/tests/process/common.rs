@@ -57,14 +57,48 @@ impl ServerProcess {
     /// Starts the binary on `data_dir` with ports chosen by the system, serving cartpole only, and
     /// waits until it prints where it listens.
     pub fn start(data_dir: &Path, extra_args: &[&str]) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_stagger-server"))
+        let mut command = Command::new(env!("CARGO_BIN_EXE_stagger-server"));
+        command.env("STAGGER_LOG", "warn");
+        Self::launch(command, data_dir, extra_args).0
+    }
+
+    /// [`ServerProcess::start`] under the open-file limits `soft` and `hard` (set by the shell's
+    /// `ulimit` before it execs the server), logging JSON lines at `log_level`; also returns the
+    /// lines it prints on stdout, where it logs.
+    pub fn start_under_file_limit(
+        data_dir: &Path,
+        extra_args: &[&str],
+        (soft, hard): (u64, u64),
+        log_level: &str,
+    ) -> (Self, mpsc::Receiver<String>) {
+        let mut command = Command::new("sh");
+        // The soft limit first: lowering the hard one below the soft one would fail.
+        command
+            .arg("-c")
+            .arg(format!(
+                r#"ulimit -S -n {soft} && ulimit -H -n {hard} && exec "$0" "$@""#
+            ))
+            .arg(env!("CARGO_BIN_EXE_stagger-server"))
+            .arg("--json-logs")
+            .env("STAGGER_LOG", log_level);
+        Self::launch(command, data_dir, extra_args)
+    }
+
+    /// Starts `command` (the binary, or a shell that execs it, followed by its arguments) with the
+    /// process tests' arguments, and waits until it says where it listens; the other lines it
+    /// prints (its logs among them) come on the returned channel.
+    fn launch(
+        mut command: Command,
+        data_dir: &Path,
+        extra_args: &[&str],
+    ) -> (Self, mpsc::Receiver<String>) {
+        let mut child = command
             .arg("--data-dir")
             .arg(data_dir)
             .args(["--grpc-addr", "127.0.0.1:0", "--http-addr", "127.0.0.1:0"])
             .args(["--experts", "cartpole"])
             .args(extra_args)
             .env("STAGGER_ADMIN_KEY", ADMIN_KEY)
-            .env("STAGGER_LOG", "warn")
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
@@ -72,12 +106,15 @@ impl ServerProcess {
             .expect("the server binary starts");
         let stdout = child.stdout.take().expect("piped stdout");
         let (tx, rx) = mpsc::channel();
+        let (lines_tx, lines) = mpsc::channel();
         // Reads stdout to its end so that the server never blocks on a full pipe.
         std::thread::spawn(move || {
             for line in BufReader::new(stdout).lines() {
                 let Ok(line) = line else { break };
                 if let Some(rest) = line.strip_prefix("stagger-server listening: gRPC ") {
                     let _ = tx.send(rest.to_owned());
+                } else {
+                    let _ = lines_tx.send(line);
                 }
             }
         });
@@ -97,7 +134,7 @@ impl ServerProcess {
         let (grpc, http) = line.split_once("  HTTP ").expect("two addresses");
         me.grpc_url = grpc.trim().to_owned();
         me.http_url = http.trim().to_owned();
-        me
+        (me, lines)
     }
 
     /// The process id.
