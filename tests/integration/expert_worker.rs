@@ -109,12 +109,15 @@ async fn a_learner_run_labelled_by_the_python_worker_reconciles_with_the_ledger(
     .await;
     let (_, key) = ts.account("worker-user", 10_000).await;
 
-    // The catalogue lists it with the worker's own description and the environment's spaces.
+    // The catalogue lists it with the worker's own description (not its address) and the
+    // environment's spaces.
     let mut c = ts.client(Some(&key)).await;
     let listed = catalog_entry(&mut c, "cartpole-worker").await;
     assert_eq!(listed.environment, "cartpole");
     assert!(
-        listed.description.contains("expert worker at"),
+        listed
+            .description
+            .starts_with("expert worker: ppo2 CartPole-v1 from rl-baselines-zoo"),
         "{listed:?}"
     );
 
@@ -171,6 +174,100 @@ async fn a_learner_run_labelled_by_the_python_worker_reconciles_with_the_ledger(
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_catalogue_shows_no_file_path_or_address_of_the_server() {
+    let worker = Worker::cartpole();
+    let onnx = repo_root().join("core/experts/onnx/CartPole-v1.onnx");
+    let onnx_expert = |name: &str, description: Option<&str>| DeclaredExpert {
+        name: name.into(),
+        environment: Some("cartpole".into()),
+        description: description.map(str::to_owned),
+        observation_space: None,
+        action_space: None,
+        source: ExpertSource::Onnx { file: onnx.clone() },
+    };
+    let mut described = declared("described-worker", &worker.address, 5_000);
+    described.description = Some("the lab's CartPole policy".into());
+    let ts = TestServer::start_with(|c| {
+        c.declared_experts = vec![
+            declared("cartpole-worker", &worker.address, 5_000),
+            described,
+            onnx_expert("cartpole-onnx", None),
+            onnx_expert("described-onnx", Some("CartPole, exported to ONNX")),
+        ];
+    })
+    .await;
+    let (_, key) = ts.account("reader", 10).await;
+
+    // The whole catalogue, as an account reads it over gRPC and over HTTP.
+    let mut c = ts.client(Some(&key)).await;
+    let grpc = c
+        .list_catalog(pb::ListCatalogRequest {})
+        .await
+        .unwrap()
+        .into_inner();
+    let http: serde_json::Value = reqwest::Client::new()
+        .get(format!("{}/v1/catalog", ts.server().http_url()))
+        .bearer_auth(&key)
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let host_port = worker.address.trim_start_matches("http://");
+    let data_dir = ts.data_dir().display().to_string();
+    let private = [
+        host_port,
+        "127.0.0.1",
+        "http://",
+        onnx.to_str().unwrap(),
+        "CartPole-v1.onnx",
+        ".onnx",
+        "core/experts",
+        &data_dir,
+    ];
+    for (transport, text) in [("gRPC", format!("{grpc:?}")), ("HTTP", http.to_string())] {
+        for p in private {
+            assert!(
+                !text.contains(p),
+                "{transport}: the catalogue shows {p:?}: {text}"
+            );
+        }
+    }
+
+    // What it shows instead: the operator's description, else the kind (and the line the worker
+    // describes itself with).
+    let described = |name: &str| {
+        let grpc = grpc
+            .experts
+            .iter()
+            .find(|e| e.name == name)
+            .unwrap_or_else(|| panic!("{name} over gRPC"))
+            .description
+            .clone();
+        let http = http["experts"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|e| e["name"] == name)
+            .unwrap_or_else(|| panic!("{name} over HTTP"))["description"]
+            .as_str()
+            .unwrap()
+            .to_owned();
+        assert_eq!(grpc, http, "{name}");
+        grpc
+    };
+    assert_eq!(described("described-worker"), "the lab's CartPole policy");
+    assert_eq!(described("described-onnx"), "CartPole, exported to ONNX");
+    assert_eq!(described("cartpole-onnx"), "ONNX model run in the server");
+    assert!(
+        described("cartpole-worker")
+            .starts_with("expert worker: ppo2 CartPole-v1 from rl-baselines-zoo"),
+        "{grpc:?}"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_worker_failure_refuses_the_request_and_charges_nothing() {
     let faults = [
         ("slow", tonic::Code::Unavailable, "did not answer within"),
@@ -209,6 +306,35 @@ async fn every_worker_failure_refuses_the_request_and_charges_nothing() {
             .iter()
             .copied()
             .chain([("down", tonic::Code::Unavailable, "expert worker down")]);
+    // Where the workers are and what they or the channel answered, which clients must not read
+    // (the operator's log has it): their addresses, the raised exception's text, and the words of
+    // gRPC statuses and transport errors.
+    let mut private: Vec<String> = workers
+        .iter()
+        .map(|w| w.address.trim_start_matches("http://").to_owned())
+        .chain([down_address.trim_start_matches("http://").to_owned()])
+        .collect();
+    private.extend(
+        [
+            "127.0.0.1",
+            "http://",
+            "fails on purpose",
+            "RuntimeError",
+            "Exception",
+            "transport",
+            "connect",
+            "currently unavailable",
+            "Deadline",
+            "Unknown",
+        ]
+        .map(String::from),
+    );
+    let private = |message: &str| {
+        private
+            .iter()
+            .find(|p| message.contains(p.as_str()))
+            .cloned()
+    };
     for (name, code, says) in expected {
         let run = open_run_of(&mut c, name).await;
         let e = annotate(&mut c, &run, &format!("{name}-1"), &states)
@@ -217,6 +343,7 @@ async fn every_worker_failure_refuses_the_request_and_charges_nothing() {
         assert_eq!(e.code(), code, "{name}: {e:?}");
         assert!(e.message().contains(says), "{name}: {e:?}");
         assert!(e.message().contains("nothing was charged"), "{name}: {e:?}");
+        assert_eq!(private(e.message()), None, "{name}: {e:?}");
         let u = usage(&mut c, &run).await;
         assert_eq!((u.spent, u.interactive_count), (0, 0), "{name}");
     }
@@ -238,7 +365,9 @@ async fn every_worker_failure_refuses_the_request_and_charges_nothing() {
             .unwrap();
         assert_eq!(r.status().as_u16(), status, "{name}");
         let body: serde_json::Value = r.json().await.unwrap();
-        assert!(body["error"]["message"].is_string(), "{body}");
+        let message = body["error"]["message"].as_str().expect("a message");
+        assert!(message.contains("nothing was charged"), "{body}");
+        assert_eq!(private(message), None, "{body}");
         assert_eq!(usage(&mut c, &run).await.spent, 0, "{name}");
     }
     let account = c

@@ -2,6 +2,11 @@
 //! an ONNX model's input and output against the spaces, a worker's described spaces against the
 //! configured ones. A mismatch stops the server with an error naming the expert, never the first
 //! paid request.
+//!
+//! What the catalogue shows of them is the operator's: the name and, when the table has one, its
+//! `description`. Without one the description says what kind of expert it is (and for a worker,
+//! the line its `Describe` answered), never the model's file path or the worker's address, which
+//! any account key can read there; those are logged at start, for the operator.
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -58,10 +63,11 @@ pub async fn declared_expert(
         ExpertSource::Onnx { file } => {
             let expert =
                 load_onnx(file, observation_space.clone(), action_space.clone()).map_err(&fail)?;
+            tracing::info!(expert = %decl.name, file = %file.display(), "ONNX expert loaded");
             let description = decl
                 .description
                 .clone()
-                .unwrap_or_else(|| format!("ONNX model {}", file.display()));
+                .unwrap_or_else(|| "ONNX model run in the server".to_owned());
             ExpertSpec::new(&decl.name, environment, description, expert)
         }
         ExpertSource::Worker {
@@ -93,12 +99,18 @@ pub async fn declared_expert(
                         .unwrap_or_default(),
                 )));
             }
+            tracing::info!(
+                expert = %decl.name,
+                %address,
+                described = worker.description(),
+                "expert worker connected"
+            );
             let description = decl.description.clone().unwrap_or_else(|| {
                 let own = worker.description();
                 if own.is_empty() {
-                    format!("expert worker at {address}")
+                    "expert worker".to_owned()
                 } else {
-                    format!("expert worker at {address}: {own}")
+                    format!("expert worker: {own}")
                 }
             });
             // The worker's own observation space (its bounds) checks the states it is sent.

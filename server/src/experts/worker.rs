@@ -3,6 +3,10 @@
 //! deadline. A worker that is down or slower than the deadline makes the request UNAVAILABLE; one
 //! that answers wrongly (an error status, too few actions, an action of another kind) makes it
 //! INTERNAL. Either way nothing is charged: the service charges only after the labels are checked.
+//!
+//! The worker's address and the status it answered are the operator's business: they are logged
+//! (with the expert's name) and never sent to clients, whose errors name the expert and what went
+//! wrong in general terms only.
 
 use std::time::Duration;
 
@@ -121,12 +125,13 @@ impl WorkerExpert {
         let mut client = self.client.clone();
         let answer = match tokio::time::timeout(self.deadline, client.act(request)).await {
             Err(_) => {
-                return Err(ServiceError::Unavailable(format!(
-                    "expert worker {} at {} did not answer within {} ms; nothing was charged",
-                    self.name,
-                    self.address,
-                    self.deadline.as_millis()
-                )));
+                tracing::warn!(
+                    expert = %self.name,
+                    address = %self.address,
+                    deadline_ms = self.deadline.as_millis() as u64,
+                    "expert worker did not answer within its deadline"
+                );
+                return Err(self.late());
             }
             Ok(Err(status)) => return Err(self.refused(status)),
             Ok(Ok(answer)) => answer.into_inner(),
@@ -137,9 +142,16 @@ impl WorkerExpert {
             .enumerate()
             .map(|(index, a)| {
                 Action::try_from(a).map_err(|e| {
+                    tracing::warn!(
+                        expert = %self.name,
+                        address = %self.address,
+                        state = index,
+                        error = %e,
+                        "expert worker sent a malformed action"
+                    );
                     ServiceError::Internal(format!(
-                        "expert worker {} sent a malformed action for state {index}: {e}; \
-                         nothing was charged",
+                        "expert worker {} sent a malformed action for state {index}; nothing was \
+                         charged",
                         self.name
                     ))
                 })
@@ -147,29 +159,37 @@ impl WorkerExpert {
             .collect()
     }
 
+    /// The client's error for an answer later than the deadline.
+    fn late(&self) -> ServiceError {
+        ServiceError::Unavailable(format!(
+            "expert worker {} did not answer within {} ms; nothing was charged",
+            self.name,
+            self.deadline.as_millis()
+        ))
+    }
+
     /// A failed call: a worker that is not there (or timed out on its side) is unavailable;
-    /// one that answered with an error status failed.
+    /// one that answered with an error status failed. The status and the address go to the log.
     fn refused(&self, status: tonic::Status) -> ServiceError {
         use tonic::Code;
-        let what = format!(
-            "expert worker {} at {}: {} {}; nothing was charged",
-            self.name,
-            self.address,
-            status.code(),
-            status.message()
+        tracing::warn!(
+            expert = %self.name,
+            address = %self.address,
+            code = ?status.code(),
+            status = status.message(),
+            "expert worker call failed"
         );
         match status.code() {
             // The deadline travelled with the call, so the channel or the worker may end it first.
-            Code::DeadlineExceeded | Code::Cancelled => ServiceError::Unavailable(format!(
-                "expert worker {} at {} did not answer within {} ms ({} {}); nothing was charged",
-                self.name,
-                self.address,
-                self.deadline.as_millis(),
-                status.code(),
-                status.message()
+            Code::DeadlineExceeded | Code::Cancelled => self.late(),
+            Code::Unavailable | Code::ResourceExhausted => ServiceError::Unavailable(format!(
+                "expert worker {} is unavailable; nothing was charged",
+                self.name
             )),
-            Code::Unavailable | Code::ResourceExhausted => ServiceError::Unavailable(what),
-            _ => ServiceError::Internal(what),
+            _ => ServiceError::Internal(format!(
+                "expert worker {} failed to label the batch; nothing was charged",
+                self.name
+            )),
         }
     }
 }

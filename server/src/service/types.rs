@@ -39,7 +39,8 @@ pub struct ExpertInfo {
     pub name: String,
     /// Its environment, if the server has it (otherwise interactive annotation only).
     pub environment: Option<String>,
-    /// One-line description.
+    /// One-line description: the operator's, or the expert's kind; never a file path or an
+    /// address of the server's.
     pub description: String,
     /// States it labels.
     pub observation_space: Space,
