@@ -9,6 +9,8 @@
 //! - `stagger_request_duration_seconds` (`transport`, `method`): latency histogram.
 //! - `stagger_annotations_total` (`kind`): states charged, by `offline` / `interactive`.
 //! - `stagger_credits_total` (`kind`): credits charged, by kind.
+//! - `stagger_auth_key_lookups_total` (`result`: `live`, `revoked`, `unknown`): ledger reads made
+//!   to authenticate an API key; keys answered from the key caches do not count.
 
 use std::sync::OnceLock;
 use std::time::Duration;
@@ -25,6 +27,8 @@ pub const DURATION: &str = "stagger_request_duration_seconds";
 pub const ANNOTATIONS: &str = "stagger_annotations_total";
 /// Name of the charged-credits counter.
 pub const CREDITS: &str = "stagger_credits_total";
+/// Name of the counter of ledger reads made to authenticate a key.
+pub const KEY_LOOKUPS: &str = "stagger_auth_key_lookups_total";
 
 /// Upper bounds of the latency histogram, in seconds (explicit, so it renders as a histogram and
 /// not as a summary).
@@ -88,6 +92,10 @@ fn describe() {
     );
     metrics::describe_counter!(ANNOTATIONS, "Annotated states charged, by kind.");
     metrics::describe_counter!(CREDITS, "Credits charged, by kind.");
+    metrics::describe_counter!(
+        KEY_LOOKUPS,
+        "Ledger reads made to authenticate an API key, by result (live, revoked, unknown)."
+    );
 }
 
 /// Records one finished request: the request counter, the latency, and the error counter when

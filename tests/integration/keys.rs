@@ -429,3 +429,129 @@ async fn http_rotation_and_revocation_take_effect_at_once_and_survive_a_restart(
     let listed_again = ok(h.get(&keys_path, &admin).await);
     assert_eq!(listed_again["keys"], json!(keys));
 }
+
+#[test]
+fn repeated_unknown_and_revoked_keys_are_refused_without_reading_the_ledger_again() {
+    // The lookup counter is process-wide and other tests authenticate concurrently: exact counts
+    // need a process where this test is alone.
+    let name = concat!(
+        module_path!(),
+        "::repeated_unknown_and_revoked_keys_are_refused_without_reading_the_ledger_again"
+    );
+    let name = name.split_once("::").map_or(name, |(_, test)| test);
+    if crate::harness::rerun_alone(name) {
+        return;
+    }
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap()
+        .block_on(spray_keys());
+}
+
+/// Ledger reads of authentication with `result` in a scrape.
+fn key_lookups(scrape: &str, result: &str) -> f64 {
+    crate::harness::samples(scrape)
+        .iter()
+        .filter(|s| {
+            s.name == stagger_server::metrics::KEY_LOOKUPS
+                && s.labels.get("result").map(String::as_str) == Some(result)
+        })
+        .map(|s| s.value)
+        .sum()
+}
+
+async fn spray_keys() {
+    use std::time::Instant;
+
+    use crate::harness::scrape;
+
+    let t = TestServer::start().await;
+    let (account, key) = t.account("sprayed", 10).await;
+    let mut admin = t.admin().await;
+    let doomed = admin
+        .create_api_key(pb::CreateApiKeyRequest {
+            account_id: account.clone(),
+            label: "doomed".into(),
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    admin
+        .revoke_api_key(pb::RevokeApiKeyRequest {
+            account_id: account.clone(),
+            key_id: doomed.key.unwrap().key_id,
+        })
+        .await
+        .unwrap();
+    let before = scrape(t.server()).await;
+    let started = Instant::now();
+
+    // 20 keys nobody issued, each sent 25 times over HTTP and 5 times over gRPC, and the revoked
+    // key 50 times: every request refused, each with its reason.
+    let http = reqwest::Client::new();
+    let base = t.server().http_url();
+    let unknown: Vec<String> = (0..20)
+        .map(|i| format!("stg_never_issued_{i:02}"))
+        .collect();
+    let mut requests = 0;
+    for _ in 0..25 {
+        for k in unknown.iter().chain([&doomed.api_key, &doomed.api_key]) {
+            let r = http
+                .get(format!("{base}/v1/usage"))
+                .bearer_auth(k)
+                .send()
+                .await
+                .unwrap();
+            assert_eq!(r.status(), StatusCode::UNAUTHORIZED);
+            let body: Value = r.json().await.unwrap();
+            let says = if k == &doomed.api_key {
+                "revoked"
+            } else {
+                "unknown"
+            };
+            let message = body["error"]["message"].as_str().unwrap();
+            assert!(message.contains(says), "{body}");
+            requests += 1;
+        }
+    }
+    for k in &unknown {
+        for _ in 0..5 {
+            let e = usage_code(&t, k).await.unwrap_err();
+            assert_eq!(e.code(), Code::Unauthenticated, "{e:?}");
+            requests += 1;
+        }
+    }
+    // The account's own key still works, read once from the ledger and then from the key cache.
+    for _ in 0..10 {
+        usage_code(&t, &key).await.unwrap();
+    }
+    let elapsed = started.elapsed();
+    let after = scrape(t.server()).await;
+    let read = |result: &str| key_lookups(&after, result) - key_lookups(&before, result);
+
+    // One ledger read per key and per TTL window the spray lasted (one window on any machine that
+    // is not stalled for seconds).
+    let windows = 1.0
+        + (elapsed.as_secs_f64() / stagger_server::service::NEGATIVE_KEY_CACHE_TTL.as_secs_f64())
+            .floor();
+    let (unknown_reads, revoked_reads, live_reads) =
+        (read("unknown"), read("revoked"), read("live"));
+    assert!(
+        (20.0..=20.0 * windows).contains(&unknown_reads),
+        "{unknown_reads} ledger reads for 20 unknown keys in {elapsed:?}"
+    );
+    assert!(
+        (1.0..=windows).contains(&revoked_reads),
+        "{revoked_reads} ledger reads for one revoked key in {elapsed:?}"
+    );
+    assert!(
+        (1.0..=windows).contains(&live_reads),
+        "{live_reads} ledger reads for one live key in {elapsed:?}"
+    );
+    eprintln!(
+        "{requests} refused requests in {elapsed:?}: {unknown_reads} ledger reads for 20 unknown \
+         keys, {revoked_reads} for the revoked one; {live_reads} for the live key's 10 requests"
+    );
+}

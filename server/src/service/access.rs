@@ -1,13 +1,24 @@
-//! Authentication (with its cache of API key hashes) and the checks of what a caller may do.
+//! Authentication (with its caches of API key hashes) and the checks of what a caller may do.
 //!
 //! The cache maps a key's hash to its account, so a request costs one SHA-256 and one map lookup,
 //! not a ledger read. Keys can be revoked, so an entry is trusted for [`KEY_CACHE_TTL`] only and
 //! then checked against the ledger again; a revocation through this process evicts its key at
 //! once ([`Service::forget_key`]). The TTL bounds how long a key revoked by *another* process on
 //! the same ledger (a shared PostgreSQL backend) keeps working here.
+//!
+//! A key the ledger does not know, or knows as revoked, is remembered too (the negative cache),
+//! for [`NEGATIVE_KEY_CACHE_TTL`], in at most [`NEGATIVE_KEY_CACHE_CAPACITY`] entries (the least
+//! used go first): a client that repeats a wrong or revoked key, or an attacker replaying a list
+//! of keys, costs a hash and a cache lookup per request, not a ledger read. A key never seen before
+//! still costs one ledger read (a rate limit in front of the server bounds those). A key created
+//! through this process is evicted from the negative cache when its creation commits, so it works
+//! at once even if it was tried before; one created through another process on the same ledger
+//! works here within [`NEGATIVE_KEY_CACHE_TTL`] of a failed attempt (and at once without one).
 
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
+
+use parking_lot::Mutex;
 
 use super::Service;
 use super::types::Caller;
@@ -16,6 +27,10 @@ use crate::error::ServiceError;
 
 /// How long a cached API key is trusted before the ledger is asked again.
 pub const KEY_CACHE_TTL: Duration = Duration::from_secs(5);
+/// How long a key the ledger did not know (or knew as revoked) is refused without asking again.
+pub const NEGATIVE_KEY_CACHE_TTL: Duration = Duration::from_secs(5);
+/// Most unknown or revoked keys remembered at once (about 150 bytes each).
+pub const NEGATIVE_KEY_CACHE_CAPACITY: usize = 16_384;
 
 /// API key hash -> account, with the time each entry was checked against the ledger.
 #[derive(Debug, Default)]
@@ -32,11 +47,87 @@ struct CachedKey {
     checked: Instant,
 }
 
+/// Key hashes the ledger did not know or knew as revoked, bounded in size and age.
+pub(super) struct NegativeKeyCache {
+    misses: quick_cache::sync::Cache<String, Miss>,
+    /// Counts the keys created through this process; a lookup that began before one may have
+    /// missed that very key, so it must not remember the miss. Held while a miss is remembered,
+    /// so a creation cannot slip between the check and the insert.
+    creations: Mutex<u64>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Miss {
+    revoked: bool,
+    at: Instant,
+}
+
+impl std::fmt::Debug for NegativeKeyCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("NegativeKeyCache")
+            .field("len", &self.misses.len())
+            .finish_non_exhaustive()
+    }
+}
+
+impl NegativeKeyCache {
+    /// An empty cache of at most `capacity` keys.
+    pub(super) fn new(capacity: usize) -> Self {
+        Self {
+            misses: quick_cache::sync::Cache::new(capacity),
+            creations: Mutex::new(0),
+        }
+    }
+
+    /// The refusal of `hash` if it missed less than `ttl` ago.
+    fn refusal(&self, hash: &str, ttl: Duration) -> Option<ServiceError> {
+        let miss = self.misses.get(hash)?;
+        (miss.at.elapsed() < ttl).then(|| refusal(miss.revoked))
+    }
+
+    /// Remembers that `hash` missed, unless a key was created since `creations` was read.
+    fn remember(&self, hash: String, revoked: bool, creations: u64) {
+        let now = self.creations.lock();
+        if *now == creations {
+            let at = Instant::now();
+            self.misses.insert(hash, Miss { revoked, at });
+        }
+    }
+
+    /// The number of keys created so far, read before a ledger lookup.
+    fn creations(&self) -> u64 {
+        *self.creations.lock()
+    }
+
+    /// `hash` belongs to a key just created: forget any miss of it, and of lookups in progress.
+    fn created(&self, hash: &str) {
+        let mut creations = self.creations.lock();
+        *creations += 1;
+        self.misses.remove(hash);
+    }
+
+    /// Keys remembered now.
+    #[cfg(test)]
+    pub(super) fn len(&self) -> usize {
+        self.misses.len()
+    }
+}
+
+/// The refusal of a key the ledger does not know, or knows as revoked. A revoked key is refused
+/// with a message saying so: only a holder of the key can learn it, and it tells the owner to
+/// switch to the new key rather than hunt for a typo.
+fn refusal(revoked: bool) -> ServiceError {
+    ServiceError::Unauthenticated(if revoked {
+        "this API key was revoked; use the account's new key".into()
+    } else {
+        "unknown API key".into()
+    })
+}
+
 impl Service {
     /// Authenticates an `authorization` header value (`Bearer <key>`): the admin key or a live
-    /// account key. A revoked key is refused with a message saying so: only a holder of the key
-    /// can learn it, and it tells the owner to switch to the new key rather than hunt for a typo.
-    /// The call counts against the account's request rate.
+    /// account key (a revoked key is refused saying so). The call counts against the account's
+    /// request rate.
     pub async fn authenticate(&self, authorization: Option<&str>) -> Result<Caller, ServiceError> {
         let caller = self.identify(authorization).await?;
         self.admit(&caller)?;
@@ -67,7 +158,18 @@ impl Service {
             }
             cache.evictions
         };
-        match self.ledger.key_by_hash(&hash).await? {
+        if let Some(refused) = self.misses.refusal(&hash, self.negative_key_ttl) {
+            return Err(refused);
+        }
+        let creations = self.misses.creations();
+        let found = self.ledger.key_by_hash(&hash).await?;
+        let result = match &found {
+            Some(k) if k.revoked_at_ms.is_none() => "live",
+            Some(_) => "revoked",
+            None => "unknown",
+        };
+        metrics::counter!(crate::metrics::KEY_LOOKUPS, "result" => result).increment(1);
+        match found {
             Some(k) if k.revoked_at_ms.is_none() => {
                 let mut cache = self.keys.write();
                 if cache.evictions == evictions {
@@ -82,11 +184,13 @@ impl Service {
             Some(_) => {
                 // Revoked elsewhere (another process): drop what this one still remembered.
                 self.keys.write().entries.remove(&hash);
-                Err(ServiceError::Unauthenticated(
-                    "this API key was revoked; use the account's new key".into(),
-                ))
+                self.misses.remember(hash, true, creations);
+                Err(refusal(true))
             }
-            None => Err(ServiceError::Unauthenticated("unknown API key".into())),
+            None => {
+                self.misses.remember(hash, false, creations);
+                Err(refusal(false))
+            }
         }
     }
 
@@ -113,6 +217,12 @@ impl Service {
         let mut cache = self.keys.write();
         cache.entries.remove(key_hash);
         cache.evictions += 1;
+    }
+
+    /// Evicts a key from the negative cache (after its creation was committed), so it
+    /// authenticates in this process at once even if it was tried before.
+    pub(super) fn key_created(&self, key_hash: &str) {
+        self.misses.created(key_hash);
     }
 
     /// The calling account; the admin key has none.

@@ -23,19 +23,21 @@ impl Service {
         }
         let api_key = auth::generate_key(auth::ACCOUNT_KEY_PREFIX);
         let key_id = new_id("key_");
+        let key_hash = auth::hash_key(&api_key);
         let record = self
             .ledger
             .create_account(NewAccount {
                 account_id: new_id("acc_"),
                 name: p.name,
                 key_id: key_id.clone(),
-                key_hash: auth::hash_key(&api_key),
+                key_hash: key_hash.clone(),
                 budget: p.budget,
                 offline_price: p.offline_price,
                 interactive_price: p.interactive_price,
                 created_at_ms: now_ms(),
             })
             .await?;
+        self.key_created(&key_hash);
         Ok(CreatedAccount {
             account: record.into(),
             api_key,

@@ -25,11 +25,20 @@ impl Service {
         Self::require_admin(caller)?;
         check_text("label", label, false)?;
         let (new, api_key) = Self::new_key(account_id, label);
-        let key = self.ledger.create_key(new).await?;
+        let key = self.store_key(new).await?;
         Ok(CreatedKey {
             key: key.into(),
             api_key,
         })
+    }
+
+    /// Stores a new key in the ledger; once committed it authenticates in this process at once,
+    /// even if someone tried it before (it leaves the negative cache).
+    async fn store_key(&self, new: NewApiKey) -> Result<crate::ledger::ApiKeyRecord, ServiceError> {
+        let hash = new.key_hash.clone();
+        let key = self.ledger.create_key(new).await?;
+        self.key_created(&hash);
+        Ok(key)
     }
 
     /// The API keys of `account_id`, live and revoked, oldest first (admin only).
@@ -80,8 +89,10 @@ impl Service {
             new_key_hash: auth::hash_key(&api_key),
             at_ms: now_ms(),
         };
+        let new_hash = rotation.new_key_hash.clone();
         let (revoked, created) = self.ledger.rotate_key(rotation).await?;
         self.forget_key(&revoked.key_hash);
+        self.key_created(&new_hash);
         Ok(RotatedKey {
             key: created.into(),
             api_key,
@@ -317,5 +328,99 @@ mod tests {
             s.authenticate(Some(&header)).await,
             Err(ServiceError::Unauthenticated(_))
         ));
+    }
+
+    fn unknown(r: Result<Caller, ServiceError>) -> bool {
+        matches!(&r, Err(ServiceError::Unauthenticated(m)) if m.contains("unknown"))
+    }
+
+    fn new_key_of(account_id: &str, key: &str) -> NewApiKey {
+        NewApiKey {
+            key_id: new_id("key_"),
+            account_id: account_id.to_owned(),
+            key_hash: auth::hash_key(key),
+            label: "chosen".into(),
+            created_at_ms: now_ms(),
+        }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_key_created_after_a_failed_attempt_works_at_once_here_and_within_the_ttl_elsewhere()
+    {
+        let dir = tempfile::tempdir().unwrap();
+        let config = ServerConfig::with_data_dir(dir.path());
+        let catalog = Catalog::builtin(Some(&["cartpole".to_string()])).unwrap();
+        let ledger = Arc::new(SqliteLedger::open(&config.ledger_path(), 64).unwrap());
+        let ttl = Duration::from_millis(300);
+        let s = Service::new(config, catalog, ledger.clone(), "admin-key-for-tests")
+            .with_key_cache_ttl(ttl);
+        let alice = created(&s, "alice").await;
+        let id = alice.account.account_id.clone();
+        let owner = Caller::Account(id.clone());
+
+        // Tried before it exists, then created through this process (the way `create_key`
+        // stores its keys): it works at once.
+        let here = bearer("stg_tried_before_it_was_created");
+        assert!(unknown(s.authenticate(Some(&here)).await));
+        assert!(unknown(s.authenticate(Some(&here)).await), "remembered");
+        s.store_key(new_key_of(&id, "stg_tried_before_it_was_created"))
+            .await
+            .unwrap();
+        assert_eq!(s.authenticate(Some(&here)).await.unwrap(), owner);
+
+        // Created behind the service's back, as another server on a shared ledger would: the
+        // remembered miss answers, so the ledger (which has the key now) is not read...
+        let elsewhere = bearer("stg_created_by_another_process");
+        assert!(unknown(s.authenticate(Some(&elsewhere)).await));
+        ledger
+            .create_key(new_key_of(&id, "stg_created_by_another_process"))
+            .await
+            .unwrap();
+        assert!(
+            unknown(s.authenticate(Some(&elsewhere)).await),
+            "refused from the negative cache, without a ledger read"
+        );
+        // ... until the miss is older than the TTL.
+        tokio::time::sleep(ttl + Duration::from_millis(50)).await;
+        assert_eq!(s.authenticate(Some(&elsewhere)).await.unwrap(), owner);
+
+        // A rotation's new key and a new account's first key leave the negative cache too.
+        let rotated = s
+            .rotate_key(&Caller::Admin, &id, &alice.key_id)
+            .await
+            .unwrap();
+        assert_eq!(
+            s.authenticate(Some(&bearer(&rotated.api_key)))
+                .await
+                .unwrap(),
+            owner
+        );
+        let e = s
+            .authenticate(Some(&bearer(&alice.api_key)))
+            .await
+            .unwrap_err();
+        assert!(
+            matches!(&e, ServiceError::Unauthenticated(m) if m.contains("revoked")),
+            "remembered as revoked, refused as revoked: {e:?}"
+        );
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn the_negative_cache_is_bounded() {
+        let dir = TestDir::new().await;
+        let s = service(&dir).await;
+        let n = super::super::NEGATIVE_KEY_CACHE_CAPACITY + 1_000;
+        for i in 0..n {
+            let header = bearer(&format!("stg_sprayed_{i}"));
+            assert!(unknown(s.authenticate(Some(&header)).await));
+        }
+        let kept = s.misses.len();
+        assert!(
+            kept > 0 && kept <= super::super::NEGATIVE_KEY_CACHE_CAPACITY,
+            "{kept} of {n} sprayed keys remembered"
+        );
+        // A real key still authenticates.
+        let bob = created(&s, "bob").await;
+        assert!(s.authenticate(Some(&bearer(&bob.api_key))).await.is_ok());
     }
 }

@@ -9,7 +9,8 @@
 //! for all of it, in `idempotency`). Only then do the labels leave.
 //!
 //! One file per operation group, each its own `impl Service` block:
-//! - `access`: authentication, the API key cache and the caller checks (`require_*`).
+//! - `access`: authentication, the API key caches (live keys, and unknown or revoked ones) and the
+//!   caller checks (`require_*`).
 //! - `admission`: the per-account request rate and the caps on demonstrations in progress.
 //! - `catalog`: the catalogue view and the lookup of a run's served expert and environment.
 //! - `runs`: the run cache, opening, reading and closing runs, usage.
@@ -53,7 +54,7 @@ use crate::catalog::Catalog;
 use crate::config::ServerConfig;
 use crate::ledger::{Ledger, RunRecord};
 
-pub use access::KEY_CACHE_TTL;
+pub use access::{KEY_CACHE_TTL, NEGATIVE_KEY_CACHE_CAPACITY, NEGATIVE_KEY_CACHE_TTL};
 pub use demo::episode_seed;
 pub use human::MAX_QUEUE_PAGE;
 pub use types::*;
@@ -72,6 +73,10 @@ pub struct Service {
     keys: RwLock<access::KeyCache>,
     /// How long a cached key is trusted before the ledger is asked again.
     key_ttl: Duration,
+    /// Key hashes the ledger did not know or knew as revoked (see `access`).
+    misses: access::NegativeKeyCache,
+    /// How long such a key is refused without asking the ledger again.
+    negative_key_ttl: Duration,
     /// Immutable part of runs (owner, expert, prices, cap) and the closed flag, which only goes
     /// from false to true; the ledger checks `closed` again inside the charge transaction. Holds
     /// at most [`RUN_CACHE_CAPACITY`] runs (the ones in use; the others are read again).
@@ -104,6 +109,8 @@ impl Service {
             admin_key_hash: auth::hash_key(admin_key),
             keys: RwLock::new(access::KeyCache::default()),
             key_ttl: KEY_CACHE_TTL,
+            misses: access::NegativeKeyCache::new(NEGATIVE_KEY_CACHE_CAPACITY),
+            negative_key_ttl: NEGATIVE_KEY_CACHE_TTL,
             runs: quick_cache::sync::Cache::new(RUN_CACHE_CAPACITY),
             in_flight: Mutex::new(HashSet::new()),
             admission: admission::Admission::new(&config.limits),
@@ -112,9 +119,12 @@ impl Service {
     }
 
     /// The same service trusting a cached API key for `ttl` instead of [`KEY_CACHE_TTL`] (how
-    /// late a key revoked by another process on the same ledger stops working here).
+    /// late a key revoked by another process on the same ledger stops working here), and
+    /// remembering an unknown or revoked one for `ttl` instead of [`NEGATIVE_KEY_CACHE_TTL`] (how
+    /// late a key created by another process works here after a failed attempt).
     pub fn with_key_cache_ttl(mut self, ttl: Duration) -> Self {
         self.key_ttl = ttl;
+        self.negative_key_ttl = ttl;
         self
     }
 
