@@ -63,6 +63,24 @@ pub enum SpaceError {
         /// Size of the discrete space.
         n: usize,
     },
+    /// An action of the other kind: a single number for a box space, or a list for a discrete
+    /// one (in JSON, `1` where `[1.0]` was meant, or the other way round).
+    #[error("wrong kind of action: the action space takes {expected}, got {got}")]
+    WrongKind {
+        /// What the space takes, e.g. "a list of 3 numbers (a box)".
+        expected: String,
+        /// What was given, e.g. "a single number".
+        got: String,
+    },
+}
+
+/// "1 number", "3 numbers".
+fn numbers(n: usize) -> String {
+    if n == 1 {
+        "1 number".to_owned()
+    } else {
+        format!("{n} numbers")
+    }
 }
 
 impl Space {
@@ -138,13 +156,13 @@ impl Space {
                 }
             }
             (Space::Box { .. }, Action::Continuous(v)) => self.check(v),
-            (Space::Discrete { .. }, Action::Continuous(v)) => Err(SpaceError::WrongLength {
-                expected: 1,
-                got: v.len(),
+            (Space::Discrete { n }, Action::Continuous(v)) => Err(SpaceError::WrongKind {
+                expected: format!("one integer in 0..{n} (it is discrete)"),
+                got: format!("a list of {}", numbers(v.len())),
             }),
-            (Space::Box { low, .. }, Action::Discrete(_)) => Err(SpaceError::WrongLength {
-                expected: low.len(),
-                got: 1,
+            (Space::Box { low, .. }, Action::Discrete(_)) => Err(SpaceError::WrongKind {
+                expected: format!("a list of {} (it is a box)", numbers(low.len())),
+                got: "a single number".to_owned(),
             }),
         }
     }
@@ -302,5 +320,45 @@ mod tests {
         assert!(!s.contains(&[-1.0]));
         assert!(s.check_action(&Action::Discrete(2)).is_ok());
         assert!(s.check_action(&Action::Discrete(3)).is_err());
+    }
+
+    #[test]
+    fn an_action_of_the_other_kind_is_refused_as_such() {
+        // A number for a one-dimensional box used to be "wrong length: expected 1 values, got 1".
+        let one = Space::uniform_box(1, -2.0, 2.0);
+        let e = one.check_action(&Action::Discrete(1)).unwrap_err();
+        assert!(matches!(e, SpaceError::WrongKind { .. }), "{e:?}");
+        assert_eq!(
+            e.to_string(),
+            "wrong kind of action: the action space takes a list of 1 number (it is a box), got a \
+             single number"
+        );
+        let three = Space::uniform_box(3, -1.0, 1.0);
+        assert_eq!(
+            three
+                .check_action(&Action::Discrete(0))
+                .unwrap_err()
+                .to_string(),
+            "wrong kind of action: the action space takes a list of 3 numbers (it is a box), got \
+             a single number"
+        );
+        // A list for a discrete space, even of the right length.
+        let discrete = Space::Discrete { n: 2 };
+        assert_eq!(
+            discrete
+                .check_action(&Action::Continuous(vec![1.0]))
+                .unwrap_err()
+                .to_string(),
+            "wrong kind of action: the action space takes one integer in 0..2 (it is discrete), \
+             got a list of 1 number"
+        );
+        assert!(one.check_action(&Action::Continuous(vec![1.5])).is_ok());
+        assert!(matches!(
+            one.check_action(&Action::Continuous(vec![1.0, 1.0])),
+            Err(SpaceError::WrongLength {
+                expected: 1,
+                got: 2
+            })
+        ));
     }
 }

@@ -284,3 +284,108 @@ async fn people_label_on_the_annotation_page_and_the_learner_gets_their_actions(
     assert!(visible(&b, "human").await);
     b.close().await.unwrap();
 }
+
+/// The first waiting state of expert `expert` in the queue, once there is one (over HTTP).
+async fn waiting_item(http: &reqwest::Client, base: &str, expert: &str) -> u64 {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    loop {
+        let queue: serde_json::Value = http
+            .get(format!("{base}/v1/human/queue"))
+            .bearer_auth(ALICE_KEY)
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        let found = queue["items"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|i| i["expert"] == expert)
+            .and_then(|i| i["id"].as_u64());
+        if let Some(id) = found {
+            return id;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "nothing of {expert} waits: {queue}"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_label_of_the_wrong_kind_is_refused_saying_so() {
+    let ts = TestServer::start_with(|c| {
+        c.declared_experts = vec![
+            human("cartpole-people", "cartpole", 30_000),
+            human("pendulum-people", "pendulum", 30_000),
+        ];
+        c.annotators
+            .insert("alice".into(), stagger_server::auth::hash_key(ALICE_KEY));
+    })
+    .await;
+    let (_, key) = ts.account("learner", 100).await;
+    let mut c = ts.client(Some(&key)).await;
+    let base = ts.server().http_url();
+    let http = reqwest::Client::new();
+    let label = |id: u64, action: serde_json::Value| {
+        let (http, base) = (http.clone(), base.clone());
+        async move {
+            let r = http
+                .post(format!("{base}/v1/human/items/{id}/label"))
+                .bearer_auth(ALICE_KEY)
+                .json(&json!({ "action": action }))
+                .send()
+                .await
+                .unwrap();
+            let status = r.status().as_u16();
+            (status, r.json::<serde_json::Value>().await.unwrap())
+        }
+    };
+
+    // Pendulum's torque is a box of one value: a bare number is the wrong kind, not the wrong
+    // length (it used to say "wrong length: expected 1 values, got 1").
+    let prun = open_run_of(&mut c, "pendulum-people").await;
+    let asking = {
+        let mut c = c.clone();
+        tokio::spawn(async move { annotate(&mut c, &prun, "p-1", &[vec![1.0, 0.0, 0.5]]).await })
+    };
+    let id = waiting_item(&http, &base, "pendulum-people").await;
+    let (status, body) = label(id, json!(1)).await;
+    assert_eq!(status, 400, "{body}");
+    let message = body["error"]["message"].as_str().unwrap();
+    assert!(
+        message.contains("wrong kind of action")
+            && message.contains("a list of 1 number (it is a box), got a single number")
+            && !message.contains("wrong length"),
+        "{message}"
+    );
+    // Still waiting: the right kind is taken.
+    let (status, body) = label(id, json!([1.0])).await;
+    assert_eq!(status, 200, "{body}");
+    let answer = asking.await.unwrap().expect("answered");
+    assert_eq!(answer.charged, 1);
+
+    // CartPole's action is discrete: a list, even of one value, is the wrong kind.
+    let run = open_run_of(&mut c, "cartpole-people").await;
+    let states = cartpole_states(1, 3);
+    let asking = {
+        let mut c = c.clone();
+        tokio::spawn(async move { annotate(&mut c, &run, "c-1", &states).await })
+    };
+    let id = waiting_item(&http, &base, "cartpole-people").await;
+    let (status, body) = label(id, json!([1.0])).await;
+    assert_eq!(status, 400, "{body}");
+    let message = body["error"]["message"].as_str().unwrap();
+    assert!(
+        message.contains("wrong kind of action")
+            && message.contains("one integer in 0..2 (it is discrete), got a list of 1 number"),
+        "{message}"
+    );
+    let (status, body) = label(id, json!(1)).await;
+    assert_eq!(status, 200, "{body}");
+    let answer = asking.await.unwrap().expect("answered");
+    assert_eq!(discrete(&answer.actions), vec![1]);
+}
