@@ -482,7 +482,29 @@ impl Endpoint {
     }
 }
 
-fn main() -> Result<()> {
+/// Runs the command; an error (a bad option, an unreachable server, a failed run) is printed as a
+/// message with its causes, one per line, and exits with status 1. It is never a backtrace, even
+/// with `RUST_BACKTRACE` set: that variable is for panics, which are bugs.
+fn main() -> std::process::ExitCode {
+    match run_command() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{}", error_message(&e));
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+/// `error: WHAT` and a `caused by: WHY` line per cause.
+fn error_message(e: &anyhow::Error) -> String {
+    let mut text = format!("error: {e}");
+    for cause in e.chain().skip(1) {
+        text.push_str(&format!("\n  caused by: {cause}"));
+    }
+    text
+}
+
+fn run_command() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
