@@ -237,7 +237,7 @@ mod tests {
 
     #[test]
     fn the_caps_are_clamped_to_what_the_limit_leaves() {
-        // The case: 400 per listener under a soft limit of 256.
+        // The default of 400 per listener under a soft limit of 256 (common in containers).
         let reserve = Reserve {
             open: 20,
             ..Reserve::default()

@@ -195,9 +195,8 @@ async fn under_a_soft_limit_of_256_a_client_over_the_cap_is_refused_at_once() {
     let (http, grpc) = (socket(&server.http_url), socket(&server.grpc_url));
     assert_eq!(healthz(http), Ok(Answer::Served));
 
-    // The clients: 400 idle connections on the HTTP listener, more than both its fitted
-    // cap and the descriptors the limit has. The cap holds `per_listener` of them; the rest are
-    // closed as they come.
+    // 400 idle connections on the HTTP listener, more than both its fitted cap and the descriptors
+    // the limit has. The cap holds `per_listener` of them; the rest are closed as they come.
     let idle_http = hold(http, 400);
     let open_http = settled(pid);
     let took = Instant::now();
