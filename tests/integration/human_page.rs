@@ -12,23 +12,14 @@ use fantoccini::Locator;
 use serde_json::json;
 use stagger_core::registry;
 use stagger_proto::v1 as pb;
-use stagger_server::config::{DeclaredExpert, ExpertSource};
+use stagger_server::config::AnnotatorConfig;
 
 use crate::browser::{Driver, browser, click, eventually, js, sign_in, text_of, visible};
-use crate::harness::{TestServer, annotate, cartpole_states, discrete, open_run_of, usage};
+use crate::harness::{
+    TestServer, annotate, cartpole_states, discrete, human_expert as human, open_run_of, usage,
+};
 
 const ALICE_KEY: &str = "alice-annotator-key-0001";
-
-fn human(name: &str, environment: &str, deadline_ms: u64) -> DeclaredExpert {
-    DeclaredExpert {
-        name: name.into(),
-        environment: Some(environment.into()),
-        description: None,
-        observation_space: None,
-        action_space: None,
-        source: ExpertSource::Human { deadline_ms },
-    }
-}
 
 /// The waiting state the page shows: (item id, values), once it shows one other than `after`.
 async fn shown_item(b: &fantoccini::Client, after: Option<u64>) -> (u64, Vec<f32>) {
@@ -60,8 +51,10 @@ async fn people_label_on_the_annotation_page_and_the_learner_gets_their_actions(
             human("pendulum-people", "pendulum", 30_000),
             human("impatient-people", "cartpole", 1_500),
         ];
-        c.annotators
-            .insert("alice".into(), stagger_server::auth::hash_key(ALICE_KEY));
+        c.annotators.insert(
+            "alice".into(),
+            AnnotatorConfig::for_every_expert(stagger_server::auth::hash_key(ALICE_KEY)),
+        );
         c.prices.interactive = 3;
     })
     .await;
@@ -283,4 +276,208 @@ async fn people_label_on_the_annotation_page_and_the_learner_gets_their_actions(
     assert_eq!(labels, "4");
     assert!(visible(&b, "human").await);
     b.close().await.unwrap();
+}
+
+/// A state that leaves while the person looks at it (another annotator labelled it) is replaced
+/// with its actions disarmed for a moment, and every action button names the state it was drawn
+/// for, so a click already on its way cannot label a state nobody has seen; a state that still
+/// waits is never swapped for another.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_state_is_never_swapped_under_a_pending_click() {
+    let ts = TestServer::start_with(|c| {
+        c.declared_experts = vec![human("cartpole-people", "cartpole", 30_000)];
+        c.annotators.insert(
+            "alice".into(),
+            AnnotatorConfig::for_every_expert(stagger_server::auth::hash_key(ALICE_KEY)),
+        );
+    })
+    .await;
+    let (_, key) = ts.account("learner", 1_000).await;
+    let mut c = ts.client(Some(&key)).await;
+    let base = ts.server().http_url();
+    let http = reqwest::Client::new();
+    let run = open_run_of(&mut c, "cartpole-people").await;
+    let states = cartpole_states(3, 9);
+    let asking = {
+        let (mut c, run, states) = (c.clone(), run.clone(), states.clone());
+        tokio::spawn(async move { annotate(&mut c, &run, "swap-1", &states).await })
+    };
+    let driver = Driver::start();
+    let b = browser(&driver).await;
+    b.goto(&format!("{base}/annotate?refresh=100&guard=1500"))
+        .await
+        .unwrap();
+    sign_in(&b, ALICE_KEY).await;
+    let (first, _) = shown_item(&b, None).await;
+    let armed = || async {
+        js(
+            &b,
+            r#"const b = [...document.querySelectorAll('#discrete-actions button')];
+               return { armed: document.getElementById('item').dataset.armed,
+                        disabled: b.map(x => x.disabled),
+                        items: b.map(x => Number(x.dataset.item)) };"#,
+        )
+        .await
+    };
+    let v = armed().await;
+    assert_eq!(v["armed"], json!("1"), "{v}");
+    assert_eq!(v["items"], json!([first, first]));
+
+    // Someone else labels the shown state: the page moves on, disarmed.
+    let label = |id: u64| {
+        let (http, base) = (http.clone(), base.clone());
+        let admin = ts.server().admin_key().to_owned();
+        async move {
+            http.post(format!("{base}/v1/human/items/{id}/label"))
+                .bearer_auth(admin)
+                .json(&json!({ "action": 0 }))
+                .send()
+                .await
+                .unwrap()
+                .status()
+                .as_u16()
+        }
+    };
+    assert_eq!(label(first).await, 200);
+    let (second, _) = shown_item(&b, Some(first)).await;
+    let v = armed().await;
+    assert_eq!(v["armed"], json!("0"), "{v}");
+    assert_eq!(v["disabled"], json!([true, true]));
+    assert_eq!(v["items"], json!([second, second]));
+    // A click now (one meant for the departed state) labels nothing.
+    js(
+        &b,
+        "document.querySelector('#discrete-actions button[data-action=\"1\"]').click(); return 0;",
+    )
+    .await;
+    let queue: serde_json::Value = http
+        .get(format!("{base}/v1/human/queue"))
+        .bearer_auth(ALICE_KEY)
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(queue["items"].as_array().unwrap().len(), 2);
+    // Once armed, the person's own click labels the state shown, and the next one comes armed.
+    eventually("the actions armed again", || async {
+        (armed().await["armed"] == json!("1")).then_some(())
+    })
+    .await;
+    click(&b, "#discrete-actions button[data-action=\"1\"]").await;
+    let (third, _) = shown_item(&b, Some(second)).await;
+    assert_eq!(armed().await["armed"], json!("1"));
+    click(&b, "#discrete-actions button[data-action=\"1\"]").await;
+    let answer = asking.await.unwrap().expect("answered");
+    assert_eq!(discrete(&answer.actions), vec![0, 1, 1]);
+    assert!(third > second && second > first);
+    b.close().await.unwrap();
+}
+
+/// The first waiting state of expert `expert` in the queue, once there is one (over HTTP).
+async fn waiting_item(http: &reqwest::Client, base: &str, expert: &str) -> u64 {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    loop {
+        let queue: serde_json::Value = http
+            .get(format!("{base}/v1/human/queue"))
+            .bearer_auth(ALICE_KEY)
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        let found = queue["items"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|i| i["expert"] == expert)
+            .and_then(|i| i["id"].as_u64());
+        if let Some(id) = found {
+            return id;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "nothing of {expert} waits: {queue}"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_label_of_the_wrong_kind_is_refused_saying_so() {
+    let ts = TestServer::start_with(|c| {
+        c.declared_experts = vec![
+            human("cartpole-people", "cartpole", 30_000),
+            human("pendulum-people", "pendulum", 30_000),
+        ];
+        c.annotators.insert(
+            "alice".into(),
+            AnnotatorConfig::for_every_expert(stagger_server::auth::hash_key(ALICE_KEY)),
+        );
+    })
+    .await;
+    let (_, key) = ts.account("learner", 100).await;
+    let mut c = ts.client(Some(&key)).await;
+    let base = ts.server().http_url();
+    let http = reqwest::Client::new();
+    let label = |id: u64, action: serde_json::Value| {
+        let (http, base) = (http.clone(), base.clone());
+        async move {
+            let r = http
+                .post(format!("{base}/v1/human/items/{id}/label"))
+                .bearer_auth(ALICE_KEY)
+                .json(&json!({ "action": action }))
+                .send()
+                .await
+                .unwrap();
+            let status = r.status().as_u16();
+            (status, r.json::<serde_json::Value>().await.unwrap())
+        }
+    };
+
+    // Pendulum's torque is a box of one value: a bare number is the wrong kind, not the wrong
+    // length (it used to say "wrong length: expected 1 values, got 1").
+    let prun = open_run_of(&mut c, "pendulum-people").await;
+    let asking = {
+        let mut c = c.clone();
+        tokio::spawn(async move { annotate(&mut c, &prun, "p-1", &[vec![1.0, 0.0, 0.5]]).await })
+    };
+    let id = waiting_item(&http, &base, "pendulum-people").await;
+    let (status, body) = label(id, json!(1)).await;
+    assert_eq!(status, 400, "{body}");
+    let message = body["error"]["message"].as_str().unwrap();
+    assert!(
+        message.contains("wrong kind of action")
+            && message.contains("a list of 1 number (it is a box), got a single number")
+            && !message.contains("wrong length"),
+        "{message}"
+    );
+    // Still waiting: the right kind is taken.
+    let (status, body) = label(id, json!([1.0])).await;
+    assert_eq!(status, 200, "{body}");
+    let answer = asking.await.unwrap().expect("answered");
+    assert_eq!(answer.charged, 1);
+
+    // CartPole's action is discrete: a list, even of one value, is the wrong kind.
+    let run = open_run_of(&mut c, "cartpole-people").await;
+    let states = cartpole_states(1, 3);
+    let asking = {
+        let mut c = c.clone();
+        tokio::spawn(async move { annotate(&mut c, &run, "c-1", &states).await })
+    };
+    let id = waiting_item(&http, &base, "cartpole-people").await;
+    let (status, body) = label(id, json!([1.0])).await;
+    assert_eq!(status, 400, "{body}");
+    let message = body["error"]["message"].as_str().unwrap();
+    assert!(
+        message.contains("wrong kind of action")
+            && message.contains("one integer in 0..2 (it is discrete), got a list of 1 number"),
+        "{message}"
+    );
+    let (status, body) = label(id, json!(1)).await;
+    assert_eq!(status, 200, "{body}");
+    let answer = asking.await.unwrap().expect("answered");
+    assert_eq!(discrete(&answer.actions), vec![1]);
 }

@@ -2,6 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::AnnotationKind;
+
 /// Counts and costs of charged states by kind (what a ledger sums its charges to).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Totals {
@@ -19,6 +21,18 @@ impl Totals {
     /// Credits spent in total.
     pub fn spent(&self) -> u64 {
         self.offline_cost + self.interactive_cost
+    }
+
+    /// Adds `count` states of `kind` that cost `cost` credits.
+    pub fn add(&mut self, kind: AnnotationKind, count: u64, cost: u64) {
+        let (n, c) = match kind {
+            AnnotationKind::Offline => (&mut self.offline_count, &mut self.offline_cost),
+            AnnotationKind::Interactive => {
+                (&mut self.interactive_count, &mut self.interactive_cost)
+            }
+        };
+        *n = n.saturating_add(count);
+        *c = c.saturating_add(cost);
     }
 }
 
@@ -63,6 +77,23 @@ impl Usage {
             interactive_count: self.interactive_count,
             offline_cost: self.offline_cost,
             interactive_cost: self.interactive_cost,
+        }
+    }
+}
+
+impl std::ops::Add for Usage {
+    type Output = Usage;
+
+    /// The usage of two disjoint scopes together (several runs of one load, say).
+    fn add(self, o: Usage) -> Usage {
+        Usage {
+            budget: self.budget + o.budget,
+            spent: self.spent + o.spent,
+            remaining: self.remaining + o.remaining,
+            offline_count: self.offline_count + o.offline_count,
+            interactive_count: self.interactive_count + o.interactive_count,
+            offline_cost: self.offline_cost + o.offline_cost,
+            interactive_cost: self.interactive_cost + o.interactive_cost,
         }
     }
 }

@@ -19,8 +19,8 @@ use crate::state::AppState;
 #[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub struct QueueParams {
-    /// Most states to return, oldest first (1 to 100, default 20; others are taken as the
-    /// nearest of those).
+    /// Most states to return, in turns across accounts (1 to 100, default 20; others are taken
+    /// as the nearest of those).
     #[param(maximum = 18446744073709551615_usize)]
     pub limit: Option<usize>,
 }
@@ -30,7 +30,8 @@ pub struct QueueParams {
 pub struct HumanQueue {
     /// The signed-in annotator.
     pub annotator: String,
-    /// The oldest waiting states, oldest first.
+    /// Waiting states of the experts the annotator answers for, in turns across the accounts
+    /// that asked (each account's oldest first).
     pub items: Vec<PendingItem>,
 }
 
@@ -42,7 +43,7 @@ pub struct GiveLabel {
     pub action: Action,
 }
 
-/// The states waiting for a person, oldest first.
+/// The states waiting for a person, in turns across accounts.
 #[utoipa::path(get, path = "/human/queue", tag = "human",
     params(QueueParams),
     responses(
@@ -57,8 +58,8 @@ pub async fn queue(
     Query(q): Query<QueueParams>,
 ) -> ApiResult<HumanQueue> {
     Ok(Json(HumanQueue {
-        items: s.service.human_queue(q.limit.unwrap_or(20)),
-        annotator,
+        items: s.service.human_queue(&annotator, q.limit.unwrap_or(20)),
+        annotator: annotator.name,
     }))
 }
 

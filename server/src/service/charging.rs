@@ -5,13 +5,11 @@ use stagger_core::{Action, AnnotationKind, DemoSpec};
 
 use super::Service;
 use super::demo;
-use super::idempotency::{
-    Charge, KeyCheck, Left, Settled, Work, annotate_hash, demonstrate_hash, unit_price,
-};
+use super::idempotency::{Charge, KeyCheck, Left, Settled, Work, annotate_hash, demonstrate_hash};
 use super::types::*;
 use super::validate::check_text;
 use crate::error::ServiceError;
-use crate::experts::Labeller;
+use crate::experts::{LabelRequest, Labeller};
 use crate::ledger::IdempotencyRecord;
 
 /// Stored response of an annotate request (replayed byte for byte).
@@ -54,29 +52,45 @@ impl Service {
                 .check(s)
                 .map_err(|source| ServiceError::InvalidState { index, source })?;
         }
+        if matches!(expert.labeller, Labeller::Human(_))
+            && p.states.len() > self.config.limits.max_human_batch
+        {
+            return Err(ServiceError::InvalidArgument(format!(
+                "batch of {} states exceeds the limit of {} for an expert answered by people                  (limits.max_human_batch)",
+                p.states.len(),
+                self.config.limits.max_human_batch
+            )));
+        }
         let check = match expert.labeller {
             // Labelling again is cheaper than a round trip to the ledger before it.
             Labeller::InProcess(_) => KeyCheck::InCharge,
             // A person's or a worker's time is not spent on a request that cannot be paid for,
             // nor on a replay: the key and the budget are read first.
             Labeller::Worker(_) | Labeller::Human(_) => KeyCheck::BeforeWork {
-                least_cost: (p.states.len() as u64)
-                    .saturating_mul(unit_price(&run, AnnotationKind::Interactive)),
+                least_cost: run
+                    .prices()
+                    .cost(AnnotationKind::Interactive, p.states.len() as u64),
             },
         };
         let ask_again = matches!(check, KeyCheck::InCharge);
+        let payload_hash = annotate_hash(&run.run_id, &p.states);
+        let ask = LabelRequest {
+            account: account.to_owned(),
+            run_id: run.run_id.clone(),
+            key: p.idempotency_key.clone(),
+            payload_hash: payload_hash.clone(),
+        };
         let charge = Charge {
             run: &run,
             account,
             kind: AnnotationKind::Interactive,
             key: &p.idempotency_key,
-            payload_hash: annotate_hash(&run.run_id, &p.states),
+            payload_hash,
             check,
         };
         let states = p.states;
         let labeller = expert.labeller.clone();
         let action_space = expert.action_space.clone();
-        let run_id = run.run_id.clone();
         let work = |left: Option<Left>| async move {
             let count = states.len() as u64;
             if left.is_none() && !ask_again {
@@ -88,7 +102,7 @@ impl Service {
                     response: Vec::new(),
                 });
             }
-            let actions = labeller.label(&run_id, states, &action_space).await?;
+            let actions = labeller.label(&ask, states, &action_space).await?;
             let stored = StoredAnnotation { actions };
             let response = serde_json::to_vec(&stored)
                 .map_err(|e| ServiceError::Internal(format!("encoding response: {e}")))?;
@@ -151,7 +165,7 @@ impl Service {
             .served_environment(&run)
             .map_err(regenerated_by)?
             .clone();
-        let price = unit_price(&run, AnnotationKind::Offline);
+        let price = run.prices().of(AnnotationKind::Offline);
         let charge = Charge {
             run: &run,
             account,
@@ -161,7 +175,9 @@ impl Service {
             // A rollout of up to `max_demo_episodes` episodes costs far more than one read, and
             // every episode delivers at least one state.
             check: KeyCheck::BeforeWork {
-                least_cost: u64::from(p.episodes).saturating_mul(price),
+                least_cost: run
+                    .prices()
+                    .cost(AnnotationKind::Offline, u64::from(p.episodes)),
             },
         };
         let spec = DemoSpec {
