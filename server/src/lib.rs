@@ -10,6 +10,7 @@
 //! - [`experts`]: where labels come from: in process (built-in, ONNX), an expert worker process
 //!   (`expert.v1`), or people through the [`HumanDesk`](experts::HumanDesk) and the annotation page.
 //! - [`auth`]: API keys, bearer parsing, the admin key file.
+//! - `clock`: Unix milliseconds, the one clock of the service and the human queue.
 //! - `error`: [`ServiceError`], one enum with the category of every failure.
 //! - `state`: [`AppState`], what the adapters share.
 //! - [`grpc`]: the tonic services (`Annotation`, `Admin`), conversions, the status mapping.
@@ -23,6 +24,7 @@
 
 pub mod auth;
 pub mod catalog;
+mod clock;
 pub mod config;
 mod error;
 pub mod experts;

@@ -87,6 +87,14 @@ impl Person {
     }
 }
 
+/// Waits until `n` of the requests have ended (refused, for the ones over a bound), by `until`.
+async fn finished<T>(tasks: &[tokio::task::JoinHandle<T>], n: usize, until: Instant) {
+    while tasks.iter().filter(|t| t.is_finished()).count() < n {
+        assert!(Instant::now() < until, "the refusals did not come at once");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
 /// Request `r`'s states: `[0.1 r, 0.1 i, 0, 0]`, so an item on the page says whose it is.
 fn states_of(r: usize, n: usize) -> Vec<Vec<f32>> {
     (0..n)
@@ -132,13 +140,7 @@ async fn a_flood_is_bounded_per_account_and_another_accounts_request_is_served()
     queued.sort();
     queued.dedup();
     assert_eq!(queued.len(), 4, "{queued:?}");
-    while tasks.iter().filter(|t| t.is_finished()).count() < 16 {
-        assert!(
-            started.elapsed() < Duration::from_secs(3),
-            "the refusals did not come at once"
-        );
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    finished(&tasks, 16, started + Duration::from_secs(3)).await;
     let (refused, tasks): (Vec<_>, Vec<_>) = tasks.into_iter().partition(|t| t.is_finished());
     assert_eq!((refused.len(), tasks.len()), (16, 4));
     for t in refused {
@@ -234,11 +236,7 @@ async fn concurrent_requests_cannot_all_pass_a_budget_that_pays_for_one() {
         }));
     }
     let waiting = person.queue_of(2).await;
-    let until = Instant::now() + Duration::from_secs(10);
-    while tasks.iter().filter(|t| t.is_finished()).count() < 8 {
-        assert!(Instant::now() < until, "the refusals did not come at once");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    finished(&tasks, 8, Instant::now() + Duration::from_secs(10)).await;
     assert_eq!(
         person.queue().await.len(),
         2,

@@ -35,12 +35,9 @@ use tokio::sync::oneshot;
 
 use crate::error::ServiceError;
 
-/// Unix milliseconds (the service's clock, never before 1970 here).
+/// Unix milliseconds (the server's clock, never before 1970 here).
 fn now_ms() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_millis() as u64)
-        .unwrap_or(0)
+    u64::try_from(crate::clock::now_ms()).unwrap_or(0)
 }
 
 /// Window of the per-annotator "labels in the last minute".

@@ -1,7 +1,4 @@
 //! Input checks shared by the operations, and the ids and clock that new records get.
-
-use std::time::{SystemTime, UNIX_EPOCH};
-
 use utoipa::openapi::{ObjectBuilder, RefOr, Schema, Type};
 
 use crate::error::ServiceError;
@@ -95,13 +92,7 @@ impl utoipa::PartialSchema for Text {
 
 impl utoipa::ToSchema for Text {}
 
-/// Unix milliseconds now.
-pub fn now_ms() -> i64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_millis() as i64)
-        .unwrap_or(0)
-}
+pub use crate::clock::now_ms;
 
 /// A fresh random id such as `run_<24 hex digits>`.
 pub(super) fn new_id(prefix: &str) -> String {
