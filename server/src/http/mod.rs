@@ -320,6 +320,28 @@ mod tests {
             (&seed["format"], &seed["maximum"]),
             (&json!("uint64"), &json!(u64::MAX))
         );
+        // A state's numbers and a box action's are f32: beyond f32::MAX they do not parse.
+        for point in [
+            &schemas["AnnotateBody"]["properties"]["states"]["items"]["items"],
+            &schemas["Action"]["oneOf"][1]["items"],
+        ] {
+            assert_eq!(point["format"], "float", "{point}");
+            assert_eq!(point["maximum"], json!(openapi::F32_BOUND), "{point}");
+            assert_eq!(point["minimum"], json!(-openapi::F32_BOUND), "{point}");
+        }
+        // The bound is what the server writes for f32::MAX (so its answers keep to it) and
+        // what it reads back as f32::MAX; the next number above it is refused.
+        assert_eq!(serde_json::to_string(&f32::MAX).unwrap(), "3.4028235e+38");
+        let at_bounds = json!({
+            "idempotency_key": "k",
+            "states": [[openapi::F32_BOUND, -openapi::F32_BOUND]]
+        });
+        let parsed: Result<schema::AnnotateBody, _> =
+            serde_json::from_str(&at_bounds.to_string());
+        assert_eq!(parsed.unwrap().states, vec![vec![f32::MAX, f32::MIN]]);
+        let beyond: Result<schema::AnnotateBody, _> =
+            serde_json::from_str(r#"{"idempotency_key": "k", "states": [[3.4028236e38]]}"#);
+        assert!(beyond.is_err());
         assert_eq!(schemas["TopUpBody"]["properties"]["amount"]["minimum"], 1);
         assert_eq!(
             schemas["TopUpBody"]["properties"]["amount"]["maximum"],

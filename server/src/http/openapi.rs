@@ -160,7 +160,7 @@ impl IntoResponses for JsonBody {
 /// demonstration).
 pub fn document(doc: utoipa::openapi::OpenApi, limits: &Limits) -> Value {
     let mut doc = serde_json::to_value(doc).unwrap_or_else(|e| json!({ "error": e.to_string() }));
-    unsigned_formats(&mut doc);
+    number_formats(&mut doc);
     let schemas = &mut doc["components"]["schemas"];
     schemas["AnnotateBody"]["properties"]["states"]["maxItems"] = json!(limits.max_batch);
     schemas["AnnotateBody"]["properties"]["states"]["description"] = json!(format!(
@@ -178,21 +178,32 @@ pub fn document(doc: utoipa::openapi::OpenApi, limits: &Limits) -> Value {
     doc
 }
 
-/// Spells the unsigned integer formats as the OpenAPI format registry does (`uint64`): utoipa
-/// writes its `UInt64` as `u-int64`.
-fn unsigned_formats(v: &mut Value) {
+/// The largest magnitude of an `f32` field, as JSON writes it: `f32::MAX` printed shortest
+/// (3.4028235e38, which as a decimal is a little above `f32::MAX` and reads back as it). Every
+/// number up to it parses to a finite `f32`; a larger one is refused.
+pub const F32_BOUND: f64 = 3.4028235e38;
+
+/// Says what the number formats mean to this server: the unsigned integer formats are spelled as
+/// the OpenAPI format registry does (`uint64`; utoipa writes its `UInt64` as `u-int64`), and every
+/// `float` (an `f32` field) is bounded by [`F32_BOUND`] in magnitude, because a JSON number beyond
+/// it does not fit and is refused 400 (`malformed_request`) however valid the rest of the body.
+fn number_formats(v: &mut Value) {
     match v {
         Value::Object(fields) => {
+            if fields.get("format").and_then(Value::as_str) == Some("float") {
+                fields.entry("minimum").or_insert(json!(-F32_BOUND));
+                fields.entry("maximum").or_insert(json!(F32_BOUND));
+            }
             for (name, field) in fields.iter_mut() {
                 match field {
                     Value::String(f) if name == "format" && f.starts_with("u-int") => {
                         *f = f.replacen("u-int", "uint", 1);
                     }
-                    _ => unsigned_formats(field),
+                    _ => number_formats(field),
                 }
             }
         }
-        Value::Array(items) => items.iter_mut().for_each(unsigned_formats),
+        Value::Array(items) => items.iter_mut().for_each(number_formats),
         _ => {}
     }
 }
