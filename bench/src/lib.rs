@@ -11,30 +11,37 @@
 //!   check), its configuration and errors.
 //! - [`load`]: the concurrent clients: load shape, lanes (server, key, run), counting.
 //! - [`client`]: one server with one key over either transport: the operations a load needs.
-//! - [`grpc`]: the gRPC driver (tonic, the generated client of `stagger-proto`).
-//! - [`http`]: the HTTP/JSON driver (reqwest, the `/v1` routes).
-//! - [`failure`]: a refused or failed request, grouped by status and the server's error code.
+//! - [`options`]: how to connect (connections, timeout, CA).
+//! - [`answers`]: what the drivers deliver (labels counted, the run).
+//! - [`grpc`]: the gRPC driver (`stagger-client`'s gRPC client).
+//! - [`http`]: the HTTP/JSON driver (`stagger-client`'s HTTP client, the `/v1` routes).
+//!
+//! A refused or failed request is `stagger-client`'s [`ClientError`], counted by its status and
+//! the server's error code ([`ClientError::group`]).
 //! - [`latency`]: the latency histogram (HdrHistogram) and its percentile summary.
 //! - [`usage`]: the usage of a run and the check of its growth against what was received.
 //! - [`states`]: the states sent: given, or drawn inside the catalogue's observation space.
 //! - [`report`]: the outcome as text or JSON.
 
+pub mod answers;
 pub mod client;
-pub mod failure;
 pub mod grpc;
 pub mod http;
 pub mod latency;
 pub mod load;
+pub mod options;
 pub mod report;
 pub mod states;
 pub mod tool;
 pub mod usage;
 
-pub use client::{Client, ConnectOptions, Labels, RunInfo};
-pub use failure::Failure;
+pub use answers::{Labels, RunInfo};
+pub use client::Client;
 pub use latency::{Latency, LatencySummary};
 pub use load::{ErrorCount, Kind, Lane, LoadResult, LoadSpec};
+pub use options::ConnectOptions;
 pub use report::Report;
+pub use stagger_client::ClientError;
 pub use states::{Space, StateSet};
 pub use tool::{RunChoice, ToolConfig, ToolError, Transport};
 pub use usage::{Received, Usage, UsageCheck};

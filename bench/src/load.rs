@@ -11,12 +11,13 @@ use std::time::{Duration, Instant};
 use rand::Rng;
 use serde::Serialize;
 
-use crate::client::{Client, Labels};
-use crate::failure::Failure;
+use crate::answers::Labels;
+use crate::client::Client;
 use crate::grpc::GrpcStream;
 use crate::latency::{Latency, LatencySummary};
 use crate::states::StateSet;
 use crate::usage::Received;
+use stagger_client::{ClientError, Status};
 
 /// What the requests ask for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
@@ -102,7 +103,7 @@ pub struct LoadResult {
     pub replayed: u64,
     /// Labels received in answers that were not replays, and the credits those answers reported.
     pub received: Received,
-    /// Failed requests by status (`Failure::group`).
+    /// Failed requests by status (`ClientError::group`).
     pub errors: BTreeMap<String, ErrorCount>,
     /// Latency of the answered requests.
     pub latency: LatencySummary,
@@ -151,7 +152,7 @@ impl ClientResult {
         self.received.charged += l.charged;
     }
 
-    fn failed(&mut self, f: Failure) {
+    fn failed(&mut self, f: ClientError) {
         self.errors
             .entry(f.group())
             .or_insert_with(|| ErrorCount {
@@ -303,8 +304,8 @@ async fn client(shared: Arc<Shared>, lane: Lane, id: usize) -> ClientResult {
 
 /// After a failure without an answer (the server is unreachable), waits a little instead of
 /// retrying in a tight loop; refusals the server answered are retried at once.
-async fn pause_after(f: &Failure) {
-    if f.status == "transport" {
+async fn pause_after(f: &ClientError) {
+    if f.status == Status::Transport {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
 }
@@ -375,15 +376,17 @@ mod tests {
     #[test]
     fn failures_are_counted_by_status_and_replays_apart() {
         let mut r = ClientResult::default();
-        r.failed(Failure::http(
+        r.failed(ClientError::http(
             402,
             br#"{"error":{"code":"budget_exhausted","message":"m1"}}"#,
+            None,
         ));
-        r.failed(Failure::http(
+        r.failed(ClientError::http(
             402,
             br#"{"error":{"code":"budget_exhausted","message":"m2"}}"#,
+            None,
         ));
-        r.failed(Failure::transport("refused"));
+        r.failed(ClientError::transport("refused"));
         let ok = Labels {
             labels: 4,
             charged: 8,

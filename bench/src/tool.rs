@@ -6,12 +6,14 @@ use std::sync::Arc;
 
 use serde::Serialize;
 
-use crate::client::{Client, ConnectOptions, RunInfo};
-use crate::failure::Failure;
+use crate::answers::RunInfo;
+use crate::client::Client;
 use crate::load::{self, Kind, Lane, LoadSpec};
+use crate::options::ConnectOptions;
 use crate::report::Report;
 use crate::states::StateSet;
 use crate::usage::UsageCheck;
+use stagger_client::ClientError;
 
 /// How the clients reach the server.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -86,11 +88,11 @@ pub enum ToolError {
         /// The server.
         url: String,
         /// How it failed.
-        failure: Failure,
+        failure: ClientError,
     },
 }
 
-fn hint(f: &Failure) -> &'static str {
+fn hint(f: &ClientError) -> &'static str {
     if f.is_unauthenticated() {
         " (the server refused the API key: check --key or STAGGER_API_KEY)"
     } else {
@@ -110,7 +112,7 @@ pub async fn run(cfg: &ToolConfig) -> Result<Report, ToolError> {
     }
     let setup = |step: &'static str| {
         let url = cfg.url.clone();
-        move |failure: Failure| ToolError::Setup { step, url, failure }
+        move |failure: ClientError| ToolError::Setup { step, url, failure }
     };
     let client = match cfg.transport {
         Transport::Grpc | Transport::GrpcStream => Client::grpc(&cfg.url, &cfg.key, &cfg.connect)

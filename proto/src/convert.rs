@@ -29,6 +29,31 @@ fn missing(message: &'static str, field: &'static str) -> ConversionError {
     ConversionError::Missing { message, field }
 }
 
+impl From<Vec<f32>> for v1::State {
+    fn from(values: Vec<f32>) -> Self {
+        v1::State { values }
+    }
+}
+
+impl From<&[f32]> for v1::State {
+    fn from(values: &[f32]) -> Self {
+        v1::State {
+            values: values.to_vec(),
+        }
+    }
+}
+
+impl From<v1::State> for Vec<f32> {
+    fn from(s: v1::State) -> Self {
+        s.values
+    }
+}
+
+/// The state messages of `states`, in order (an annotate request's states).
+pub fn states<S: AsRef<[f32]>>(states: &[S]) -> Vec<v1::State> {
+    states.iter().map(|s| v1::State::from(s.as_ref())).collect()
+}
+
 impl From<&Space> for v1::Space {
     fn from(s: &Space) -> Self {
         let kind = match s {
@@ -312,6 +337,21 @@ mod tests {
             DemoTrajectory::try_from(v1::Trajectory::from(t.clone())),
             Ok(t)
         );
+    }
+
+    #[test]
+    fn states_convert_both_ways() {
+        let s = vec![vec![0.5f32, -1.0], vec![2.0, 0.25]];
+        let m = states(&s);
+        assert_eq!(
+            m[1],
+            v1::State {
+                values: vec![2.0, 0.25]
+            }
+        );
+        let back: Vec<Vec<f32>> = m.into_iter().map(Vec::from).collect();
+        assert_eq!(back, s);
+        assert_eq!(v1::State::from(&s[0][..]), v1::State::from(s[0].clone()));
     }
 
     #[test]

@@ -266,7 +266,7 @@ async fn tls_serves_https_and_grpc_and_refuses_plain_text_cleanly() {
     let api_key = created.api_key.clone();
     let learner = tokio::task::spawn_blocking(move || {
         let mut config = GrpcConfig::new(url.clone(), api_key.clone());
-        config.ca_cert = Some(ca_file);
+        config.target.ca_cert = Some(ca_file);
         let ok = GrpcAnnotator::connect(config).map(drop);
         let without_ca = GrpcAnnotator::connect(GrpcConfig::new(url, api_key)).err();
         (ok, without_ca)

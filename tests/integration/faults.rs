@@ -271,9 +271,9 @@ async fn learn_through(
             let mut grpc = GrpcConfig::new(url, k);
             // Faults come in bursts (a cut connection, then a dropped reconnect): allow more
             // attempts than the default, with short waits.
-            grpc.max_retries = 12;
-            grpc.backoff_max = Duration::from_millis(200);
-            grpc.request_timeout = Duration::from_secs(20);
+            grpc.retry.max_retries = 12;
+            grpc.retry.backoff_max = Duration::from_millis(200);
+            grpc.target.request_timeout = Duration::from_secs(20);
             let mut ann = GrpcAnnotator::connect(grpc)?;
             let r = experiment::execute(&config, &mut ann, &mut NoProgress)?;
             Ok((r, ann.retries()))

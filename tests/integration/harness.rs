@@ -15,22 +15,10 @@ use stagger_proto::v1::admin_client::AdminClient;
 use stagger_proto::v1::annotation_client::AnnotationClient;
 use stagger_server::ledger::postgres::{ScratchDatabase, tests_use_postgres};
 use stagger_server::{LocalServer, ServerConfig};
-use tonic::service::Interceptor;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
 
-/// Adds `authorization: Bearer <key>` to every request.
-#[derive(Clone)]
-pub struct Bearer(pub Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>);
-
-impl Interceptor for Bearer {
-    fn call(&mut self, mut req: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
-        if let Some(v) = &self.0 {
-            req.metadata_mut().insert("authorization", v.clone());
-        }
-        Ok(req)
-    }
-}
+pub use stagger_client::Bearer;
 
 /// An annotation client that sends a key.
 pub type Client = AnnotationClient<InterceptedService<Channel, Bearer>>;

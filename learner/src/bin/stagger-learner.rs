@@ -458,10 +458,9 @@ struct Endpoint {
 }
 
 fn grpc_config(url: &str, key: &str, ca_cert: &Option<std::path::PathBuf>) -> GrpcConfig {
-    GrpcConfig {
-        ca_cert: ca_cert.clone(),
-        ..GrpcConfig::new(url, key)
-    }
+    let mut config = GrpcConfig::new(url, key);
+    config.target.ca_cert = ca_cert.clone();
+    config
 }
 
 impl Endpoint {

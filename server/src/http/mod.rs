@@ -336,8 +336,7 @@ mod tests {
             "idempotency_key": "k",
             "states": [[openapi::F32_BOUND, -openapi::F32_BOUND]]
         });
-        let parsed: Result<schema::AnnotateBody, _> =
-            serde_json::from_str(&at_bounds.to_string());
+        let parsed: Result<schema::AnnotateBody, _> = serde_json::from_str(&at_bounds.to_string());
         assert_eq!(parsed.unwrap().states, vec![vec![f32::MAX, f32::MIN]]);
         let beyond: Result<schema::AnnotateBody, _> =
             serde_json::from_str(r#"{"idempotency_key": "k", "states": [[3.4028236e38]]}"#);

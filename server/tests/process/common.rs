@@ -8,10 +8,10 @@ use std::sync::mpsc;
 use std::time::Duration;
 
 use serde_json::{Value, json};
+use stagger_client::Bearer;
 use stagger_core::Action;
 use stagger_proto::v1 as pb;
 use stagger_proto::v1::annotation_client::AnnotationClient;
-use tonic::service::Interceptor;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Channel, Endpoint};
 
@@ -167,17 +167,6 @@ impl Drop for ServerProcess {
     }
 }
 
-/// Adds `authorization: Bearer <key>` to every gRPC request.
-#[derive(Clone)]
-pub struct Bearer(pub tonic::metadata::MetadataValue<tonic::metadata::Ascii>);
-
-impl Interceptor for Bearer {
-    fn call(&mut self, mut req: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
-        req.metadata_mut().insert("authorization", self.0.clone());
-        Ok(req)
-    }
-}
-
 /// An authenticated annotation client.
 pub type Grpc = AnnotationClient<InterceptedService<Channel, Bearer>>;
 
@@ -190,7 +179,7 @@ pub async fn grpc(url: &str, key: &str) -> Grpc {
         .connect()
         .await
         .expect("gRPC connects");
-    let bearer = Bearer(format!("Bearer {key}").parse().expect("ascii key"));
+    let bearer = Bearer::key(key).expect("ascii key");
     AnnotationClient::with_interceptor(channel, bearer)
 }
 
