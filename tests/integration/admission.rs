@@ -93,7 +93,7 @@ async fn an_account_over_its_rate_is_told_when_to_retry_on_both_transports_and_n
                 idempotency_key: format!("g{i}"),
                 states: cartpole_states(1, 99 + i)
                     .into_iter()
-                    .map(|values| pb::State { values })
+                    .map(pb::State::from)
                     .collect(),
             })
             .await;

@@ -153,10 +153,7 @@ impl TestServer {
 
 /// States as protobuf messages.
 pub fn pb_states(states: &[Vec<f32>]) -> Vec<pb::State> {
-    states
-        .iter()
-        .map(|s| pb::State { values: s.clone() })
-        .collect()
+    stagger_proto::convert::states(states)
 }
 
 /// One unary annotate request.

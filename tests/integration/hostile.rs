@@ -508,10 +508,7 @@ fn arbitrary_bytes_as_grpc_messages_are_refused_without_a_charge() {
             .annotate(pb::AnnotateRequest {
                 run_id: run.clone(),
                 idempotency_key: "after-the-fuzz".into(),
-                states: states
-                    .into_iter()
-                    .map(|values| pb::State { values })
-                    .collect(),
+                states: states.into_iter().map(pb::State::from).collect(),
             })
             .await
     });
@@ -566,10 +563,7 @@ fn arbitrary_f32_states_are_labelled_and_charged_or_refused_for_free() {
                 .annotate(pb::AnnotateRequest {
                     run_id: run.clone(),
                     idempotency_key: format!("f32-{n}"),
-                    states: batch
-                        .iter()
-                        .map(|s| pb::State { values: s.clone() })
-                        .collect(),
+                    states: stagger_proto::convert::states(&batch),
                 })
                 .await;
             let after = raw.spent(&key).await;
@@ -706,13 +700,6 @@ fn grow(name: &'static str, code: Code, meta: Option<&'static str>, call: GrpcFu
     }
 }
 
-fn states_msg(states: &[Vec<f32>]) -> Vec<pb::State> {
-    states
-        .iter()
-        .map(|s| pb::State { values: s.clone() })
-        .collect()
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_bad_request_of_the_table_gets_its_exact_status_and_charges_nothing() {
     use crate::harness::{Admin, Bearer, Client};
@@ -780,7 +767,7 @@ async fn every_bad_request_of_the_table_gets_its_exact_status_and_charges_nothin
         let req = pb::AnnotateRequest {
             run_id: run.to_owned(),
             idempotency_key: key.to_owned(),
-            states: states_msg(&states),
+            states: crate::harness::pb_states(&states),
         };
         let mut c = c;
         Box::pin(async move { c.annotate(req).await.map(|_| ()) })
@@ -1163,7 +1150,7 @@ async fn every_bad_request_of_the_table_gets_its_exact_status_and_charges_nothin
             let req = pb::AnnotateRequest {
                 run_id: run.clone(),
                 idempotency_key: "s1".into(),
-                states: states_msg(&[vec![f32::NAN; 4]]),
+                states: crate::harness::pb_states(&[vec![f32::NAN; 4]]),
             };
             Box::pin(async move {
                 let mut s = c
@@ -1179,7 +1166,7 @@ async fn every_bad_request_of_the_table_gets_its_exact_status_and_charges_nothin
             let req = pb::AnnotateRequest {
                 run_id: run.clone(),
                 idempotency_key: "s2".into(),
-                states: states_msg(std::slice::from_ref(&good)),
+                states: crate::harness::pb_states(std::slice::from_ref(&good)),
             };
             Box::pin(async move {
                 let mut s = c

@@ -17,10 +17,7 @@ fn annotate_request(run: &str, key: &str, states: &[Vec<f32>]) -> pb::AnnotateRe
     pb::AnnotateRequest {
         run_id: run.into(),
         idempotency_key: key.into(),
-        states: states
-            .iter()
-            .map(|s| pb::State { values: s.clone() })
-            .collect(),
+        states: stagger_proto::convert::states(states),
     }
 }
 

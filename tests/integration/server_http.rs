@@ -205,10 +205,7 @@ async fn http_serves_the_same_operations_and_charges_as_grpc() {
         .annotate(pb::AnnotateRequest {
             run_id: grun.clone(),
             idempotency_key: "a1".into(),
-            states: states
-                .iter()
-                .map(|s| pb::State { values: s.clone() })
-                .collect(),
+            states: stagger_proto::convert::states(&states),
         })
         .await
         .unwrap()

@@ -115,10 +115,7 @@ impl WorkerExpert {
     /// Asks for the actions of a batch, within the deadline.
     pub async fn act(&self, states: &[Vec<f32>]) -> Result<Vec<Action>, ServiceError> {
         let mut request = tonic::Request::new(ActRequest {
-            states: states
-                .iter()
-                .map(|s| v1::State { values: s.clone() })
-                .collect(),
+            states: stagger_proto::convert::states(states),
         });
         // The deadline travels to the worker (grpc-timeout) and is kept here as well.
         request.set_timeout(self.deadline);

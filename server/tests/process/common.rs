@@ -331,10 +331,7 @@ pub fn annotate_request(run_id: &str, key: &str, states: &[Vec<f32>]) -> pb::Ann
     pb::AnnotateRequest {
         run_id: run_id.to_owned(),
         idempotency_key: key.to_owned(),
-        states: states
-            .iter()
-            .map(|s| pb::State { values: s.clone() })
-            .collect(),
+        states: stagger_proto::convert::states(states),
     }
 }
 

@@ -5,7 +5,8 @@
 //! - `writer`: group commit of charges (one `stagger_charge` call per group).
 //! - `claims`: idempotency keys in flight, shared by every replica.
 //! - `rows`: conversions between rows and the ledger's records, and the error mapping.
-//! - `scratch`: throwaway databases for tests and benches.
+//! - `scratch`: throwaway databases for tests and benches (feature `test-support`; not in a
+//!   production build).
 //!
 //! The database owns every invariant that must hold across replicas (the replicas keep no state of
 //! their own that a charge relies on): the `UNIQUE (account_id, idempotency_key)` constraint makes
@@ -27,6 +28,7 @@
 mod claims;
 mod migrate;
 mod rows;
+#[cfg(any(test, feature = "test-support"))]
 mod scratch;
 mod writer;
 
@@ -47,6 +49,7 @@ use rows::{account_row, key_row, pg_error, run_row, to_i64, totals_from};
 
 pub use claims::CLAIM_TTL;
 pub use migrate::VERSION;
+#[cfg(any(test, feature = "test-support"))]
 pub use scratch::{
     DEFAULT_TEST_SERVER, ScratchDatabase, TEST_LEDGER_VAR, TEST_SERVER_VAR, tests_use_postgres,
 };
@@ -216,24 +219,6 @@ impl PostgresLedger {
             ))),
         }
     }
-}
-
-/// A `postgres://` URL of a TCP configuration (user, host, port, database).
-fn to_url(config: &tokio_postgres::Config) -> String {
-    let host = match config.get_hosts().first() {
-        Some(tokio_postgres::config::Host::Tcp(h)) => h.clone(),
-        _ => "localhost".into(),
-    };
-    let port = config.get_ports().first().copied().unwrap_or(5432);
-    let user = config.get_user().unwrap_or("postgres");
-    let auth = match config.get_password() {
-        Some(p) => format!("{user}:{}", String::from_utf8_lossy(p)),
-        None => user.to_owned(),
-    };
-    format!(
-        "postgres://{auth}@{host}:{port}/{}",
-        config.get_dbname().unwrap_or("postgres")
-    )
 }
 
 const ACCOUNT_COLS: &str =

@@ -6,7 +6,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use tokio_postgres::NoTls;
 
 use super::rows::pg_error;
-use super::{CONNECT_TIMEOUT, describe, parse_url, to_url};
+use super::{CONNECT_TIMEOUT, describe, parse_url};
 use crate::ledger::{LedgerError, LedgerResult};
 
 /// Names of scratch databases start with this, then the creation time in Unix seconds.
@@ -142,4 +142,22 @@ impl Drop for ScratchDatabase {
         });
         let _ = dropped.join();
     }
+}
+
+/// A `postgres://` URL of a TCP configuration (user, host, port, database).
+pub(super) fn to_url(config: &tokio_postgres::Config) -> String {
+    let host = match config.get_hosts().first() {
+        Some(tokio_postgres::config::Host::Tcp(h)) => h.clone(),
+        _ => "localhost".into(),
+    };
+    let port = config.get_ports().first().copied().unwrap_or(5432);
+    let user = config.get_user().unwrap_or("postgres");
+    let auth = match config.get_password() {
+        Some(p) => format!("{user}:{}", String::from_utf8_lossy(p)),
+        None => user.to_owned(),
+    };
+    format!(
+        "postgres://{auth}@{host}:{port}/{}",
+        config.get_dbname().unwrap_or("postgres")
+    )
 }

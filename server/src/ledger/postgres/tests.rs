@@ -2,6 +2,7 @@
 
 use std::sync::Arc;
 
+use super::scratch::to_url;
 use super::*;
 use crate::ledger::fixtures::{account, charge, check_charge_contract, check_hold_contract, run};
 
