@@ -11,7 +11,7 @@
 //!   check), its configuration and errors.
 //! - [`load`]: the concurrent clients: load shape, lanes (server, key, run), counting.
 //! - [`client`]: one server with one key over either transport: the operations a load needs.
-//! - [`options`]: how to connect (connections, timeout, CA).
+//! - [`options`]: how to connect (the transport, connections, timeout, CA).
 //! - [`answers`]: what the drivers deliver (labels counted, the run).
 //! - [`grpc`]: the gRPC driver (`stagger-client`'s gRPC client).
 //! - [`http`]: the HTTP/JSON driver (`stagger-client`'s HTTP client, the `/v1` routes).
@@ -39,9 +39,9 @@ pub use answers::{Labels, RunInfo};
 pub use client::Client;
 pub use latency::{Latency, LatencySummary};
 pub use load::{ErrorCount, Kind, Lane, LoadResult, LoadSpec};
-pub use options::ConnectOptions;
+pub use options::{ConnectOptions, Transport};
 pub use report::Report;
 pub use stagger_client::ClientError;
 pub use states::{Space, StateSet};
-pub use tool::{RunChoice, ToolConfig, ToolError, Transport};
+pub use tool::{RunChoice, ToolConfig, ToolError};
 pub use usage::{Received, Usage, UsageCheck};

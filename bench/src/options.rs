@@ -1,8 +1,9 @@
-//! How the load tool connects to a server.
+//! How the load tool connects to a server: the transport and the connection settings.
 
 use std::path::PathBuf;
 use std::time::Duration;
 
+use serde::Serialize;
 use stagger_client::Target;
 
 /// How to connect.
@@ -35,6 +36,29 @@ impl Default for ConnectOptions {
             connections: 8,
             timeout: Duration::from_secs(60),
             ca_cert: None,
+        }
+    }
+}
+
+/// How the clients reach the server.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Transport {
+    /// Unary gRPC calls.
+    Grpc,
+    /// One gRPC `AnnotateStream` per client.
+    GrpcStream,
+    /// HTTP/JSON.
+    Http,
+}
+
+impl Transport {
+    /// A name for people.
+    pub fn name(self) -> &'static str {
+        match self {
+            Transport::Grpc => "gRPC unary",
+            Transport::GrpcStream => "gRPC stream",
+            Transport::Http => "HTTP/JSON",
         }
     }
 }

@@ -6,7 +6,7 @@ use std::fmt::Write as _;
 use serde::Serialize;
 
 use crate::load::{Kind, LoadResult};
-use crate::tool::Transport;
+use crate::options::Transport;
 use crate::usage::UsageCheck;
 
 /// What one invocation measured and checked.

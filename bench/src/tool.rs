@@ -4,39 +4,14 @@
 
 use std::sync::Arc;
 
-use serde::Serialize;
-
 use crate::answers::RunInfo;
 use crate::client::Client;
 use crate::load::{self, Kind, Lane, LoadSpec};
-use crate::options::ConnectOptions;
+use crate::options::{ConnectOptions, Transport};
 use crate::report::Report;
 use crate::states::StateSet;
 use crate::usage::UsageCheck;
 use stagger_client::ClientError;
-
-/// How the clients reach the server.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Transport {
-    /// Unary gRPC calls.
-    Grpc,
-    /// One gRPC `AnnotateStream` per client.
-    GrpcStream,
-    /// HTTP/JSON.
-    Http,
-}
-
-impl Transport {
-    /// A name for people.
-    pub fn name(self) -> &'static str {
-        match self {
-            Transport::Grpc => "gRPC unary",
-            Transport::GrpcStream => "gRPC stream",
-            Transport::Http => "HTTP/JSON",
-        }
-    }
-}
 
 /// Which run the load charges.
 #[derive(Debug, Clone, PartialEq, Eq)]

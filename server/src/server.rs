@@ -85,7 +85,7 @@ fn descriptor_reserve(service: &Service) -> Reserve {
         .filter(|env| {
             catalog.experts().any(|e| {
                 e.in_process().is_some()
-                    && crate::experts::spaces_fit(
+                    && crate::catalog::spaces_fit(
                         (&env.observation_space, &env.action_space),
                         (&e.observation_space, &e.action_space),
                     )

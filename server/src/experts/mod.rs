@@ -5,10 +5,10 @@
 //! - in process ([`Labeller::InProcess`]): the built-in experts and ONNX models; these also roll
 //!   out demonstrations;
 //! - [`worker`]: an expert worker process behind the `expert.v1` gRPC protocol;
-//! - [`human`]: people answering on the annotation page, through the queue of the [`HumanDesk`];
-//! - `declared`: building the `[[expert]]` tables of the configuration into catalogue entries.
+//! - [`human`]: people answering on the annotation page, through the queue of the [`HumanDesk`].
+//!
+//! The catalogue (`crate::catalog`) builds the configuration's `[[expert]]` tables from these.
 
-mod declared;
 pub mod human;
 pub mod worker;
 
@@ -16,7 +16,6 @@ use std::sync::Arc;
 
 use stagger_core::{Action, Expert, Space};
 
-pub use declared::{declared_expert, spaces_fit};
 pub use human::{AnnotatorScope, DeskLimits, HumanDesk, HumanExpert, LabelRequest};
 pub use worker::WorkerExpert;
 

@@ -107,7 +107,7 @@ impl Service {
                 // The states are checked against the expert's own space when it labels them, so
                 // observation bounds may differ (Gymnasium 1.x writes infinity where older
                 // versions wrote f32::MAX); the kind and length may not, nor the actions.
-                if !crate::experts::spaces_fit(
+                if !crate::catalog::spaces_fit(
                     (&env.observation_space, &env.action_space),
                     (&expert.observation_space, &expert.action_space),
                 ) {

@@ -1,5 +1,10 @@
 //! What the server offers: environments (as factories, since every demonstration needs a fresh one)
 //! and loaded experts, by name.
+//!
+//! - `declared`: the `[[expert]]` tables of the configuration made into catalogue entries, each
+//!   checked at start, and [`spaces_fit`], whether an expert may serve in an environment.
+
+mod declared;
 
 use std::collections::BTreeMap;
 use std::fmt;
@@ -9,6 +14,8 @@ use stagger_core::{Env, EnvFault, Expert, FaultKind, Space};
 
 use crate::config::ServerConfig;
 use crate::experts::{DeskLimits, HumanDesk, Labeller};
+
+pub use declared::spaces_fit;
 
 /// Makes a fresh, time-limited environment (a bridged one can fail to start).
 pub type EnvFactory = Arc<dyn Fn() -> Result<Box<dyn Env>, EnvFault> + Send + Sync>;
@@ -329,7 +336,7 @@ impl Catalog {
                     ),
                 })?),
             };
-            let spec = crate::experts::declared_expert(
+            let spec = declared::declared_expert(
                 decl,
                 env,
                 &catalog.desk,

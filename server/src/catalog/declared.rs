@@ -13,9 +13,9 @@ use std::time::Duration;
 
 use stagger_core::Space;
 
-use super::{HumanDesk, HumanExpert, Labeller, WorkerExpert};
-use crate::catalog::{CatalogError, EnvSpec, ExpertSpec};
+use super::{CatalogError, EnvSpec, ExpertSpec};
 use crate::config::{DeclaredExpert, ExpertSource};
+use crate::experts::{HumanDesk, HumanExpert, Labeller, WorkerExpert};
 
 /// Whether an expert with spaces `got` may serve where `want` is expected: the same kind and
 /// length of observations (bounds may differ: the states are checked against the expert's own
