@@ -2,7 +2,7 @@
 //! thin over [`crate::service::Service`].
 //!
 //! - `api`: `/v1` operations (catalogue, runs, demonstrate, annotate, usage, admin).
-//! - `keys`: `/v1/admin/accounts/{account_id}/keys`, an account's API keys.
+//! - `api_keys`: `/v1/admin/accounts/{account_id}/keys`, an account's API keys.
 //! - `dashboard`: `/v1/dashboard` read-only views computed from the ledger.
 //! - [`schema`]: the HTTP-only JSON types (error body, path-addressed request bodies, list wrappers);
 //!   everything else is served as the service's own types.
@@ -18,11 +18,11 @@
 //! routes. Request metrics are recorded by one middleware, labelled with the route template.
 
 mod api;
+mod api_keys;
 mod dashboard;
 pub mod error;
 mod extract;
 mod human;
-mod keys;
 mod openapi;
 mod page;
 pub mod schema;
@@ -87,9 +87,9 @@ fn api_router() -> OpenApiRouter<AppState> {
         .routes(routes!(api::account_usage))
         .routes(routes!(api::create_account, api::list_accounts))
         .routes(routes!(api::top_up))
-        .routes(routes!(keys::create_key, keys::list_keys))
-        .routes(routes!(keys::revoke_key))
-        .routes(routes!(keys::rotate_key))
+        .routes(routes!(api_keys::create_key, api_keys::list_keys))
+        .routes(routes!(api_keys::revoke_key))
+        .routes(routes!(api_keys::rotate_key))
         .routes(routes!(dashboard::accounts))
         .routes(routes!(dashboard::account))
         .routes(routes!(dashboard::account_runs))

@@ -17,7 +17,7 @@
 //! - `charging`: the charging operations, annotate and demonstrate.
 //! - `idempotency`: the in-flight guard, the one idempotency protocol of every charge, payload hashes.
 //! - `admin`: accounts and top-ups.
-//! - `keys`: an account's API keys: creating, listing, revoking and rotating them.
+//! - `api_keys`: an account's API keys: creating, listing, revoking and rotating them.
 //! - `dashboard`: the read queries of the dashboard endpoints.
 //! - `human`: the annotation page's operations (annotators, the waiting states, labels) and the
 //!   human experts' counters.
@@ -27,13 +27,13 @@
 mod access;
 mod admin;
 mod admission;
+mod api_keys;
 mod catalog;
 mod charging;
 mod dashboard;
 mod demo;
 mod human;
 mod idempotency;
-mod keys;
 mod runs;
 pub mod types;
 mod validate;

@@ -3,7 +3,7 @@
 //! - `schema`: the tables, connection settings (WAL, `synchronous=FULL`), migrations.
 //! - `writer`: the one writer thread (group commit) and the checkpoint thread.
 //! - `charge`: the atomic charge the writer applies (idempotency, budgets, append).
-//! - `keys`: the writer's in-memory index of idempotency keys.
+//! - `idempotency_index`: the writer's in-memory index of idempotency keys.
 //! - `balances`: the writer's cache of account and run budget state.
 //! - `api_keys`: the accounts' API keys (hashes), created, listed, revoked and rotated.
 //!
@@ -14,7 +14,7 @@
 //! clients each waiting for its answer, throughput is at most about `c / commit latency` charges
 //! per second, so a group's commit is kept small: a charge appends one row to `charges` (and to
 //! its two append-mostly indexes), and the group writes each touched account and run row once.
-//! No B-tree is keyed by the clients' random idempotency keys (see `keys`).
+//! No B-tree is keyed by the clients' random idempotency keys (see `idempotency_index`).
 //!
 //! Reads use a small pool of separate connections (WAL readers never block the writer).
 //!
@@ -28,7 +28,7 @@ mod api_keys;
 mod balances;
 mod charge;
 mod holds;
-mod keys;
+mod idempotency_index;
 mod schema;
 mod writer;
 
@@ -230,7 +230,7 @@ impl SqliteLedger {
         }
         conn.pragma_update(None, "wal_autocheckpoint", 0)
             .map_err(storage)?;
-        let keys = keys::KeyIndex::load(&conn).map_err(storage)?;
+        let keys = idempotency_index::KeyIndex::load(&conn).map_err(storage)?;
         let checkpoint_conn = open_connection(path).map_err(storage)?;
         let (checkpoint_tx, checkpoint_rx) = mpsc::sync_channel(1);
         let checkpoint_thread = std::thread::Builder::new()

@@ -8,7 +8,7 @@
 //! Version 2: a charge row is also its idempotency record (it carries the key, the payload hash
 //! and the response to replay), so a charge appends to `charges` and its two append-mostly indexes
 //! only. The lookup by idempotency key is the writer's in-memory
-//! [`KeyIndex`](super::keys::KeyIndex), rebuilt from `charges` at open: a B-tree index on random
+//! [`KeyIndex`](super::idempotency_index::KeyIndex), rebuilt from `charges` at open: a B-tree index on random
 //! client keys would dirty one random page per charge, which made up most of every group's WAL
 //! write and fsync.
 //!

@@ -20,7 +20,7 @@ use tokio::sync::oneshot;
 
 use super::balances::Balances;
 use super::holds::Holds;
-use super::keys::KeyIndex;
+use super::idempotency_index::KeyIndex;
 use crate::ledger::{LedgerError, LedgerResult};
 
 /// Longest wait for more jobs of a group (an fsync here takes about a millisecond).
