@@ -5,7 +5,7 @@ use stagger_client::ClientError;
 
 /// What one answered request delivered.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct Labels {
+pub struct Delivered {
     /// Labels received: actions for annotate, delivered steps for demonstrate.
     pub labels: u64,
     /// Credits the response says the request cost.
@@ -16,7 +16,7 @@ pub struct Labels {
 
 /// A run, as `OpenRun`, `GetRun` or `/v1/runs` answer it.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
-pub struct RunInfo {
+pub struct RunStatus {
     /// Identifier.
     pub run_id: String,
     /// The run's expert.
@@ -25,7 +25,7 @@ pub struct RunInfo {
     pub closed: bool,
 }
 
-impl Labels {
+impl Delivered {
     /// The labels of an annotate response with `actions` actions for `n` states: any other number
     /// of actions is a `bad response`.
     pub(crate) fn checked(

@@ -4,7 +4,7 @@
 
 use stagger_client::{ClientError, GrpcClient, HttpClient};
 
-use crate::answers::{Labels, RunInfo};
+use crate::answers::{Delivered, RunStatus};
 use crate::grpc::{self, GrpcStream};
 use crate::http;
 use crate::options::ConnectOptions;
@@ -53,7 +53,7 @@ impl Client {
         expert: &str,
         environment: Option<&str>,
         label: &str,
-    ) -> Result<RunInfo, ClientError> {
+    ) -> Result<RunStatus, ClientError> {
         match self {
             Client::Grpc(c) => grpc::open_run(c, expert, environment, label).await,
             Client::Http(c) => http::open_run(c, expert, environment, label).await,
@@ -61,7 +61,7 @@ impl Client {
     }
 
     /// Reads a run of the key's account.
-    pub async fn get_run(&self, run_id: &str) -> Result<RunInfo, ClientError> {
+    pub async fn get_run(&self, run_id: &str) -> Result<RunStatus, ClientError> {
         match self {
             Client::Grpc(c) => grpc::get_run(c, run_id).await,
             Client::Http(c) => http::get_run(c, run_id).await,
@@ -86,7 +86,7 @@ impl Client {
         states: &StateSet,
         at: usize,
         n: usize,
-    ) -> Result<Labels, ClientError> {
+    ) -> Result<Delivered, ClientError> {
         match self {
             Client::Grpc(c) => grpc::annotate(c, lane, run_id, key, states, at, n).await,
             Client::Http(c) => http::annotate(c, run_id, key, states, at, n).await,
@@ -101,7 +101,7 @@ impl Client {
         key: &str,
         episodes: u32,
         seed: u64,
-    ) -> Result<Labels, ClientError> {
+    ) -> Result<Delivered, ClientError> {
         match self {
             Client::Grpc(c) => grpc::demonstrate(c, lane, run_id, key, episodes, seed).await,
             Client::Http(c) => http::demonstrate(c, run_id, key, episodes, seed).await,

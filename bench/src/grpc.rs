@@ -1,10 +1,10 @@
 //! The gRPC driver: `stagger-client`'s gRPC client over a few shared connections, the load's
-//! operations on it and the answers counted as [`Labels`].
+//! operations on it and the answers counted as [`Delivered`].
 
 use stagger_client::{AnnotateStream, Bearer, ClientError, GrpcClient};
 use stagger_proto::v1 as pb;
 
-use crate::answers::{Labels, RunInfo};
+use crate::answers::{Delivered, RunStatus};
 use crate::options::ConnectOptions;
 use crate::states::{Space, StateSet};
 use crate::usage::Usage;
@@ -34,7 +34,7 @@ pub async fn open_run(
     expert: &str,
     environment: Option<&str>,
     label: &str,
-) -> Result<RunInfo, ClientError> {
+) -> Result<RunStatus, ClientError> {
     let run = c
         .open_run(pb::OpenRunRequest {
             expert: expert.into(),
@@ -47,7 +47,7 @@ pub async fn open_run(
 }
 
 /// Reads a run.
-pub async fn get_run(c: &GrpcClient, run_id: &str) -> Result<RunInfo, ClientError> {
+pub async fn get_run(c: &GrpcClient, run_id: &str) -> Result<RunStatus, ClientError> {
     Ok(run_info(c.get_run(run_id).await?))
 }
 
@@ -65,7 +65,7 @@ pub async fn annotate(
     states: &StateSet,
     at: usize,
     n: usize,
-) -> Result<Labels, ClientError> {
+) -> Result<Delivered, ClientError> {
     let r = c
         .annotate(lane, request(run_id, key, states, at, n))
         .await?;
@@ -80,7 +80,7 @@ pub async fn demonstrate(
     key: &str,
     episodes: u32,
     seed: u64,
-) -> Result<Labels, ClientError> {
+) -> Result<Delivered, ClientError> {
     let trajectories = c
         .demonstrate(
             lane,
@@ -99,7 +99,7 @@ pub async fn demonstrate(
             trajectories.len()
         )));
     }
-    let mut got = Labels::default();
+    let mut got = Delivered::default();
     for t in trajectories {
         got.labels += t.steps.len() as u64;
         got.charged += t.charged;
@@ -125,7 +125,7 @@ impl GrpcStream {
         states: &StateSet,
         at: usize,
         n: usize,
-    ) -> Result<Labels, ClientError> {
+    ) -> Result<Delivered, ClientError> {
         let r = self.0.annotate(request(run_id, key, states, at, n)).await?;
         labels(&r, n)
     }
@@ -139,12 +139,12 @@ fn request(run_id: &str, key: &str, states: &StateSet, at: usize, n: usize) -> p
     }
 }
 
-fn labels(r: &pb::AnnotateResponse, n: usize) -> Result<Labels, ClientError> {
-    Labels::checked(n, r.actions.len(), r.charged, r.replayed)
+fn labels(r: &pb::AnnotateResponse, n: usize) -> Result<Delivered, ClientError> {
+    Delivered::checked(n, r.actions.len(), r.charged, r.replayed)
 }
 
-fn run_info(r: pb::Run) -> RunInfo {
-    RunInfo {
+fn run_info(r: pb::Run) -> RunStatus {
+    RunStatus {
         run_id: r.run_id,
         expert: r.expert,
         closed: r.closed,

@@ -1,12 +1,12 @@
 //! The HTTP/JSON driver: `stagger-client`'s HTTP client, the load's operations on the `/v1` routes
-//! and the answers counted as [`Labels`]. Annotate bodies are assembled from the states' JSON text
+//! and the answers counted as [`Delivered`]. Annotate bodies are assembled from the states' JSON text
 //! (no serialization per request) and the answers' actions are counted, not parsed.
 
 use serde::Deserialize;
 use serde::de::IgnoredAny;
 use stagger_client::{ClientError, HttpClient};
 
-use crate::answers::{Labels, RunInfo};
+use crate::answers::{Delivered, RunStatus};
 use crate::options::ConnectOptions;
 use crate::states::{Space, StateSet};
 use crate::usage::Usage;
@@ -23,9 +23,9 @@ struct RunBody {
     closed: bool,
 }
 
-impl From<RunBody> for RunInfo {
+impl From<RunBody> for RunStatus {
     fn from(r: RunBody) -> Self {
-        RunInfo {
+        RunStatus {
             run_id: r.run_id,
             expert: r.expert,
             closed: r.closed,
@@ -61,7 +61,7 @@ pub async fn open_run(
     expert: &str,
     environment: Option<&str>,
     label: &str,
-) -> Result<RunInfo, ClientError> {
+) -> Result<RunStatus, ClientError> {
     let body = serde_json::json!({
         "expert": expert,
         "environment": environment,
@@ -72,7 +72,7 @@ pub async fn open_run(
 }
 
 /// Reads a run.
-pub async fn get_run(c: &HttpClient, run_id: &str) -> Result<RunInfo, ClientError> {
+pub async fn get_run(c: &HttpClient, run_id: &str) -> Result<RunStatus, ClientError> {
     let run: RunBody = c.get(&format!("/v1/runs/{run_id}")).await?;
     Ok(run.into())
 }
@@ -93,7 +93,7 @@ pub async fn annotate(
     states: &StateSet,
     at: usize,
     n: usize,
-) -> Result<Labels, ClientError> {
+) -> Result<Delivered, ClientError> {
     #[derive(Deserialize)]
     struct Annotation {
         actions: Vec<IgnoredAny>,
@@ -115,7 +115,7 @@ pub async fn annotate(
     let r: Annotation = c
         .post_text(&format!("/v1/runs/{run_id}/annotate"), body)
         .await?;
-    Labels::checked(n, r.actions.len(), r.charged, r.replayed)
+    Delivered::checked(n, r.actions.len(), r.charged, r.replayed)
 }
 
 /// One demonstrate request (full episodes).
@@ -125,7 +125,7 @@ pub async fn demonstrate(
     key: &str,
     episodes: u32,
     seed: u64,
-) -> Result<Labels, ClientError> {
+) -> Result<Delivered, ClientError> {
     #[derive(Deserialize)]
     struct Demonstration {
         trajectories: Vec<Trajectory>,
@@ -151,7 +151,7 @@ pub async fn demonstrate(
             d.trajectories.len()
         )));
     }
-    Ok(Labels {
+    Ok(Delivered {
         labels: d.trajectories.iter().map(|t| t.steps.len() as u64).sum(),
         charged: d.charged,
         replayed: d.replayed,

@@ -35,7 +35,7 @@ pub mod states;
 pub mod tool;
 pub mod usage;
 
-pub use answers::{Labels, RunInfo};
+pub use answers::{Delivered, RunStatus};
 pub use client::Client;
 pub use latency::{Latency, LatencySummary};
 pub use load::{ErrorCount, Kind, Lane, LoadResult, LoadSpec};

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use rand::Rng;
 use serde::Serialize;
 
-use crate::answers::Labels;
+use crate::answers::Delivered;
 use crate::client::Client;
 use crate::grpc::GrpcStream;
 use crate::latency::{Latency, LatencySummary};
@@ -138,7 +138,7 @@ struct ClientResult {
 }
 
 impl ClientResult {
-    fn answered(&mut self, l: Labels, kind: Kind, took: Duration) {
+    fn answered(&mut self, l: Delivered, kind: Kind, took: Duration) {
         self.latency.record(took);
         self.answered += 1;
         if l.replayed {
@@ -387,14 +387,14 @@ mod tests {
             None,
         ));
         r.failed(ClientError::transport("refused"));
-        let ok = Labels {
+        let ok = Delivered {
             labels: 4,
             charged: 8,
             replayed: false,
         };
         r.answered(ok, Kind::Interactive, Duration::from_millis(1));
         r.answered(
-            Labels {
+            Delivered {
                 replayed: true,
                 ..ok
             },

@@ -4,7 +4,7 @@
 
 use std::sync::Arc;
 
-use crate::answers::RunInfo;
+use crate::answers::RunStatus;
 use crate::client::Client;
 use crate::load::{self, Kind, Lane, LoadSpec};
 use crate::options::{ConnectOptions, Transport};
@@ -97,7 +97,7 @@ pub async fn run(cfg: &ToolConfig) -> Result<Report, ToolError> {
             Client::http(&cfg.url, &cfg.key, &cfg.connect).map_err(setup("connecting"))?
         }
     };
-    let run: RunInfo = match &cfg.run {
+    let run: RunStatus = match &cfg.run {
         RunChoice::Open {
             expert,
             environment,
