@@ -7,10 +7,7 @@
 //! test binaries one after the other, so they never share the machine with the integration tests
 //! whose assertions depend on timing (request timeouts, injected network faults).
 
-// The shared harness of the integration tests; this binary uses part of it.
-#[allow(dead_code)]
-#[path = "../integration/harness.rs"]
-mod harness;
+use stagger_tests::harness;
 
 use futures::StreamExt;
 use stagger_learner::experiment::RunResult;

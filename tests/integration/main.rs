@@ -1,5 +1,8 @@
 //! Workspace integration tests.
 
+// The shared harness (the crate's library), reachable as `crate::harness` in every module.
+use stagger_tests::harness;
+
 mod admission;
 mod browser;
 mod connections;
@@ -8,7 +11,6 @@ mod experiments;
 mod expert_worker;
 mod faults;
 mod grpc_conveniences;
-mod harness;
 mod hostile;
 mod human_page;
 mod human_queue;

@@ -32,11 +32,10 @@ pub struct TestServer {
     /// The configuration it was started with (its `data_dir` is the temp dir).
     pub config: ServerConfig,
     /// The temporary data directory (kept alive, and reused by [`TestServer::restart`]).
-    #[allow(dead_code)]
     pub dir: tempfile::TempDir,
     /// The PostgreSQL database of the ledger, when the suite runs on PostgreSQL (dropped after
     /// the server).
-    #[allow(dead_code)] // held, not read: dropped after the server
+    // Held, not read: dropped after the server.
     pub database: Option<ScratchDatabase>,
 }
 
@@ -96,7 +95,6 @@ impl TestServer {
     }
 
     /// The data directory.
-    #[allow(dead_code)] // for tests that inspect the ledger file
     pub fn data_dir(&self) -> &Path {
         self.dir.path()
     }
