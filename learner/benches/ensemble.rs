@@ -9,7 +9,7 @@
 //!    task; labels from the real expert in-process, the environment through the bridge): the time
 //!    spent fitting, beside the run's wall time and the Bootstrap-DAgger paper's 2508 s.
 //!
-//! `cargo bench -p stagger-learner --bench ensemble` (part 2 needs `scripts/python-env`).
+//! `cargo bench -p stagger-learner --features in-process --bench ensemble` (part 2 needs `scripts/python-env`).
 //! `ENSEMBLE_BENCH_PARTS=1` or `=2` runs one part; `ENSEMBLE_BENCH_MEMBERS` changes K.
 
 use std::sync::Arc;

@@ -11,12 +11,12 @@ use stagger_core::{AnnotationKind, Dataset, LossKind, Model, PolicyClass, Space}
 use crate::algos;
 use crate::annotator::{Annotator, Prices, RunInfo, RunSpec, Usage};
 use crate::config::{Algo, FullFit, PoolSource, RunConfig, Selection, StaggerOutput};
+use crate::curve::CurvePoint;
 use crate::error::LearnerError;
 use crate::evaluation::EvalSummary;
 use crate::policies::{Combine, Ensemble, PerStep, Resample};
 use crate::progress::Progress;
 use crate::purchases::Purchase;
-use crate::report::CurvePoint;
 use crate::run_loop::{EnvMaker, FitTime, Session, SessionParts, SetError, StopReason, Tally};
 use crate::seeds::{derive_seed, stream};
 

@@ -5,7 +5,8 @@
 //! - [`grpc_annotator`]: [`GrpcAnnotator`], the gRPC client (auth, timeouts, retries that reuse the
 //!   idempotency key, typed budget exhaustion); feature `fault-injection` adds a hook that loses
 //!   answers, for tests.
-//! - [`in_process`]: [`InProcessAnnotator`], a core expert with the server's accounting, for tests.
+//! - `in_process`: `InProcessAnnotator`, a core expert with the server's accounting, for tests;
+//!   feature `in-process` (and the learner's own unit tests), not in production builds.
 //! - `embedded`: the embedded annotation server (loopback, temporary ledger, an account); feature
 //!   `embedded`, on by default, the only part that depends on the server crate.
 //! - [`config`]: [`RunConfig`], algorithm names and per-algorithm settings, validated.
@@ -13,42 +14,33 @@
 //!   the learner's tally).
 //! - [`algos`]: one module per algorithm.
 //! - [`policies`]: policies built from models of one class (ensembles, mixtures, one per step).
-//! - [`compare`]: several algorithms over several seeds, pooled into one plot and table.
-//! - [`outputs`]: the files of a run directory.
 //! - [`purchases`]: the record of every bought state (kind, cost, request, time step, episode).
-//! - [`export`]: that record as the run's dataset, JSON lines and Parquet.
-//! - [`resume`]: what a run directory records at the start so that `--resume` continues the run.
 //! - [`experiment`]: one run from configuration to checked results.
+//! - [`curve`]: [`CurvePoint`](curve::CurvePoint), one evaluation point of a run's learning curve.
 //! - [`evaluation`]: return of a policy on fixed seeded episodes.
 //! - [`seeds`]: seed derivation.
 //! - [`progress`]: progress reporting (a terminal bar or nothing).
 //! - [`error`]: the error type, [`LearnerError`].
-//! - [`report`]: curve files, plots and the end-of-run table.
 //! - [`resources`]: wall time and peak memory of a run.
-//! - [`studies`]: the reproduction studies of `stagger-learner experiments` (docs/results.md).
 
 pub mod algos;
 pub mod annotator;
-pub mod compare;
 pub mod config;
+pub mod curve;
 #[cfg(feature = "embedded")]
 pub mod embedded;
 pub mod error;
 pub mod evaluation;
 pub mod experiment;
-pub mod export;
 pub mod grpc_annotator;
+#[cfg(any(test, feature = "in-process"))]
 pub mod in_process;
-pub mod outputs;
 pub mod policies;
 pub mod progress;
 pub mod purchases;
-pub mod report;
 pub mod resources;
-pub mod resume;
 pub mod run_loop;
 pub mod seeds;
-pub mod studies;
 
 pub use annotator::{
     Annotator, AnnotatorError, DemoMode, DemoStep, DemoTrajectory, Demonstration, Labels, Prices,
@@ -61,6 +53,7 @@ pub use config::{
 pub use error::LearnerError;
 pub use evaluation::{EvalSummary, evaluate_policy};
 pub use grpc_annotator::{GrpcAnnotator, GrpcConfig};
+#[cfg(any(test, feature = "in-process"))]
 pub use in_process::InProcessAnnotator;
 pub use progress::{BarProgress, NoProgress, Progress};
 pub use run_loop::{EvalPoint, Session, SessionOutcome, SessionParts, StopReason, Tally};

@@ -1,6 +1,6 @@
 //! The record of every state a run bought: what it is (state, expert action), how it was bought
 //! (kind, unit cost, request and its idempotency key) and where it came from (time step, episode,
-//! policy update), in purchase order. [`crate::export`] writes it as the run's dataset.
+//! policy update), in purchase order. The lab crate's export writes it as the run's dataset.
 
 use serde::{Deserialize, Serialize};
 use stagger_core::{Action, AnnotationKind};

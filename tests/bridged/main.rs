@@ -13,8 +13,9 @@
 mod harness;
 
 use futures::StreamExt;
+use stagger_lab::outputs;
 use stagger_learner::experiment::RunResult;
-use stagger_learner::{Algo, RunConfig, StopReason, WarmStart, outputs};
+use stagger_learner::{Algo, RunConfig, StopReason, WarmStart};
 use stagger_proto::v1 as pb;
 
 use harness::{Client, TestServer, learn, rerun_alone_with};

@@ -9,7 +9,7 @@
 
 use std::path::Path;
 
-use stagger_learner::studies::{self, Lab, Scale, Study, StudyReport};
+use stagger_lab::studies::{self, Lab, Scale, Study, StudyReport};
 use stagger_learner::{Annotator, GrpcAnnotator, GrpcConfig, LearnerError};
 
 use crate::harness::TestServer;

@@ -8,9 +8,9 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use crate::error::LearnerError;
-use crate::experiment::RunResult;
 use crate::{export, report};
+use stagger_learner::error::LearnerError;
+use stagger_learner::experiment::RunResult;
 
 /// File names inside a run directory.
 pub mod files {
@@ -59,10 +59,10 @@ pub fn create_dir(dir: &Path) -> Result<(), LearnerError> {
 
 #[derive(Serialize)]
 struct ResolvedConfig<'a> {
-    run: &'a crate::config::RunConfig,
+    run: &'a stagger_learner::config::RunConfig,
     policy_class: &'a stagger_core::PolicyClass,
     run_id: &'a str,
-    prices: crate::annotator::Prices,
+    prices: stagger_learner::annotator::Prices,
     server: &'a str,
 }
 

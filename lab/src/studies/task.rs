@@ -6,11 +6,11 @@ use std::path::Path;
 use std::sync::Mutex;
 
 use crate::compare::{CompareConfig, CompareResult};
-use crate::config::RunConfig;
-use crate::error::LearnerError;
 use crate::report::{self, AlgoCurve, BandOptions, PlotOptions, SummaryRow};
-use crate::resources::RunCost;
-use crate::run_loop::FitTime;
+use stagger_learner::config::RunConfig;
+use stagger_learner::error::LearnerError;
+use stagger_learner::resources::RunCost;
+use stagger_learner::run_loop::FitTime;
 
 use super::reach::{self, by_annotations};
 use super::{Claim, Lab, StudyReport, md_table, report_err};

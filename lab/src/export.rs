@@ -20,7 +20,7 @@ use parquet::basic::Compression;
 use parquet::file::properties::WriterProperties;
 use stagger_core::{Action, Space};
 
-use crate::purchases::Purchase;
+use stagger_learner::purchases::Purchase;
 
 /// Why the dataset could not be written.
 #[derive(Debug, thiserror::Error)]
@@ -149,7 +149,7 @@ mod tests {
     use stagger_core::AnnotationKind;
 
     use super::*;
-    use crate::purchases::Split;
+    use stagger_learner::purchases::Split;
 
     fn purchase(i: u32, action: Action) -> Purchase {
         Purchase {

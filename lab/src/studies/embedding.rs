@@ -17,9 +17,9 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-use crate::error::LearnerError;
-use crate::purchases::{Purchase, Split};
-use crate::seeds::derive_seed;
+use stagger_learner::error::LearnerError;
+use stagger_learner::purchases::{Purchase, Split};
+use stagger_learner::seeds::derive_seed;
 
 use super::figure::{self, Axes, Series};
 use super::{Claim, Lab, Scale, Study, StudyReport, bullet, md_table, report_err, write_text};

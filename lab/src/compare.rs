@@ -9,14 +9,14 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use serde::Serialize;
 
-use crate::annotator::Annotator;
-use crate::config::{Algo, RunConfig};
-use crate::error::LearnerError;
-use crate::experiment::{self, RunResult, RunSummary};
 use crate::outputs::{self, files};
-use crate::progress::Progress;
 use crate::report::{self, BandOptions, CurvePoint, SummaryRow};
-use crate::resources::{Meter, RunCost};
+use stagger_learner::annotator::Annotator;
+use stagger_learner::config::{Algo, RunConfig};
+use stagger_learner::error::LearnerError;
+use stagger_learner::experiment::{self, RunResult, RunSummary};
+use stagger_learner::progress::Progress;
+use stagger_learner::resources::{Meter, RunCost};
 
 /// A comparison: every variant is a whole run configuration (its seed replaced), named in the
 /// table, the plot and the run directories by its [`RunConfig::display_name`].
@@ -296,9 +296,9 @@ mod tests {
     use stagger_core::registry;
 
     use super::*;
-    use crate::annotator::Prices;
-    use crate::in_process::InProcessAnnotator;
-    use crate::progress::NoProgress;
+    use stagger_learner::annotator::Prices;
+    use stagger_learner::in_process::InProcessAnnotator;
+    use stagger_learner::progress::NoProgress;
 
     fn toy() -> Result<Box<dyn Annotator>, LearnerError> {
         Ok(Box::new(InProcessAnnotator::new(
@@ -364,7 +364,7 @@ mod tests {
         base.eval.episodes = 2;
         let variant = |k: u32| {
             let mut c = base.clone();
-            c.warm_start = crate::config::WarmStart::Fraction { k };
+            c.warm_start = stagger_learner::config::WarmStart::Fraction { k };
             c.label = Some(format!("wsd-1/{k}"));
             c
         };

@@ -4,7 +4,7 @@
 //!
 //! The construction. The lecture's argument is about a learner whose classifier errs with
 //! probability `epsilon`; a tabular or tree learner fed enough labels errs never, so the learner's
-//! error rate is set ([`crate::policies::Erring`]): each learned policy, bought and trained over
+//! error rate is set ([`stagger_learner::policies::Erring`]): each learned policy, bought and trained over
 //! the server, presses the other button with probability `epsilon` at every step. In training
 //! the rollouts err at a higher rate, so that the interactive learners reach the states after a
 //! mistake. Then each policy's excess loss (wrong presses per episode; the expert makes none) is
@@ -33,10 +33,10 @@ use stagger_core::envs::{Xor, XorExpert, XorFeedback, XorFeedbackExpert};
 use stagger_core::{Env, Expert, Model, Policy, TimeLimit};
 
 use crate::compare::CompareConfig;
-use crate::config::{Algo, RunConfig};
-use crate::error::LearnerError;
-use crate::policies::Erring;
-use crate::seeds::derive_seed;
+use stagger_learner::config::{Algo, RunConfig};
+use stagger_learner::error::LearnerError;
+use stagger_learner::policies::Erring;
+use stagger_learner::seeds::derive_seed;
 
 use super::figure::{self, Axes, Series};
 use super::{Claim, Lab, Scale, Study, StudyReport, md_table, write_text};

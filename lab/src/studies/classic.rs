@@ -4,8 +4,8 @@
 
 use std::path::Path;
 
-use crate::config::{Algo, EnsembleConfig, PoolSource, RunConfig};
-use crate::error::LearnerError;
+use stagger_learner::config::{Algo, EnsembleConfig, PoolSource, RunConfig};
+use stagger_learner::error::LearnerError;
 
 use super::task::{compare_task, ensemble_claims, realizable_claims};
 use super::{Lab, Scale, Study, StudyReport};

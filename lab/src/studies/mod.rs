@@ -33,9 +33,9 @@ use std::path::Path;
 use serde::Serialize;
 
 use crate::compare::{AnnotatorFactory, CompareResult, RunObserver, compare_observed};
-use crate::error::LearnerError;
 use crate::outputs;
-use crate::progress::{NoProgress, Progress};
+use stagger_learner::error::LearnerError;
+use stagger_learner::progress::{NoProgress, Progress};
 
 /// The studies, in report order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]

@@ -1,6 +1,7 @@
 //! Reports of learning runs: curve files, plots and the end-of-run table.
 //!
-//! - `curve`: [`CurvePoint`], one evaluation of one run.
+//! - `curve`: the check of a [`CurvePoint`] (the learner's, one evaluation of one run) and the
+//!   atomic writes of the curve files.
 //! - `csv`, `jsonl`: curve files (CSV with a header for pandas, JSON lines), written atomically.
 //! - `band`: aggregation over seeds onto a common cost grid with a seeded bootstrap band of the mean.
 //! - `plot`: the papers' figure (return vs cumulative cost, bands, expert line) as PNG or SVG.
@@ -21,11 +22,12 @@ mod test_dir;
 
 pub use band::{AlgoCurve, BandOptions, BandPoint, aggregate_curves, bootstrap_mean_band};
 pub use csv::{CSV_HEADER, read_curve_csv, write_curve_csv};
-pub use curve::CurvePoint;
+pub use curve::validate_point;
 pub use error::ReportError;
 pub(crate) use font::{FAMILY, ensure_font};
 pub use jsonl::{read_curve_jsonl, write_curve_jsonl};
 pub use plot::{PlotOptions, X_LABEL, Y_LABEL, plot_curves, plot_curves_with};
+pub use stagger_learner::curve::CurvePoint;
 pub use summary::{
     EXPERT_TOLERANCE, SummaryRow, ToExpert, expert_threshold, summarize_curves, summary_table,
 };

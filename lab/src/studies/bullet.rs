@@ -10,8 +10,8 @@
 
 use std::path::Path;
 
-use crate::config::{Algo, EnsembleConfig, PoolSource, RunConfig};
-use crate::error::LearnerError;
+use stagger_learner::config::{Algo, EnsembleConfig, PoolSource, RunConfig};
+use stagger_learner::error::LearnerError;
 
 use super::figure::{self, Axes, Series};
 use super::task::{RunRecord, compare_task, ensemble_claims, realizable_claims};

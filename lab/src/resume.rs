@@ -11,9 +11,9 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::RunConfig;
-use crate::error::LearnerError;
 use crate::outputs::files;
+use stagger_learner::config::RunConfig;
+use stagger_learner::error::LearnerError;
 
 /// The server a run buys from, as recorded.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -191,7 +191,7 @@ fn differences(path: &str, a: &serde_json::Value, b: &serde_json::Value, out: &m
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Algo;
+    use stagger_learner::config::Algo;
 
     fn embedded() -> RecordedServer {
         RecordedServer::Embedded {

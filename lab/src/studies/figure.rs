@@ -7,8 +7,8 @@ use std::path::Path;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use crate::error::LearnerError;
 use crate::report::{FAMILY, ensure_font};
+use stagger_learner::error::LearnerError;
 
 use super::report_err;
 

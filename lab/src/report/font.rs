@@ -1,7 +1,7 @@
 //! The font plots are drawn with, embedded in the binary.
 //!
 //! plotters panics on text when no font is registered and a fresh machine may have no system fonts,
-//! so DejaVu Sans (licence in `learner/assets/DejaVuSans-LICENSE.txt`) is compiled in and registered once.
+//! so DejaVu Sans (licence in `lab/assets/DejaVuSans-LICENSE.txt`) is compiled in and registered once.
 
 use std::sync::OnceLock;
 
@@ -9,7 +9,7 @@ use plotters::style::FontStyle;
 
 use super::ReportError;
 
-/// DejaVu Sans, the bytes of `learner/assets/DejaVuSans.ttf`.
+/// DejaVu Sans, the bytes of `lab/assets/DejaVuSans.ttf`.
 static DEJAVU_SANS: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
 
 /// The font family name the plots ask for.
