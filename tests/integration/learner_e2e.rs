@@ -5,9 +5,10 @@
 //! The learner is blocking (its gRPC client drives its own runtime), so each run happens on a
 //! blocking thread while the server runs on the test's runtime.
 
+use stagger_lab::outputs;
 use stagger_learner::{
     Algo, AnnotatorError, GrpcAnnotator, GrpcConfig, LearnerError, PoolSource, RunConfig,
-    StopReason, WarmStart, outputs,
+    StopReason, WarmStart,
 };
 use stagger_proto::v1 as pb;
 
