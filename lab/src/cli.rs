@@ -1,5 +1,9 @@
 //! The command line of `stagger-learner`: its subcommands and flags, and the run configurations
 //! they give (shared flags, comparison variants, environment names).
+//!
+//! The flags' doc comments are their `--help` text, written for a terminal (`[FLAGS]`, `gym:<id>`),
+//! not for rustdoc.
+#![allow(rustdoc::broken_intra_doc_links, rustdoc::invalid_html_tags)]
 
 use std::path::PathBuf;
 

@@ -9,14 +9,15 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use serde::Serialize;
 
-use crate::outputs::{self, files};
-use crate::report::{self, BandOptions, CurvePoint, SummaryRow};
 use stagger_learner::annotator::Annotator;
 use stagger_learner::config::{Algo, RunConfig};
 use stagger_learner::error::LearnerError;
 use stagger_learner::experiment::{self, RunResult, RunSummary};
 use stagger_learner::progress::Progress;
 use stagger_learner::resources::{Meter, RunCost};
+
+use crate::outputs::{self, files};
+use crate::report::{self, BandOptions, CurvePoint, SummaryRow};
 
 /// A comparison: every variant is a whole run configuration (its seed replaced), named in the
 /// table, the plot and the run directories by its [`RunConfig::display_name`].

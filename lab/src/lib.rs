@@ -10,13 +10,15 @@
 //! - [`report`]: curve files, plots and the end-of-run table.
 //! - [`studies`]: the reproduction studies of `stagger-learner experiments` (docs/results.md).
 //! - [`cli`]: the command line's subcommands and flags, and the run configurations they give.
-//! - `endpoint`: where a command's labels come from (`--server` or the embedded server); feature
-//!   `embedded`, on by default, like the three commands below.
+//! - `endpoint`: where a command's labels come from (`--server` or the embedded server).
 //! - `run_command`: the `run` command, fresh or resumed, into a run directory.
 //! - `compare_command`: the `compare` command.
 //! - `experiments_command`: the `experiments` command.
 //! - [`interrupt`]: what a run does on SIGINT (says how to resume, exits with status 130).
 //! - [`bars`]: one progress bar per run of a command that runs several at once.
+//!
+//! `endpoint` and the three command modules need the learner's embedded server: feature `embedded`,
+//! on by default, which the `stagger-learner` binary requires.
 
 pub mod bars;
 pub mod cli;

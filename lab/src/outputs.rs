@@ -8,9 +8,10 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use crate::{export, report};
 use stagger_learner::error::LearnerError;
 use stagger_learner::experiment::RunResult;
+
+use crate::{export, report};
 
 /// File names inside a run directory.
 pub mod files {

@@ -11,9 +11,10 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::outputs::files;
 use stagger_learner::config::RunConfig;
 use stagger_learner::error::LearnerError;
+
+use crate::outputs::files;
 
 /// The server a run buys from, as recorded.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]

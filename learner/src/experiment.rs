@@ -303,8 +303,8 @@ pub fn member(
 
 /// How a run binds to the server's run.
 pub enum RunStart<'a> {
-    /// Opens a new run; `opened` learns it before anything is bought (a run directory records it,
-    /// see [`crate::resume`]).
+    /// Opens a new run; `opened` learns it before anything is bought (so that a run directory can
+    /// record it and the run be resumed).
     Open {
         /// Called once with the opened run.
         opened: &'a mut dyn FnMut(&RunInfo) -> Result<(), LearnerError>,

@@ -7,8 +7,9 @@ use std::path::Path;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use crate::report::{FAMILY, ensure_font};
 use stagger_learner::error::LearnerError;
+
+use crate::report::{FAMILY, ensure_font};
 
 use super::report_err;
 

@@ -32,10 +32,11 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use crate::compare::{AnnotatorFactory, CompareResult, RunObserver, compare_observed};
-use crate::outputs;
 use stagger_learner::error::LearnerError;
 use stagger_learner::progress::{NoProgress, Progress};
+
+use crate::compare::{AnnotatorFactory, CompareResult, RunObserver, compare_observed};
+use crate::outputs;
 
 /// The studies, in report order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]

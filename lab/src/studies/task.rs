@@ -5,12 +5,13 @@
 use std::path::Path;
 use std::sync::Mutex;
 
-use crate::compare::{CompareConfig, CompareResult};
-use crate::report::{self, AlgoCurve, BandOptions, PlotOptions, SummaryRow};
 use stagger_learner::config::RunConfig;
 use stagger_learner::error::LearnerError;
 use stagger_learner::resources::RunCost;
 use stagger_learner::run_loop::FitTime;
+
+use crate::compare::{CompareConfig, CompareResult};
+use crate::report::{self, AlgoCurve, BandOptions, PlotOptions, SummaryRow};
 
 use super::reach::{self, by_annotations};
 use super::{Claim, Lab, StudyReport, md_table, report_err};

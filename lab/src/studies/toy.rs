@@ -14,10 +14,11 @@ use std::sync::Mutex;
 
 use stagger_core::registry::{TOY_PREFIX, toy_config};
 
-use crate::compare::CompareConfig;
-use crate::report::{self, BandOptions, PlotOptions, expert_threshold};
 use stagger_learner::config::{Algo, RunConfig, WarmStart};
 use stagger_learner::error::LearnerError;
+
+use crate::compare::CompareConfig;
+use crate::report::{self, BandOptions, PlotOptions, expert_threshold};
 
 use super::figure::{self, Axes, Series};
 use super::reach::{self, by_annotations};

@@ -32,11 +32,12 @@ use rand_chacha::ChaCha8Rng;
 use stagger_core::envs::{Xor, XorExpert, XorFeedback, XorFeedbackExpert};
 use stagger_core::{Env, Expert, Model, Policy, TimeLimit};
 
-use crate::compare::CompareConfig;
 use stagger_learner::config::{Algo, RunConfig};
 use stagger_learner::error::LearnerError;
 use stagger_learner::policies::Erring;
 use stagger_learner::seeds::derive_seed;
+
+use crate::compare::CompareConfig;
 
 use super::figure::{self, Axes, Series};
 use super::{Claim, Lab, Scale, Study, StudyReport, md_table, write_text};
