@@ -7,7 +7,8 @@ use std::path::Path;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use crate::error::LearnerError;
+use stagger_learner::error::LearnerError;
+
 use crate::report::{FAMILY, ensure_font};
 
 use super::report_err;

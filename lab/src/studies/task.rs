@@ -5,12 +5,13 @@
 use std::path::Path;
 use std::sync::Mutex;
 
+use stagger_learner::config::RunConfig;
+use stagger_learner::error::LearnerError;
+use stagger_learner::resources::RunCost;
+use stagger_learner::run_loop::FitTime;
+
 use crate::compare::{CompareConfig, CompareResult};
-use crate::config::RunConfig;
-use crate::error::LearnerError;
 use crate::report::{self, AlgoCurve, BandOptions, PlotOptions, SummaryRow};
-use crate::resources::RunCost;
-use crate::run_loop::FitTime;
 
 use super::reach::{self, by_annotations};
 use super::{Claim, Lab, StudyReport, md_table, report_err};

@@ -14,9 +14,10 @@ use std::sync::Mutex;
 
 use stagger_core::registry::{TOY_PREFIX, toy_config};
 
+use stagger_learner::config::{Algo, RunConfig, WarmStart};
+use stagger_learner::error::LearnerError;
+
 use crate::compare::CompareConfig;
-use crate::config::{Algo, RunConfig, WarmStart};
-use crate::error::LearnerError;
 use crate::report::{self, BandOptions, PlotOptions, expert_threshold};
 
 use super::figure::{self, Axes, Series};
