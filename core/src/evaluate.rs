@@ -58,6 +58,48 @@ pub struct EvalStats {
     pub lengths: Vec<usize>,
 }
 
+impl EvalStats {
+    /// The summary of these episodes (what a learning curve and a run's results record).
+    pub fn summary(&self) -> EvalSummary {
+        EvalSummary {
+            mean: self.mean,
+            std: self.std,
+            lo: self.ci80.0,
+            hi: self.ci80.1,
+            episodes: self.returns.len(),
+        }
+    }
+}
+
+/// Mean, spread and 80% bootstrap interval of the returns of some episodes: [`EvalStats`] without
+/// the episodes themselves.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalSummary {
+    /// Mean return.
+    pub mean: f64,
+    /// Standard deviation of the returns (population).
+    pub std: f64,
+    /// Lower end of the 80% bootstrap interval of the mean.
+    pub lo: f64,
+    /// Upper end of the 80% bootstrap interval of the mean.
+    pub hi: f64,
+    /// Episodes evaluated.
+    pub episodes: usize,
+}
+
+impl EvalSummary {
+    /// The summary of no evaluation at all (a run whose environment failed before its first one).
+    pub fn none() -> Self {
+        Self {
+            mean: f64::NAN,
+            std: f64::NAN,
+            lo: f64::NAN,
+            hi: f64::NAN,
+            episodes: 0,
+        }
+    }
+}
+
 /// Episodes of [`expert_reference`].
 pub const REFERENCE_EPISODES: usize = 20;
 /// Seed of [`expert_reference`].

@@ -55,8 +55,8 @@ pub use dataset::{AnnotationKind, Dataset, DatasetError, LabeledState};
 pub use env::{Env, EnvFault, FaultKind, Step};
 pub use envs::{EnvError, PhysicalState};
 pub use evaluate::{
-    EvalError, EvalStats, bootstrap_interval, evaluate, evaluate_parallel, expert_reference,
-    squared_error, zero_one_loss,
+    EvalError, EvalStats, EvalSummary, bootstrap_interval, evaluate, evaluate_parallel,
+    expert_reference, squared_error, zero_one_loss,
 };
 pub use expert::Expert;
 pub use linear::LinearConfig;

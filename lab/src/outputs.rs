@@ -34,7 +34,7 @@ pub mod files {
     pub const DATASET_JSONL: &str = "dataset.jsonl";
     /// The same rows as Parquet.
     pub const DATASET_PARQUET: &str = "dataset.parquet";
-    /// What resuming the run needs, written when it starts ([`crate::resume::RunRecord`]).
+    /// What resuming the run needs, written when it starts ([`crate::resume::ResumeRecord`]).
     pub const RESUME: &str = "resume.json";
     /// The embedded server's ledger (its data directory), unless `--data-dir` names another.
     pub const LEDGER_DIR: &str = "ledger";

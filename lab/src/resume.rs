@@ -55,7 +55,7 @@ impl RecordedServer {
 
 /// The record of a started run (`resume.json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RunRecord {
+pub struct ResumeRecord {
     /// The configuration the run started with.
     pub config: RunConfig,
     /// The server's run id.
@@ -71,7 +71,7 @@ fn output_err(path: &Path, e: impl std::fmt::Display) -> LearnerError {
     }
 }
 
-impl RunRecord {
+impl ResumeRecord {
     /// Writes the record into run directory `dir` (a whole file or none: written aside, synced,
     /// then renamed).
     pub fn write(&self, dir: &Path) -> Result<(), LearnerError> {
@@ -206,15 +206,15 @@ mod tests {
     #[test]
     fn a_record_round_trips_and_refuses_other_settings_by_name() {
         let dir = tempfile::tempdir().unwrap();
-        assert_eq!(RunRecord::read(dir.path()).unwrap(), None);
+        assert_eq!(ResumeRecord::read(dir.path()).unwrap(), None);
         let config = RunConfig::new(Algo::Stagger, "cartpole", "mlp", 300, 4);
-        let record = RunRecord {
+        let record = ResumeRecord {
             config: config.clone(),
             run_id: "run-1".into(),
             server: embedded(),
         };
         record.write(dir.path()).unwrap();
-        let read = RunRecord::read(dir.path()).unwrap().unwrap();
+        let read = ResumeRecord::read(dir.path()).unwrap().unwrap();
         assert_eq!(read, record);
         read.check_same(dir.path(), &config, &embedded()).unwrap();
         let mut other = config.clone();

@@ -12,7 +12,7 @@ use crate::endpoint::Endpoint;
 use crate::interrupt::exit_on_interrupt;
 use crate::outputs::{self, files};
 use crate::report::{BandOptions, summarize_curves, summary_table};
-use crate::resume::{RecordedServer, RunRecord};
+use crate::resume::{RecordedServer, ResumeRecord};
 
 /// `path` made absolute (relative to the working directory), so that a recorded data directory
 /// names the same place from wherever the run is resumed.
@@ -38,7 +38,7 @@ pub fn run(args: RunArgs) -> Result<()> {
             interactive_price: common.interactive_price,
         },
     };
-    let record = RunRecord::read(&out)?;
+    let record = ResumeRecord::read(&out)?;
     let (endpoint, start_run_id) = match (args.resume, record) {
         (false, Some(_)) => anyhow::bail!(
             "{} already holds a run ({}): add --resume to continue it, or choose another --out",
@@ -109,7 +109,7 @@ pub fn run(args: RunArgs) -> Result<()> {
     );
     let mut bar = BarProgress::new(&format!("{algo} seed {}", args.seed), config.budget, None);
     let mut record_run = |run: &RunInfo| {
-        RunRecord {
+        ResumeRecord {
             config: config.clone(),
             run_id: run.run_id.clone(),
             server: server.clone(),

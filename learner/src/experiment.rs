@@ -13,12 +13,12 @@ use crate::annotator::{Annotator, Prices, RunInfo, RunSpec, Usage};
 use crate::config::{Algo, FullFit, PoolSource, RunConfig, Selection, StaggerOutput};
 use crate::curve::CurvePoint;
 use crate::error::LearnerError;
-use crate::evaluation::EvalSummary;
 use crate::policies::{Combine, Ensemble, PerStep, Resample};
 use crate::progress::Progress;
 use crate::purchases::Purchase;
 use crate::run_loop::{EnvMaker, FitTime, Session, SessionParts, SetError, StopReason, Tally};
 use crate::seeds::{derive_seed, stream};
+use stagger_core::EvalSummary;
 
 /// The registry entry of an environment (a `gym:` id is started once to read its spaces); an
 /// unknown name is refused with the list of valid ones.

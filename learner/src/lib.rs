@@ -51,7 +51,7 @@ pub use config::{
     LearnerSettings, PoolSource, RefitConfig, RunConfig, Selection, StaggerOutput, WarmStart,
 };
 pub use error::LearnerError;
-pub use evaluation::{EvalSummary, evaluate_policy};
+pub use evaluation::evaluate_policy;
 pub use grpc_annotator::{GrpcAnnotator, GrpcConfig};
 #[cfg(any(test, feature = "in-process"))]
 pub use in_process::InProcessAnnotator;

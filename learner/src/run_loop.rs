@@ -11,7 +11,9 @@ use stagger_core::{Action, AnnotationKind, Dataset, Env, LabeledState, Model, Po
 use crate::annotator::{Annotator, AnnotatorError, DemoMode, DemoTrajectory, RunInfo, Usage};
 use crate::config::{EvalConfig, FullFit, RefitConfig};
 use crate::error::LearnerError;
-use crate::evaluation::{EvalSummary, evaluate_policy};
+use stagger_core::EvalSummary;
+
+use crate::evaluation::evaluate_policy;
 use crate::policies::{Mixture, erring};
 use crate::progress::Progress;
 use crate::purchases::{Purchase, Split};

@@ -14,7 +14,7 @@ use stagger_learner::config::{Algo, EnsembleConfig, PoolSource, RunConfig};
 use stagger_learner::error::LearnerError;
 
 use super::figure::{self, Axes, Series};
-use super::task::{RunRecord, compare_task, ensemble_claims, realizable_claims};
+use super::task::{RunCompute, compare_task, ensemble_claims, realizable_claims};
 use super::{Lab, Scale, Study, StudyReport, md_table};
 
 /// One PyBullet task's settings.
@@ -141,7 +141,7 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
         s.single_state_budget.map_or(String::new(), |b| format!(" ({b} for Stagger, Warm-Stagger and the ensembles)")),
         if s.mftpl { "" } else { "; no MFTPL-P run at this scale (its pool of one expert trajectory costs more than the budget)" },
     ));
-    let mut compute: Vec<(String, String, Vec<RunRecord>)> = Vec::new();
+    let mut compute: Vec<(String, String, Vec<RunCompute>)> = Vec::new();
     for task in &s.tasks {
         let budget = s.budget.unwrap_or(2 * task.annotations);
         let mut base = RunConfig::new(Algo::Bc, task.env, "mlp", budget, lab.seed);
@@ -229,7 +229,7 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
 /// table, and the learner's fit time per annotation at quarters of the budget.
 fn compute_section(
     dir: &Path,
-    compute: &[(String, String, Vec<RunRecord>)],
+    compute: &[(String, String, Vec<RunCompute>)],
     report: &mut StudyReport,
 ) -> Result<(), LearnerError> {
     let mut rows = Vec::new();
@@ -240,7 +240,7 @@ fn compute_section(
         let mut names: Vec<&str> = records.iter().map(|r| r.algo.as_str()).collect();
         names.dedup();
         for name in names {
-            let runs: Vec<&RunRecord> = records.iter().filter(|r| r.algo == name).collect();
+            let runs: Vec<&RunCompute> = records.iter().filter(|r| r.algo == name).collect();
             let n = runs.len() as f64;
             let wall = runs.iter().map(|r| r.cost.wall_seconds).sum::<f64>() / n;
             let peak = runs

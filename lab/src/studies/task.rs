@@ -18,7 +18,7 @@ use super::{Claim, Lab, StudyReport, md_table, report_err};
 
 /// What one run cost and how its fits grew (study 6 reads these).
 #[derive(Debug, Clone, serde::Serialize)]
-pub struct RunRecord {
+pub struct RunCompute {
     /// Variant name.
     pub algo: String,
     /// Seed.
@@ -40,7 +40,7 @@ pub struct TaskResult {
     /// Final rows per variant.
     pub rows: Vec<SummaryRow>,
     /// Per-run costs.
-    pub records: Vec<RunRecord>,
+    pub records: Vec<RunCompute>,
     /// The mean curves against annotations, per variant.
     pub by_count: Vec<AlgoCurve>,
     /// The mean curves against cost, per variant.
@@ -63,9 +63,9 @@ pub fn compare_task(
         seeds,
         first_seed: lab.seed,
     };
-    let records: Mutex<Vec<RunRecord>> = Mutex::new(Vec::new());
+    let records: Mutex<Vec<RunCompute>> = Mutex::new(Vec::new());
     let result = lab.compare(&config, &dir.join(tag), &|r, cost| {
-        records.lock().expect("records").push(RunRecord {
+        records.lock().expect("records").push(RunCompute {
             algo: r.config.display_name(),
             seed: r.config.seed,
             cost: cost.clone(),
