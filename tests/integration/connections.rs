@@ -17,7 +17,7 @@ use tokio::net::TcpStream;
 use tonic::Code;
 use tonic::transport::{Certificate, Channel, ClientTlsConfig};
 
-use crate::harness::{Bearer, TestServer, cartpole_states, pb_states};
+use crate::harness::{Bearer, JsonAnswer, TestServer, cartpole_states, pb_states};
 
 /// Short timeouts: header 300 ms, idle 600 ms, pings every 150 ms.
 fn short(c: &mut ServerConfig) {
@@ -383,12 +383,8 @@ async fn a_request_cut_by_the_request_timeout_is_charged_at_most_once_and_replay
             .post(format!("{http}/v1/runs/{run_id}/annotate"))
             .header("authorization", &auth)
             .json(&b)
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+            .answer()
+            .await;
         assert_eq!(r["actions"].as_array().map(Vec::len), Some(STATES), "{r}");
         if r["replayed"] == true {
             replayed += 1;
@@ -401,11 +397,7 @@ async fn a_request_cut_by_the_request_timeout_is_charged_at_most_once_and_replay
     let usage: serde_json::Value = client
         .get(format!("{http}/v1/runs/{run_id}/usage"))
         .header("authorization", &auth)
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+        .answer()
+        .await;
     assert_eq!(usage["interactive_count"], sent * STATES, "{usage}");
 }

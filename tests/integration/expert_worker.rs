@@ -15,8 +15,8 @@ use stagger_server::ServerConfig;
 use stagger_server::config::{DeclaredExpert, ExpertSource};
 
 use crate::harness::{
-    TestServer, annotate, cartpole_states, catalog_entry, discrete, learn, open_run_of, repo_root,
-    usage, venv_python,
+    JsonAnswer, TestServer, annotate, cartpole_states, catalog_entry, discrete, learn, open_run_of,
+    repo_root, usage, venv_python,
 };
 
 /// A worker process, killed when dropped.
@@ -208,12 +208,8 @@ async fn the_catalogue_shows_no_file_path_or_address_of_the_server() {
     let http: serde_json::Value = reqwest::Client::new()
         .get(format!("{}/v1/catalog", ts.server().http_url()))
         .bearer_auth(&key)
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+        .answer()
+        .await;
     let host_port = worker.address.trim_start_matches("http://");
     let data_dir = ts.data_dir().display().to_string();
     let private = [

@@ -16,7 +16,8 @@ use stagger_server::config::AnnotatorConfig;
 
 use crate::browser::{Driver, browser, click, eventually, js, sign_in, text_of, visible};
 use crate::harness::{
-    TestServer, annotate, cartpole_states, discrete, human_expert as human, open_run_of, usage,
+    JsonAnswer, TestServer, annotate, cartpole_states, discrete, human_expert as human,
+    open_run_of, usage,
 };
 
 const ALICE_KEY: &str = "alice-annotator-key-0001";
@@ -227,12 +228,8 @@ async fn people_label_on_the_annotation_page_and_the_learner_gets_their_actions(
     let stats: serde_json::Value = http
         .get(format!("{base}/v1/dashboard/human"))
         .bearer_auth(ts.server().admin_key())
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+        .answer()
+        .await;
     let queue = |name: &str| {
         stats["queues"]
             .as_array()
@@ -353,12 +350,8 @@ async fn a_state_is_never_swapped_under_a_pending_click() {
     let queue: serde_json::Value = http
         .get(format!("{base}/v1/human/queue"))
         .bearer_auth(ALICE_KEY)
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+        .answer()
+        .await;
     assert_eq!(queue["items"].as_array().unwrap().len(), 2);
     // Once armed, the person's own click labels the state shown, and the next one comes armed.
     eventually("the actions armed again", || async {
@@ -382,12 +375,8 @@ async fn waiting_item(http: &reqwest::Client, base: &str, expert: &str) -> u64 {
         let queue: serde_json::Value = http
             .get(format!("{base}/v1/human/queue"))
             .bearer_auth(ALICE_KEY)
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+            .answer()
+            .await;
         let found = queue["items"]
             .as_array()
             .unwrap()

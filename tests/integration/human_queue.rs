@@ -10,7 +10,9 @@ use std::time::{Duration, Instant};
 use serde_json::{Value, json};
 use stagger_proto::v1 as pb;
 
-use crate::harness::{TestServer, annotate, discrete, human_expert, open_run_of, pb_states, usage};
+use crate::harness::{
+    JsonAnswer, TestServer, annotate, discrete, human_expert, open_run_of, pb_states, usage,
+};
 
 fn people(name: &str, deadline_ms: u64) -> stagger_server::config::DeclaredExpert {
     human_expert(name, "cartpole", deadline_ms)
@@ -37,12 +39,8 @@ impl Person {
             .http
             .get(format!("{}/v1/human/queue?limit=100", self.base))
             .bearer_auth(&self.key)
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+            .answer()
+            .await;
         v["items"].as_array().unwrap().clone()
     }
 
@@ -78,12 +76,8 @@ impl Person {
         self.http
             .get(format!("{}/v1/dashboard/human", self.base))
             .bearer_auth(&self.key)
-            .send()
+            .answer()
             .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap()
     }
 }
 

@@ -380,3 +380,21 @@ pub fn human_expert(
         source: stagger_server::config::ExpertSource::Human { deadline_ms },
     }
 }
+
+/// A request's answer read as JSON, for tests that check the body whatever its status.
+pub trait JsonAnswer {
+    /// Sends the request and parses the answer's body as `T`; panics when no answer comes or the
+    /// body is not that JSON.
+    fn answer<T: serde::de::DeserializeOwned>(self) -> impl std::future::Future<Output = T> + Send;
+}
+
+impl JsonAnswer for reqwest::RequestBuilder {
+    async fn answer<T: serde::de::DeserializeOwned>(self) -> T {
+        self.send()
+            .await
+            .expect("the server answers")
+            .json()
+            .await
+            .expect("a JSON answer")
+    }
+}

@@ -77,7 +77,9 @@ pub struct CatalogView {
     pub environments: Vec<EnvironmentInfo>,
 }
 
-/// An account, without its key.
+/// An account, without its key, as the API shows it. The same fields as the ledger's
+/// [`AccountRecord`] today, kept a type of its own on purpose: the wire shape (and its OpenAPI
+/// schema) must not change when what the ledger stores does.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 pub struct AccountView {
     /// Identifier.
