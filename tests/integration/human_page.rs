@@ -12,7 +12,7 @@ use fantoccini::Locator;
 use serde_json::json;
 use stagger_core::registry;
 use stagger_proto::v1 as pb;
-use stagger_server::config::AnnotatorConfig;
+use stagger_server::config::{AnnotatorConfig, DeclaredExpert};
 
 use crate::browser::{Driver, browser, click, eventually, js, sign_in, text_of, visible};
 use crate::harness::{
@@ -44,20 +44,32 @@ async fn shown_item(b: &fantoccini::Client, after: Option<u64>) -> (u64, Vec<f32
     .await
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn people_label_on_the_annotation_page_and_the_learner_gets_their_actions() {
-    let ts = TestServer::start_with(|c| {
-        c.declared_experts = vec![
-            human("cartpole-people", "cartpole", 30_000),
-            human("pendulum-people", "pendulum", 30_000),
-            human("impatient-people", "cartpole", 1_500),
-        ];
+/// A server with the human `experts` and alice as their annotator, at `price` per interactive
+/// state when given.
+async fn alice_server(experts: Vec<DeclaredExpert>, price: Option<u64>) -> TestServer {
+    TestServer::start_with(|c| {
+        c.declared_experts = experts;
         c.annotators.insert(
             "alice".into(),
             AnnotatorConfig::for_every_expert(stagger_server::auth::hash_key(ALICE_KEY)),
         );
-        c.prices.interactive = 3;
+        if let Some(p) = price {
+            c.prices.interactive = p;
+        }
     })
+    .await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn people_label_on_the_annotation_page_and_the_learner_gets_their_actions() {
+    let ts = alice_server(
+        vec![
+            human("cartpole-people", "cartpole", 30_000),
+            human("pendulum-people", "pendulum", 30_000),
+            human("impatient-people", "cartpole", 1_500),
+        ],
+        Some(3),
+    )
     .await;
     let (_, key) = ts.account("learner", 1_000).await;
     let mut c = ts.client(Some(&key)).await;
@@ -281,14 +293,7 @@ async fn people_label_on_the_annotation_page_and_the_learner_gets_their_actions(
 /// waits is never swapped for another.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_state_is_never_swapped_under_a_pending_click() {
-    let ts = TestServer::start_with(|c| {
-        c.declared_experts = vec![human("cartpole-people", "cartpole", 30_000)];
-        c.annotators.insert(
-            "alice".into(),
-            AnnotatorConfig::for_every_expert(stagger_server::auth::hash_key(ALICE_KEY)),
-        );
-    })
-    .await;
+    let ts = alice_server(vec![human("cartpole-people", "cartpole", 30_000)], None).await;
     let (_, key) = ts.account("learner", 1_000).await;
     let mut c = ts.client(Some(&key)).await;
     let base = ts.server().http_url();
@@ -396,16 +401,13 @@ async fn waiting_item(http: &reqwest::Client, base: &str, expert: &str) -> u64 {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_label_of_the_wrong_kind_is_refused_saying_so() {
-    let ts = TestServer::start_with(|c| {
-        c.declared_experts = vec![
+    let ts = alice_server(
+        vec![
             human("cartpole-people", "cartpole", 30_000),
             human("pendulum-people", "pendulum", 30_000),
-        ];
-        c.annotators.insert(
-            "alice".into(),
-            AnnotatorConfig::for_every_expert(stagger_server::auth::hash_key(ALICE_KEY)),
-        );
-    })
+        ],
+        None,
+    )
     .await;
     let (_, key) = ts.account("learner", 100).await;
     let mut c = ts.client(Some(&key)).await;

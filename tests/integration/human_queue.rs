@@ -100,14 +100,21 @@ fn request_of(item: &Value) -> usize {
     (item["state"][0].as_f64().unwrap() * 10.0).round() as usize
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_flood_is_bounded_per_account_and_another_accounts_request_is_served() {
+/// A server with one human expert, `people`, whose requests wait `deadline_ms`, at `price` per
+/// interactive state, and the person who labels for it.
+async fn people_server(deadline_ms: u64, price: u64) -> (TestServer, Person) {
     let ts = TestServer::start_with(|c| {
-        c.declared_experts = vec![people("people", 4_000)];
-        c.prices.interactive = 2;
+        c.declared_experts = vec![people("people", deadline_ms)];
+        c.prices.interactive = price;
     })
     .await;
     let person = Person::of(&ts);
+    (ts, person)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_flood_is_bounded_per_account_and_another_accounts_request_is_served() {
+    let (ts, person) = people_server(4_000, 2).await;
     let (_, flood_key) = ts.account("flood", 1_000_000).await;
     let mut flood = ts.client(Some(&flood_key)).await;
     let run = open_run_of(&mut flood, "people").await;
@@ -211,12 +218,7 @@ async fn a_flood_is_bounded_per_account_and_another_accounts_request_is_served()
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn concurrent_requests_cannot_all_pass_a_budget_that_pays_for_one() {
-    let ts = TestServer::start_with(|c| {
-        c.declared_experts = vec![people("people", 20_000)];
-        c.prices.interactive = 20;
-    })
-    .await;
-    let person = Person::of(&ts);
+    let (ts, person) = people_server(20_000, 20).await;
     let (_, key) = ts.account("poor", 40).await;
     let mut c = ts.client(Some(&key)).await;
     let run = open_run_of(&mut c, "people").await;
@@ -267,12 +269,7 @@ async fn concurrent_requests_cannot_all_pass_a_budget_that_pays_for_one() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stream_whose_client_goes_away_leaves_the_queue_and_charges_nothing() {
-    let ts = TestServer::start_with(|c| {
-        c.declared_experts = vec![people("people", 50_000)];
-        c.prices.interactive = 1;
-    })
-    .await;
-    let person = Person::of(&ts);
+    let (ts, person) = people_server(50_000, 1).await;
     let (_, key) = ts.account("streamer", 100).await;
     let mut c = ts.client(Some(&key)).await;
     let run = open_run_of(&mut c, "people").await;
