@@ -431,20 +431,13 @@ async fn http_rotation_and_revocation_take_effect_at_once_and_survive_a_restart(
 fn repeated_unknown_and_revoked_keys_are_refused_without_reading_the_ledger_again() {
     // The lookup counter is process-wide and other tests authenticate concurrently: exact counts
     // need a process where this test is alone.
-    let name = concat!(
-        module_path!(),
-        "::repeated_unknown_and_revoked_keys_are_refused_without_reading_the_ledger_again"
+    crate::harness::alone(
+        concat!(
+            module_path!(),
+            "::repeated_unknown_and_revoked_keys_are_refused_without_reading_the_ledger_again"
+        ),
+        spray_keys,
     );
-    let name = name.split_once("::").map_or(name, |(_, test)| test);
-    if crate::harness::rerun_alone(name) {
-        return;
-    }
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap()
-        .block_on(spray_keys());
 }
 
 /// Ledger reads of authentication with `result` in a scrape.

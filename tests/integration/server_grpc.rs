@@ -739,20 +739,13 @@ fn grpc_moves(before: &str, after: &str) -> BTreeMap<(String, String, String), f
 fn every_grpc_call_counts_once_in_requests_and_latency() {
     // The recorder is process-wide and other tests call the same methods concurrently: exact
     // counts need a process where this test is alone.
-    let name = concat!(
-        module_path!(),
-        "::every_grpc_call_counts_once_in_requests_and_latency"
+    crate::harness::alone(
+        concat!(
+            module_path!(),
+            "::every_grpc_call_counts_once_in_requests_and_latency"
+        ),
+        count_every_grpc_call,
     );
-    let name = name.split_once("::").map_or(name, |(_, test)| test);
-    if crate::harness::rerun_alone(name) {
-        return;
-    }
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .unwrap()
-        .block_on(count_every_grpc_call());
 }
 
 async fn count_every_grpc_call() {

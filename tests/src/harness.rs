@@ -286,6 +286,22 @@ pub fn rerun_alone(test: &str) -> bool {
     rerun_alone_with(test, &[])
 }
 
+/// Runs `body` on a two-thread runtime in a process of its own ([`rerun_alone`]): for a test
+/// whose exact counts read a process-wide recorder. `path` is the test function's path,
+/// `concat!(module_path!(), "::name")`; its first segment (the binary's name) is dropped.
+pub fn alone<F: std::future::Future<Output = ()>>(path: &str, body: impl FnOnce() -> F) {
+    let name = path.split_once("::").map_or(path, |(_, test)| test);
+    if rerun_alone(name) {
+        return;
+    }
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("a runtime")
+        .block_on(body());
+}
+
 /// [`rerun_alone`] with environment variables of the child's own (for what a test may not change
 /// in a process whose other threads read the environment).
 pub fn rerun_alone_with(test: &str, vars: &[(&str, &str)]) -> bool {
