@@ -71,13 +71,7 @@ async fn the_dashboard_page_shows_the_ledger_live_in_a_browser() {
             .unwrap();
     }
     let mut demo = c
-        .demonstrate(pb::DemonstrateRequest {
-            run_id: run.clone(),
-            idempotency_key: "demo-1".into(),
-            episodes: 1,
-            seed: 5,
-            mode: pb::DemonstrationMode::Full as i32,
-        })
+        .demonstrate(crate::harness::demo_request(&run, "demo-1", 1, 5))
         .await
         .unwrap()
         .into_inner();

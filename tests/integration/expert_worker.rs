@@ -139,13 +139,7 @@ async fn a_learner_run_labelled_by_the_python_worker_reconciles_with_the_ledger(
 
     // Demonstrations need an expert that runs in the server: refused, nothing charged.
     let e = c
-        .demonstrate(pb::DemonstrateRequest {
-            run_id: run.clone(),
-            idempotency_key: "d-1".into(),
-            episodes: 1,
-            seed: 0,
-            ..Default::default()
-        })
+        .demonstrate(crate::harness::demo_request(&run, "d-1", 1, 0))
         .await
         .map(|_| ())
         .unwrap_err();

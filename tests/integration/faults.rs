@@ -284,8 +284,9 @@ async fn learn_through(
     .expect("learner thread")
 }
 
-/// The account's ledger: (spent, sum of every entry of every run, entries, distinct keys).
-async fn ledger(ts: &TestServer, account_id: &str) -> (u64, u64, usize, usize) {
+/// The account's ledger, checked: one entry per idempotency key, the entries of every run summing
+/// to the account's spending; (spent, entries).
+async fn ledger(ts: &TestServer, account_id: &str) -> (u64, usize) {
     use stagger_server::service::{Caller, PageQuery, RunsQuery};
     let s = ts.server().service();
     let caller = Caller::Account(account_id.to_owned());
@@ -313,7 +314,12 @@ async fn ledger(ts: &TestServer, account_id: &str) -> (u64, u64, usize, usize) {
             keys.insert(e.idempotency_key);
         }
     }
-    (spent, sum, n, keys.len())
+    assert_eq!(
+        (spent, n),
+        (sum, keys.len()),
+        "one entry per key, summing to the spending"
+    );
+    (spent, n)
 }
 
 /// The failures a broken connection gives today that the learner does not retry (see the BUG notes).
@@ -392,12 +398,7 @@ async fn a_learner_run_through_a_faulty_network_never_pays_twice_and_its_totals_
             "no request was retried or reconnected: {}",
             show(st)
         );
-        let (spent, sum, entries, keys) = ledger(&ts, &account_id).await;
-        assert_eq!(
-            (spent, entries),
-            (sum, keys),
-            "one entry per key, summing to the spending"
-        );
+        let (_, entries) = ledger(&ts, &account_id).await;
         println!(
             "faults: seed {seed}, cuts after whole responses: {}, the run finished: learner \
              retries={retries}, run spent={} (offline {} + interactive {}), account ledger \
@@ -426,12 +427,7 @@ async fn a_learner_run_through_a_faulty_network_never_pays_twice_and_its_totals_
         }
     };
     assert!(proxy.stats.faults() > 0, "{}", show(&proxy.stats));
-    let (spent, sum, entries, keys) = ledger(&ts, &account_id).await;
-    assert_eq!(
-        (spent, entries),
-        (sum, keys),
-        "one entry per key, summing to the spending"
-    );
+    let (spent, entries) = ledger(&ts, &account_id).await;
     println!(
         "faults: cuts in the middle of responses: {}; the run {outcome}; account spent={spent}, \
          ledger entries={entries}",

@@ -11,7 +11,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tonic::Code;
 use tonic::transport::Channel;
 
-use crate::harness::{Admin, Bearer, Client, TestServer, cartpole_states};
+use crate::harness::{Admin, Bearer, Client, Http, TestServer, cartpole_states, s};
 
 fn annotate_request(run: &str, key: &str, states: &[Vec<f32>]) -> pb::AnnotateRequest {
     pb::AnnotateRequest {
@@ -260,54 +260,10 @@ async fn grpc_rotation_and_revocation_take_effect_at_once_and_survive_a_restart(
     assert_eq!(list(&mut admin, &account).await, keys);
 }
 
-/// A JSON client of one server.
-struct Http {
-    base: String,
-    client: reqwest::Client,
-}
-
-impl Http {
-    fn new(t: &TestServer) -> Self {
-        Self {
-            base: t.server().http_url(),
-            client: reqwest::Client::new(),
-        }
-    }
-
-    async fn send(&self, req: reqwest::RequestBuilder, key: &str) -> (StatusCode, Value) {
-        let resp = req.bearer_auth(key).send().await.expect("request is sent");
-        let status = resp.status();
-        let text = resp.text().await.expect("body is read");
-        let value = serde_json::from_str(&text)
-            .unwrap_or_else(|e| panic!("body of a {status} response is not JSON ({e}): {text}"));
-        (status, value)
-    }
-
-    async fn get(&self, path: &str, key: &str) -> (StatusCode, Value) {
-        self.send(self.client.get(format!("{}{path}", self.base)), key)
-            .await
-    }
-
-    async fn post(&self, path: &str, key: &str, body: Option<Value>) -> (StatusCode, Value) {
-        let req = self.client.post(format!("{}{path}", self.base));
-        let req = match body {
-            Some(b) => req.json(&b),
-            None => req,
-        };
-        self.send(req, key).await
-    }
-}
-
 /// Asserts success and returns the body.
 fn ok(got: (StatusCode, Value)) -> Value {
     assert_eq!(got.0, StatusCode::OK, "{}", got.1);
     got.1
-}
-
-fn s(v: &Value) -> String {
-    v.as_str()
-        .unwrap_or_else(|| panic!("not a string: {v}"))
-        .to_owned()
 }
 
 fn assert_error(got: &(StatusCode, Value), status: u16, code: &str) {
@@ -323,17 +279,17 @@ async fn http_rotation_and_revocation_take_effect_at_once_and_survive_a_restart(
     let created = ok(h
         .post(
             "/v1/admin/accounts",
-            &admin,
-            Some(json!({"name": "bob", "budget": 100})),
+            Some(&admin),
+            &json!({"name": "bob", "budget": 100}),
         )
         .await);
     let account = s(&created["account"]["account_id"]);
     let (old_key, old_id) = (s(&created["api_key"]), s(&created["key_id"]));
     let keys_path = format!("/v1/admin/accounts/{account}/keys");
-    assert!(h.get("/v1/usage", &old_key).await.0.is_success());
+    assert!(h.get("/v1/usage", Some(&old_key)).await.0.is_success());
 
     let rotated = ok(h
-        .post(&format!("{keys_path}/{old_id}/rotate"), &admin, None)
+        .post_empty(&format!("{keys_path}/{old_id}/rotate"), Some(&admin))
         .await);
     let new_key = s(&rotated["api_key"]);
     let new_id = s(&rotated["key"]["key_id"]);
@@ -341,26 +297,30 @@ async fn http_rotation_and_revocation_take_effect_at_once_and_survive_a_restart(
     assert!(rotated["revoked"]["revoked_at_ms"].is_i64());
     assert!(rotated["key"]["revoked_at_ms"].is_null());
 
-    let refused = h.get("/v1/usage", &old_key).await;
+    let refused = h.get("/v1/usage", Some(&old_key)).await;
     assert_error(&refused, 401, "unauthenticated");
     assert!(s(&refused.1["error"]["message"]).contains("revoked"));
-    assert!(h.get("/v1/usage", &new_key).await.0.is_success());
+    assert!(h.get("/v1/usage", Some(&new_key)).await.0.is_success());
 
     // Create, then revoke (idempotent), a labelled key.
     let ci = ok(h
-        .post(&keys_path, &admin, Some(json!({"label": "ci"})))
+        .post(&keys_path, Some(&admin), &json!({"label": "ci"}))
         .await);
     let (ci_key, ci_id) = (s(&ci["api_key"]), s(&ci["key"]["key_id"]));
     assert_eq!(ci["key"]["label"], "ci");
-    assert!(h.get("/v1/usage", &ci_key).await.0.is_success());
+    assert!(h.get("/v1/usage", Some(&ci_key)).await.0.is_success());
     let revoke = format!("{keys_path}/{ci_id}/revoke");
-    let first = ok(h.post(&revoke, &admin, None).await);
-    let again = ok(h.post(&revoke, &admin, None).await);
+    let first = ok(h.post_empty(&revoke, Some(&admin)).await);
+    let again = ok(h.post_empty(&revoke, Some(&admin)).await);
     assert!(first["revoked_at_ms"].is_i64());
     assert_eq!(first, again);
-    assert_error(&h.get("/v1/usage", &ci_key).await, 401, "unauthenticated");
+    assert_error(
+        &h.get("/v1/usage", Some(&ci_key)).await,
+        401,
+        "unauthenticated",
+    );
 
-    let listed = ok(h.get(&keys_path, &admin).await);
+    let listed = ok(h.get(&keys_path, Some(&admin)).await);
     let keys = listed["keys"].as_array().unwrap().clone();
     let view: Vec<(String, bool)> = keys
         .iter()
@@ -386,44 +346,53 @@ async fn http_rotation_and_revocation_take_effect_at_once_and_survive_a_restart(
     // Errors: an account key is refused (403), unknown accounts and keys are 404, a revoked
     // key cannot be rotated (400), a malformed body is 400.
     for got in [
-        h.get(&keys_path, &new_key).await,
-        h.post(&keys_path, &new_key, Some(json!({}))).await,
-        h.post(&format!("{keys_path}/{new_id}/revoke"), &new_key, None)
+        h.get(&keys_path, Some(&new_key)).await,
+        h.post(&keys_path, Some(&new_key), &json!({})).await,
+        h.post_empty(&format!("{keys_path}/{new_id}/revoke"), Some(&new_key))
             .await,
-        h.post(&format!("{keys_path}/{new_id}/rotate"), &new_key, None)
+        h.post_empty(&format!("{keys_path}/{new_id}/rotate"), Some(&new_key))
             .await,
     ] {
         assert_error(&got, 403, "permission_denied");
     }
     assert_error(
-        &h.get("/v1/admin/accounts/acc_nobody/keys", &admin).await,
-        404,
-        "not_found",
-    );
-    assert_error(
-        &h.post(&format!("{keys_path}/key_nothing/revoke"), &admin, None)
+        &h.get("/v1/admin/accounts/acc_nobody/keys", Some(&admin))
             .await,
         404,
         "not_found",
     );
     assert_error(
-        &h.post(&format!("{keys_path}/{old_id}/rotate"), &admin, None)
+        &h.post_empty(&format!("{keys_path}/key_nothing/revoke"), Some(&admin))
+            .await,
+        404,
+        "not_found",
+    );
+    assert_error(
+        &h.post_empty(&format!("{keys_path}/{old_id}/rotate"), Some(&admin))
             .await,
         400,
         "invalid_argument",
     );
     let bad = h
-        .post(&keys_path, &admin, Some(json!({"name": "typo"})))
+        .post(&keys_path, Some(&admin), &json!({"name": "typo"}))
         .await;
     assert_eq!(bad.0, StatusCode::BAD_REQUEST, "{}", bad.1);
-    assert!(h.get("/v1/usage", &new_key).await.0.is_success());
+    assert!(h.get("/v1/usage", Some(&new_key)).await.0.is_success());
 
     t.restart().await;
     let h = Http::new(&t);
-    assert!(h.get("/v1/usage", &new_key).await.0.is_success());
-    assert_error(&h.get("/v1/usage", &old_key).await, 401, "unauthenticated");
-    assert_error(&h.get("/v1/usage", &ci_key).await, 401, "unauthenticated");
-    let listed_again = ok(h.get(&keys_path, &admin).await);
+    assert!(h.get("/v1/usage", Some(&new_key)).await.0.is_success());
+    assert_error(
+        &h.get("/v1/usage", Some(&old_key)).await,
+        401,
+        "unauthenticated",
+    );
+    assert_error(
+        &h.get("/v1/usage", Some(&ci_key)).await,
+        401,
+        "unauthenticated",
+    );
+    let listed_again = ok(h.get(&keys_path, Some(&admin)).await);
     assert_eq!(listed_again["keys"], json!(keys));
 }
 

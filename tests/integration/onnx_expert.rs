@@ -15,7 +15,6 @@ use serde_json::Value;
 use stagger_core::{
     Action, Expert, ExpertPolicy, OnnxError, OnnxExpert, Space, evaluate, registry, rollout,
 };
-use stagger_proto::v1 as pb;
 use stagger_server::ServerConfig;
 use stagger_server::config::{DeclaredExpert, ExpertSource};
 
@@ -223,13 +222,7 @@ async fn a_declared_onnx_expert_serves_and_charges_like_a_built_in_one() {
     assert_eq!(got.charged, 100);
     // It runs in the server, so it demonstrates too: one full episode of 500 states.
     let mut stream = c
-        .demonstrate(pb::DemonstrateRequest {
-            run_id: run.clone(),
-            idempotency_key: "o-d".into(),
-            episodes: 1,
-            seed: 3,
-            ..Default::default()
-        })
+        .demonstrate(crate::harness::demo_request(&run, "o-d", 1, 3))
         .await
         .unwrap()
         .into_inner();

@@ -217,13 +217,7 @@ async fn a_key_in_flight_on_one_replica_is_aborted_on_another() {
     let run = open_run(&mut a).await;
     let demo = |run: String, mut c: Client| async move {
         let mut stream = c
-            .demonstrate(pb::DemonstrateRequest {
-                run_id: run,
-                idempotency_key: "k".into(),
-                episodes: 200,
-                seed: 5,
-                mode: pb::DemonstrationMode::Full as i32,
-            })
+            .demonstrate(crate::harness::demo_request(&run, "k", 200, 5))
             .await?
             .into_inner();
         let mut n = 0u64;

@@ -9,6 +9,8 @@ use std::path::Path;
 
 use rand::SeedableRng;
 use rand::rngs::StdRng;
+use reqwest::StatusCode;
+use serde_json::{Value, json};
 use stagger_core::{ExpertPolicy, registry, rollout};
 use stagger_proto::v1 as pb;
 use stagger_proto::v1::admin_client::AdminClient;
@@ -152,6 +154,17 @@ impl TestServer {
 /// States as protobuf messages.
 pub fn pb_states(states: &[Vec<f32>]) -> Vec<pb::State> {
     stagger_proto::convert::states(states)
+}
+
+/// A request for `episodes` full demonstrations rolled out from `seed` in run `run`.
+pub fn demo_request(run: &str, key: &str, episodes: u32, seed: u64) -> pb::DemonstrateRequest {
+    pb::DemonstrateRequest {
+        run_id: run.into(),
+        idempotency_key: key.into(),
+        episodes,
+        seed,
+        mode: pb::DemonstrationMode::Full as i32,
+    }
 }
 
 /// One unary annotate request.
@@ -413,4 +426,141 @@ impl JsonAnswer for reqwest::RequestBuilder {
             .await
             .expect("a JSON answer")
     }
+}
+
+/// A JSON client of one server's HTTP API, for tests that check statuses and bodies.
+pub struct Http {
+    /// `http://127.0.0.1:PORT`.
+    pub base: String,
+    /// The client (for requests the helpers do not make).
+    pub client: reqwest::Client,
+}
+
+impl Http {
+    /// A client of `t`'s HTTP listener.
+    pub fn new(t: &TestServer) -> Self {
+        Self {
+            base: t.server().http_url(),
+            client: reqwest::Client::new(),
+        }
+    }
+
+    /// Sends `req` with `key` as its bearer token (none with `None`); the status and the body,
+    /// which must be JSON.
+    pub async fn send(
+        &self,
+        req: reqwest::RequestBuilder,
+        key: Option<&str>,
+    ) -> (StatusCode, Value) {
+        let req = match key {
+            Some(k) => req.bearer_auth(k),
+            None => req,
+        };
+        let resp = req.send().await.expect("request is sent");
+        let status = resp.status();
+        let text = resp.text().await.expect("body is read");
+        let value = serde_json::from_str(&text)
+            .unwrap_or_else(|e| panic!("body of a {status} response is not JSON ({e}): {text}"));
+        (status, value)
+    }
+
+    /// GET `path`.
+    pub async fn get(&self, path: &str, key: Option<&str>) -> (StatusCode, Value) {
+        self.send(self.client.get(format!("{}{path}", self.base)), key)
+            .await
+    }
+
+    /// POST `body` as JSON to `path`.
+    pub async fn post(&self, path: &str, key: Option<&str>, body: &Value) -> (StatusCode, Value) {
+        self.send(
+            self.client.post(format!("{}{path}", self.base)).json(body),
+            key,
+        )
+        .await
+    }
+
+    /// POST without a body (the actions on a key: revoke, rotate).
+    pub async fn post_empty(&self, path: &str, key: Option<&str>) -> (StatusCode, Value) {
+        self.send(self.client.post(format!("{}{path}", self.base)), key)
+            .await
+    }
+
+    /// POST of a raw body with a JSON content type.
+    pub async fn post_raw(
+        &self,
+        path: &str,
+        key: Option<&str>,
+        body: String,
+    ) -> (StatusCode, Value) {
+        self.send(
+            self.client
+                .post(format!("{}{path}", self.base))
+                .header("content-type", "application/json")
+                .body(body),
+            key,
+        )
+        .await
+    }
+
+    /// GET `path` without a key, which must answer 200; its body as text.
+    pub async fn text(&self, path: &str) -> String {
+        let resp = self
+            .client
+            .get(format!("{}{path}", self.base))
+            .send()
+            .await
+            .expect("request is sent");
+        assert_eq!(resp.status(), StatusCode::OK, "{path}");
+        resp.text().await.expect("body")
+    }
+
+    /// Asserts success and returns the body.
+    pub async fn ok_get(&self, path: &str, key: &str) -> Value {
+        let (s, v) = self.get(path, Some(key)).await;
+        assert_eq!(s, StatusCode::OK, "GET {path}: {v}");
+        v
+    }
+
+    /// Asserts success and returns the body.
+    pub async fn ok_post(&self, path: &str, key: &str, body: &Value) -> Value {
+        let (s, v) = self.post(path, Some(key), body).await;
+        assert_eq!(s, StatusCode::OK, "POST {path}: {v}");
+        v
+    }
+
+    /// Creates an account with the admin key over HTTP; returns `(account_id, api_key)`.
+    pub async fn account(&self, admin: &str, name: &str, budget: u64) -> (String, String) {
+        let v = self
+            .ok_post(
+                "/v1/admin/accounts",
+                admin,
+                &json!({"name": name, "budget": budget}),
+            )
+            .await;
+        (s(&v["account"]["account_id"]), s(&v["api_key"]))
+    }
+
+    /// Opens a run of `expert` with the spending cap `cap`; its id.
+    pub async fn open(&self, key: &str, expert: &str, cap: Option<u64>) -> String {
+        let v = self
+            .ok_post(
+                "/v1/runs",
+                key,
+                &json!({"expert": expert, "budget_cap": cap, "label": "http test"}),
+            )
+            .await;
+        s(&v["run_id"])
+    }
+
+    /// The usage of run `run`.
+    pub async fn usage(&self, key: &str, run: &str) -> Value {
+        self.ok_get(&format!("/v1/runs/{run}/usage"), key).await
+    }
+}
+
+/// The JSON string `v`; panics on anything else.
+pub fn s(v: &Value) -> String {
+    v.as_str()
+        .unwrap_or_else(|| panic!("not a string: {v}"))
+        .to_owned()
 }
