@@ -10,16 +10,21 @@ core/benches/inference_numpy.py does, with the 1 - t/1000 time feature for Ant a
 applies it; the expert's own time is not counted, only the environment's calls are timed).
 
 Three passes per measurement, each over STEPS steps:
-  plain         env.step and env.reset timed with time.perf_counter and nothing else (the reference);
-  instrumented  the same, with perf_counter timers around the bullet client's stepSimulation (Bullet's
-                own physics, 4 substeps per env step), robot.apply_action, robot.calc_state; the rest
-                of env.step (reward, termination, contacts, numpy) is the step minus those;
-  cProfile      the same loop under cProfile, its own time (tottime) grouped by kind: stepSimulation,
-                the other pybullet C calls (pose and joint getters, contact points, motor commands),
-                numpy, the bullet client's per-call attribute lookup (`BulletClient.__getattr__`,
-                inspect, functools.partial), pybullet_envs' Python, other builtins. cProfile slows
-                Python code more than C, so only its split of the non-physics part is used, scaled
-                to the instrumented pass's figure.
+  plain         env.step and env.reset timed with time.perf_counter, and the bullet client's
+                stepSimulation (Bullet's own physics, 4 substeps per env step) timed inside them: one
+                wrapper call per step, so the total and the physics share come from the same seconds;
+  instrumented  every pybullet call made through the bullet client timed by name (a wrapper on
+                `BulletClient.__getattr__`), steps and resets apart, plus apply_action and calc_state;
+                the wrapper's own cost per call is measured on a cheap call and taken out. Its split
+                of the non-physics time (other pybullet calls against Python) is applied to the plain
+                pass's non-physics time;
+  cProfile      the same loop under cProfile with the same wrapper (cProfile does not see the C calls
+                functools.partial makes, so they are the wrapper's own time), its own time (tottime)
+                outside the pybullet calls grouped by kind: pybullet_envs' Python, numpy, the bullet
+                client's per-call attribute lookup (`BulletClient.__getattr__`, inspect,
+                functools.partial), other builtins. cProfile slows Python code more than C, so only
+                its proportions are used, scaled to the plain pass's Python figure. The policy's own
+                calls are profiled alone and subtracted.
 Then the worker's own per-step (de)serialization in Python (the action's np.frombuffer, the reply's
 struct.pack and tobytes, the frame join), timed on a real observation: the part of the bridge's
 cost that is Python code rather than the pipe and the process wake-up.
@@ -29,9 +34,11 @@ The bridge's whole cost per step (bridged minus raw, side by side) is `cargo ben
 Run: .venv/bin/python core/benches/step_profile.py [--steps N] [--envs Hopper,Ant] [--actions
 zero,expert] [--repeat R] (defaults 5000 steps, both envs, zero and expert, 2 repeats, run
 alternately). Prints, per measurement, one block: steps/s of the plain pass, then microseconds per
-step and share of the instrumented step for physics, apply_action, calc_state, rest of step, reset
-(amortised), then the cProfile split of the non-physics part; at the end the worker's serialization
-cost per step, and a JSON line per measurement (for tables).
+step and share of the step (step + amortised reset) for physics, the other pybullet calls, Python +
+numpy and the reset; the instrumented pass's own figures (calls and time per pybullet function); the
+cProfile split of the Python part. At the end the worker's serialization cost per step, and one JSON
+line per measurement (the raw figures, for tables). The shares are stable to about 1 point between
+runs; the absolute figures move with the machine's load.
 """
 
 import argparse
@@ -177,10 +184,16 @@ def measure(short, actions, steps, seed, ns, rep):
     env = ns["Bullet"](env_id, {})
     policy = make_policy(actions, env, os.path.join(CORE, "experts", expert_file), tf, seed)
     run(env, policy, 300, seed + 99_000)  # warm-up
-    # Plain pass.
+    # Plain pass: only stepSimulation timed (one wrapper call per step), so that the physics share
+    # and the total come from the same seconds.
+    client = env.env._p
+    physics = Timer(client.stepSimulation)
+    client.stepSimulation = physics
     step_s, reset_s, resets = run(env, policy, steps, seed)
+    del client.stepSimulation
     plain = {"steps_per_s": steps / (step_s + reset_s), "step_us": 1e6 * step_s / steps,
-             "reset_us_per_step": 1e6 * reset_s / steps, "resets": resets}
+             "reset_us_per_step": 1e6 * reset_s / steps, "resets": resets,
+             "physics_us": 1e6 * physics.total / steps}
     # Instrumented pass: every pybullet call made through the bullet client (stepSimulation and the
     # rest) timed by name, during steps and during resets apart, plus apply_action and calc_state.
     from pybullet_utils import bullet_client
@@ -222,6 +235,22 @@ def measure(short, actions, steps, seed, ns, rep):
         inst["reset_c"] = 1e6 * sum(v for (ph, n), v in c_time.items() if ph == "reset") / steps
         inst["c_calls_per_step"] = {n: c / steps for (ph, n), c in sorted(c_calls.items()) if ph == "step"}
         inst["c_us_per_step"] = {n: 1e6 * v / steps for (ph, n), v in sorted(c_time.items(), key=lambda kv: -kv[1]) if ph == "step"}
+        # The wrapper's own cost per call, from a cheap pybullet call timed with and without it.
+        n_calls = sum(c for (ph, n), c in c_calls.items() if ph == "step")
+        probe = client.getNumBodies
+        t0 = perf()
+        for _ in range(20_000):
+            client.getNumBodies()
+        wrapped = perf() - t0
+        bullet_client.BulletClient.__getattr__ = orig_getattr
+        t0 = perf()
+        for _ in range(20_000):
+            client.getNumBodies()
+        bare = perf() - t0
+        bullet_client.BulletClient.__getattr__ = timed_getattr
+        inst["wrapper_us_per_call"] = 1e6 * (wrapped - bare) / 20_000
+        inst["wrapper_us"] = inst["wrapper_us_per_call"] * n_calls / steps
+        inst["python"] = inst["step"] - inst["physics"] - inst["other_c"] - inst["wrapper_us"]
         # The cProfile pass runs with the same wrapper, so that the pybullet C calls (which cProfile
         # does not see when functools.partial makes them) are the wrapper's own time.
         prof = cProfile.Profile()
@@ -236,10 +265,8 @@ def measure(short, actions, steps, seed, ns, rep):
     split = {}
     for key, (cc, nc, tt, ct, callers) in st.stats.items():
         split[category(key)] = split.get(category(key), 0.0) + tt
-    env_keys = [k for k in st.stats if k[2] in ("step", "reset") and (k[0] == WORKER)]
-    env_cum = sum(st.stats[k][3] for k in env_keys)
-    # The policy's numpy (expert/random) is outside env.step: subtract it using the caller tree is
-    # heavy, so measure the policy alone and subtract its numpy time.
+    # The policy's own calls (numpy for the expert and random actions) are outside env.step: profile
+    # the policy alone and subtract them.
     pol = cProfile.Profile()
     obs = env.reset(seed)
     pol.enable()
@@ -256,7 +283,6 @@ def measure(short, actions, steps, seed, ns, rep):
     return {"env": env_id, "actions": actions, "rep": rep, "steps": steps, "plain": plain,
             "instrumented": inst,
             "cprofile_us_per_step": {k: 1e6 * v / steps for k, v in sorted(split.items(), key=lambda kv: -kv[1])},
-            "cprofile_env_cum_us_per_step": 1e6 * env_cum / steps,
             "cprofile_total_us_per_step": 1e6 * prof_total / steps}
 
 
@@ -285,18 +311,24 @@ def report(m):
     print(f"\n{m['env']}, {m['actions']} actions, run {m['rep']}: {m['steps']} steps, "
           f"{p['resets']} resets; plain {p['steps_per_s']:.0f} steps/s "
           f"({p['step_us']:.1f} us step + {p['reset_us_per_step']:.1f} us reset, per step)")
-    # Shares of the plain pass's time (step + amortised reset); the Python part is the plain step
-    # minus the C calls timed in the instrumented pass (the wrappers' own cost is not in it).
+    # Shares of the plain pass's time (step + amortised reset). Physics is timed in that pass; the
+    # rest of its step is split between the other pybullet calls and Python in the proportion the
+    # instrumented pass measured (its wrappers' own cost taken out).
     total = p["step_us"] + p["reset_us_per_step"]
-    python = p["step_us"] - i["physics"] - i["other_c"]
-    rows = [("physics (stepSimulation)", i["physics"]),
-            ("other pybullet calls", i["other_c"]),
+    rest = p["step_us"] - p["physics_us"]
+    frac_c = i["other_c"] / (i["other_c"] + i["python"])
+    other_c, python = rest * frac_c, rest * (1 - frac_c)
+    rows = [("physics (stepSimulation)", p["physics_us"]),
+            ("other pybullet calls", other_c),
             ("Python + numpy", python),
             ("reset, amortised", p["reset_us_per_step"])]
     for k, v in rows:
         print(f"  {k:<26} {v:8.1f} us  {100 * v / total:5.1f} %")
-    print(f"  {'total':<26} {total:8.1f} us   (instrumented pass: step {i['step']:.1f} us, "
-          f"apply_action {i['apply_action']:.1f}, calc_state {i['calc_state']:.1f} inclusive)")
+    print(f"  {'total':<26} {total:8.1f} us")
+    print(f"  instrumented pass: step {i['step']:.1f} us = physics {i['physics']:.1f} + other pybullet "
+          f"calls {i['other_c']:.1f} + Python {i['python']:.1f} + wrappers {i['wrapper_us']:.1f} "
+          f"({i['wrapper_us_per_call']:.2f} us per call); apply_action {i['apply_action']:.1f}, "
+          f"calc_state {i['calc_state']:.1f} inclusive")
     calls = ", ".join(f"{n} {c:.0f}" for n, c in i["c_calls_per_step"].items())
     top = ", ".join(f"{n} {v:.1f}" for n, v in list(i["c_us_per_step"].items())[:6])
     print(f"  pybullet calls per step: {calls}")

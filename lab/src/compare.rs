@@ -1,7 +1,8 @@
 //! Several algorithms, or several variants of one (Warm-Stagger with 200, 800 and 3200 offline
 //! labels, WSD (1/2), (1/4), (1/8)), over several seeds on one environment: every run in its own
-//! directory, then the pooled curves, the plot with 80% bootstrap bands over seeds, and the summary
-//! table, each variant under its own name.
+//! directory, then the pooled curves, the plot with 80% bootstrap bands over seeds, the summary
+//! table, each variant under its own name, and the paired statistics of every variant against the
+//! first (`paired.txt`, and `paired` in `summary.json`).
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -17,7 +18,7 @@ use stagger_learner::progress::Progress;
 use stagger_learner::resources::{Meter, RunCost};
 
 use crate::outputs::{self, files};
-use crate::report::{self, BandOptions, CurvePoint, SummaryRow};
+use crate::report::{self, BandOptions, CurvePoint, PairedRow, SummaryRow};
 
 /// A comparison: every variant is a whole run configuration (its seed replaced), named in the
 /// table, the plot and the run directories by its [`RunConfig::display_name`].
@@ -85,6 +86,10 @@ pub struct CompareResult {
     pub rows: Vec<SummaryRow>,
     /// The table as printed.
     pub table: String,
+    /// Every variant against the first over the seeds both ran, with 95 % intervals.
+    pub paired: Vec<PairedRow>,
+    /// Those as printed.
+    pub paired_table: String,
     /// All curve points.
     pub curve: Vec<CurvePoint>,
     /// The plot's path.
@@ -216,6 +221,9 @@ pub fn compare_observed(
     let rows = report::summarize_curves(&curve, &BandOptions::default(), expert_return)
         .map_err(|e| err(&csv, e))?;
     let table = report::summary_table(&rows);
+    let paired = report::paired_rows(&curve, expert_return, BandOptions::default().seed)
+        .map_err(|e| err(&csv, e))?;
+    let paired_table = report::paired_table(&paired);
     let plot = out.join(files::PLOT);
     let first = &config.variants[0];
     let title = format!(
@@ -234,6 +242,7 @@ pub fn compare_observed(
     #[derive(Serialize)]
     struct Summary<'a> {
         rows: &'a [SummaryRow],
+        paired: &'a [PairedRow],
         runs: &'a [RunSummary],
         expert_return: Option<f64>,
     }
@@ -241,6 +250,7 @@ pub fn compare_observed(
         &out.join(files::SUMMARY),
         &Summary {
             rows: &rows,
+            paired: &paired,
             runs: &runs,
             expert_return,
         },
@@ -249,10 +259,19 @@ pub fn compare_observed(
         path: out.join("table.txt").display().to_string(),
         message: e.to_string(),
     })?;
+    if !paired.is_empty() {
+        let path = out.join(files::PAIRED);
+        std::fs::write(&path, &paired_table).map_err(|e| LearnerError::Output {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+    }
     Ok(CompareResult {
         runs,
         rows,
         table,
+        paired,
+        paired_table,
         curve,
         plot,
         expert_return,
@@ -332,6 +351,24 @@ mod tests {
         assert_eq!(one.rows.len(), 2);
         assert_eq!(one.runs.len(), 4);
         assert!(one.table.contains("bc-sampled") && one.table.contains("warm-stagger"));
+        // Warm-Stagger against bc-sampled, paired over the two seeds, whatever the worker count.
+        assert_eq!(one.paired, two.paired);
+        assert_eq!(one.paired.len(), 1);
+        let p = &one.paired[0];
+        assert_eq!(
+            (p.algo.as_str(), p.reference.as_str()),
+            ("warm-stagger", "bc-sampled")
+        );
+        assert_eq!(p.auc.pairs, 2);
+        assert!(
+            p.auc.lo <= p.auc.mean && p.auc.mean <= p.auc.hi,
+            "{:?}",
+            p.auc
+        );
+        assert_eq!(
+            std::fs::read_to_string(a.path().join("paired.txt")).unwrap(),
+            one.paired_table
+        );
         for f in [
             "config.json",
             "curve.csv",

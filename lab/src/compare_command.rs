@@ -43,6 +43,13 @@ pub fn run_compare(args: CompareArgs) -> Result<()> {
         || -> Result<Box<dyn Annotator>, LearnerError> { Ok(Box::new(endpoint.connect()?)) };
     let result = compare(&config, &connect, args.jobs, &out, &where_, &make)?;
     println!("{}", result.table);
+    if !result.paired.is_empty() {
+        println!(
+            "paired over seeds, each variant minus {} (95 % intervals):\n{}",
+            config.variants[0].display_name(),
+            result.paired_table
+        );
+    }
     println!(
         "every run's spending equals the server's ledger; curves, plot and models in {} (plot: {})",
         out.display(),

@@ -23,6 +23,8 @@ pub mod files {
     pub const CURVE_JSONL: &str = "curve.jsonl";
     /// Summary.
     pub const SUMMARY: &str = "summary.json";
+    /// A comparison's paired statistics: every variant against the first, as text.
+    pub const PAIRED: &str = "paired.txt";
     /// Final policy.
     pub const MODEL: &str = "model.safetensors";
     /// Plot of return vs cost.

@@ -7,6 +7,7 @@
 //! - `plot`: the papers' figure (return vs cumulative cost, bands, expert line) as PNG or SVG.
 //! - `font`: the embedded DejaVu Sans font plotters needs to draw text on machines without fonts.
 //! - `summary`: [`SummaryRow`] and the aligned terminal table.
+//! - `paired`: every variant against the reference over paired seeds, with 95 % intervals.
 //! - `error`: [`ReportError`].
 
 mod band;
@@ -15,6 +16,7 @@ mod curve;
 mod error;
 mod font;
 mod jsonl;
+mod paired;
 mod plot;
 mod summary;
 #[cfg(test)]
@@ -26,6 +28,10 @@ pub use curve::validate_point;
 pub use error::ReportError;
 pub(crate) use font::{FAMILY, ensure_font};
 pub use jsonl::{read_curve_jsonl, write_curve_jsonl};
+pub use paired::{
+    PAIRED_LEVEL, PAIRED_RESAMPLES, PairedDifference, PairedReach, PairedRow, REACH_FRACTIONS,
+    paired_rows, paired_table,
+};
 pub use plot::{PlotOptions, X_LABEL, Y_LABEL, plot_curves, plot_curves_with};
 pub use stagger_learner::curve::CurvePoint;
 pub use summary::{
