@@ -237,7 +237,6 @@ def measure(short, actions, steps, seed, ns, rep):
         inst["c_us_per_step"] = {n: 1e6 * v / steps for (ph, n), v in sorted(c_time.items(), key=lambda kv: -kv[1]) if ph == "step"}
         # The wrapper's own cost per call, from a cheap pybullet call timed with and without it.
         n_calls = sum(c for (ph, n), c in c_calls.items() if ph == "step")
-        probe = client.getNumBodies
         t0 = perf()
         for _ in range(20_000):
             client.getNumBodies()
