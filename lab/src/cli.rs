@@ -219,7 +219,9 @@ pub struct Common {
     #[arg(long, default_value_t = 5)]
     pub ensemble: usize,
     /// bootstrap-dagger, mftpl: label one state every this many steps (default H/50: 50 labels per
-    /// full rollout).
+    /// full rollout); dagger, logloss-dagger: the same from an offset drawn per rollout (default:
+    /// every visited state). With --dagger-initial-demos 0 this is DAgger as the Bootstrap-DAgger
+    /// paper's code runs it (K = 20 on the PyBullet tasks).
     #[arg(long)]
     pub label_every: Option<usize>,
     /// mftpl: mean size m of each member's Poisson(m) perturbation set.
@@ -301,6 +303,7 @@ impl Common {
         c.dagger.schedule = self.dagger_schedule;
         c.dagger.initial_demos = self.dagger_initial_demos;
         c.dagger.rollouts = self.dagger_rollouts;
+        c.dagger.label_every = self.label_every;
         c.selection = self.select;
         c.holdout = self.holdout;
         c.stagger_output = self.stagger_output;
@@ -508,6 +511,23 @@ mod tests {
         let c = a.common.config(a.algo, 0).unwrap();
         assert_eq!(c.algo, Algo::BootstrapDagger);
         assert_eq!((c.ensemble.members, c.ensemble.label_every), (25, Some(20)));
+        // DAgger as the Bootstrap-DAgger code runs it: cold, one state every 20 steps.
+        let a = run_args(&[
+            "--algo",
+            "dagger",
+            "--dagger-initial-demos",
+            "0",
+            "--label-every",
+            "20",
+        ]);
+        let d = a.common.config(a.algo, 0).unwrap();
+        assert_eq!(
+            (d.dagger.initial_demos, d.dagger.label_every),
+            (0, Some(20))
+        );
+        let zero = run_args(&["--algo", "dagger", "--label-every", "0"]);
+        let e = zero.common.config(zero.algo, 0).unwrap_err().to_string();
+        assert!(e.contains("--label-every"), "{e}");
         assert_eq!(c.learner.hidden, Some(vec![8]));
         let class = stagger_learner::experiment::policy_class(&c).unwrap();
         match class {

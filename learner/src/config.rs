@@ -297,6 +297,12 @@ pub struct DaggerConfig {
     pub initial_demos: u32,
     /// Rollouts per round, labelled together before the refit (the `m` of Algorithm 1; default 1).
     pub rollouts: u32,
+    /// Label one state the learner acted in every this many steps of a rollout, from an offset
+    /// drawn per rollout, as the Bootstrap-DAgger paper's code runs DAgger (20 on the PyBullet
+    /// tasks, with no offline round and no mixing). `None` (the default): every visited state,
+    /// Algorithm 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub label_every: Option<usize>,
 }
 
 impl Default for DaggerConfig {
@@ -305,6 +311,7 @@ impl Default for DaggerConfig {
             schedule: BetaSchedule::None,
             initial_demos: 1,
             rollouts: 1,
+            label_every: None,
         }
     }
 }
@@ -630,6 +637,11 @@ impl RunConfig {
             if !(self.holdout > 0.0 && self.holdout < 1.0) {
                 return bad("--holdout must be strictly between 0 and 1");
             }
+        }
+        if matches!(self.algo, Algo::Dagger | Algo::LoglossDagger)
+            && self.dagger.label_every == Some(0)
+        {
+            return bad("--label-every must be at least 1 step");
         }
         if self.algo.is_ensemble() {
             if self.ensemble.members == 0 {

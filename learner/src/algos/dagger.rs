@@ -4,7 +4,9 @@
 //!
 //! A step where the expert acts needs its label at once, so that state is bought then (one
 //! interactive annotation); the other visited states are bought together when the rollout ends. Each
-//! visited state is paid exactly once.
+//! visited state is paid exactly once. With `label_every = K` only one state the learner acted in
+//! every K steps is bought, from an offset drawn per rollout, as the Bootstrap-DAgger paper's code
+//! runs DAgger (with no offline round and no mixing: `initial_demos = 0`, the default schedule).
 
 use rand::Rng;
 use stagger_core::AnnotationKind;
@@ -46,7 +48,7 @@ pub fn run(s: &mut Session<'_>, cfg: &DaggerConfig) -> Result<(), LearnerError> 
             if s.stopped() {
                 break;
             }
-            new += mixture_rollout(s, beta)?;
+            new += mixture_rollout(s, beta, cfg.label_every)?;
         }
         if new > 0 {
             s.learn(new)?;
@@ -56,8 +58,17 @@ pub fn run(s: &mut Session<'_>, cfg: &DaggerConfig) -> Result<(), LearnerError> 
     Ok(())
 }
 
-/// One rollout of the mixture, every visited state labelled; returns how many states were bought.
-fn mixture_rollout(s: &mut Session<'_>, beta: f64) -> Result<u64, LearnerError> {
+/// One rollout of the mixture, every visited state labelled (or, with `every = Some(K)`, one of the
+/// learner's states every K steps from an offset drawn now); returns how many states were bought.
+fn mixture_rollout(
+    s: &mut Session<'_>,
+    beta: f64,
+    every: Option<usize>,
+) -> Result<u64, LearnerError> {
+    let (every, offset) = match every {
+        Some(k) if k > 1 => (k, s.rng().random_range(0..k)),
+        _ => (1, 0),
+    };
     labelled_rollout(
         s,
         |s, t, obs| {
@@ -67,7 +78,7 @@ fn mixture_rollout(s: &mut Session<'_>, beta: f64) -> Result<u64, LearnerError> 
                 Actor::Learner(s.policy_act(t, obs))
             }
         },
-        |_| true,
+        |t| t % every == offset,
     )
 }
 
@@ -154,6 +165,7 @@ mod tests {
             initial_demos: 2,
             schedule: BetaSchedule::Exponential { p: 0.5 },
             rollouts: 3,
+            label_every: None,
         };
         let mut ann = testkit::annotator(UNIT, 1_000);
         let out = testkit::run_with(&mut ann, 50, 4, |s| super::run(s, &cfg)).unwrap();
@@ -167,5 +179,41 @@ mod tests {
             .unwrap();
         assert_eq!(first_interactive, 2 * H);
         assert!(out.tally.matches(&ann.usage().unwrap()));
+    }
+
+    #[test]
+    fn the_bootstrap_dagger_codes_dagger_labels_one_state_every_k_steps_cold() {
+        // No offline round, no mixing, one state every 3 steps from an offset per rollout.
+        let cfg = DaggerConfig {
+            initial_demos: 0,
+            label_every: Some(3),
+            ..DaggerConfig::default()
+        };
+        let mut ann = testkit::annotator(UNIT, 1_000);
+        let out = testkit::run_with(&mut ann, 40, 3, |s| super::run(s, &cfg)).unwrap();
+        assert_eq!((out.tally.offline, out.tally.interactive), (0, 40));
+        assert!(out.tally.matches(&ann.usage().unwrap()));
+        let per = steps_per_episode(&out.data);
+        let mut offsets = std::collections::BTreeSet::new();
+        for ts in per.values() {
+            assert!(ts[0] < 3, "{ts:?}");
+            assert!(ts.windows(2).all(|w| w[1] == w[0] + 3), "{ts:?}");
+            offsets.insert(ts[0]);
+        }
+        assert!(offsets.len() > 1, "one offset per rollout: {offsets:?}");
+        // The learner acted at every step: each rollout's labels are bought together at its end.
+        assert_eq!(ann.requests(), learner_rollout_requests(&out.data));
+        // Every state, as before, when K is 1 or unset: the same run, draw for draw.
+        let dense = |every| {
+            let cfg = DaggerConfig {
+                label_every: every,
+                ..DaggerConfig::default()
+            };
+            let mut ann = testkit::annotator(UNIT, 1_000);
+            testkit::run_with(&mut ann, 2 * H as u64, 4, |s| super::run(s, &cfg))
+                .unwrap()
+                .data
+        };
+        assert_eq!(dense(None), dense(Some(1)));
     }
 }
