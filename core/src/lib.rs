@@ -22,6 +22,7 @@
 //!   experts were trained with; [`determinism`]: the shared determinism check.
 //! - [`sb2`]: trained MLP experts in the `sb2-mlp-actor/v1` safetensors format ([`MlpExpert`]).
 //! - `onnx` (feature `onnx`): experts in ONNX files run by tract (`OnnxExpert`).
+//! - [`recoverability`]: the expert's recoverability `mu` estimated by Monte Carlo on its own states.
 //! - [`registry`]: the built-in environments and experts by name.
 //! - [`seed`]: SplitMix64 seed derivation (evaluation episodes, demonstrations, learner streams).
 
@@ -39,6 +40,7 @@ pub mod mlp;
 pub mod onnx;
 pub mod policy;
 pub mod policy_class;
+pub mod recoverability;
 pub mod registry;
 pub mod rollout;
 pub mod sb2;

@@ -55,6 +55,34 @@ pub enum Command {
     /// server (embedded by default, at offline 1 and interactive 2 credits per state): data,
     /// figures and a report.md per study in --out, and the claims each checked.
     Experiments(ExperimentsArgs),
+    /// Estimates an expert's recoverability mu (the return one wrong step costs when the expert
+    /// acts before and after it) by Monte Carlo on the expert's own states, in process with the
+    /// built-in environments and experts; prints the largest and the 95th-percentile gap with 95 %
+    /// bootstrap intervals (--json: the whole estimate).
+    Recoverability(RecoverabilityArgs),
+}
+
+#[allow(missing_docs)]
+#[derive(Args)]
+pub struct RecoverabilityArgs {
+    /// Environment.
+    #[arg(long, value_parser = parse_env_name)]
+    pub env: String,
+    /// Expert (default: the environment's own, the expert of the same name).
+    #[arg(long)]
+    pub expert: Option<String>,
+    /// States sampled from the expert's episodes (one per episode).
+    #[arg(long, default_value_t = 200)]
+    pub states: usize,
+    /// Deviations tried per state in a box action space (a discrete one tries every other action).
+    #[arg(long, default_value_t = 8)]
+    pub box_actions: usize,
+    /// Seed of the episodes, steps, deviations and bootstrap.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Print the whole estimate (every state's gap) as JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[allow(missing_docs)]

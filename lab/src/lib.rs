@@ -14,6 +14,7 @@
 //! - `run_command`: the `run` command, fresh or resumed, into a run directory.
 //! - `compare_command`: the `compare` command.
 //! - `experiments_command`: the `experiments` command.
+//! - [`recoverability_command`]: the `recoverability` command (an expert's `mu`, in process).
 //! - [`interrupt`]: what a run does on SIGINT (says how to resume, exits with status 130).
 //! - [`bars`]: one progress bar per run of a command that runs several at once.
 //!
@@ -32,6 +33,7 @@ pub mod experiments_command;
 pub mod export;
 pub mod interrupt;
 pub mod outputs;
+pub mod recoverability_command;
 pub mod report;
 pub mod resume;
 #[cfg(feature = "embedded")]

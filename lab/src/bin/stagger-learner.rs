@@ -1,11 +1,13 @@
 //! The learner's command line: `run` one algorithm or `compare` several over seeds, against a
-//! remote annotation server (`--server`, `--api-key`) or an embedded one on loopback.
+//! remote annotation server (`--server`, `--api-key`) or an embedded one on loopback; the
+//! `experiments`; an expert's `recoverability`.
 
 use anyhow::Result;
 use clap::Parser;
 use stagger_lab::cli::{Cli, Command};
 use stagger_lab::compare_command::run_compare;
 use stagger_lab::experiments_command::run_experiments;
+use stagger_lab::recoverability_command::run_recoverability;
 use stagger_lab::run_command::run;
 
 /// Runs the command; an error (a bad option, an unreachable server, a failed run) is printed as a
@@ -43,6 +45,7 @@ fn run_command() -> Result<()> {
         Some(Command::Run(args)) => run(args),
         Some(Command::Compare(args)) => run_compare(args),
         Some(Command::Experiments(args)) => run_experiments(args),
+        Some(Command::Recoverability(args)) => run_recoverability(args),
         None => match Cli::parse_from(["stagger-learner", "compare"]).command {
             Some(Command::Compare(args)) => run_compare(args),
             _ => unreachable!("the compare subcommand parses to Compare"),
