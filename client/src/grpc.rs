@@ -68,7 +68,8 @@ impl GrpcClient {
         Ok(Self::over(&target.url, channels, bearer))
     }
 
-    /// A client over connections already open to the server at `url`.
+    /// A client over connections already open to the server at `url` (at least one: an empty
+    /// list is a bug of the caller and panics).
     pub fn over(url: &str, channels: Vec<Channel>, bearer: Bearer) -> Self {
         assert!(!channels.is_empty(), "a client needs a connection");
         #[cfg(feature = "fault-injection")]
