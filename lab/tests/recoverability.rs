@@ -34,9 +34,15 @@ fn the_estimate_matches_the_known_recoverability_and_is_reproducible() {
         text.contains("mu-hat (largest gap) 10.000"),
         "xor's mu is its horizon: {text}"
     );
-    assert_eq!(run(&["--env", "xor", "--states", "100", "--seed", "4"]).1, text);
+    assert_eq!(
+        run(&["--env", "xor", "--states", "100", "--seed", "4"]).1,
+        text
+    );
 
     let (code, _, err) = run(&["--env", "xor", "--states", "0"]);
     assert_eq!(code, Some(1));
-    assert!(err.starts_with("error: estimating xor's recoverability"), "{err}");
+    assert!(
+        err.starts_with("error: estimating xor's recoverability"),
+        "{err}"
+    );
 }
