@@ -122,7 +122,9 @@ pub fn summarize_curves(
 ///
 /// Names are left-aligned and numbers right-aligned, columns two spaces apart; non-finite numbers show as `n/a`.
 /// The last column, `to expert`, is the mean credits to reach the expert with the seeds that did
-/// (`1234 (3/5)`), `never (0/5)`, or `n/a` without an expert return.
+/// (`1234 (3/5)`), `never (0/5)`, or `n/a` without an expert return. A row of one seed has no band
+/// over seeds: its band is the bootstrap over that run's evaluation episodes, marked
+/// [`ONE_SEED_MARK`] and explained under the table, so it is not read as an across-seed band.
 pub fn summary_table(rows: &[SummaryRow]) -> String {
     const HEADER: [&str; 9] = [
         "algo",
@@ -158,7 +160,12 @@ pub fn summary_table(rows: &[SummaryRow]) -> String {
                 r.algo.clone(),
                 r.seeds.to_string(),
                 num(r.final_mean),
-                format!("[{}, {}]", num(r.final_lo), num(r.final_hi)),
+                format!(
+                    "[{}, {}]{}",
+                    num(r.final_lo),
+                    num(r.final_hi),
+                    if r.seeds == 1 { ONE_SEED_MARK } else { "" }
+                ),
                 r.cost.to_string(),
                 r.offline.to_string(),
                 r.interactive.to_string(),
@@ -199,8 +206,19 @@ pub fn summary_table(rows: &[SummaryRow]) -> String {
     for row in &cells {
         table.push_str(&line(row.each_ref().map(String::as_str)));
     }
+    if rows.iter().any(|r| r.seeds == 1) {
+        table.push_str(ONE_SEED_NOTE);
+        table.push('\n');
+    }
     table
 }
+
+/// The mark of a one-seed row's band in [`summary_table`].
+pub const ONE_SEED_MARK: &str = " *";
+
+/// The line under a [`summary_table`] with a one-seed row.
+pub const ONE_SEED_NOTE: &str =
+    "* one seed: the band is over that run's evaluation episodes, not over seeds";
 
 #[cfg(test)]
 mod tests {
@@ -230,8 +248,12 @@ mod tests {
             row("stagger", 3, -7.125, 7),
         ];
         let table = summary_table(&rows);
-        let lines: Vec<&str> = table.lines().collect();
-        assert_eq!(lines.len(), rows.len() + 2);
+        let all: Vec<&str> = table.lines().collect();
+        // The one-seed row's band is marked and explained under the table.
+        assert_eq!(all.len(), rows.len() + 3);
+        assert_eq!(*all.last().unwrap(), ONE_SEED_NOTE);
+        assert!(all[2].contains("] *") && !all[3].contains('*') && !all[4].contains('*'));
+        let lines = &all[..all.len() - 1];
         assert!(lines[1].chars().all(|c| c == '-'));
         let width = lines[0].chars().count();
         assert!(lines.iter().all(|l| l.chars().count() == width), "{table}");
