@@ -92,9 +92,12 @@ mod tests {
         }
     }
 
+    /// Runs `f` on a runtime whose clock is paused: sleeps end at once and the clock jumps by
+    /// their length, so the waits are measured exactly and take no time.
     fn block<T>(f: impl Future<Output = T>) -> T {
         tokio::runtime::Builder::new_current_thread()
             .enable_all()
+            .start_paused(true)
             .build()
             .unwrap()
             .block_on(f)
@@ -162,16 +165,22 @@ mod tests {
             .metadata_mut()
             .insert("x-stagger-retry-after-ms", "30".parse().unwrap());
         let mut calls = 0;
-        let start = std::time::Instant::now();
-        let (r, retries) = block(retry(&fast(), || {
-            calls += 1;
-            std::future::ready(if calls == 1 {
-                Err(ClientError::grpc(&limited))
-            } else {
-                Ok(7)
+        let policy = fast();
+        let ((r, retries), waited) = block(async {
+            let start = tokio::time::Instant::now();
+            let out = retry(&policy, || {
+                calls += 1;
+                std::future::ready(if calls == 1 {
+                    Err(ClientError::grpc(&limited))
+                } else {
+                    Ok(7)
+                })
             })
-        }));
+            .await;
+            (out, start.elapsed())
+        });
         assert_eq!((r.unwrap(), retries), (7, 1));
-        assert!(start.elapsed() >= Duration::from_millis(30));
+        // Exactly the asked 30 ms (more than the 1 ms backoff), on the runtime's paused clock.
+        assert_eq!(waited, Duration::from_millis(30));
     }
 }

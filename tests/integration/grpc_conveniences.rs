@@ -26,7 +26,7 @@ async fn channel(t: &TestServer) -> Channel {
 async fn compressed_requests_and_responses_are_accepted_and_charged_alike() {
     let t = TestServer::start().await;
     let (_, key) = t.account("zip", 1_000).await;
-    let bearer = Bearer(Some(format!("Bearer {key}").parse().unwrap()));
+    let bearer = Bearer::key(&key).expect("ascii key");
     let mut plain = t.client(Some(&key)).await;
     let run = plain
         .open_run(stagger_proto::v1::OpenRunRequest {

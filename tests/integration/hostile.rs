@@ -756,11 +756,11 @@ async fn every_bad_request_of_the_table_gets_its_exact_status_and_charges_nothin
         .await
         .expect("connects");
     let with = |key: Option<&str>| -> Client {
-        let bearer = Bearer(key.map(|k| format!("Bearer {k}").parse().expect("ascii")));
+        let bearer = key.map_or_else(Bearer::none, |k| Bearer::key(k).expect("ascii key"));
         AnnotationClient::with_interceptor(channel.clone(), bearer)
     };
     let admin_with = |key: &str| -> Admin {
-        let bearer = Bearer(Some(format!("Bearer {key}").parse().expect("ascii")));
+        let bearer = Bearer::key(key).expect("ascii key");
         AdminClient::with_interceptor(channel.clone(), bearer)
     };
     let ann = |c: Client, run: &str, key: &str, states: Vec<Vec<f32>>| -> GrpcFuture {

@@ -68,7 +68,7 @@ async fn admin_with(t: &TestServer, key: &str) -> Admin {
         .connect()
         .await
         .unwrap();
-    let bearer = Bearer(Some(format!("Bearer {key}").parse().unwrap()));
+    let bearer = Bearer::key(key).expect("ascii key");
     AdminClient::with_interceptor(channel, bearer)
 }
 

@@ -71,7 +71,7 @@ impl Replicas {
             .connect()
             .await
             .expect("connects");
-        let bearer = Bearer(Some(format!("Bearer {key}").parse().expect("ascii key")));
+        let bearer = Bearer::key(key).expect("ascii key");
         AnnotationClient::with_interceptor(channel, bearer)
     }
 }

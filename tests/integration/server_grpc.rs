@@ -409,7 +409,7 @@ async fn auth_is_required_and_runs_are_private() {
             .connect()
             .await
             .unwrap(),
-        crate::harness::Bearer(Some(format!("Bearer {key_a}").parse().unwrap())),
+        crate::harness::Bearer::key(&key_a).expect("ascii key"),
     );
     let e = fake_admin
         .list_accounts(pb::ListAccountsRequest {})

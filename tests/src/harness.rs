@@ -35,9 +35,8 @@ pub struct TestServer {
     pub config: ServerConfig,
     /// The temporary data directory (kept alive, and reused by [`TestServer::restart`]).
     pub dir: tempfile::TempDir,
-    /// The PostgreSQL database of the ledger, when the suite runs on PostgreSQL (dropped after
-    /// the server).
-    // Held, not read: dropped after the server.
+    /// The PostgreSQL database of the ledger, when the suite runs on PostgreSQL (held, not read:
+    /// dropped after the server).
     pub database: Option<ScratchDatabase>,
 }
 
@@ -123,14 +122,14 @@ impl TestServer {
 
     /// An annotation client sending `key` (or no key).
     pub async fn client(&self, key: Option<&str>) -> Client {
-        let bearer = Bearer(key.map(|k| format!("Bearer {k}").parse().expect("ascii key")));
+        let bearer = key.map_or_else(Bearer::none, |k| Bearer::key(k).expect("ascii key"));
         AnnotationClient::with_interceptor(self.channel().await, bearer)
     }
 
     /// An admin client with the server's admin key.
     pub async fn admin(&self) -> Admin {
-        let key = format!("Bearer {}", self.server().admin_key());
-        AdminClient::with_interceptor(self.channel().await, Bearer(Some(key.parse().unwrap())))
+        let bearer = Bearer::key(self.server().admin_key()).expect("ascii key");
+        AdminClient::with_interceptor(self.channel().await, bearer)
     }
 
     /// Creates an account through the admin gRPC API; returns `(account_id, api_key)`.
