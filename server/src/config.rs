@@ -14,6 +14,8 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use crate::experts::DeskLimits;
+
 mod experts;
 mod network;
 pub use experts::{
@@ -143,8 +145,8 @@ impl Default for Limits {
             max_demos_per_account: 2,
             max_rollouts: 0,
             max_human_batch: 16,
-            max_human_requests_per_account: 4,
-            max_human_states_per_account: 64,
+            max_human_requests_per_account: DeskLimits::default().requests_per_account,
+            max_human_states_per_account: DeskLimits::default().states_per_account,
         }
     }
 }

@@ -56,7 +56,8 @@ impl Service {
             && p.states.len() > self.config.limits.max_human_batch
         {
             return Err(ServiceError::InvalidArgument(format!(
-                "batch of {} states exceeds the limit of {} for an expert answered by people                  (limits.max_human_batch)",
+                "batch of {} states exceeds the limit of {} for an expert answered by people \
+                 (limits.max_human_batch)",
                 p.states.len(),
                 self.config.limits.max_human_batch
             )));

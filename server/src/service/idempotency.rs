@@ -149,9 +149,8 @@ impl Service {
                 key: c.key.to_owned(),
             });
         };
-        let mut left = None;
         // Dropped before the claim: the credits set aside for the work, until its charge.
-        let mut _held: Option<Hold> = None;
+        let mut held: Option<Hold> = None;
         let first = match c.check {
             KeyCheck::InCharge => None,
             KeyCheck::BeforeWork { least_cost } => {
@@ -177,11 +176,7 @@ impl Service {
                                 amount: least_cost,
                             })
                             .await?;
-                        left = Some(Left {
-                            credits: hold.left,
-                            scope: hold.scope,
-                        });
-                        _held = Some(hold);
+                        held = Some(hold);
                     }
                 }
                 first
@@ -191,7 +186,11 @@ impl Service {
             value,
             count,
             response,
-        } = work(left).await?;
+        } = work(held.as_ref().map(|h| Left {
+            credits: h.left,
+            scope: h.scope,
+        }))
+        .await?;
         if let Some(first) = first {
             return Ok(Settled::Replayed { value, first });
         }

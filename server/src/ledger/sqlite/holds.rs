@@ -62,6 +62,10 @@ impl Holds {
     /// Removes the hold of `(account, key)`: the one with `token`, or whichever it is (`None`, the
     /// key's charge).
     pub(super) fn remove(&mut self, account: &str, key: &str, token: Option<u64>) {
+        // Every charge asks; without holds (in-process experts never take one) it costs nothing.
+        if self.by_key.is_empty() {
+            return;
+        }
         let slot = (account.to_owned(), key.to_owned());
         let Some(e) = self.by_key.get(&slot) else {
             return;
