@@ -269,12 +269,18 @@ pub fn bootstrap_interval(
         .map(|_| (0..n).map(|_| values[rng.random_range(0..n)]).sum::<f64>() / n as f64)
         .collect();
     means.sort_by(f64::total_cmp);
-    let q = |p: f64| {
-        let pos = p * (resamples - 1) as f64;
-        let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
-        means[lo] + (means[hi] - means[lo]) * (pos - lo as f64)
-    };
-    Ok((q((1.0 - level) / 2.0), q((1.0 + level) / 2.0)))
+    Ok((
+        quantile(&means, (1.0 - level) / 2.0),
+        quantile(&means, (1.0 + level) / 2.0),
+    ))
+}
+
+/// The quantile `q` of `sorted` (ascending, not empty), interpolated linearly between the two
+/// nearest values.
+pub(crate) fn quantile(sorted: &[f64], q: f64) -> f64 {
+    let pos = q * (sorted.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
 }
 
 /// Fraction of the labelled states on which the policy's action differs from the label (the plain

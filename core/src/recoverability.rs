@@ -20,7 +20,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::env::Env;
-use crate::evaluate::EvalError;
+use crate::evaluate::{EvalError, quantile};
 use crate::expert::Expert;
 use crate::seed::{derive_seed, eval_episode_seed};
 use crate::space::{Action, Space};
@@ -135,13 +135,6 @@ fn deviations(space: &Space, taken: &Action, n: usize, rng: &mut ChaCha8Rng) -> 
                 .collect()
         }
     }
-}
-
-/// Linear-interpolated quantile `q` of sorted `v`.
-fn quantile(v: &[f64], q: f64) -> f64 {
-    let pos = q * (v.len() - 1) as f64;
-    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
-    v[lo] + (v[hi] - v[lo]) * (pos - lo as f64)
 }
 
 /// The statistic `f` of `gaps` and its percentile-bootstrap 95 % interval.

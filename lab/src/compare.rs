@@ -208,10 +208,7 @@ pub fn compare_observed(
             "a comparison run did not finish".into(),
         ));
     }
-    let err = |p: &Path, e: report::ReportError| LearnerError::Output {
-        path: p.display().to_string(),
-        message: e.to_string(),
-    };
+    let err = |p: &Path, e: report::ReportError| outputs::output_err(p, e);
     let csv = out.join(files::CURVE_CSV);
     report::write_curve_csv(&csv, &curve).map_err(|e| err(&csv, e))?;
     let jsonl = out.join(files::CURVE_JSONL);
@@ -255,16 +252,9 @@ pub fn compare_observed(
             expert_return,
         },
     )?;
-    std::fs::write(out.join("table.txt"), &table).map_err(|e| LearnerError::Output {
-        path: out.join("table.txt").display().to_string(),
-        message: e.to_string(),
-    })?;
+    outputs::write_text(&out.join(files::TABLE), &table)?;
     if !paired.is_empty() {
-        let path = out.join(files::PAIRED);
-        std::fs::write(&path, &paired_table).map_err(|e| LearnerError::Output {
-            path: path.display().to_string(),
-            message: e.to_string(),
-        })?;
+        outputs::write_text(&out.join(files::PAIRED), &paired_table)?;
     }
     Ok(CompareResult {
         runs,
@@ -306,8 +296,8 @@ fn run_one(
     result.check_usage()?;
     Ok(RunDone {
         summary: result.summary(),
-        curve: result.curve.clone(),
         expert_return: result.expert_return,
+        curve: result.curve,
     })
 }
 
@@ -375,7 +365,7 @@ mod tests {
             "curve.jsonl",
             "summary.json",
             "plot.png",
-            "table.txt",
+            files::TABLE,
         ] {
             assert!(a.path().join(f).is_file(), "{f}");
         }

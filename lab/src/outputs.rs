@@ -25,6 +25,8 @@ pub mod files {
     pub const SUMMARY: &str = "summary.json";
     /// A comparison's paired statistics: every variant against the first, as text.
     pub const PAIRED: &str = "paired.txt";
+    /// A comparison's summary table, as printed.
+    pub const TABLE: &str = "table.txt";
     /// Final policy.
     pub const MODEL: &str = "model.safetensors";
     /// Plot of return vs cost.
@@ -42,7 +44,8 @@ pub mod files {
     pub const LEDGER_DIR: &str = "ledger";
 }
 
-fn io_err(path: &Path, e: impl std::fmt::Display) -> LearnerError {
+/// A failure to write or read `path` as a learner error.
+pub(crate) fn output_err(path: &Path, e: impl std::fmt::Display) -> LearnerError {
     LearnerError::Output {
         path: path.display().to_string(),
         message: e.to_string(),
@@ -51,13 +54,18 @@ fn io_err(path: &Path, e: impl std::fmt::Display) -> LearnerError {
 
 /// Writes `value` as pretty JSON to `path`.
 pub fn write_json(path: &Path, value: &impl Serialize) -> Result<(), LearnerError> {
-    let text = serde_json::to_string_pretty(value).map_err(|e| io_err(path, e))?;
-    std::fs::write(path, text + "\n").map_err(|e| io_err(path, e))
+    let text = serde_json::to_string_pretty(value).map_err(|e| output_err(path, e))?;
+    std::fs::write(path, text + "\n").map_err(|e| output_err(path, e))
+}
+
+/// Writes `text` to `path`.
+pub fn write_text(path: &Path, text: &str) -> Result<(), LearnerError> {
+    std::fs::write(path, text).map_err(|e| output_err(path, e))
 }
 
 /// Creates `dir` (and its parents).
 pub fn create_dir(dir: &Path) -> Result<(), LearnerError> {
-    std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))
+    std::fs::create_dir_all(dir).map_err(|e| output_err(dir, e))
 }
 
 #[derive(Serialize)]
@@ -83,25 +91,25 @@ pub fn write_run(dir: &Path, result: &RunResult, server: &str) -> Result<(), Lea
         },
     )?;
     let csv = dir.join(files::CURVE_CSV);
-    report::write_curve_csv(&csv, &result.curve).map_err(|e| io_err(&csv, e))?;
+    report::write_curve_csv(&csv, &result.curve).map_err(|e| output_err(&csv, e))?;
     let jsonl = dir.join(files::CURVE_JSONL);
-    report::write_curve_jsonl(&jsonl, &result.curve).map_err(|e| io_err(&jsonl, e))?;
+    report::write_curve_jsonl(&jsonl, &result.curve).map_err(|e| output_err(&jsonl, e))?;
     let labels = dir.join(files::LABELS);
-    let file = std::fs::File::create(&labels).map_err(|e| io_err(&labels, e))?;
+    let file = std::fs::File::create(&labels).map_err(|e| output_err(&labels, e))?;
     result
         .data
         .write_jsonl(std::io::BufWriter::new(file))
-        .map_err(|e| io_err(&labels, e))?;
+        .map_err(|e| output_err(&labels, e))?;
     let model = dir.join(files::MODEL);
     let bytes = result.model.to_safetensors()?;
-    std::fs::write(&model, bytes).map_err(|e| io_err(&model, e))?;
+    std::fs::write(&model, bytes).map_err(|e| output_err(&model, e))?;
     let jsonl = dir.join(files::DATASET_JSONL);
-    let file = std::fs::File::create(&jsonl).map_err(|e| io_err(&jsonl, e))?;
+    let file = std::fs::File::create(&jsonl).map_err(|e| output_err(&jsonl, e))?;
     export::write_jsonl(&result.purchases, std::io::BufWriter::new(file))
-        .map_err(|e| io_err(&jsonl, e))?;
+        .map_err(|e| output_err(&jsonl, e))?;
     let parquet = dir.join(files::DATASET_PARQUET);
     export::write_parquet(&parquet, &result.purchases, &result.action_space)
-        .map_err(|e| io_err(&parquet, e))?;
+        .map_err(|e| output_err(&parquet, e))?;
     if !result.curve.is_empty() {
         let plot = dir.join(files::PLOT);
         let title = format!(
@@ -109,7 +117,7 @@ pub fn write_run(dir: &Path, result: &RunResult, server: &str) -> Result<(), Lea
             result.config.algo, result.config.env, result.config.seed
         );
         report::plot_curves(&plot, &title, &result.curve, result.expert_return)
-            .map_err(|e| io_err(&plot, e))?;
+            .map_err(|e| output_err(&plot, e))?;
     }
     // Last, so that a directory with a summary holds a finished run.
     write_json(&dir.join(files::SUMMARY), &result.summary())

@@ -109,7 +109,7 @@ fn difference(diffs: &[f64], seed: u64) -> Result<Option<PairedDifference>, Repo
     if diffs.is_empty() {
         return Ok(None);
     }
-    let mean = diffs.iter().sum::<f64>() / diffs.len() as f64;
+    let mean = super::band::mean(diffs);
     let (lo, hi) = if diffs.len() == 1 {
         (mean, mean)
     } else {
@@ -164,12 +164,12 @@ pub fn paired_rows(
         if let Some(e) = expert_return {
             for (j, &fraction) in REACH_FRACTIONS.iter().enumerate() {
                 let threshold = e - (1.0 - fraction) * e.abs();
-                let both: Vec<(&CurvePoint, &CurvePoint)> = pairs
+                let hits: Vec<(Option<&CurvePoint>, Option<&CurvePoint>)> = pairs
                     .iter()
-                    .filter_map(|(v, r)| {
-                        Some((first_reach(v, threshold)?, first_reach(r, threshold)?))
-                    })
+                    .map(|(v, r)| (first_reach(v, threshold), first_reach(r, threshold)))
                     .collect();
+                let both: Vec<(&CurvePoint, &CurvePoint)> =
+                    hits.iter().filter_map(|&(v, r)| Some((v?, r?))).collect();
                 let annotations: Vec<f64> = both
                     .iter()
                     .map(|(v, r)| annotations(v) - annotations(r))
@@ -182,14 +182,8 @@ pub fn paired_rows(
                 reach.push(PairedReach {
                     fraction,
                     threshold,
-                    variant_reached: pairs
-                        .iter()
-                        .filter(|(v, _)| first_reach(v, threshold).is_some())
-                        .count(),
-                    reference_reached: pairs
-                        .iter()
-                        .filter(|(_, r)| first_reach(r, threshold).is_some())
-                        .count(),
+                    variant_reached: hits.iter().filter(|h| h.0.is_some()).count(),
+                    reference_reached: hits.iter().filter(|h| h.1.is_some()).count(),
                     annotations: difference(&annotations, sub)?,
                     cost: difference(&cost, sub.wrapping_add(1))?,
                 });

@@ -22,7 +22,7 @@ use stagger_learner::purchases::{Purchase, Split};
 use stagger_learner::seeds::derive_seed;
 
 use super::figure::{self, Axes, Series};
-use super::{Claim, Lab, Scale, Study, StudyReport, bullet, md_table, report_err, write_text};
+use super::{Claim, Lab, Scale, Study, StudyReport, bullet, md_table, output_err, write_text};
 
 const ALGOS: [&str; 4] = ["bc", "dagger", "stagger", "warm-stagger"];
 
@@ -158,21 +158,21 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
 /// The training states of a run's `dataset.jsonl`.
 fn read_states(path: &PathBuf) -> Result<Vec<Vec<f32>>, LearnerError> {
     let file = std::fs::File::open(path).map_err(|e| {
-        report_err(
+        output_err(
             path,
             format!("{e} (run the bullet study first, with the same --out and seed)"),
         )
     })?;
     let mut states = Vec::new();
     for line in std::io::BufReader::new(file).lines() {
-        let line = line.map_err(|e| report_err(path, e))?;
-        let p: Purchase = serde_json::from_str(&line).map_err(|e| report_err(path, e))?;
+        let line = line.map_err(|e| output_err(path, e))?;
+        let p: Purchase = serde_json::from_str(&line).map_err(|e| output_err(path, e))?;
         if p.split == Split::Train {
             states.push(p.state);
         }
     }
     if states.is_empty() {
-        return Err(report_err(path, "no bought states"));
+        return Err(output_err(path, "no bought states"));
     }
     Ok(states)
 }

@@ -11,7 +11,7 @@ use stagger_learner::error::LearnerError;
 
 use crate::report::{FAMILY, ensure_font};
 
-use super::report_err;
+use super::output_err;
 
 /// One named line or group of points.
 #[derive(Debug, Clone, PartialEq)]
@@ -48,14 +48,14 @@ pub fn scatter(path: &Path, axes: &Axes<'_>, series: &[Series]) -> Result<(), Le
 type DrawFn<'a> = dyn Fn(&DrawingArea<BitMapBackend<'_>, Shift>) -> Result<(), String> + 'a;
 
 fn draw_to(path: &Path, f: &DrawFn<'_>) -> Result<(), LearnerError> {
-    ensure_font().map_err(|e| report_err(path, e))?;
+    ensure_font().map_err(|e| output_err(path, e))?;
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
     if !ext.eq_ignore_ascii_case("png") {
-        return Err(report_err(path, "figures are written as .png"));
+        return Err(output_err(path, "figures are written as .png"));
     }
     let root = BitMapBackend::new(path, (960, 600)).into_drawing_area();
-    f(&root).map_err(|e| report_err(path, e))?;
-    root.present().map_err(|e| report_err(path, e))
+    f(&root).map_err(|e| output_err(path, e))?;
+    root.present().map_err(|e| output_err(path, e))
 }
 
 /// A tick label without trailing zeros (`100`, `0.05`, `2.5e-4`).

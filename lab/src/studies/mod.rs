@@ -249,21 +249,7 @@ pub fn extra_environments(study: Study, scale: Scale) -> Vec<String> {
     }
 }
 
-/// Writes `text` to `path`.
-pub(crate) fn write_text(path: &Path, text: &str) -> Result<(), LearnerError> {
-    std::fs::write(path, text).map_err(|e| LearnerError::Output {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    })
-}
-
-/// A report error on `path` as a learner error.
-pub(crate) fn report_err(path: &Path, e: impl std::fmt::Display) -> LearnerError {
-    LearnerError::Output {
-        path: path.display().to_string(),
-        message: e.to_string(),
-    }
-}
+pub(crate) use crate::outputs::{output_err, write_text};
 
 /// A Markdown table from a header and rows.
 pub(crate) fn md_table(header: &[&str], rows: &[Vec<String>]) -> String {

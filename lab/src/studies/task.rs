@@ -14,7 +14,7 @@ use crate::compare::{CompareConfig, CompareResult};
 use crate::report::{self, AlgoCurve, BandOptions, PlotOptions, SummaryRow};
 
 use super::reach::{self, by_annotations};
-use super::{Claim, Lab, StudyReport, md_table, report_err};
+use super::{Claim, Lab, StudyReport, md_table, output_err};
 
 /// What one run cost and how its fits grew (study 6 reads these).
 #[derive(Debug, Clone, serde::Serialize)]
@@ -89,7 +89,7 @@ pub fn compare_task(
             ..PlotOptions::default()
         },
     )
-    .map_err(|e| report_err(dir, e))?;
+    .map_err(|e| output_err(dir, e))?;
     let by_cost_file = format!("{tag}-return-by-cost.png");
     report::plot_curves_with(
         &dir.join(&by_cost_file),
@@ -98,20 +98,20 @@ pub fn compare_task(
         Some(expert),
         &PlotOptions::default(),
     )
-    .map_err(|e| report_err(dir, e))?;
+    .map_err(|e| output_err(dir, e))?;
     report.figures.push(by_cost_file);
     report.figures.push(by_count_file);
     let rows = report::summarize_curves(&result.curve, &BandOptions::default(), Some(expert))
-        .map_err(|e| report_err(dir, e))?;
+        .map_err(|e| output_err(dir, e))?;
     report.tables.push((
         format!("{title}: final return (expert {expert:.1})"),
         final_table(&rows),
     ));
     let by_cost = report::aggregate_curves(&result.curve, &BandOptions::default())
-        .map_err(|e| report_err(dir, e))?;
+        .map_err(|e| output_err(dir, e))?;
     let by_count =
         report::aggregate_curves(&by_annotations(&result.curve), &BandOptions::default())
-            .map_err(|e| report_err(dir, e))?;
+            .map_err(|e| output_err(dir, e))?;
     report.tables.push((
         format!("{title}: first reaching 95 % of the expert"),
         reach::table(&reach::from_curves(&by_cost, &by_count, expert), expert),

@@ -194,13 +194,13 @@ fn run_size(
             ..PlotOptions::default()
         },
     )
-    .map_err(|e| super::report_err(dir, e))?;
+    .map_err(|e| super::output_err(dir, e))?;
     let by_cost = format!("{tag}-return-by-cost.png");
     std::fs::copy(
         &result.plot,
         dir.parent().expect("study dir").join(&by_cost),
     )
-    .map_err(|e| super::report_err(&result.plot, e))?;
+    .map_err(|e| super::output_err(&result.plot, e))?;
     let coverage = coverage.into_inner().expect("coverage");
     for (which, file) in [(0, "E"), (1, "Eprime")] {
         let series: Vec<Series> = config
@@ -252,7 +252,7 @@ fn run_size(
     report.figures.insert(0, by_cost);
     // Tables and claims.
     let rows = report::summarize_curves(&result.curve, &BandOptions::default(), Some(expert))
-        .map_err(|e| super::report_err(dir, e))?;
+        .map_err(|e| super::output_err(dir, e))?;
     let final_of = |name: &str| rows.iter().find(|r| r.algo == name);
     report.tables.push((
         format!(
