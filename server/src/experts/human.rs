@@ -186,7 +186,6 @@ struct Item {
 struct Request {
     expert: Arc<ExpertInfo>,
     ask: LabelRequest,
-    of: usize,
     deadline_ms: u64,
     /// One slot per state: given labels stay here until the request ends.
     answers: Vec<Option<Action>>,
@@ -215,8 +214,8 @@ struct Kept {
 #[derive(Default)]
 struct AccountLoad {
     requests: usize,
-    states: usize,
-    /// Waiting item ids of the account, oldest first (its turn on the page).
+    /// Waiting item ids of the account, oldest first (its turn on the page); one per waiting
+    /// state, so their number is the account's waiting states.
     items: BTreeSet<u64>,
     kept: Vec<Kept>,
 }
@@ -293,7 +292,6 @@ impl Drop for Leave<'_> {
             load.items.remove(id);
         }
         load.requests -= 1;
-        load.states -= r.waiting.len();
         if !self.delivered && r.answers.iter().any(Option::is_some) {
             // At most as many kept as the account may have waiting: the oldest goes first.
             load.kept.retain(|k| k.until_ms > now && k.key != r.ask.key);
@@ -382,7 +380,7 @@ impl HumanDesk {
                     environment: r.expert.environment.clone(),
                     run_id: r.ask.run_id.clone(),
                     index: item.index,
-                    of: r.of,
+                    of: r.answers.len(),
                     state: item.state.clone(),
                     observation_space: r.expert.observation_space.clone(),
                     action_space: r.expert.action_space.clone(),
@@ -434,7 +432,6 @@ impl HumanDesk {
         let wait = now.saturating_sub(item.enqueued_ms);
         if let Some(load) = d.accounts.get_mut(&r.ask.account) {
             load.items.remove(&id);
-            load.states -= 1;
         }
         let e = d.experts.entry(r.expert.name.clone()).or_default();
         e.waiting.remove(&id);
@@ -525,7 +522,7 @@ impl HumanDesk {
             return Ok(Entered::Answered(answers.into_iter().flatten().collect()));
         }
         if load.requests + 1 > limits.requests_per_account
-            || load.states + missing.len() > limits.states_per_account
+            || load.items.len() + missing.len() > limits.states_per_account
         {
             let retry_after_ms = load
                 .items
@@ -537,7 +534,7 @@ impl HumanDesk {
                 "the account has {} requests and {} states waiting for people (at most {} and \
                  {}); this request adds {} states",
                 load.requests,
-                load.states,
+                load.items.len(),
                 limits.requests_per_account,
                 limits.states_per_account,
                 missing.len()
@@ -574,13 +571,11 @@ impl HumanDesk {
             load.items.insert(id);
         }
         load.requests += 1;
-        load.states += waiting.len();
         d.requests.insert(
             request,
             Request {
                 expert: expert.clone(),
                 ask: ask.clone(),
-                of,
                 deadline_ms: now + expert.deadline.as_millis() as u64,
                 answers,
                 waiting,
