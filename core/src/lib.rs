@@ -60,7 +60,7 @@ pub use evaluate::{
     EvalError, EvalStats, EvalSummary, bootstrap_interval, evaluate, evaluate_parallel,
     expert_reference, squared_error, zero_one_loss,
 };
-pub use expert::Expert;
+pub use expert::{Expert, SampledExpert};
 pub use linear::LinearConfig;
 pub use market::{
     DemoError, DemoMode, DemoSpec, DemoStep, DemoTrajectory, Prices, Totals, Usage,

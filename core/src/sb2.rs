@@ -404,11 +404,53 @@ impl Expert for MlpExpert {
         }
         self.act_flat(&flat, states.len())
     }
+    /// A softmax sample of the logits, or the Gaussian mean plus `exp(logstd)` times a normal draw,
+    /// clipped to the action bounds (how the zoo's policies act when not deterministic).
+    fn sample(&self, obs: &[f32], rng: &mut dyn rand::RngCore) -> Option<Action> {
+        let out = self.forward(obs);
+        let log_std = self.log_std.as_deref().unwrap_or(&[]);
+        crate::mlp::sample_output(&self.action_space, &out, log_std, rng)
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn zoo_experts_sample_around_their_deterministic_action() {
+        use rand::SeedableRng;
+        let e = crate::registry::make_expert("pendulum").unwrap();
+        // A state where the mean torque is well inside the bounds (so clipping does not move the
+        // draws' average).
+        let (obs, mean) = (0..200)
+            .map(|i| {
+                let theta = 0.01 * i as f32 - 1.0;
+                [theta.cos(), theta.sin(), 0.0]
+            })
+            .find_map(|obs| match e.act(&obs) {
+                Action::Continuous(m) if m[0].abs() < 0.5 => Some((obs, m)),
+                _ => None,
+            })
+            .expect("an unsaturated state");
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let draws: Vec<f32> = (0..2_000)
+            .map(|_| match e.sample(&obs, &mut rng) {
+                Some(Action::Continuous(v)) => v[0],
+                a => panic!("{a:?}"),
+            })
+            .collect();
+        let avg = draws.iter().sum::<f32>() / draws.len() as f32;
+        let bytes = include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/experts/Pendulum-v0.safetensors"));
+        let std = MlpExpert::from_bytes(bytes).unwrap().log_std().unwrap()[0].exp();
+        assert!(draws.iter().any(|&d| d != mean[0]), "draws vary");
+        assert!(
+            (avg - mean[0]).abs() < 4.0 * std / (draws.len() as f32).sqrt() + 0.05,
+            "{avg} vs {}",
+            mean[0]
+        );
+        assert!(draws.iter().all(|d| (-2.0..=2.0).contains(d)), "clipped to the bounds");
+    }
 
     #[test]
     fn garbage_is_a_clear_error() {

@@ -287,7 +287,7 @@ impl ServerConfig {
                 ExpertSource::Worker { deadline_ms, .. } | ExpertSource::Human { deadline_ms } => {
                     *deadline_ms
                 }
-                ExpertSource::Onnx { .. } => continue,
+                ExpertSource::Onnx { .. } | ExpertSource::Sampled { .. } => continue,
             };
             // The listeners cut a request at network.request_timeout_ms: a longer deadline could
             // never be reached.

@@ -21,5 +21,6 @@ mod onnx_expert;
 mod openapi_conformance;
 mod python_client;
 mod replicas;
+mod sampled_expert;
 mod server_grpc;
 mod server_http;

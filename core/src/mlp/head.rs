@@ -5,7 +5,7 @@ use rand::{Rng, RngCore};
 use rand_distr::StandardNormal;
 
 use crate::policy::LossKind;
-use crate::space::Action;
+use crate::space::{Action, Space};
 
 /// The output interpretation.
 #[derive(Debug, Clone, PartialEq)]
@@ -24,7 +24,31 @@ pub(super) enum Head {
 /// `ln(2 pi) / 2`, the constant term of the Gaussian negative log-likelihood.
 pub(super) const HALF_LN_2PI: f64 = 0.918_938_533_204_672_8;
 
+/// A draw of the action distribution that a network output `out` and log-std `log_std` stand for
+/// over `space` (as [`Head::sample`]): how a zoo model's head is sampled. `None` when the space has
+/// no dimension.
+pub(crate) fn sample_output(
+    space: &Space,
+    out: &[f32],
+    log_std: &[f32],
+    rng: &mut dyn RngCore,
+) -> Option<Action> {
+    Head::of_space(space).map(|h| h.sample(out, log_std, rng))
+}
+
 impl Head {
+    /// The head for actions in `space` (`None` for an empty space).
+    pub(super) fn of_space(space: &Space) -> Option<Head> {
+        match space {
+            Space::Discrete { n } if *n > 0 => Some(Head::Categorical(*n)),
+            Space::Box { low, high } if !low.is_empty() => Some(Head::Gaussian {
+                low: low.clone(),
+                high: high.clone(),
+            }),
+            _ => None,
+        }
+    }
+
     /// Width of the network output.
     pub(super) fn width(&self) -> usize {
         match self {

@@ -34,4 +34,5 @@ mod tests;
 
 pub use config::{MlpConfig, Normalization};
 pub(crate) use export::safetensors_bytes;
+pub(crate) use head::sample_output;
 pub use model::MlpModel;

@@ -63,19 +63,12 @@ impl MlpModel {
                 ));
             }
         };
-        let head = match action_space {
-            Space::Discrete { n } if *n > 0 => Head::Categorical(*n),
-            Space::Discrete { .. } => {
-                return Err(FitError::Config("the action space is empty".into()));
-            }
-            Space::Box { low, high } if !low.is_empty() => Head::Gaussian {
-                low: low.clone(),
-                high: high.clone(),
-            },
-            Space::Box { .. } => {
-                return Err(FitError::Config("the action space has no dimension".into()));
-            }
-        };
+        let head = Head::of_space(action_space).ok_or_else(|| {
+            FitError::Config(match action_space {
+                Space::Discrete { .. } => "the action space is empty".into(),
+                Space::Box { .. } => "the action space has no dimension".into(),
+            })
+        })?;
         let norm = identity_norm(encoding.width());
         let params = Params::init(&config, &encoding, &head, seed)?;
         let opt = Adam::new(params.values.len(), &config);

@@ -48,6 +48,9 @@ pub async fn declared_expert(
         name: decl.name.clone(),
         message,
     };
+    if let ExpertSource::Sampled { of } = &decl.source {
+        return sampled_expert(decl, of, env).map_err(fail);
+    }
     let (observation_space, action_space) = match (env, &decl.observation_space, &decl.action_space)
     {
         (Some(env), _, _) => (env.observation_space.clone(), env.action_space.clone()),
@@ -124,6 +127,7 @@ pub async fn declared_expert(
                 Labeller::Worker(Arc::new(worker)),
             )
         }
+        ExpertSource::Sampled { .. } => unreachable!("answered above"),
         ExpertSource::Human { deadline_ms } => {
             let deadline = Duration::from_millis(*deadline_ms);
             let description = decl.description.clone().unwrap_or_else(|| {
@@ -151,6 +155,58 @@ pub async fn declared_expert(
         }
     };
     Ok(spec)
+}
+
+/// The entry of a `sampled` expert: the built-in expert `of`, its labels drawn from its action
+/// distribution, acting in `env` (default: the built-in's environment).
+fn sampled_expert(
+    decl: &DeclaredExpert,
+    of: &str,
+    env: Option<&EnvSpec>,
+) -> Result<ExpertSpec, String> {
+    use stagger_core::registry;
+    let base = registry::make_expert(of).map_err(|_| {
+        format!(
+            "`of = {of:?}` is not a built-in expert; built-in experts: {}",
+            registry::expert_names().join(", ")
+        )
+    })?;
+    if !stagger_core::expert::has_distribution(base.as_ref()) {
+        return Err(format!(
+            "built-in expert {of:?} has no action distribution to draw from (a rule, not a \
+             model with a Gaussian or softmax head)"
+        ));
+    }
+    let environment = match env {
+        Some(env) => {
+            if !spaces_fit(
+                (&env.observation_space, &env.action_space),
+                (base.observation_space(), base.action_space()),
+            ) {
+                return Err(format!(
+                    "built-in expert {of:?} does not act in environment {}",
+                    env.name
+                ));
+            }
+            Some(env.name.clone())
+        }
+        None => registry::experts()
+            .into_iter()
+            .find(|e| e.name == of)
+            .and_then(|e| e.environment.map(str::to_owned)),
+    };
+    let description = decl.description.clone().unwrap_or_else(|| {
+        format!("{of}, its actions drawn from its action distribution (seeded per request)")
+    });
+    tracing::info!(expert = %decl.name, %of, "sampled expert declared");
+    Ok(ExpertSpec::with_labeller(
+        &decl.name,
+        environment,
+        description,
+        base.observation_space().clone(),
+        base.action_space().clone(),
+        Labeller::Sampled(base),
+    ))
 }
 
 #[cfg(feature = "onnx")]

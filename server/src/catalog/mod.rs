@@ -112,7 +112,7 @@ impl ExpertSpec {
         labeller: Labeller,
     ) -> Self {
         let reference = Arc::new(OnceLock::new());
-        if !matches!(labeller, Labeller::InProcess(_)) {
+        if !matches!(labeller, Labeller::InProcess(_) | Labeller::Sampled(_)) {
             // Its return would take episodes of a worker's or a person's time: not measured.
             let _ = reference.set(None);
         }
@@ -127,10 +127,23 @@ impl ExpertSpec {
         }
     }
 
-    /// The expert as the server runs it, when it runs in process (which rollouts need).
+    /// The expert as the server runs it, when it runs in process (which rollouts need; a sampled
+    /// expert's deterministic base).
     pub fn in_process(&self) -> Option<&Arc<dyn Expert>> {
         match &self.labeller {
-            Labeller::InProcess(e) => Some(e),
+            Labeller::InProcess(e) | Labeller::Sampled(e) => Some(e),
+            _ => None,
+        }
+    }
+
+    /// The expert that acts in a rollout whose draws are seeded with `seed`: the in-process
+    /// expert itself, or for a sampled one its draws from that seed.
+    pub fn rollout_expert(&self, seed: u64) -> Option<Arc<dyn Expert>> {
+        match &self.labeller {
+            Labeller::InProcess(e) => Some(e.clone()),
+            Labeller::Sampled(e) => {
+                stagger_core::SampledExpert::new(e.clone(), seed).map(|s| Arc::new(s) as _)
+            }
             _ => None,
         }
     }
@@ -141,7 +154,7 @@ impl ExpertSpec {
     /// for experts outside the process.
     pub fn reference_return(&self, env: &EnvSpec) -> Option<f64> {
         *self.reference.get_or_init(|| {
-            let expert = self.in_process()?;
+            let expert = self.rollout_expert(0)?;
             let mut env = (env.factory)().ok()?;
             match stagger_core::expert_reference(env.as_mut(), expert.as_ref()) {
                 Ok(stats) => Some(stats.mean),

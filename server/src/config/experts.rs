@@ -18,6 +18,12 @@
 //! deadline_ms = 2000                # an answer later than this is UNAVAILABLE, not charged
 //!
 //! [[expert]]
+//! name = "hopper-bullet-sampled"
+//! kind = "sampled"
+//! of = "hopper-bullet"              # a built-in expert with a Gaussian or softmax head
+//!                                   # (environment: the built-in's unless given)
+//!
+//! [[expert]]
 //! name = "cartpole-human"
 //! kind = "human"
 //! environment = "cartpole"          # the page draws the state when it can
@@ -46,7 +52,9 @@ pub const DEFAULT_WORKER_DEADLINE_MS: u64 = 5_000;
 /// `network.request_timeout_ms` of 60 s, which cuts any longer request).
 pub const DEFAULT_HUMAN_DEADLINE_MS: u64 = 50_000;
 
-/// Where a declared expert's labels come from.
+/// Where a declared expert's labels come from (`sampled` is the papers' "noisy expert": a
+/// built-in expert's labels and demonstrations drawn from its action distribution, each request's
+/// draws seeded from its run and idempotency key so that a retry draws the same).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum ExpertSource {
@@ -67,6 +75,11 @@ pub enum ExpertSource {
         /// How long a request waits for all its labels.
         deadline_ms: u64,
     },
+    /// A built-in expert whose actions are draws from its action distribution.
+    Sampled {
+        /// The built-in expert.
+        of: String,
+    },
 }
 
 impl ExpertSource {
@@ -76,6 +89,7 @@ impl ExpertSource {
             Self::Onnx { .. } => "onnx",
             Self::Worker { .. } => "worker",
             Self::Human { .. } => "human",
+            Self::Sampled { .. } => "sampled",
         }
     }
 }
@@ -103,12 +117,14 @@ pub struct DeclaredExpert {
 pub struct RawExpert {
     /// See [`DeclaredExpert::name`].
     pub name: Option<String>,
-    /// `onnx`, `worker` or `human`.
+    /// `onnx`, `worker`, `human` or `sampled`.
     pub kind: Option<String>,
     /// The ONNX file (`onnx`).
     pub file: Option<PathBuf>,
     /// The worker's URL (`worker`).
     pub address: Option<String>,
+    /// The built-in expert sampled (`sampled`).
+    pub of: Option<String>,
     /// Deadline in milliseconds (`worker`, `human`).
     pub deadline_ms: Option<u64>,
     /// See [`DeclaredExpert::environment`].
@@ -158,6 +174,27 @@ impl RawExpert {
             Ok(d)
         };
         let source = match kind {
+            "onnx" | "worker" | "human" if self.of.is_some() => {
+                return Err(at(format!("`of` does not apply to kind = {kind:?}")));
+            }
+            "sampled" => {
+                unexpected("file", self.file.is_some())?;
+                unexpected("address", self.address.is_some())?;
+                unexpected("deadline_ms", self.deadline_ms.is_some())?;
+                if self.observation_space.is_some() || self.action_space.is_some() {
+                    return Err(at(
+                        "a sampled expert's spaces are its built-in expert's; drop \
+                         observation_space and action_space"
+                            .into(),
+                    ));
+                }
+                let of = self
+                    .of
+                    .clone()
+                    .filter(|o| !o.trim().is_empty())
+                    .ok_or_else(|| at("kind = \"sampled\" needs `of`, a built-in expert".into()))?;
+                ExpertSource::Sampled { of }
+            }
             "onnx" => {
                 unexpected("address", self.address.is_some())?;
                 unexpected("deadline_ms", self.deadline_ms.is_some())?;
@@ -195,13 +232,15 @@ impl RawExpert {
             }
             other => {
                 return Err(at(format!(
-                    "kind must be \"onnx\", \"worker\" or \"human\", got {other:?}"
+                    "kind must be \"onnx\", \"worker\", \"human\" or \"sampled\", got {other:?}"
                 )));
             }
         };
         let environment = self.environment.filter(|e| !e.is_empty());
         match (&environment, &self.observation_space, &self.action_space) {
             (Some(_), None, None) | (None, Some(_), Some(_)) => {}
+            // The built-in expert's environment, unless another is named.
+            (None, None, None) if matches!(source, ExpertSource::Sampled { .. }) => {}
             (Some(_), _, _) => {
                 return Err(at(
                     "with an environment the spaces are the environment's; drop \

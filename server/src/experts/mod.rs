@@ -4,6 +4,9 @@
 //!
 //! - in process ([`Labeller::InProcess`]): the built-in experts and ONNX models; these also roll
 //!   out demonstrations;
+//! - sampled ([`Labeller::Sampled`]): a built-in expert whose labels and demonstrations are draws
+//!   from its action distribution, each request's draws seeded from its run and idempotency key
+//!   ([`label_seed`], [`demo_seed`]);
 //! - [`worker`]: an expert worker process behind the `expert.v1` gRPC protocol;
 //! - [`human`]: people answering on the annotation page, through the queue of the [`HumanDesk`].
 //!
@@ -14,7 +17,7 @@ pub mod worker;
 
 use std::sync::Arc;
 
-use stagger_core::{Action, Expert, Space};
+use stagger_core::{Action, Expert, SampledExpert, Space};
 
 pub use human::{AnnotatorScope, DeskLimits, HumanDesk, HumanExpert, LabelRequest};
 pub use worker::WorkerExpert;
@@ -24,11 +27,44 @@ use crate::error::ServiceError;
 /// States labelled inline by an in-process expert; larger batches go to the blocking pool.
 const INLINE_BATCH: usize = 32;
 
+/// The seed of the labels a sampled expert draws for request `key` of run `run_id`.
+pub fn label_seed(run_id: &str, key: &str) -> u64 {
+    seed_of(&[b"labels", run_id.as_bytes(), key.as_bytes()])
+}
+
+/// The seed of the actions a sampled expert draws in demonstration `key` of run `run_id`.
+pub fn demo_seed(run_id: &str, key: &str) -> u64 {
+    seed_of(&[b"demonstration", run_id.as_bytes(), key.as_bytes()])
+}
+
+/// The first 8 bytes of the SHA-256 of the length-prefixed `parts`.
+fn seed_of(parts: &[&[u8]]) -> u64 {
+    use sha2::Digest;
+    let mut h = sha2::Sha256::new();
+    for p in parts {
+        h.update((p.len() as u64).to_le_bytes());
+        h.update(p);
+    }
+    let d = h.finalize();
+    u64::from_le_bytes(d[..8].try_into().expect("8 bytes"))
+}
+
+/// `expert` acting by draws seeded with `seed`.
+pub fn sampling(expert: &Arc<dyn Expert>, seed: u64) -> Result<SampledExpert, ServiceError> {
+    SampledExpert::new(expert.clone(), seed).ok_or_else(|| {
+        ServiceError::Internal("the sampled expert has no action distribution".into())
+    })
+}
+
 /// The source of an expert's labels.
 #[derive(Clone)]
 pub enum Labeller {
     /// An expert computed in the server process.
     InProcess(Arc<dyn Expert>),
+    /// An expert computed in the server process whose labels are draws from its action
+    /// distribution (the papers' "noisy expert"), seeded from the run and the request's
+    /// idempotency key: a retry under the same key draws the same labels.
+    Sampled(Arc<dyn Expert>),
     /// An expert worker process.
     Worker(Arc<WorkerExpert>),
     /// People on the annotation page.
@@ -46,6 +82,7 @@ impl Labeller {
     pub fn kind(&self) -> &'static str {
         match self {
             Self::InProcess(_) => "in_process",
+            Self::Sampled(_) => "sampled",
             Self::Worker(_) => "worker",
             Self::Human(_) => "human",
         }
@@ -64,8 +101,13 @@ impl Labeller {
     ) -> Result<Vec<Action>, ServiceError> {
         let count = states.len();
         let actions = match self {
-            Self::InProcess(expert) => {
-                let expert = expert.clone();
+            Self::InProcess(expert) | Self::Sampled(expert) => {
+                let expert: Arc<dyn Expert> = match self {
+                    Self::Sampled(_) => {
+                        Arc::new(sampling(expert, label_seed(&ask.run_id, &ask.key))?)
+                    }
+                    _ => expert.clone(),
+                };
                 let labelled = if count <= INLINE_BATCH {
                     expert.try_act_batch(&states)
                 } else {

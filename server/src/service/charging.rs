@@ -64,7 +64,7 @@ impl Service {
         }
         let check = match expert.labeller {
             // Labelling again is cheaper than a round trip to the ledger before it.
-            Labeller::InProcess(_) => KeyCheck::InCharge,
+            Labeller::InProcess(_) | Labeller::Sampled(_) => KeyCheck::InCharge,
             // A person's or a worker's time is not spent on a request that cannot be paid for,
             // nor on a replay: the key and the budget are read first.
             Labeller::Worker(_) | Labeller::Human(_) => KeyCheck::BeforeWork {
@@ -151,7 +151,8 @@ impl Service {
             e => e,
         };
         let spec = self.served_expert(&run).map_err(regenerated_by)?;
-        let expert = spec.in_process().cloned().ok_or_else(|| {
+        let seed = crate::experts::demo_seed(&run.run_id, &p.idempotency_key);
+        let expert = spec.rollout_expert(seed).ok_or_else(|| {
             ServiceError::InvalidArgument(format!(
                 "expert {} is answered by {}: it labels submitted states (annotate) only; \
                  demonstrations are rolled out by experts that run in the server",
