@@ -68,7 +68,13 @@ pub fn has_distribution(expert: &dyn Expert) -> bool {
         Space::Box { low, high } => low
             .iter()
             .zip(high)
-            .map(|(&l, &h)| if l.is_finite() && h.is_finite() { 0.5 * (l + h) } else { 0.0 })
+            .map(|(&l, &h)| {
+                if l.is_finite() && h.is_finite() {
+                    0.5 * (l + h)
+                } else {
+                    0.0
+                }
+            })
             .collect(),
     };
     expert

@@ -441,7 +441,10 @@ mod tests {
             })
             .collect();
         let avg = draws.iter().sum::<f32>() / draws.len() as f32;
-        let bytes = include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/experts/Pendulum-v0.safetensors"));
+        let bytes = include_bytes!(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/experts/Pendulum-v0.safetensors"
+        ));
         let std = MlpExpert::from_bytes(bytes).unwrap().log_std().unwrap()[0].exp();
         assert!(draws.iter().any(|&d| d != mean[0]), "draws vary");
         assert!(
@@ -449,7 +452,10 @@ mod tests {
             "{avg} vs {}",
             mean[0]
         );
-        assert!(draws.iter().all(|d| (-2.0..=2.0).contains(d)), "clipped to the bounds");
+        assert!(
+            draws.iter().all(|d| (-2.0..=2.0).contains(d)),
+            "clipped to the bounds"
+        );
     }
 
     #[test]

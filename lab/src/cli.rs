@@ -15,8 +15,8 @@ use stagger_core::registry::ENVIRONMENTS;
 use stagger_core::{LossKind, PolicyClass};
 use stagger_learner::experiment::{self, env_entry};
 use stagger_learner::{
-    Algo, BetaSchedule, EnsembleConfig, FullFit, IterativeConfig, LearnerSettings, PoolSource,
-    RunConfig, Selection, StaggerOutput, WarmStart,
+    Acting, Algo, BetaSchedule, EnsembleConfig, FullFit, IterativeConfig, LearnerSettings,
+    PoolSource, RunConfig, Selection, StaggerOutput, WarmStart,
 };
 
 use crate::compare::CompareConfig;
@@ -307,6 +307,11 @@ pub struct Common {
     /// evaluations is another one, drawn uniformly (discrete actions only).
     #[arg(long, default_value_t = 0.0)]
     pub action_noise: f64,
+    /// How the learner's policy acts in its rollouts and evaluations: `mean` (its deterministic
+    /// action, the Bootstrap-DAgger code's) or `sample` (draws from its Gaussian or softmax head,
+    /// the Stagger code's).
+    #[arg(long, value_enum, default_value_t = Acting::Mean)]
+    pub acting: Acting,
 }
 
 impl Common {
@@ -356,6 +361,7 @@ impl Common {
         c.refit_steps = self.refit_steps;
         c.refit.full_fit = self.full_fit;
         c.action_noise = self.action_noise;
+        c.acting = self.acting;
         experiment::check(&c)?;
         Ok(c)
     }

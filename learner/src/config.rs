@@ -384,6 +384,19 @@ impl EnsembleConfig {
     }
 }
 
+/// How the learner's policy acts in its rollouts and its evaluations.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Acting {
+    /// Its deterministic action: a Gaussian head's mean, a categorical head's argmax (the
+    /// Bootstrap-DAgger code's choice, where an ensemble acts with its members' mean; the
+    /// default).
+    #[default]
+    Mean,
+    /// A draw from its action distribution (the Stagger code's choice: the Gaussian head sampled).
+    Sample,
+}
+
 /// Stagger's returned policy.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
@@ -541,6 +554,13 @@ pub struct RunConfig {
     /// The lecture's argument about compounding errors assumes such a learner.
     #[serde(default)]
     pub action_noise: f64,
+    /// How the learner's policy acts in rollouts and evaluations (default its mean).
+    #[serde(default, skip_serializing_if = "is_mean")]
+    pub acting: Acting,
+}
+
+fn is_mean(a: &Acting) -> bool {
+    *a == Acting::Mean
 }
 
 impl RunConfig {
@@ -569,6 +589,7 @@ impl RunConfig {
             ensemble: EnsembleConfig::default(),
             iterative: IterativeConfig::default(),
             action_noise: 0.0,
+            acting: Acting::Mean,
         }
     }
 

@@ -1,7 +1,8 @@
 //! The embedded annotation server: a [`LocalServer`] on loopback in its own runtime, with an account
 //! created through the admin API, so one command runs the whole system over real gRPC. Started again
 //! on the same data directory with the account's id, it takes that account up again (with a new API
-//! key: the ledger keeps only key hashes), which is how an interrupted run resumes.
+//! key: the ledger keeps only key hashes), which is how an interrupted run resumes. Besides the
+//! built-in experts it serves each one's sampled twin ([`sampled_name`]).
 
 use std::path::PathBuf;
 
@@ -39,6 +40,35 @@ pub struct EmbeddedConfig {
     /// An account of an earlier start on the same data directory to use again (a new API key is
     /// made for it); `None` creates a new account with `budget` and the prices.
     pub account: Option<String>,
+}
+
+/// The suffix of a built-in expert's sampled twin on the embedded server: `pendulum-sampled` labels
+/// with draws from `pendulum`'s Gaussian (the papers' "noisy expert"), seeded per request.
+pub const SAMPLED_SUFFIX: &str = "-sampled";
+
+/// The name of `expert`'s sampled twin.
+pub fn sampled_name(expert: &str) -> String {
+    format!("{expert}{SAMPLED_SUFFIX}")
+}
+
+/// A sampled twin of every built-in expert that has an action distribution.
+fn sampled_twins() -> Vec<stagger_server::config::DeclaredExpert> {
+    use stagger_core::registry;
+    registry::expert_names()
+        .into_iter()
+        .filter(|name| {
+            registry::make_expert(name)
+                .is_ok_and(|e| stagger_core::expert::has_distribution(e.as_ref()))
+        })
+        .map(|name| stagger_server::config::DeclaredExpert {
+            name: sampled_name(name),
+            environment: None,
+            description: None,
+            observation_space: None,
+            action_space: None,
+            source: stagger_server::config::ExpertSource::Sampled { of: name.into() },
+        })
+        .collect()
 }
 
 /// `message` with the admin key as its bearer token.
@@ -81,6 +111,7 @@ impl EmbeddedServer {
         let server = rt
             .block_on(LocalServer::start(ServerConfig {
                 environments: config.environments.clone(),
+                declared_experts: sampled_twins(),
                 ..ServerConfig::with_data_dir(&data_dir)
             }))
             .map_err(|e| setup("cannot start", e))?;

@@ -489,6 +489,7 @@ fn run_session(
         mixture_of_iterates: config.stagger_output == StaggerOutput::Mixture
             && matches!(config.algo, Algo::Stagger | Algo::WarmStagger),
         set_error: SetError {
+            acting: config.acting,
             epsilon: config.action_noise,
             actions: match inputs.entry.action_space {
                 Space::Discrete { n } => n,

@@ -47,7 +47,7 @@ pub use annotator::{
     RunInfo, RunSpec, Usage,
 };
 pub use config::{
-    Algo, BetaSchedule, DaggerConfig, EnsembleConfig, EvalConfig, FullFit, IterativeConfig,
+    Acting, Algo, BetaSchedule, DaggerConfig, EnsembleConfig, EvalConfig, FullFit, IterativeConfig,
     LearnerSettings, PoolSource, RefitConfig, RunConfig, Selection, StaggerOutput, WarmStart,
 };
 pub use error::LearnerError;

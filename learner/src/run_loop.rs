@@ -9,12 +9,12 @@ use std::sync::Arc;
 use stagger_core::{Action, AnnotationKind, Dataset, Env, LabeledState, Model, Policy, Totals};
 
 use crate::annotator::{Annotator, AnnotatorError, DemoMode, DemoTrajectory, RunInfo, Usage};
-use crate::config::{EvalConfig, FullFit, RefitConfig};
+use crate::config::{Acting, EvalConfig, FullFit, RefitConfig};
 use crate::error::LearnerError;
 use stagger_core::EvalSummary;
 
 use crate::evaluation::evaluate_policy;
-use crate::policies::{Mixture, erring};
+use crate::policies::{Mixture, Sampling, erring};
 use crate::progress::Progress;
 use crate::purchases::{Purchase, Split};
 use crate::seeds::{derive_seed, stream};
@@ -144,6 +144,8 @@ pub struct SetError {
     pub epsilon: f64,
     /// Number of discrete actions (0 for a box: never errs).
     pub actions: usize,
+    /// Whether the policy acts by its mean or by draws.
+    pub acting: Acting,
 }
 
 /// One policy update of a run and how long it took (the learner's own compute, without the
@@ -249,6 +251,7 @@ pub struct Session<'a> {
     updates: u64,
     action_noise: f64,
     actions: usize,
+    acting: Acting,
     fits: Vec<FitTime>,
 }
 
@@ -296,6 +299,7 @@ impl<'a> Session<'a> {
             updates: 0,
             action_noise: parts.set_error.epsilon,
             actions: parts.set_error.actions,
+            acting: parts.set_error.acting,
             fits: Vec::new(),
         }
     }
@@ -389,9 +393,13 @@ impl<'a> Session<'a> {
         Ok(Some((obs, episode)))
     }
 
-    /// The current policy's action at step `t` of an episode.
+    /// The current policy's action at step `t` of an episode (its mean, or a draw when the run
+    /// acts by draws).
     pub fn policy_act(&mut self, t: usize, obs: &[f32]) -> Action {
-        let a = self.model.act_at(t, obs, &mut self.rng);
+        let a = match self.acting {
+            Acting::Mean => self.model.act_at(t, obs, &mut self.rng),
+            Acting::Sample => self.model.sample(obs, &mut self.rng),
+        };
         erring::err(a, self.actions, self.action_noise, &mut self.rng)
     }
 
@@ -668,6 +676,11 @@ impl<'a> Session<'a> {
         let output: &dyn Policy = match &mixture {
             Some(m) => m,
             None => self.model.as_ref(),
+        };
+        let drawn = Sampling { inner: output };
+        let output: &dyn Policy = match self.acting {
+            Acting::Mean => output,
+            Acting::Sample => &drawn,
         };
         if self.action_noise > 0.0 {
             let erring = erring::Erring {

@@ -90,14 +90,28 @@ async fn sampled_labels_are_draws_that_replay_under_their_key() {
     );
     // The draws scatter around the deterministic expert's mean.
     let mean_run = open_run_of(&mut c, "pendulum").await;
-    let mean = values(&annotate(&mut c, &mean_run, "m-1", &states).await.unwrap().actions);
+    let mean = values(
+        &annotate(&mut c, &mean_run, "m-1", &states)
+            .await
+            .unwrap()
+            .actions,
+    );
     let noisy = values(&first.actions);
     // (A draw beyond a torque bound is clipped to it, as the mean may be.)
     let moved = noisy.iter().zip(&mean).filter(|(a, b)| a != b).count();
     assert!(moved >= 36, "draws, not the mean: {moved} of 40 moved");
-    let spread = noisy.iter().zip(&mean).map(|(a, b)| (a - b).abs()).sum::<f32>() / 40.0;
+    let spread = noisy
+        .iter()
+        .zip(&mean)
+        .map(|(a, b)| (a - b).abs())
+        .sum::<f32>()
+        / 40.0;
     assert!(spread < 1.5, "draws far from the mean: {spread}");
-    assert_eq!(usage(&mut c, &run).await.spent, 160, "the replay charged nothing");
+    assert_eq!(
+        usage(&mut c, &run).await.spent,
+        160,
+        "the replay charged nothing"
+    );
     // Demonstrations: the expert acts by its draws; a replay regenerates the same ones.
     let d1 = demo_actions(&mut c, &run, "d-1").await;
     let d1_again = demo_actions(&mut c, &run, "d-1").await;

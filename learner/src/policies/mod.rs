@@ -8,15 +8,18 @@
 //! - `per_step`: [`PerStep`], one policy per time step.
 //! - `bundle`: several models' safetensors files as one, each under its own prefix.
 //! - `erring`: [`Erring`], a policy that errs with a set probability (the lecture's learner).
+//! - `sampling`: [`Sampling`], a policy acting by draws from its distribution.
 
 mod bundle;
 mod ensemble;
 pub(crate) mod erring;
 mod mixture;
 mod per_step;
+mod sampling;
 
 pub use bundle::{bundle_models, bundle_safetensors};
 pub use ensemble::{Combine, Ensemble, Resample};
 pub use erring::{Erring, err};
 pub use mixture::{Draw, Mixture};
 pub use per_step::PerStep;
+pub use sampling::Sampling;
