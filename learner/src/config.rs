@@ -384,6 +384,16 @@ impl EnsembleConfig {
     }
 }
 
+/// The suffix of a built-in expert's sampled twin, as the embedded server serves it (and as a
+/// server's operator can declare it, `kind = "sampled"`): `pendulum-sampled` labels with draws from
+/// `pendulum`'s Gaussian (the papers' "noisy expert"), seeded per request.
+pub const SAMPLED_SUFFIX: &str = "-sampled";
+
+/// The name of `expert`'s sampled twin.
+pub fn sampled_name(expert: &str) -> String {
+    format!("{expert}{SAMPLED_SUFFIX}")
+}
+
 /// How the learner's policy acts in its rollouts and its evaluations.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]

@@ -2,7 +2,7 @@
 //! created through the admin API, so one command runs the whole system over real gRPC. Started again
 //! on the same data directory with the account's id, it takes that account up again (with a new API
 //! key: the ledger keeps only key hashes), which is how an interrupted run resumes. Besides the
-//! built-in experts it serves each one's sampled twin ([`sampled_name`]).
+//! built-in experts it serves each one's sampled twin ([`sampled_twins`]).
 
 use std::path::PathBuf;
 
@@ -10,6 +10,7 @@ use stagger_proto::v1;
 use stagger_proto::v1::admin_client::AdminClient;
 use stagger_server::{LocalServer, ServerConfig};
 
+use crate::config::sampled_name;
 use crate::error::LearnerError;
 
 /// A running embedded server and the account the learner uses on it.
@@ -42,17 +43,8 @@ pub struct EmbeddedConfig {
     pub account: Option<String>,
 }
 
-/// The suffix of a built-in expert's sampled twin on the embedded server: `pendulum-sampled` labels
-/// with draws from `pendulum`'s Gaussian (the papers' "noisy expert"), seeded per request.
-pub const SAMPLED_SUFFIX: &str = "-sampled";
-
-/// The name of `expert`'s sampled twin.
-pub fn sampled_name(expert: &str) -> String {
-    format!("{expert}{SAMPLED_SUFFIX}")
-}
-
-/// A sampled twin of every built-in expert that has an action distribution.
-fn sampled_twins() -> Vec<stagger_server::config::DeclaredExpert> {
+/// A sampled twin ([`sampled_name`]) of every built-in expert that has an action distribution.
+pub fn sampled_twins() -> Vec<stagger_server::config::DeclaredExpert> {
     use stagger_core::registry;
     registry::expert_names()
         .into_iter()

@@ -134,6 +134,20 @@ pub struct RunResult {
     pub action_space: Space,
     /// Every policy update of the run, timed.
     pub fits: Vec<FitTime>,
+    /// MFTPL-P's perturbation pool when it was read from a file: labelled states not bought by
+    /// this run and not charged to it.
+    pub free_pool: Option<FreePool>,
+}
+
+/// A perturbation pool the run did not pay for (an earlier run's labels, read from a file).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FreePool {
+    /// The file it was read from.
+    pub file: std::path::PathBuf,
+    /// Its labelled states.
+    pub states: usize,
+    /// Always false: none of them is charged to this run (nor in its tally).
+    pub charged: bool,
 }
 
 /// The machine-readable summary of a run (`summary.json`).
@@ -165,6 +179,9 @@ pub struct RunSummary {
     pub stop: StopReason,
     /// Labelled states the policy was trained on.
     pub dataset_size: usize,
+    /// MFTPL-P's pool read from an earlier run's labels, not charged to this run.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub free_pool: Option<FreePool>,
 }
 
 impl RunResult {
@@ -184,6 +201,7 @@ impl RunResult {
             expert_return: self.expert_return,
             stop: self.stop.clone(),
             dataset_size: self.dataset_size,
+            free_pool: self.free_pool.clone(),
         }
     }
 
@@ -343,6 +361,14 @@ pub fn execute_from(
     start: RunStart<'_>,
 ) -> Result<RunResult, LearnerError> {
     let (entry, class, pool) = prepare(config)?;
+    let free_pool = match (&config.ensemble.pool, &pool) {
+        (Some(PoolSource::File { path }), Some(pool)) => Some(FreePool {
+            file: path.clone(),
+            states: pool.len(),
+            charged: false,
+        }),
+        _ => None,
+    };
     let name = config.env.clone();
     let make_env: EnvMaker = Box::new(move || Ok(registry::make_env(&name)?));
     // Made once now, so that an environment that cannot start fails the run before it opens.
@@ -421,6 +447,7 @@ pub fn execute_from(
         purchases: outcome.purchases,
         fits: outcome.fits,
         action_space: entry.action_space.clone(),
+        free_pool,
     })
 }
 

@@ -25,6 +25,8 @@ async fn run_studies(list: Vec<Study>, out: &Path) -> Vec<StudyReport> {
         c.prices.offline = 1;
         c.prices.interactive = 2;
         c.environments = extra;
+        // The papers' non-realizable runs label with the experts' sampled twins.
+        c.declared_experts = stagger_learner::embedded::sampled_twins();
     })
     .await;
     let (_, key) = ts.account("lab", 1 << 40).await;
@@ -122,21 +124,82 @@ async fn toy_warm_stagger_ends_above_bc_and_stagger_at_two_sizes() {
     assert!(!summary.contains("\"usage_matches\":false"));
 }
 
+/// The bought states of one run, from its `dataset.jsonl`.
+fn bought(run: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run.join("dataset.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+fn summary(run: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(run.join("summary.json")).unwrap()).unwrap()
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn classic_stagger_matches_bc_with_half_the_annotations_on_cartpole() {
+async fn classic_runs_the_papers_baselines_and_judges_claims_on_paired_seeds() {
     let dir = tempfile::tempdir().unwrap();
     let r = run_studies(vec![Study::Classic], dir.path())
         .await
         .remove(0);
     assert_files(dir.path(), &r);
-    assert!(holds(&r, "cartpole-stagger-half-of-bc"));
+    let classic = dir.path().join("classic");
+    // The papers' BC: one state per expert trajectory, all offline.
+    let bc = bought(&classic.join("cartpole-realizable/bc/seed-0"));
+    assert_eq!(bc.len(), 400, "400 credits at 1 per offline state");
+    let episodes: std::collections::HashSet<u64> =
+        bc.iter().map(|b| b["episode"].as_u64().unwrap()).collect();
+    assert_eq!(episodes.len(), bc.len(), "one state per trajectory");
+    assert!(bc.iter().all(|b| b["kind"] == "offline"));
+    // The papers' DAgger: cold (nothing offline), and every 20th step of a rollout.
+    let dagger = bought(&classic.join("cartpole-realizable/dagger/seed-0"));
+    assert!(!dagger.is_empty());
+    assert!(
+        dagger.iter().all(|b| b["kind"] == "interactive"),
+        "cold start"
+    );
+    let mut by_episode: std::collections::BTreeMap<u64, Vec<u64>> = Default::default();
+    for b in &dagger {
+        by_episode
+            .entry(b["episode"].as_u64().unwrap())
+            .or_default()
+            .push(b["t"].as_u64().unwrap());
+    }
+    assert!(
+        by_episode
+            .values()
+            .all(|ts| ts.windows(2).all(|w| w[1] - w[0] == 20))
+    );
+    assert!(
+        by_episode.values().any(|ts| ts.len() > 1),
+        "long rollouts get several labels"
+    );
+    // MFTPL-P's pool: an earlier DAgger run's labels, not charged to the run.
+    let mp = summary(&classic.join("cartpole-narrow/mp-5/seed-0"));
+    assert_eq!(mp["free_pool"]["charged"], false);
+    let pool_states = mp["free_pool"]["states"].as_u64().unwrap();
+    let pool_run = bought(&classic.join("cartpole-pool/dagger/seed-1000"));
+    assert_eq!(pool_states, pool_run.len() as u64);
+    assert_eq!(mp["tally"]["offline"], 0);
+    assert_eq!(mp["usage_matches"], true);
+    // Every claim is a paired interval over the two seeds.
     for id in [
+        "cartpole-stagger-half-of-bc",
         "cartpole-warm-cost-efficient",
-        "cartpole-bootstrap-dagger-beats-dagger-bc",
-        "cartpole-mftpl-beats-dagger-bc",
+        "cartpole-bd-1-beats-dagger-bc",
+        "cartpole-bd-5-beats-dagger-bc",
+        "cartpole-mp-5-beats-dagger-bc",
     ] {
         holds(&r, id);
+        let c = r.claim(id).unwrap();
+        assert!(c.figures.contains("over 2 seeds"), "{c:?}");
     }
+    let half = r.claim("cartpole-stagger-half-of-bc").unwrap();
+    assert!(
+        half.figures.contains("reached by stagger in 2 of 2 seeds"),
+        "{half:?}"
+    );
     assert!(
         r.tables
             .iter()
@@ -151,7 +214,10 @@ async fn hopper_stagger_matches_bc_early_and_its_queries_lie_off_the_expert() {
     let (bullet, embedding) = (r.remove(0), r.remove(0));
     assert_files(dir.path(), &bullet);
     assert_files(dir.path(), &embedding);
-    assert!(holds(&bullet, "hopper-bullet-stagger-half-of-bc"));
+    // One seed at this scale: no paired interval, so no claim can hold; the figures say so.
+    assert!(!holds(&bullet, "hopper-bullet-stagger-half-of-bc"));
+    let half = bullet.claim("hopper-bullet-stagger-half-of-bc").unwrap();
+    assert!(half.figures.contains("one seed"), "{half:?}");
     // Measured and reported, no assertion on the verdict: the full Hopper run does not support
     // the ensembles' claim (docs/results.md, study 4), and Warm-Stagger's needs more budget.
     holds(&bullet, "hopper-bullet-bd-3-beats-dagger-bc");

@@ -32,6 +32,7 @@ pub use paired::{
     PAIRED_LEVEL, PAIRED_RESAMPLES, PairedDifference, PairedReach, PairedRow, REACH_FRACTIONS,
     paired_rows, paired_table,
 };
+pub(crate) use paired::{area_difference, paired_between, reach_difference, reached};
 pub use plot::{PlotOptions, X_LABEL, Y_LABEL, plot_curves, plot_curves_with};
 pub use stagger_learner::curve::CurvePoint;
 pub use summary::{

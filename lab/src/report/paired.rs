@@ -153,13 +153,8 @@ pub fn paired_rows(
             continue;
         }
         let stream = seed ^ (k as u64 + 1).wrapping_mul(0x9e37_79b9_7f4a_7c15);
-        let auc: Vec<f64> = pairs
-            .iter()
-            .map(|(v, r)| {
-                let until = last_cost(v).min(last_cost(r));
-                (mean_return(v, until) - mean_return(r, until)) / scale
-            })
-            .collect();
+        let area = area_difference(scale);
+        let auc: Vec<f64> = pairs.iter().filter_map(|(v, r)| area(v, r)).collect();
         let mut reach = Vec::new();
         if let Some(e) = expert_return {
             for (j, &fraction) in REACH_FRACTIONS.iter().enumerate() {
@@ -197,6 +192,73 @@ pub fn paired_rows(
         });
     }
     Ok(rows)
+}
+
+/// A quantity of one seed's pair of runs (variant, reference); `None` leaves the pair out.
+pub(crate) type PairQuantity<'q> = &'q dyn Fn(&Run<'_>, &Run<'_>) -> Option<f64>;
+
+/// The normalised area difference of a pair (as in [`PairedRow::auc`]): the mean return over the
+/// x range both runs covered, variant minus reference, divided by `scale`. Over the points' `cost`,
+/// which is the credits or, for curves re-indexed by annotations, the annotations.
+pub(crate) fn area_difference(scale: f64) -> impl Fn(&Run<'_>, &Run<'_>) -> Option<f64> {
+    move |v, r| {
+        let until = last_cost(v).min(last_cost(r));
+        Some((mean_return(v, until) - mean_return(r, until)) / scale)
+    }
+}
+
+/// The annotations at which a pair first reaches `threshold`, the variant's minus `weight` times
+/// the reference's (weight 0.5: "with half the reference's annotations"); `None` unless both
+/// reached it.
+pub(crate) fn reach_difference(
+    threshold: f64,
+    weight: f64,
+) -> impl Fn(&Run<'_>, &Run<'_>) -> Option<f64> {
+    move |v, r| {
+        let (v, r) = (first_reach(v, threshold)?, first_reach(r, threshold)?);
+        Some(annotations(v) - weight * annotations(r))
+    }
+}
+
+/// Seeds of `algo` in `points` whose run first reaches `threshold`, and its seeds.
+pub(crate) fn reached(points: &[CurvePoint], algo: &str, threshold: f64) -> (usize, usize) {
+    let groups = group_runs(points);
+    groups.iter().find(|g| g.algo == algo).map_or((0, 0), |g| {
+        (
+            g.runs
+                .iter()
+                .filter(|r| first_reach(r, threshold).is_some())
+                .count(),
+            g.runs.len(),
+        )
+    })
+}
+
+/// The paired difference of `quantity` between `variant` and `reference` over the seeds both ran
+/// (and for which the quantity is defined), with its 95 % interval; `None` without such a seed or
+/// when either is missing.
+pub(crate) fn paired_between(
+    points: &[CurvePoint],
+    variant: &str,
+    reference: &str,
+    seed: u64,
+    quantity: PairQuantity<'_>,
+) -> Result<Option<PairedDifference>, ReportError> {
+    super::curve::validate_all(points)?;
+    let groups = group_runs(points);
+    let find = |name: &str| groups.iter().find(|g| g.algo == name);
+    let (Some(v), Some(r)) = (find(variant), find(reference)) else {
+        return Ok(None);
+    };
+    let diffs: Vec<f64> = v
+        .runs
+        .iter()
+        .filter_map(|vr| {
+            let rr = r.runs.iter().find(|rr| rr.seed == vr.seed)?;
+            quantity(vr, rr)
+        })
+        .collect();
+    difference(&diffs, seed)
 }
 
 fn last_cost(run: &Run<'_>) -> u64 {
@@ -272,6 +334,53 @@ mod tests {
             point(algo, seed, at / 2, at, top),
             point(algo, seed, 50, 100, top),
         ]
+    }
+
+    #[test]
+    fn paired_between_pairs_runs_by_seed_as_computed_by_hand() {
+        // Seeds 1..=3 of both; seed 9 of the reference only (left out). Reach at 10 with
+        // annotations 10, 20, 30 (variant) against 40, 40, 80 (reference): the differences with
+        // weight 0.5 are 10 - 20, 20 - 20, 30 - 40 = -10, 0, -10, mean -20/3, whatever the order
+        // in which the runs are listed.
+        let step = |algo: &str, seed, at: u64| {
+            vec![
+                point(algo, seed, 0, 0, 0.0),
+                point(algo, seed, at, 2 * at, 10.0),
+                point(algo, seed, 100, 200, 10.0),
+            ]
+        };
+        let mut points = Vec::new();
+        points.extend(step("ref", 9, 5));
+        for (seed, v, r) in [(3, 30, 80), (1, 10, 40), (2, 20, 40)] {
+            points.extend(step("ref", seed, r));
+            points.extend(step("var", seed, v));
+        }
+        let half = reach_difference(9.0, 0.5);
+        let d = paired_between(&points, "var", "ref", 1, &half)
+            .unwrap()
+            .unwrap();
+        assert_eq!(d.pairs, 3);
+        assert!((d.mean + 20.0 / 3.0).abs() < 1e-12, "{d:?}");
+        // A bootstrap of {-10, 0, -10}: every resample's mean lies in [-10, 0].
+        assert!(
+            d.lo >= -10.0 && d.hi <= 0.0 && d.lo <= d.mean && d.mean <= d.hi,
+            "{d:?}"
+        );
+        assert_eq!(reached(&points, "ref", 9.0), (4, 4));
+        // Areas over costs 0..=200: the variant is at 10 from 2v, the reference from 2r, so the
+        // difference per seed is 10 (2r - 2v) / 200, normalised by 10: 0.3, 0.2, 0.5.
+        let area = area_difference(10.0);
+        let a = paired_between(&points, "var", "ref", 1, &area)
+            .unwrap()
+            .unwrap();
+        assert!((a.mean - 1.0 / 3.0).abs() < 1e-12, "{a:?}");
+        assert!(a.holds());
+        // Missing variants give nothing.
+        assert!(
+            paired_between(&points, "none", "ref", 1, &area)
+                .unwrap()
+                .is_none()
+        );
     }
 
     #[test]

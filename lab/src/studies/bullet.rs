@@ -1,8 +1,12 @@
 //! Study 4: the papers' PyBullet tasks through the environment bridge, with the papers' settings
-//! (the MLP 2x64 tanh learner with lr 2.5e-4 and batch 100; evaluation every 50 annotations on 25
-//! episodes; 1000 annotations on Hopper and Ant, 5000 on HalfCheetah and Walker2D; the narrow
-//! learners of widths 4, 8, 12 and 24), at `C = 2`. The budget in credits is twice the papers'
-//! annotation budget, so that an interactive learner can buy the papers' number of queries.
+//! and baselines ([`super::baselines`]): the MLP 2x64 tanh learner with lr 2.5e-4 and batch 100;
+//! evaluation every 50 annotations on 25 episodes; realizable as the Stagger paper (1000
+//! annotations on Hopper and Ant, 5000 on HalfCheetah and Walker2D, the learner's actions drawn from
+//! its Gaussian head, at `C = 2`: twice the papers' annotations in credits, so that an interactive
+//! learner buys the papers' number of queries); non-realizable as the Bootstrap-DAgger paper (the
+//! narrow learners of widths 4, 8, 12 and 24, 2000 labels on Hopper and Ant and 2500 on the others,
+//! BC, DAgger, BD-1, BD-5, BD-25 and MP-25, the expert's labels drawn from its Gaussian, judged on
+//! annotations).
 //!
 //! Study 6 is measured on the same runs: the wall time and peak memory of each run (runs go one at
 //! a time), beside the Bootstrap-DAgger paper's own table for Hopper, and the learner's fit time
@@ -10,9 +14,12 @@
 
 use std::path::Path;
 
-use stagger_learner::config::{Algo, EnsembleConfig, PoolSource, RunConfig};
+use stagger_learner::config::{Acting, Algo, RunConfig, sampled_name};
 use stagger_learner::error::LearnerError;
 
+use super::baselines::{
+    papers_bc, papers_bd, papers_dagger, papers_non_realizable, papers_realizable, pool_run,
+};
 use super::figure::{self, Axes, Series};
 use super::task::{RunCompute, compare_task, ensemble_claims, realizable_claims};
 use super::{Lab, Scale, Study, StudyReport, md_table};
@@ -26,6 +33,8 @@ pub struct BulletTask {
     pub annotations: u64,
     /// The papers' narrow learner width.
     pub narrow: usize,
+    /// The Bootstrap-DAgger paper's annotation budget with the narrow learner.
+    pub narrow_annotations: u64,
 }
 
 /// The papers' four tasks.
@@ -34,21 +43,25 @@ pub const TASKS: [BulletTask; 4] = [
         env: "hopper-bullet",
         annotations: 1000,
         narrow: 4,
+        narrow_annotations: 2000,
     },
     BulletTask {
         env: "ant-bullet",
         annotations: 1000,
         narrow: 8,
+        narrow_annotations: 2000,
     },
     BulletTask {
         env: "half-cheetah-bullet",
         annotations: 5000,
         narrow: 12,
+        narrow_annotations: 2500,
     },
     BulletTask {
         env: "walker2d-bullet",
         annotations: 5000,
         narrow: 24,
+        narrow_annotations: 2500,
     },
 ];
 
@@ -63,15 +76,13 @@ pub struct BulletSettings {
     pub eval_every: u64,
     /// Episodes per evaluation.
     pub eval_episodes: usize,
-    /// Credits per run (twice the papers' annotation budget at full scale).
-    pub budget: Option<u64>,
-    /// Credits of the runs that buy single states (Stagger, Warm-Stagger, the ensembles) when
-    /// they differ from `budget` (the reduced scale: BC needs a whole trajectory, they do not).
-    pub single_state_budget: Option<u64>,
+    /// Annotations of every run at a reduced scale instead of the papers' budgets.
+    pub annotations: Option<u64>,
+    /// Whether the named variants beside the papers' baselines (`bc-full`, `dagger-dense`) run.
+    pub variants: bool,
     /// Ensemble sizes of the non-realizable runs (Bootstrap-DAgger; MFTPL-P takes the largest).
     pub members: Vec<usize>,
-    /// Whether MFTPL-P runs (its pool is one expert trajectory of up to 1000 states, more than
-    /// the reduced budget).
+    /// Whether MFTPL-P runs (its pool is an earlier DAgger run's labels: one run more).
     pub mftpl: bool,
 }
 
@@ -83,9 +94,9 @@ pub fn settings(scale: Scale, tasks: Option<&[String]>, seeds: Option<u64>) -> B
             seeds: 10,
             eval_every: 50,
             eval_episodes: 25,
-            budget: None,
-            single_state_budget: None,
-            members: vec![5, 25],
+            annotations: None,
+            variants: true,
+            members: vec![1, 5, 25],
             mftpl: true,
         },
         Scale::Ci => BulletSettings {
@@ -93,9 +104,9 @@ pub fn settings(scale: Scale, tasks: Option<&[String]>, seeds: Option<u64>) -> B
             seeds: 1,
             eval_every: 50,
             eval_episodes: 1,
-            // One expert trajectory (1000 states) for BC and DAgger's first round, and a little more.
-            budget: Some(1_100),
-            single_state_budget: Some(200),
+            // The papers' BC rolls out one expert episode per state: 100 of them, not 2000.
+            annotations: Some(100),
+            variants: false,
             members: vec![3],
             mftpl: false,
         },
@@ -130,37 +141,44 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
     report.notes.push(format!(
         "tasks {}; {} seed(s) per variant; papers' learner (2x64 tanh, lr 2.5e-4, batch 100; \
          warm refits instead of 2000 epochs from scratch per round); evaluation every {} \
-         annotations on {} episodes; budgets: {}{} (offline 1, interactive 2 per state); BC buys \
-         whole expert trajectories of 1000 states; runs one at a time (for study 6's memory \
-         figures){}",
+         annotations on {} episodes; offline 1, interactive 2 credits per state. Realizable, as \
+         the Stagger paper: {} annotations' worth of interactive credits for every run (BC buys \
+         that many credits of states), the learner's actions drawn from its Gaussian head in \
+         rollouts and evaluations. Non-realizable, as the Bootstrap-DAgger paper: {} annotations \
+         for every run (BC at the offline price), judged on annotations, the expert's labels \
+         drawn from its Gaussian (the sampled expert {}), the learner acting by its mean \
+         (an ensemble by its members' mean). {}{}; runs one at a time (for study 6's memory \
+         figures)",
         s.tasks.iter().map(|t| t.env).collect::<Vec<_>>().join(", "),
         s.seeds,
         s.eval_every,
         s.eval_episodes,
-        s.budget.map_or("twice the papers' annotations, in credits".to_string(), |b| format!("{b} credits")),
-        s.single_state_budget.map_or(String::new(), |b| format!(" ({b} for Stagger, Warm-Stagger and the ensembles)")),
-        if s.mftpl { "" } else { "; no MFTPL-P run at this scale (its pool of one expert trajectory costs more than the budget)" },
+        s.annotations
+            .map_or("the papers'".to_string(), |a| a.to_string()),
+        s.annotations
+            .map_or("the papers'".to_string(), |a| a.to_string()),
+        sampled_name("<task>"),
+        super::baselines::BASELINES_NOTE,
+        if s.mftpl {
+            ""
+        } else {
+            "; no MFTPL-P run at this scale (its pool is one run more)"
+        },
     ));
     let mut compute: Vec<(String, String, Vec<RunCompute>)> = Vec::new();
     for task in &s.tasks {
-        let budget = s.budget.unwrap_or(2 * task.annotations);
-        let mut base = RunConfig::new(Algo::Bc, task.env, "mlp", budget, lab.seed);
+        let annotations = s.annotations.unwrap_or(task.annotations);
+        let mut base = RunConfig::new(Algo::Bc, task.env, "mlp", 2 * annotations, lab.seed);
         base.learner.papers = true;
         base.eval.every = s.eval_every;
         base.eval.episodes = s.eval_episodes;
-        let single = s.single_state_budget.unwrap_or(budget);
-        let realizable: Vec<RunConfig> = [Algo::Bc, Algo::Dagger, Algo::Stagger, Algo::WarmStagger]
-            .iter()
-            .map(|&algo| RunConfig {
-                algo,
-                budget: if matches!(algo, Algo::Bc | Algo::Dagger) {
-                    budget
-                } else {
-                    single
-                },
-                ..base.clone()
-            })
-            .collect();
+        let mut realizable = papers_realizable(&RunConfig {
+            acting: Acting::Sample,
+            ..base.clone()
+        });
+        if !s.variants {
+            realizable.retain(|c| !matches!(c.display_name().as_str(), "bc-full" | "dagger-dense"));
+        }
         let r = compare_task(
             lab,
             dir,
@@ -172,38 +190,28 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
         )?;
         realizable_claims(&mut report, task.env, &r);
         compute.push((task.env.to_owned(), "2x64".into(), r.records));
-        let mut narrow = base.clone();
+        let labels = s.annotations.unwrap_or(task.narrow_annotations);
+        let mut narrow = RunConfig {
+            budget: 2 * labels,
+            expert: Some(sampled_name(task.env)),
+            ..base.clone()
+        };
         narrow.learner.hidden = Some(vec![task.narrow]);
-        let mut variants: Vec<RunConfig> = [Algo::Bc, Algo::Dagger]
-            .iter()
-            .map(|&algo| RunConfig {
-                algo,
-                ..narrow.clone()
-            })
-            .collect();
-        for &k in &s.members {
-            variants.push(RunConfig {
-                algo: Algo::BootstrapDagger,
-                label: Some(format!("bd-{k}")),
-                budget: single,
-                ensemble: EnsembleConfig {
-                    members: k,
-                    ..EnsembleConfig::default()
-                },
-                ..narrow.clone()
-            });
-        }
-        let k = *s.members.iter().max().expect("members");
-        variants.extend(s.mftpl.then(|| RunConfig {
-            algo: Algo::Mftpl,
-            label: Some(format!("mp-{k}")),
-            ensemble: EnsembleConfig {
-                members: k,
-                pool: Some(PoolSource::Demos { episodes: 1 }),
-                ..EnsembleConfig::default()
+        let mut variants = vec![
+            RunConfig {
+                budget: labels,
+                ..papers_bc(&narrow)
             },
-            ..narrow.clone()
-        }));
+            papers_dagger(&narrow),
+        ];
+        for &k in &s.members {
+            variants.push(papers_bd(&narrow, k));
+        }
+        if s.mftpl {
+            let k = *s.members.iter().max().expect("members");
+            let pool = pool_run(lab, dir, task.env, &narrow)?;
+            variants.push(papers_non_realizable(&narrow, k, pool).pop().expect("mp-K"));
+        }
         let names: Vec<String> = variants.iter().map(RunConfig::display_name).collect();
         let n = compare_task(
             lab,

@@ -1,12 +1,17 @@
 //! Study 3: the four classic-control tasks with the real zoo experts, at `C = 2`, against
-//! annotations and against cost. Realizable: the default 2x64 tanh learner with BC, DAgger,
-//! Stagger and Warm-Stagger (WSD 1/4). Non-realizable: a learner with one hidden tanh unit, with BC, DAgger, Bootstrap-DAgger and MFTPL-P (5 members each).
+//! annotations and against cost, with the papers' baselines ([`papers_baselines`]).
+//! Realizable: the default 2x64 tanh learner with BC, DAgger, Stagger and Warm-Stagger (WSD 1/4),
+//! and the variants full-trajectory BC (`bc-full`) and Algorithm 1's warm, dense DAgger
+//! (`dagger-dense`). Non-realizable: a learner with one hidden tanh unit, with BC, DAgger,
+//! Bootstrap-DAgger of 1 and 5 members and MFTPL-P of 5 members, judged on annotations; MFTPL-P's
+//! perturbation pool is the labels of an earlier DAgger run of another seed, not charged to it.
 
 use std::path::Path;
 
-use stagger_learner::config::{Algo, EnsembleConfig, PoolSource, RunConfig};
+use stagger_learner::config::{Algo, RunConfig};
 use stagger_learner::error::LearnerError;
 
+use super::baselines::{papers_non_realizable, papers_realizable, pool_run};
 use super::task::{compare_task, ensemble_claims, realizable_claims};
 use super::{Lab, Scale, Study, StudyReport};
 
@@ -47,7 +52,7 @@ pub fn settings(scale: Scale) -> (Vec<ClassicTask>, u64, usize) {
         Scale::Ci => (
             vec![ClassicTask {
                 env: "cartpole",
-                budget: 1_000,
+                budget: 400,
             }],
             2,
             5,
@@ -69,7 +74,8 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
     report.notes.push(format!(
         "{seeds} seeds per algorithm; offline 1 / interactive 2 credits per state; evaluation \
          about 30 times per run on {episodes} episodes; realizable learner: MLP 2x64 tanh \
-         (the class's defaults), non-realizable: one tanh layer of {NARROW} units"
+         (the class's defaults), non-realizable: one tanh layer of {NARROW} units; {}",
+        super::baselines::BASELINES_NOTE
     ));
     for task in &tasks {
         report
@@ -79,13 +85,11 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
         // About 20 evaluations whatever the algorithm's price mix.
         base.eval.every = (task.budget / 30).max(1);
         base.eval.episodes = episodes;
-        let realizable: Vec<RunConfig> = [Algo::Bc, Algo::Dagger, Algo::Stagger, Algo::WarmStagger]
-            .iter()
-            .map(|&algo| RunConfig {
-                algo,
-                ..base.clone()
-            })
-            .collect();
+        let mut realizable = papers_realizable(&base);
+        if lab.scale == Scale::Ci {
+            // The named variants beside the papers' baselines run at full scale only.
+            realizable.retain(|c| !matches!(c.display_name().as_str(), "bc-full" | "dagger-dense"));
+        }
         let r = compare_task(
             lab,
             dir,
@@ -98,19 +102,8 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
         realizable_claims(&mut report, task.env, &r);
         let mut narrow = base.clone();
         narrow.learner.hidden = Some(vec![NARROW]);
-        narrow.ensemble = EnsembleConfig {
-            members: 5,
-            pool: Some(PoolSource::Demos { episodes: 1 }),
-            ..EnsembleConfig::default()
-        };
-        let non_realizable: Vec<RunConfig> =
-            [Algo::Bc, Algo::Dagger, Algo::BootstrapDagger, Algo::Mftpl]
-                .iter()
-                .map(|&algo| RunConfig {
-                    algo,
-                    ..narrow.clone()
-                })
-                .collect();
+        let pool = pool_run(lab, dir, task.env, &narrow)?;
+        let non_realizable = papers_non_realizable(&narrow, 5, pool);
         let n = compare_task(
             lab,
             dir,
@@ -124,7 +117,7 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
             &mut report,
             task.env,
             &n,
-            &["bootstrap-dagger".to_string(), "mftpl".to_string()],
+            &["bd-1".to_string(), "bd-5".to_string(), "mp-5".to_string()],
         );
     }
     Ok(report)

@@ -11,7 +11,10 @@
 //! - [`embedding`]: study 5, a 2-D t-SNE embedding of the states each algorithm bought.
 //! - [`reach`]: the table every study ends with: the annotations and the cost at which each
 //!   algorithm first reaches 95 % of the expert's return.
-//! - [`task`]: one task's comparison with its figures and tables (studies 3 and 4).
+//! - [`task`]: one task's comparison with its figures and tables, and the papers' claims judged
+//!   on paired seeds (studies 3 and 4).
+//! - [`baselines`]: the papers' baselines (BC, DAgger, Bootstrap-DAgger, MFTPL-P as their code
+//!   runs them) and the named variants beside them.
 //! - [`figure`]: line and scatter plots the curve plot does not cover.
 //!
 //! Every study has two scales: [`Scale::Full`], the report's runs, and [`Scale::Ci`], a reduced
@@ -19,6 +22,7 @@
 //! measured, never assumed: each [`Claim`] says what was checked, with the figures, and whether it
 //! held; a claim that does not hold is reported as such.
 
+pub mod baselines;
 pub mod bullet;
 pub mod classic;
 pub mod embedding;

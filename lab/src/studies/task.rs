@@ -11,7 +11,7 @@ use stagger_learner::resources::RunCost;
 use stagger_learner::run_loop::FitTime;
 
 use crate::compare::{CompareConfig, CompareResult};
-use crate::report::{self, AlgoCurve, BandOptions, PlotOptions, SummaryRow};
+use crate::report::{self, AlgoCurve, BandOptions, PairedDifference, PlotOptions, SummaryRow};
 
 use super::reach::{self, by_annotations};
 use super::{Claim, Lab, StudyReport, md_table, output_err};
@@ -128,59 +128,108 @@ pub fn compare_task(
     })
 }
 
-/// The papers' two claims about a realizable comparison of `bc`, `stagger` and `warm-stagger` on
-/// `env`: Stagger matches BC with half the annotations; at C = 2 Warm-Stagger is above both at some
-/// cost.
-pub fn realizable_claims(report: &mut StudyReport, env: &str, r: &TaskResult) {
-    if let Some((needed, bc)) = annotations_to_match(&r.by_count, "stagger", "bc") {
-        report.claims.push(Claim::new(
-            &format!("{env}-stagger-half-of-bc"),
-            format!(
-                "{env}: Stagger reaches BC's final return with 50 % or fewer of BC's annotations"
-            ),
-            needed.is_some_and(|n| 2 * n <= bc),
-            format!(
-                "Stagger needs {}, BC used {bc}",
-                needed.map_or("more than its budget".into(), |n| n.to_string())
-            ),
-        ));
+/// The share of the expert's return the claims' first reach is taken at.
+pub const CLAIM_FRACTION: f64 = 0.9;
+
+/// `d` as `mean [lo, hi] over n seeds`.
+fn shown(d: &PairedDifference) -> String {
+    format!(
+        "{:+.3} [{:+.3}, {:+.3}] over {} seeds",
+        d.mean, d.lo, d.hi, d.pairs
+    )
+}
+
+/// The verdict and figures of a paired difference that must be below zero (`below`) or above it:
+/// it holds only when its 95 % interval over two or more paired seeds excludes zero on that side.
+fn paired_verdict(d: &Option<PairedDifference>, below: bool) -> (bool, String) {
+    match d {
+        None => (false, "no paired seed".into()),
+        Some(d) if d.pairs < 2 => (false, format!("{}: one seed, no interval", shown(d))),
+        Some(d) => ((if below { d.hi < 0.0 } else { d.lo > 0.0 }), shown(d)),
     }
-    let best = costs_where_best(&r.by_cost, "warm-stagger", &["bc", "stagger"]);
+}
+
+/// The papers' two claims about a realizable comparison of `bc`, `stagger` and `warm-stagger` on
+/// `env`, each judged on its paired 95 % interval over seeds (a claim holds only when the interval
+/// excludes zero): Stagger reaches 90 % of the expert's return with at most half of BC's
+/// annotations (the per-seed difference `stagger - bc / 2` of the annotations at the first reach,
+/// over the seeds where both reached it, below zero, and Stagger reaching it in as many seeds as
+/// BC); at C = 2 Warm-Stagger is more cost-efficient than both (its normalised area under the
+/// return-cost curve above BC's and above Stagger's).
+pub fn realizable_claims(report: &mut StudyReport, env: &str, r: &TaskResult) {
+    let points = &r.result.curve;
+    let by_count = by_annotations(points);
+    let threshold = r.expert - (1.0 - CLAIM_FRACTION) * r.expert.abs();
+    let half = report::reach_difference(threshold, 0.5);
+    let d = report::paired_between(&by_count, "stagger", "bc", 11, &half)
+        .ok()
+        .flatten();
+    let (mut holds, figures) = paired_verdict(&d, true);
+    let (s_hit, s_n) = report::reached(points, "stagger", threshold);
+    let (b_hit, b_n) = report::reached(points, "bc", threshold);
+    holds &= s_hit >= b_hit;
+    report.claims.push(Claim::new(
+        &format!("{env}-stagger-half-of-bc"),
+        format!(
+            "{env}: Stagger reaches 90 % of the expert's return ({threshold:.1}) with at most \
+             half of BC's annotations (paired: stagger - bc / 2, annotations)"
+        ),
+        holds,
+        format!("{figures}; reached by stagger in {s_hit} of {s_n} seeds, bc in {b_hit} of {b_n}"),
+    ));
+    let scale = r.expert.abs().max(f64::MIN_POSITIVE);
+    let area = report::area_difference(scale);
+    let mut verdicts = Vec::new();
+    for (k, other) in ["bc", "stagger"].into_iter().enumerate() {
+        let d = report::paired_between(points, "warm-stagger", other, 21 + k as u64, &area)
+            .ok()
+            .flatten();
+        let (h, f) = paired_verdict(&d, false);
+        verdicts.push((h, format!("warm-stagger - {other}: {f}")));
+    }
     report.claims.push(Claim::new(
         &format!("{env}-warm-cost-efficient"),
-        format!("{env}: at C = 2 Warm-Stagger is above both BC and Stagger at some cost"),
-        !best.is_empty(),
-        if best.is_empty() {
-            "at no evaluated cost".into()
-        } else {
-            format!(
-                "at {} of its evaluated costs, first at {}",
-                best.len(),
-                best[0]
-            )
-        },
+        format!(
+            "{env}: at C = 2 Warm-Stagger's normalised area under the return-cost curve is above \
+             BC's and above Stagger's (paired)"
+        ),
+        verdicts.iter().all(|v| v.0),
+        verdicts
+            .into_iter()
+            .map(|v| v.1)
+            .collect::<Vec<_>>()
+            .join("; "),
     ));
 }
 
-/// The papers' claim about a non-realizable comparison on `env`: each of `ensembles` ends above
-/// both `dagger` and `bc`.
+/// The papers' claim about a non-realizable comparison on `env`, judged on annotations as the
+/// papers plot it: each of `ensembles` has a larger normalised area under the return-annotations
+/// curve than `dagger` and than `bc`, each paired difference's 95 % interval above zero.
 pub fn ensemble_claims(report: &mut StudyReport, env: &str, n: &TaskResult, ensembles: &[String]) {
-    let fin = |a: &str| {
-        curve(&n.by_cost, a)
-            .and_then(|c| c.points.last())
-            .map_or(f64::NAN, |p| p.mean)
-    };
-    for ens in ensembles {
+    let by_count = by_annotations(&n.result.curve);
+    let area = report::area_difference(n.expert.abs().max(f64::MIN_POSITIVE));
+    for (i, ens) in ensembles.iter().enumerate() {
+        let mut verdicts = Vec::new();
+        for (k, other) in ["dagger", "bc"].into_iter().enumerate() {
+            let seed = 31 + 2 * i as u64 + k as u64;
+            let d = report::paired_between(&by_count, ens, other, seed, &area)
+                .ok()
+                .flatten();
+            let (h, f) = paired_verdict(&d, false);
+            verdicts.push((h, format!("{ens} - {other}: {f}")));
+        }
         report.claims.push(Claim::new(
             &format!("{env}-{ens}-beats-dagger-bc"),
-            format!("{env}: with the narrow learner {ens} ends above DAgger and BC"),
-            fin(ens) > fin("dagger") && fin(ens) > fin("bc"),
             format!(
-                "{ens} {:.1}, dagger {:.1}, bc {:.1}",
-                fin(ens),
-                fin("dagger"),
-                fin("bc")
+                "{env}: with the narrow learner {ens}'s normalised area under the \
+                 return-annotations curve is above DAgger's and BC's (paired)"
             ),
+            verdicts.iter().all(|v| v.0),
+            verdicts
+                .into_iter()
+                .map(|v| v.1)
+                .collect::<Vec<_>>()
+                .join("; "),
         ));
     }
 }
@@ -227,40 +276,4 @@ pub fn at(curve: &AlgoCurve, x: u64) -> Option<f64> {
         .take_while(|p| p.cost <= x)
         .last()
         .map(|p| p.mean)
-}
-
-/// "Stagger matches BC with 50 % or fewer annotations": the fewest annotations at which `fast`'s
-/// mean curve reaches `slow`'s final mean, against `slow`'s annotations. Returns (needed, slow's).
-pub fn annotations_to_match(
-    by_count: &[AlgoCurve],
-    fast: &str,
-    slow: &str,
-) -> Option<(Option<u64>, u64)> {
-    let (f, s) = (curve(by_count, fast)?, curve(by_count, slow)?);
-    let last = s.points.last()?;
-    let needed = f
-        .points
-        .iter()
-        .find(|p| p.mean >= last.mean)
-        .map(|p| p.cost);
-    Some((needed, last.cost))
-}
-
-/// "Warm-Stagger is more cost-efficient than both somewhere": the costs on `warm`'s grid where its
-/// mean is above every other's mean at that cost.
-pub fn costs_where_best(by_cost: &[AlgoCurve], warm: &str, others: &[&str]) -> Vec<u64> {
-    let Some(w) = curve(by_cost, warm) else {
-        return Vec::new();
-    };
-    w.points
-        .iter()
-        .filter(|p| {
-            others.iter().all(|o| {
-                curve(by_cost, o)
-                    .and_then(|c| at(c, p.cost))
-                    .is_some_and(|m| p.mean > m)
-            })
-        })
-        .map(|p| p.cost)
-        .collect()
 }

@@ -1,0 +1,145 @@
+//! The papers' baselines, as the studies run them by default, and the named variants kept beside
+//! them. From the papers' public code (the Bootstrap-DAgger code and the Stagger code built on it):
+//!
+//! - BC (`bc`): one expert state per expert trajectory, at a uniformly drawn time step, so every
+//!   state is an i.i.d. draw from the expert's state distribution (the Stagger code). Buying whole
+//!   trajectories is its own variant, `bc-full`.
+//! - DAgger (`dagger`): as the Bootstrap-DAgger code runs it: a cold start (no offline round), no
+//!   mixing (the learner always acts), one rollout per round, one label every
+//!   [`SPARSE_EVERY`] steps from a phase drawn per rollout. Algorithm 1 (one expert trajectory
+//!   bought first, then every visited state labelled) is its own variant, `dagger-dense`.
+//! - Bootstrap-DAgger (`bd-K`) labels like that DAgger, one member drawn at every step of its
+//!   rollouts; `bd-1` is included. MFTPL-P (`mp-K`) perturbs with a fixed pool of the labels of an
+//!   earlier DAgger run (another seed), read from its run directory and not charged to the run.
+//!
+//! The comparisons against them are judged on paired seeds ([`super::task`]).
+
+use std::path::{Path, PathBuf};
+
+use stagger_learner::config::{Algo, EnsembleConfig, PoolSource, RunConfig};
+use stagger_learner::error::LearnerError;
+
+use super::Lab;
+use crate::compare::CompareConfig;
+
+/// One label every this many steps of a rollout, from a random phase (the Bootstrap-DAgger code's
+/// `subsample_frequency`), for DAgger and the ensembles.
+pub const SPARSE_EVERY: usize = 20;
+
+/// The seed offset of the earlier DAgger run whose labels are MFTPL-P's pool (so the pool never
+/// shares a seed with the runs it serves).
+pub const POOL_SEED_OFFSET: u64 = 1_000;
+
+/// What the studies' notes say of the baselines.
+pub const BASELINES_NOTE: &str = "the papers' baselines: bc = one state per expert trajectory \
+     (bc-full buys whole trajectories), dagger = cold start, no mixing, one label every 20 steps \
+     of each rollout from a random phase (dagger-dense = Algorithm 1: one expert trajectory first, \
+     every visited state labelled), bd-K labels every 20 steps too, mp-K's pool is the labels of \
+     an earlier DAgger run of another seed (not charged to the MFTPL-P run)";
+
+/// The papers' BC on `base`.
+pub fn papers_bc(base: &RunConfig) -> RunConfig {
+    RunConfig {
+        algo: Algo::BcSampled,
+        label: Some("bc".into()),
+        ..base.clone()
+    }
+}
+
+/// DAgger as the Bootstrap-DAgger code runs it, on `base`.
+pub fn papers_dagger(base: &RunConfig) -> RunConfig {
+    let mut c = RunConfig {
+        algo: Algo::Dagger,
+        label: Some("dagger".into()),
+        ..base.clone()
+    };
+    c.dagger.initial_demos = 0;
+    c.dagger.rollouts = 1;
+    c.dagger.label_every = Some(SPARSE_EVERY);
+    c
+}
+
+/// The realizable comparison: `bc` first (the reference of the paired statistics), then Stagger,
+/// Warm-Stagger, the papers' DAgger, and the variants `bc-full` and `dagger-dense`.
+pub fn papers_realizable(base: &RunConfig) -> Vec<RunConfig> {
+    let named = |algo, label: &str| RunConfig {
+        algo,
+        label: Some(label.into()),
+        ..base.clone()
+    };
+    vec![
+        papers_bc(base),
+        named(Algo::Stagger, "stagger"),
+        named(Algo::WarmStagger, "warm-stagger"),
+        papers_dagger(base),
+        named(Algo::Bc, "bc-full"),
+        named(Algo::Dagger, "dagger-dense"),
+    ]
+}
+
+/// Bootstrap-DAgger of `members`, labelling like the papers' DAgger.
+pub fn papers_bd(narrow: &RunConfig, members: usize) -> RunConfig {
+    RunConfig {
+        algo: Algo::BootstrapDagger,
+        label: Some(format!("bd-{members}")),
+        ensemble: EnsembleConfig {
+            members,
+            label_every: Some(SPARSE_EVERY),
+            ..EnsembleConfig::default()
+        },
+        ..narrow.clone()
+    }
+}
+
+/// The non-realizable comparison on the narrow learner: `bc`, `dagger`, `bd-1`, `bd-K` and
+/// `mp-K` (its perturbation pool the file `pool`).
+pub fn papers_non_realizable(narrow: &RunConfig, members: usize, pool: PathBuf) -> Vec<RunConfig> {
+    vec![
+        papers_bc(narrow),
+        papers_dagger(narrow),
+        papers_bd(narrow, 1),
+        papers_bd(narrow, members),
+        RunConfig {
+            algo: Algo::Mftpl,
+            label: Some(format!("mp-{members}")),
+            ensemble: EnsembleConfig {
+                members,
+                label_every: Some(SPARSE_EVERY),
+                pool: Some(PoolSource::File { path: pool }),
+                ..EnsembleConfig::default()
+            },
+            ..narrow.clone()
+        },
+    ]
+}
+
+/// Runs the earlier DAgger run whose labels are MFTPL-P's pool on `env` (the papers' DAgger on the
+/// narrow learner `narrow`, seed offset by [`POOL_SEED_OFFSET`]) into `dir/<env>-pool`, and
+/// returns its labels file.
+pub fn pool_run(
+    lab: &Lab<'_>,
+    dir: &Path,
+    env: &str,
+    narrow: &RunConfig,
+) -> Result<PathBuf, LearnerError> {
+    let out = dir.join(format!("{env}-pool"));
+    let dagger = papers_dagger(narrow);
+    let seed = lab.seed + POOL_SEED_OFFSET;
+    let labels = out
+        .join(dagger.dir_name())
+        .join(format!("seed-{seed}"))
+        .join(crate::outputs::files::LABELS);
+    let config = CompareConfig {
+        variants: vec![dagger],
+        seeds: 1,
+        first_seed: seed,
+    };
+    lab.compare(&config, &out, &|_, _| {})?;
+    if !labels.is_file() {
+        return Err(LearnerError::Setup(format!(
+            "the pool run wrote no {}",
+            labels.display()
+        )));
+    }
+    Ok(labels)
+}
