@@ -217,7 +217,7 @@ async fn hopper_stagger_matches_bc_early_and_its_queries_lie_off_the_expert() {
     // One seed at this scale: no paired interval, so no claim can hold; the figures say so.
     assert!(!holds(&bullet, "hopper-bullet-stagger-half-of-bc"));
     let half = bullet.claim("hopper-bullet-stagger-half-of-bc").unwrap();
-    assert!(half.figures.contains("one seed"), "{half:?}");
+    assert!(half.figures.contains("of 1 seeds"), "{half:?}");
     // Measured and reported, no assertion on the verdict: the full Hopper run does not support
     // the ensembles' claim (docs/results.md, study 4), and Warm-Stagger's needs more budget.
     holds(&bullet, "hopper-bullet-bd-3-beats-dagger-bc");
