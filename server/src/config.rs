@@ -709,6 +709,47 @@ mod tests {
     }
 
     #[test]
+    fn sampled_expert_tables_are_checked() {
+        let parse = |table: &str| {
+            RawConfig::from_toml(
+                &format!("[[expert]]\nname = \"noisy\"\n{table}"),
+                Path::new("x.toml"),
+            )
+            .unwrap()
+            .into_config()
+        };
+        let c = parse("kind = \"sampled\"\nof = \"pendulum\"\n").unwrap();
+        assert_eq!(
+            c.declared_experts[0].source,
+            ExpertSource::Sampled {
+                of: "pendulum".into()
+            }
+        );
+        assert_eq!(
+            c.declared_experts[0].environment, None,
+            "the built-in's, at start"
+        );
+        for (table, want) in [
+            ("kind = \"sampled\"\n", "needs `of`"),
+            (
+                "kind = \"sampled\"\nof = \"pendulum\"\ndeadline_ms = 5\n",
+                "deadline_ms",
+            ),
+            (
+                "kind = \"sampled\"\nof = \"pendulum\"\naction_space = { type = \"discrete\", n = 2 }\n",
+                "spaces are its built-in expert's",
+            ),
+            (
+                "kind = \"human\"\nof = \"pendulum\"\nenvironment = \"pendulum\"\n",
+                "`of` does not apply",
+            ),
+        ] {
+            let e = parse(table).unwrap_err().to_string();
+            assert!(e.contains(want), "{table}: {e}");
+        }
+    }
+
+    #[test]
     fn interactive_twice_offline_is_one_line() {
         let raw = RawConfig::from_toml("[prices]\ninteractive = 2\n", Path::new("x.toml")).unwrap();
         let c = raw.into_config().unwrap();
