@@ -78,6 +78,9 @@ pub struct BulletSettings {
     pub eval_episodes: usize,
     /// Annotations of every run at a reduced scale instead of the papers' budgets.
     pub annotations: Option<u64>,
+    /// States the papers' BC buys at a reduced scale (each is one expert episode through the
+    /// bridge, about a second on Hopper) instead of its runs' budgets.
+    pub bc_states: Option<u64>,
     /// Whether the named variants beside the papers' baselines (`bc-full`, `dagger-dense`) run.
     pub variants: bool,
     /// Ensemble sizes of the non-realizable runs (Bootstrap-DAgger; MFTPL-P takes the largest).
@@ -95,6 +98,7 @@ pub fn settings(scale: Scale, tasks: Option<&[String]>, seeds: Option<u64>) -> B
             eval_every: 50,
             eval_episodes: 25,
             annotations: None,
+            bc_states: None,
             variants: true,
             members: vec![1, 5, 25],
             mftpl: true,
@@ -102,10 +106,11 @@ pub fn settings(scale: Scale, tasks: Option<&[String]>, seeds: Option<u64>) -> B
         Scale::Ci => BulletSettings {
             tasks: TASKS[..1].to_vec(),
             seeds: 1,
-            eval_every: 50,
+            eval_every: 20,
             eval_episodes: 1,
-            // The papers' BC rolls out one expert episode per state: 100 of them, not 2000.
-            annotations: Some(100),
+            annotations: Some(40),
+            // The papers' BC rolls out one expert episode per state: 20 of them, not 2000.
+            bc_states: Some(20),
             variants: false,
             members: vec![3],
             mftpl: false,
@@ -165,6 +170,12 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
             "; no MFTPL-P run at this scale (its pool is one run more)"
         },
     ));
+    if let Some(b) = s.bc_states {
+        report.notes.push(format!(
+            "at this scale the papers' BC buys {b} states (one expert episode each), not its runs' \
+             budgets"
+        ));
+    }
     let mut compute: Vec<(String, String, Vec<RunCompute>)> = Vec::new();
     for task in &s.tasks {
         let annotations = s.annotations.unwrap_or(task.annotations);
@@ -178,6 +189,9 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
         });
         if !s.variants {
             realizable.retain(|c| !matches!(c.display_name().as_str(), "bc-full" | "dagger-dense"));
+        }
+        if let Some(states) = s.bc_states {
+            realizable[0].budget = states;
         }
         let r = compare_task(
             lab,
@@ -199,7 +213,7 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
         narrow.learner.hidden = Some(vec![task.narrow]);
         let mut variants = vec![
             RunConfig {
-                budget: labels,
+                budget: s.bc_states.unwrap_or(labels),
                 ..papers_bc(&narrow)
             },
             papers_dagger(&narrow),
