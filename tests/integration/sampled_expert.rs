@@ -66,7 +66,10 @@ async fn demo_actions(c: &mut crate::harness::Client, run: &str, key: &str) -> V
 #[tokio::test]
 async fn sampled_labels_are_draws_that_replay_under_their_key() {
     let mut ts = TestServer::start_with(|c| {
-        c.declared_experts = vec![sampled("pendulum-sampled", "pendulum")];
+        c.declared_experts = vec![
+            sampled("pendulum-sampled", "pendulum"),
+            sampled("hopper-sampled", "hopper-bullet"),
+        ];
         c.prices.offline = 1;
         c.prices.interactive = 2;
     })
@@ -75,6 +78,15 @@ async fn sampled_labels_are_draws_that_replay_under_their_key() {
     let mut c = ts.client(Some(&key)).await;
     let entry = catalog_entry(&mut c, "pendulum-sampled").await;
     assert_eq!(entry.environment, "pendulum", "the built-in's environment");
+    // A twin in a bridged environment publishes its built-in's verified return (the listing
+    // above did not wait for 20 Hopper episodes through the bridge).
+    let hopper = catalog_entry(&mut c, "hopper-sampled").await;
+    let verified = stagger_core::registry::experts()
+        .into_iter()
+        .find(|e| e.name == "hopper-bullet")
+        .and_then(|e| e.verified_return);
+    assert!(verified.is_some());
+    assert_eq!(hopper.reference_return, verified);
     let run = open_run_of(&mut c, "pendulum-sampled").await;
     let states = pendulum_states(40);
     let first = annotate(&mut c, &run, "s-1", &states).await.unwrap();

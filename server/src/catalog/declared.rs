@@ -199,14 +199,27 @@ fn sampled_expert(
         format!("{of}, its actions drawn from its action distribution (seeded per request)")
     });
     tracing::info!(expert = %decl.name, %of, "sampled expert declared");
-    Ok(ExpertSpec::with_labeller(
+    let bridged = environment.as_deref().is_some_and(registry::is_bridged);
+    let spec = ExpertSpec::with_labeller(
         &decl.name,
         environment,
         description,
         base.observation_space().clone(),
         base.action_space().clone(),
         Labeller::Sampled(base),
-    ))
+    );
+    // In a bridged environment 20 reference episodes cost seconds of every core (and every
+    // catalogue listing would wait for them): the twin publishes its built-in's verified
+    // (deterministic) return instead, as the built-in does.
+    Ok(if bridged {
+        let verified = registry::experts()
+            .into_iter()
+            .find(|e| e.name == of)
+            .and_then(|e| e.verified_return);
+        spec.with_reference_return(verified)
+    } else {
+        spec
+    })
 }
 
 #[cfg(feature = "onnx")]
