@@ -305,8 +305,11 @@ def run_until_signalled(worker: Worker, grace: float = 1.0) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, on_signal)
     print(f"listening on {worker.address}", flush=True)
-    # The handlers run in this thread between waits, so the wait ends right after a signal.
-    stop.wait()
+    # The handlers run in this thread between bytecodes: a bounded wait returns to the
+    # interpreter at least every half second, so a signal is acted on even if it arrived while
+    # the thread was blocked where it could not run the handler.
+    while not stop.wait(0.5):
+        pass
     worker.stop(grace)
     return 0
 
