@@ -41,23 +41,20 @@ pub trait Expert: Send + Sync {
 
 /// An expert that acts by draws from `inner`'s action distribution, in order, from one stream
 /// seeded at construction: the same seed and the same sequence of states give the same actions.
-/// Made only for experts that have a distribution ([`SampledExpert::new`] checks it).
+/// An `inner` without a distribution acts by its deterministic action: check [`has_distribution`]
+/// once where the expert is chosen (the server's catalogue does).
 pub struct SampledExpert {
     inner: Arc<dyn Expert>,
     rng: Mutex<ChaCha8Rng>,
 }
 
 impl SampledExpert {
-    /// `inner` sampled from the stream of `seed`; `None` when `inner` has no action distribution
-    /// (checked on a state at the middle of its observation space's bounds, or zeros).
-    pub fn new(inner: Arc<dyn Expert>, seed: u64) -> Option<Self> {
-        if !has_distribution(inner.as_ref()) {
-            return None;
-        }
-        Some(Self {
+    /// `inner` sampled from the stream of `seed`.
+    pub fn new(inner: Arc<dyn Expert>, seed: u64) -> Self {
+        Self {
             inner,
             rng: Mutex::new(ChaCha8Rng::seed_from_u64(seed)),
-        })
+        }
     }
 }
 
@@ -105,7 +102,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_sampled_expert_replays_its_stream_and_refuses_deterministic_experts() {
+    fn a_sampled_expert_replays_its_stream_and_rules_have_no_distribution() {
         let pendulum = crate::registry::make_expert("pendulum").unwrap();
         // Near upright, where the expert's actions are inside the torque bounds.
         let states: Vec<Vec<f32>> = (0..20)
@@ -115,7 +112,7 @@ mod tests {
             })
             .collect();
         let draw = |seed| {
-            let e = SampledExpert::new(pendulum.clone(), seed).expect("a Gaussian head");
+            let e = SampledExpert::new(pendulum.clone(), seed);
             states.iter().map(|s| e.act(s)).collect::<Vec<_>>()
         };
         assert_eq!(draw(7), draw(7), "one seed, one sequence of labels");
@@ -124,6 +121,6 @@ mod tests {
         // The XOR expert is a rule: it has no distribution to draw from.
         let xor = crate::registry::make_expert("xor").unwrap();
         assert!(!has_distribution(xor.as_ref()));
-        assert!(SampledExpert::new(xor, 0).is_none());
+        assert!(has_distribution(pendulum.as_ref()));
     }
 }

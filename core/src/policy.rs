@@ -22,6 +22,12 @@ pub trait Policy: Send + Sync {
         let _ = t;
         self.act(obs, rng)
     }
+    /// A draw at time step `t` of an episode: stationary policies (the default) draw
+    /// [`Policy::sample`]; a non-stationary one draws from its policy of step `t`.
+    fn sample_at(&self, t: usize, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        let _ = t;
+        self.sample(obs, rng)
+    }
     /// The policy that acts for a whole episode, drawn when the episode starts. A mixture over
     /// episodes (the uniform mixture of Stagger's iterates) draws its component here; every other
     /// policy acts itself (`None`, the default, draws nothing from `rng`).
@@ -41,6 +47,9 @@ impl<P: Policy + ?Sized> Policy for Box<P> {
     fn act_at(&self, t: usize, obs: &[f32], rng: &mut dyn RngCore) -> Action {
         (**self).act_at(t, obs, rng)
     }
+    fn sample_at(&self, t: usize, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        (**self).sample_at(t, obs, rng)
+    }
     fn episode_policy(&self, rng: &mut dyn RngCore) -> Option<&dyn Policy> {
         (**self).episode_policy(rng)
     }
@@ -56,6 +65,9 @@ impl<P: Policy + ?Sized> Policy for &P {
     fn act_at(&self, t: usize, obs: &[f32], rng: &mut dyn RngCore) -> Action {
         (**self).act_at(t, obs, rng)
     }
+    fn sample_at(&self, t: usize, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        (**self).sample_at(t, obs, rng)
+    }
     fn episode_policy(&self, rng: &mut dyn RngCore) -> Option<&dyn Policy> {
         (**self).episode_policy(rng)
     }
@@ -70,6 +82,9 @@ impl<P: Policy + ?Sized> Policy for std::sync::Arc<P> {
     }
     fn act_at(&self, t: usize, obs: &[f32], rng: &mut dyn RngCore) -> Action {
         (**self).act_at(t, obs, rng)
+    }
+    fn sample_at(&self, t: usize, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        (**self).sample_at(t, obs, rng)
     }
     fn episode_policy(&self, rng: &mut dyn RngCore) -> Option<&dyn Policy> {
         (**self).episode_policy(rng)

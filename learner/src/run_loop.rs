@@ -398,7 +398,7 @@ impl<'a> Session<'a> {
     pub fn policy_act(&mut self, t: usize, obs: &[f32]) -> Action {
         let a = match self.acting {
             Acting::Mean => self.model.act_at(t, obs, &mut self.rng),
-            Acting::Sample => self.model.sample(obs, &mut self.rng),
+            Acting::Sample => self.model.sample_at(t, obs, &mut self.rng),
         };
         erring::err(a, self.actions, self.action_noise, &mut self.rng)
     }

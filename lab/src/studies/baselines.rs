@@ -60,21 +60,25 @@ pub fn papers_dagger(base: &RunConfig) -> RunConfig {
 }
 
 /// The realizable comparison: `bc` first (the reference of the paired statistics), then Stagger,
-/// Warm-Stagger, the papers' DAgger, and the variants `bc-full` and `dagger-dense`.
-pub fn papers_realizable(base: &RunConfig) -> Vec<RunConfig> {
+/// Warm-Stagger, the papers' DAgger, and with `variants` the named variants `bc-full` and
+/// `dagger-dense`.
+pub fn papers_realizable(base: &RunConfig, variants: bool) -> Vec<RunConfig> {
     let named = |algo, label: &str| RunConfig {
         algo,
         label: Some(label.into()),
         ..base.clone()
     };
-    vec![
+    let mut out = vec![
         papers_bc(base),
         named(Algo::Stagger, "stagger"),
         named(Algo::WarmStagger, "warm-stagger"),
         papers_dagger(base),
-        named(Algo::Bc, "bc-full"),
-        named(Algo::Dagger, "dagger-dense"),
-    ]
+    ];
+    if variants {
+        out.push(named(Algo::Bc, "bc-full"));
+        out.push(named(Algo::Dagger, "dagger-dense"));
+    }
+    out
 }
 
 /// Bootstrap-DAgger of `members`, labelling like the papers' DAgger.
@@ -91,6 +95,21 @@ pub fn papers_bd(narrow: &RunConfig, members: usize) -> RunConfig {
     }
 }
 
+/// MFTPL-P of `members`, labelling like the papers' DAgger, its perturbation pool the file `pool`.
+pub fn papers_mp(narrow: &RunConfig, members: usize, pool: PathBuf) -> RunConfig {
+    RunConfig {
+        algo: Algo::Mftpl,
+        label: Some(format!("mp-{members}")),
+        ensemble: EnsembleConfig {
+            members,
+            label_every: Some(SPARSE_EVERY),
+            pool: Some(PoolSource::File { path: pool }),
+            ..EnsembleConfig::default()
+        },
+        ..narrow.clone()
+    }
+}
+
 /// The non-realizable comparison on the narrow learner: `bc`, `dagger`, `bd-1`, `bd-K` and
 /// `mp-K` (its perturbation pool the file `pool`).
 pub fn papers_non_realizable(narrow: &RunConfig, members: usize, pool: PathBuf) -> Vec<RunConfig> {
@@ -99,17 +118,7 @@ pub fn papers_non_realizable(narrow: &RunConfig, members: usize, pool: PathBuf) 
         papers_dagger(narrow),
         papers_bd(narrow, 1),
         papers_bd(narrow, members),
-        RunConfig {
-            algo: Algo::Mftpl,
-            label: Some(format!("mp-{members}")),
-            ensemble: EnsembleConfig {
-                members,
-                label_every: Some(SPARSE_EVERY),
-                pool: Some(PoolSource::File { path: pool }),
-                ..EnsembleConfig::default()
-            },
-            ..narrow.clone()
-        },
+        papers_mp(narrow, members, pool),
     ]
 }
 

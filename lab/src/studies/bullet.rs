@@ -18,7 +18,7 @@ use stagger_learner::config::{Acting, Algo, RunConfig, sampled_name};
 use stagger_learner::error::LearnerError;
 
 use super::baselines::{
-    papers_bc, papers_bd, papers_dagger, papers_non_realizable, papers_realizable, pool_run,
+    papers_bc, papers_bd, papers_dagger, papers_mp, papers_realizable, pool_run,
 };
 use super::figure::{self, Axes, Series};
 use super::task::{RunCompute, compare_task, ensemble_claims, realizable_claims};
@@ -143,6 +143,9 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
     one.jobs = 1;
     let lab = &one;
     let mut report = StudyReport::new(Study::Bullet, lab.scale);
+    let budget = s
+        .annotations
+        .map_or("the papers'".to_string(), |a| a.to_string());
     report.notes.push(format!(
         "tasks {}; {} seed(s) per variant; papers' learner (2x64 tanh, lr 2.5e-4, batch 100; \
          warm refits instead of 2000 epochs from scratch per round); evaluation every {} \
@@ -158,10 +161,8 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
         s.seeds,
         s.eval_every,
         s.eval_episodes,
-        s.annotations
-            .map_or("the papers'".to_string(), |a| a.to_string()),
-        s.annotations
-            .map_or("the papers'".to_string(), |a| a.to_string()),
+        budget,
+        budget,
         sampled_name("<task>"),
         super::baselines::BASELINES_NOTE,
         if s.mftpl {
@@ -183,14 +184,13 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
         base.learner.papers = true;
         base.eval.every = s.eval_every;
         base.eval.episodes = s.eval_episodes;
-        let mut realizable = papers_realizable(&RunConfig {
+        let sampling = RunConfig {
             acting: Acting::Sample,
             ..base.clone()
-        });
-        if !s.variants {
-            realizable.retain(|c| !matches!(c.display_name().as_str(), "bc-full" | "dagger-dense"));
-        }
+        };
+        let mut realizable = papers_realizable(&sampling, s.variants);
         if let Some(states) = s.bc_states {
+            // The first is the papers' BC.
             realizable[0].budget = states;
         }
         let r = compare_task(
@@ -224,7 +224,7 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
         if s.mftpl {
             let k = *s.members.iter().max().expect("members");
             let pool = pool_run(lab, dir, task.env, &narrow)?;
-            variants.push(papers_non_realizable(&narrow, k, pool).pop().expect("mp-K"));
+            variants.push(papers_mp(&narrow, k, pool));
         }
         let names: Vec<String> = variants.iter().map(RunConfig::display_name).collect();
         let n = compare_task(

@@ -85,11 +85,8 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
         // About 20 evaluations whatever the algorithm's price mix.
         base.eval.every = (task.budget / 30).max(1);
         base.eval.episodes = episodes;
-        let mut realizable = papers_realizable(&base);
-        if lab.scale == Scale::Ci {
-            // The named variants beside the papers' baselines run at full scale only.
-            realizable.retain(|c| !matches!(c.display_name().as_str(), "bc-full" | "dagger-dense"));
-        }
+        // The named variants beside the papers' baselines run at full scale only.
+        let realizable = papers_realizable(&base, lab.scale == Scale::Full);
         let r = compare_task(
             lab,
             dir,

@@ -11,7 +11,7 @@ use stagger_learner::resources::RunCost;
 use stagger_learner::run_loop::FitTime;
 
 use crate::compare::{CompareConfig, CompareResult};
-use crate::report::{self, AlgoCurve, BandOptions, PairedDifference, PlotOptions, SummaryRow};
+use crate::report::{self, BandOptions, PairedDifference, PlotOptions, SummaryRow};
 
 use super::reach::{self, by_annotations};
 use super::{Claim, Lab, StudyReport, md_table, output_err};
@@ -37,14 +37,8 @@ pub struct TaskResult {
     pub result: CompareResult,
     /// The expert's return (mean over the runs' reference returns).
     pub expert: f64,
-    /// Final rows per variant.
-    pub rows: Vec<SummaryRow>,
     /// Per-run costs.
     pub records: Vec<RunCompute>,
-    /// The mean curves against annotations, per variant.
-    pub by_count: Vec<AlgoCurve>,
-    /// The mean curves against cost, per variant.
-    pub by_cost: Vec<AlgoCurve>,
 }
 
 /// Runs `variants` over `seeds` seeds into `dir/<tag>`, adds the figures (into `dir`) and tables
@@ -121,10 +115,7 @@ pub fn compare_task(
     Ok(TaskResult {
         result,
         expert,
-        rows,
         records,
-        by_count,
-        by_cost,
     })
 }
 
@@ -147,6 +138,37 @@ fn paired_verdict(d: &Option<PairedDifference>, below: bool) -> (bool, String) {
         Some(d) if d.pairs < 2 => (false, format!("{}: one seed, no interval", shown(d))),
         Some(d) => ((if below { d.hi < 0.0 } else { d.lo > 0.0 }), shown(d)),
     }
+}
+
+/// Whether `variant`'s normalised area under `points`' curves is above each of `others`' (paired
+/// 95 % intervals above zero), and the figures; `seed` seeds the first bootstrap.
+fn area_above_all(
+    points: &[report::CurvePoint],
+    scale: f64,
+    variant: &str,
+    others: &[&str],
+    seed: u64,
+) -> (bool, String) {
+    let area = report::area_difference(scale);
+    let verdicts: Vec<(bool, String)> = others
+        .iter()
+        .enumerate()
+        .map(|(k, other)| {
+            let d = report::paired_between(points, variant, other, seed + k as u64, &area)
+                .ok()
+                .flatten();
+            let (h, f) = paired_verdict(&d, false);
+            (h, format!("{variant} - {other}: {f}"))
+        })
+        .collect();
+    (
+        verdicts.iter().all(|v| v.0),
+        verdicts
+            .into_iter()
+            .map(|v| v.1)
+            .collect::<Vec<_>>()
+            .join("; "),
+    )
 }
 
 /// The papers' two claims about a realizable comparison of `bc`, `stagger` and `warm-stagger` on
@@ -178,27 +200,15 @@ pub fn realizable_claims(report: &mut StudyReport, env: &str, r: &TaskResult) {
         format!("{figures}; reached by stagger in {s_hit} of {s_n} seeds, bc in {b_hit} of {b_n}"),
     ));
     let scale = r.expert.abs().max(f64::MIN_POSITIVE);
-    let area = report::area_difference(scale);
-    let mut verdicts = Vec::new();
-    for (k, other) in ["bc", "stagger"].into_iter().enumerate() {
-        let d = report::paired_between(points, "warm-stagger", other, 21 + k as u64, &area)
-            .ok()
-            .flatten();
-        let (h, f) = paired_verdict(&d, false);
-        verdicts.push((h, format!("warm-stagger - {other}: {f}")));
-    }
+    let (holds, figures) = area_above_all(points, scale, "warm-stagger", &["bc", "stagger"], 21);
     report.claims.push(Claim::new(
         &format!("{env}-warm-cost-efficient"),
         format!(
             "{env}: at C = 2 Warm-Stagger's normalised area under the return-cost curve is above \
              BC's and above Stagger's (paired)"
         ),
-        verdicts.iter().all(|v| v.0),
-        verdicts
-            .into_iter()
-            .map(|v| v.1)
-            .collect::<Vec<_>>()
-            .join("; "),
+        holds,
+        figures,
     ));
 }
 
@@ -207,29 +217,18 @@ pub fn realizable_claims(report: &mut StudyReport, env: &str, r: &TaskResult) {
 /// curve than `dagger` and than `bc`, each paired difference's 95 % interval above zero.
 pub fn ensemble_claims(report: &mut StudyReport, env: &str, n: &TaskResult, ensembles: &[String]) {
     let by_count = by_annotations(&n.result.curve);
-    let area = report::area_difference(n.expert.abs().max(f64::MIN_POSITIVE));
+    let scale = n.expert.abs().max(f64::MIN_POSITIVE);
     for (i, ens) in ensembles.iter().enumerate() {
-        let mut verdicts = Vec::new();
-        for (k, other) in ["dagger", "bc"].into_iter().enumerate() {
-            let seed = 31 + 2 * i as u64 + k as u64;
-            let d = report::paired_between(&by_count, ens, other, seed, &area)
-                .ok()
-                .flatten();
-            let (h, f) = paired_verdict(&d, false);
-            verdicts.push((h, format!("{ens} - {other}: {f}")));
-        }
+        let seed = 31 + 2 * i as u64;
+        let (holds, figures) = area_above_all(&by_count, scale, ens, &["dagger", "bc"], seed);
         report.claims.push(Claim::new(
             &format!("{env}-{ens}-beats-dagger-bc"),
             format!(
                 "{env}: with the narrow learner {ens}'s normalised area under the \
                  return-annotations curve is above DAgger's and BC's (paired)"
             ),
-            verdicts.iter().all(|v| v.0),
-            verdicts
-                .into_iter()
-                .map(|v| v.1)
-                .collect::<Vec<_>>()
-                .join("; "),
+            holds,
+            figures,
         ));
     }
 }
@@ -261,19 +260,4 @@ pub fn final_table(rows: &[SummaryRow]) -> String {
             })
             .collect::<Vec<_>>(),
     )
-}
-
-/// The mean curve of `algo` in `curves`.
-pub fn curve<'a>(curves: &'a [AlgoCurve], algo: &str) -> Option<&'a AlgoCurve> {
-    curves.iter().find(|c| c.algo == algo)
-}
-
-/// The mean of `curve` at `x` (step-wise: its latest point at or below `x`; None before its first).
-pub fn at(curve: &AlgoCurve, x: u64) -> Option<f64> {
-    curve
-        .points
-        .iter()
-        .take_while(|p| p.cost <= x)
-        .last()
-        .map(|p| p.mean)
 }

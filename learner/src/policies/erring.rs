@@ -45,6 +45,10 @@ impl Policy for Erring<'_> {
         let a = self.inner.act_at(t, obs, rng);
         err(a, self.actions, self.epsilon, rng)
     }
+    fn sample_at(&self, t: usize, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        let a = self.inner.sample_at(t, obs, rng);
+        err(a, self.actions, self.epsilon, rng)
+    }
 }
 
 #[cfg(test)]

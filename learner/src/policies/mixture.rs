@@ -84,6 +84,12 @@ impl Policy for Mixture {
     fn act_at(&self, t: usize, obs: &[f32], rng: &mut dyn RngCore) -> Action {
         self.pick(rng).act_at(t, obs, rng)
     }
+    fn sample(&self, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        self.pick(rng).sample(obs, rng)
+    }
+    fn sample_at(&self, t: usize, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        self.pick(rng).sample_at(t, obs, rng)
+    }
     fn episode_policy(&self, rng: &mut dyn RngCore) -> Option<&dyn Policy> {
         match self.draw {
             Draw::PerEpisode => {

@@ -90,6 +90,9 @@ impl Policy for PerStep {
     fn act_at(&self, t: usize, obs: &[f32], rng: &mut dyn RngCore) -> Action {
         self.at(t).act(obs, rng)
     }
+    fn sample_at(&self, t: usize, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        self.at(t).sample(obs, rng)
+    }
 }
 
 impl Model for PerStep {

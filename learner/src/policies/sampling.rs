@@ -4,9 +4,9 @@
 use rand::RngCore;
 use stagger_core::{Action, Policy};
 
-/// `inner`, every action a draw ([`Policy::sample`]) instead of its deterministic action. A
-/// non-stationary policy's step does not matter to its draw, and an episode mixture inside draws
-/// its component per step.
+/// `inner`, every action a draw ([`Policy::sample_at`]) instead of its deterministic action (a
+/// non-stationary policy draws from its policy of the step); an episode mixture inside draws its
+/// component per step.
 pub struct Sampling<'a> {
     /// The policy whose draws act.
     pub inner: &'a dyn Policy,
@@ -19,8 +19,11 @@ impl Policy for Sampling<'_> {
     fn sample(&self, obs: &[f32], rng: &mut dyn RngCore) -> Action {
         self.inner.sample(obs, rng)
     }
-    fn act_at(&self, _t: usize, obs: &[f32], rng: &mut dyn RngCore) -> Action {
-        self.inner.sample(obs, rng)
+    fn act_at(&self, t: usize, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        self.inner.sample_at(t, obs, rng)
+    }
+    fn sample_at(&self, t: usize, obs: &[f32], rng: &mut dyn RngCore) -> Action {
+        self.inner.sample_at(t, obs, rng)
     }
 }
 

@@ -177,6 +177,7 @@ fn sampled_expert(
              model with a Gaussian or softmax head)"
         ));
     }
+    let entry = registry::experts().into_iter().find(|e| e.name == of);
     let environment = match env {
         Some(env) => {
             if !spaces_fit(
@@ -190,9 +191,8 @@ fn sampled_expert(
             }
             Some(env.name.clone())
         }
-        None => registry::experts()
-            .into_iter()
-            .find(|e| e.name == of)
+        None => entry
+            .as_ref()
             .and_then(|e| e.environment.map(str::to_owned)),
     };
     let description = decl.description.clone().unwrap_or_else(|| {
@@ -212,11 +212,7 @@ fn sampled_expert(
     // catalogue listing would wait for them): the twin publishes its built-in's verified
     // (deterministic) return instead, as the built-in does.
     Ok(if bridged {
-        let verified = registry::experts()
-            .into_iter()
-            .find(|e| e.name == of)
-            .and_then(|e| e.verified_return);
-        spec.with_reference_return(verified)
+        spec.with_reference_return(entry.and_then(|e| e.verified_return))
     } else {
         spec
     })

@@ -142,7 +142,7 @@ impl ExpertSpec {
         match &self.labeller {
             Labeller::InProcess(e) => Some(e.clone()),
             Labeller::Sampled(e) => {
-                stagger_core::SampledExpert::new(e.clone(), seed).map(|s| Arc::new(s) as _)
+                Some(Arc::new(stagger_core::SampledExpert::new(e.clone(), seed)))
             }
             _ => None,
         }

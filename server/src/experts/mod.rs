@@ -49,13 +49,6 @@ fn seed_of(parts: &[&[u8]]) -> u64 {
     u64::from_le_bytes(d[..8].try_into().expect("8 bytes"))
 }
 
-/// `expert` acting by draws seeded with `seed`.
-pub fn sampling(expert: &Arc<dyn Expert>, seed: u64) -> Result<SampledExpert, ServiceError> {
-    SampledExpert::new(expert.clone(), seed).ok_or_else(|| {
-        ServiceError::Internal("the sampled expert has no action distribution".into())
-    })
-}
-
 /// The source of an expert's labels.
 #[derive(Clone)]
 pub enum Labeller {
@@ -101,38 +94,12 @@ impl Labeller {
     ) -> Result<Vec<Action>, ServiceError> {
         let count = states.len();
         let actions = match self {
-            Self::InProcess(expert) | Self::Sampled(expert) => {
-                let expert: Arc<dyn Expert> = match self {
-                    Self::Sampled(_) => {
-                        Arc::new(sampling(expert, label_seed(&ask.run_id, &ask.key))?)
-                    }
-                    _ => expert.clone(),
-                };
-                let labelled = if count <= INLINE_BATCH {
-                    expert.try_act_batch(&states)
-                } else {
-                    tokio::task::spawn_blocking(move || expert.try_act_batch(&states))
-                        .await
-                        .map_err(|e| {
-                            ServiceError::Internal(format!("labelling task failed: {e}"))
-                        })?
-                };
-                let actions = labelled.map_err(|e| {
-                    ServiceError::Internal(format!(
-                        "the expert failed to label the batch ({e}); nothing was charged"
-                    ))
-                })?;
-                // A label the expert got wrong (a NaN from an extreme state, say) is not an
-                // action: it must never be charged, nor stored as a replay no client could read.
-                for (index, action) in actions.iter().enumerate() {
-                    action_space.check_action(action).map_err(|e| {
-                        ServiceError::InvalidArgument(format!(
-                            "the expert cannot label state {index} of the batch (its action is \
-                             invalid: {e}); nothing was charged"
-                        ))
-                    })?;
-                }
-                return Ok(actions);
+            Self::InProcess(expert) => {
+                return label_in_process(expert.clone(), states, action_space).await;
+            }
+            Self::Sampled(expert) => {
+                let drawn = SampledExpert::new(expert.clone(), label_seed(&ask.run_id, &ask.key));
+                return label_in_process(Arc::new(drawn), states, action_space).await;
             }
             Self::Worker(worker) => worker.act(&states).await?,
             Self::Human(human) => human.label(ask, states).await?,
@@ -155,4 +122,37 @@ impl Labeller {
         }
         Ok(actions)
     }
+}
+
+/// Labels `states` with an expert computed in the server (inline for small batches, on the blocking
+/// pool for larger ones), each label checked against `action_space`.
+async fn label_in_process(
+    expert: Arc<dyn Expert>,
+    states: Vec<Vec<f32>>,
+    action_space: &Space,
+) -> Result<Vec<Action>, ServiceError> {
+    let count = states.len();
+    let labelled = if count <= INLINE_BATCH {
+        expert.try_act_batch(&states)
+    } else {
+        tokio::task::spawn_blocking(move || expert.try_act_batch(&states))
+            .await
+            .map_err(|e| ServiceError::Internal(format!("labelling task failed: {e}")))?
+    };
+    let actions = labelled.map_err(|e| {
+        ServiceError::Internal(format!(
+            "the expert failed to label the batch ({e}); nothing was charged"
+        ))
+    })?;
+    // A label the expert got wrong (a NaN from an extreme state, say) is not an
+    // action: it must never be charged, nor stored as a replay no client could read.
+    for (index, action) in actions.iter().enumerate() {
+        action_space.check_action(action).map_err(|e| {
+            ServiceError::InvalidArgument(format!(
+                "the expert cannot label state {index} of the batch (its action is \
+                     invalid: {e}); nothing was charged"
+            ))
+        })?;
+    }
+    Ok(actions)
 }
