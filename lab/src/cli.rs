@@ -16,7 +16,7 @@ use stagger_core::{LossKind, PolicyClass};
 use stagger_learner::experiment::{self, env_entry};
 use stagger_learner::{
     Acting, Algo, BetaSchedule, EnsembleConfig, FullFit, IterativeConfig, LearnerSettings,
-    PoolSource, RunConfig, Selection, StaggerOutput, WarmStart,
+    PerturbationDraw, PoolSource, RunConfig, Selection, StaggerOutput, WarmStart,
 };
 
 use crate::compare::CompareConfig;
@@ -114,6 +114,11 @@ pub struct ExperimentsArgs {
     /// Seeds per variant instead of the scale's (what the machine allows).
     #[arg(long)]
     pub seeds: Option<u64>,
+    /// Run every run again. Without it a run whose folder under --out holds it finished with the
+    /// same configuration is kept and not bought again, so a study interrupted or run with more
+    /// --seeds later completes what is missing.
+    #[arg(long)]
+    pub fresh: bool,
     /// Annotation server address; without it an embedded server runs on loopback.
     #[arg(long, env = "STAGGER_SERVER", requires = "api_key")]
     pub server: Option<String>,
@@ -252,9 +257,13 @@ pub struct Common {
     /// paper's code runs it (K = 20 on the PyBullet tasks).
     #[arg(long)]
     pub label_every: Option<usize>,
-    /// mftpl: mean size m of each member's Poisson(m) perturbation set.
+    /// mftpl: size m of each member's perturbation set (its mean with --perturbation-draw poisson).
     #[arg(long, default_value_t = 100.0)]
     pub perturbation: f64,
+    /// mftpl: poisson draws Poisson(m) pool states per member and fit (the algorithm as stated);
+    /// fixed takes exactly m (the Bootstrap-DAgger paper's code).
+    #[arg(long, value_enum, default_value = "poisson")]
+    pub perturbation_draw: PerturbationDraw,
     /// mftpl: perturbation pool, a labels.jsonl file of an earlier run or demos:N (N expert
     /// trajectories bought offline first).
     #[arg(long)]
@@ -344,6 +353,7 @@ impl Common {
             members: self.ensemble,
             label_every: self.label_every,
             perturbation: self.perturbation,
+            perturbation_draw: self.perturbation_draw,
             pool: self.pool.clone(),
         };
         c.iterative = IterativeConfig {

@@ -2,7 +2,9 @@
 //! labels, WSD (1/2), (1/4), (1/8)), over several seeds on one environment: every run in its own
 //! directory, then the pooled curves, the plot with 80% bootstrap bands over seeds, the summary
 //! table, each variant under its own name, and the paired statistics of every variant against the
-//! first (`paired.txt`, and `paired` in `summary.json`).
+//! first (`paired.txt`, and `paired` in `summary.json`). With [`Keep::Finished`] a run whose
+//! directory already holds it finished with the same configuration is read back instead of run
+//! again ([`crate::kept`]), so a comparison can be completed over several sittings.
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -13,10 +15,11 @@ use serde::Serialize;
 use stagger_learner::annotator::Annotator;
 use stagger_learner::config::{Algo, RunConfig};
 use stagger_learner::error::LearnerError;
-use stagger_learner::experiment::{self, RunResult, RunSummary};
+use stagger_learner::experiment::{self, RunSummary};
 use stagger_learner::progress::Progress;
-use stagger_learner::resources::{Meter, RunCost};
+use stagger_learner::resources::Meter;
 
+use crate::kept::FinishedRun;
 use crate::outputs::{self, files};
 use crate::report::{self, BandOptions, CurvePoint, PairedRow, SummaryRow};
 
@@ -96,6 +99,17 @@ pub struct CompareResult {
     pub plot: PathBuf,
     /// The expert's return: the mean over the runs' reference returns (None if none was known).
     pub expert_return: Option<f64>,
+    /// Runs read back from an earlier sitting instead of run now.
+    pub kept: usize,
+}
+
+/// Whether a comparison keeps the runs an earlier sitting finished.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Keep {
+    /// Run everything now, overwriting earlier runs (the `compare` command).
+    Nothing,
+    /// Read back every run finished with the same configuration; run the rest.
+    Finished,
 }
 
 /// Makes one annotator connection per worker.
@@ -104,9 +118,9 @@ pub type AnnotatorFactory<'a> = dyn Fn() -> Result<Box<dyn Annotator>, LearnerEr
 /// Makes the progress sink of one run from its label and budget.
 pub type ProgressFactory<'a> = dyn Fn(&str, u64) -> Box<dyn Progress + Send> + Sync + 'a;
 
-/// Sees each finished run with what it cost the machine (the studies read bought states and fit
-/// times from it); called on the worker thread that ran it.
-pub type RunObserver<'a> = dyn Fn(&RunResult, &RunCost) + Sync + 'a;
+/// Sees each finished run, made now or kept (the studies read bought states, fit times and
+/// compute from it); called on the worker thread that ran or read it.
+pub type RunObserver<'a> = dyn Fn(&FinishedRun) + Sync + 'a;
 
 /// Runs every (algorithm, seed) pair, on `jobs` worker threads each with its own annotator from
 /// `connect`, writing each run to `out/ALGO/seed-S` and the pooled results to `out`. Runs are
@@ -119,20 +133,45 @@ pub fn compare(
     server: &str,
     progress: &ProgressFactory<'_>,
 ) -> Result<CompareResult, LearnerError> {
-    compare_observed(config, connect, jobs, out, server, progress, &|_, _| {})
+    let runner = Runner {
+        connect,
+        jobs,
+        server,
+        progress,
+        keep: Keep::Nothing,
+    };
+    compare_observed(config, &runner, out, &|_| {})
 }
 
-/// [`compare`], showing every finished run to `observe`. With one job each run's cost includes
-/// its peak memory.
+/// How a comparison runs its runs.
+pub struct Runner<'a> {
+    /// Makes one annotator connection per worker.
+    pub connect: &'a AnnotatorFactory<'a>,
+    /// Runs in parallel.
+    pub jobs: usize,
+    /// Where the labels come from, written into every run directory.
+    pub server: &'a str,
+    /// Shows each run's progress.
+    pub progress: &'a ProgressFactory<'a>,
+    /// Whether runs finished earlier are kept.
+    pub keep: Keep,
+}
+
+/// [`compare`] run by `runner`, showing every finished run to `observe`. With one job each run's
+/// cost includes its peak memory.
 pub fn compare_observed(
     config: &CompareConfig,
-    connect: &AnnotatorFactory<'_>,
-    jobs: usize,
+    runner: &Runner<'_>,
     out: &Path,
-    server: &str,
-    progress: &ProgressFactory<'_>,
     observe: &RunObserver<'_>,
 ) -> Result<CompareResult, LearnerError> {
+    let Runner {
+        connect,
+        jobs,
+        server,
+        progress,
+        keep,
+    } = *runner;
     config.check()?;
     outputs::create_dir(out)?;
     outputs::write_json(&out.join(files::CONFIG), config)?;
@@ -146,6 +185,7 @@ pub fn compare_observed(
         .collect();
     let next = AtomicUsize::new(0);
     let failed = AtomicBool::new(false);
+    let kept = AtomicUsize::new(0);
     let results: Mutex<Vec<Option<Result<RunDone, LearnerError>>>> =
         Mutex::new((0..tasks.len()).map(|_| None).collect());
     std::thread::scope(|scope| {
@@ -168,6 +208,23 @@ pub fn compare_observed(
                         break;
                     }
                     let rc = &tasks[i];
+                    let dir = out.join(rc.dir_name()).join(format!("seed-{}", rc.seed));
+                    if keep == Keep::Finished {
+                        match FinishedRun::load(&dir, rc) {
+                            Ok(Some(run)) => {
+                                kept.fetch_add(1, Ordering::SeqCst);
+                                observe(&run);
+                                results.lock().expect("results lock")[i] = Some(Ok(run.into()));
+                                continue;
+                            }
+                            Ok(None) => {}
+                            Err(e) => {
+                                failed.store(true, Ordering::SeqCst);
+                                results.lock().expect("results lock")[i] = Some(Err(e));
+                                break;
+                            }
+                        }
+                    }
                     let mut sink = progress(
                         &format!("{} seed {}", rc.display_name(), rc.seed),
                         rc.budget,
@@ -176,7 +233,7 @@ pub fn compare_observed(
                         rc,
                         annotator.as_mut(),
                         sink.as_mut(),
-                        out,
+                        &dir,
                         server,
                         jobs <= 1,
                         observe,
@@ -189,7 +246,7 @@ pub fn compare_observed(
             });
         }
     });
-    let mut runs = Vec::new();
+    let mut runs: Vec<RunSummary> = Vec::new();
     let mut curve = Vec::new();
     let mut expert = Vec::new();
     for r in results
@@ -207,6 +264,20 @@ pub fn compare_observed(
         return Err(LearnerError::Setup(
             "a comparison run did not finish".into(),
         ));
+    }
+    // Kept runs were bought at the prices of their sitting: they pool with the runs made now
+    // only at the same prices.
+    if let Some(other) = runs.iter().find(|r| r.prices != runs[0].prices) {
+        return Err(LearnerError::Config(format!(
+            "{}: its runs were bought at two sets of prices (offline {} / interactive {} and \
+             offline {} / interactive {}); runs kept from an earlier sitting pool with new ones \
+             only at the same prices: use another output folder, or the server the kept runs used",
+            out.display(),
+            runs[0].prices.offline,
+            runs[0].prices.interactive,
+            other.prices.offline,
+            other.prices.interactive
+        )));
     }
     let err = |p: &Path, e: report::ReportError| outputs::output_err(p, e);
     let csv = out.join(files::CURVE_CSV);
@@ -265,6 +336,7 @@ pub fn compare_observed(
         curve,
         plot,
         expert_return,
+        kept: kept.into_inner(),
     })
 }
 
@@ -274,12 +346,22 @@ struct RunDone {
     expert_return: Option<f64>,
 }
 
+impl From<FinishedRun> for RunDone {
+    fn from(run: FinishedRun) -> Self {
+        Self {
+            expert_return: run.summary.expert_return,
+            summary: run.summary,
+            curve: run.curve,
+        }
+    }
+}
+
 #[allow(clippy::too_many_arguments)]
 fn run_one(
     rc: &RunConfig,
     annotator: &mut dyn Annotator,
     progress: &mut dyn Progress,
-    out: &Path,
+    dir: &Path,
     server: &str,
     peak: bool,
     observe: &RunObserver<'_>,
@@ -287,18 +369,12 @@ fn run_one(
     let meter = Meter::start(peak);
     let result = experiment::execute(rc, annotator, progress)?;
     let cost = meter.finish();
-    observe(&result, &cost);
-    outputs::write_run(
-        &out.join(rc.dir_name()).join(format!("seed-{}", rc.seed)),
-        &result,
-        server,
-    )?;
+    FinishedRun::write_compute(dir, &result, &cost)?;
+    outputs::write_run(dir, &result, server)?;
     result.check_usage()?;
-    Ok(RunDone {
-        summary: result.summary(),
-        expert_return: result.expert_return,
-        curve: result.curve,
-    })
+    let run = FinishedRun::fresh(result, cost);
+    observe(&run);
+    Ok(run.into())
 }
 
 #[cfg(test)]
@@ -320,6 +396,72 @@ mod tests {
             },
             1_000_000,
         )))
+    }
+
+    fn run_kept(
+        config: &CompareConfig,
+        out: &Path,
+        seen: &Mutex<Vec<(u64, bool)>>,
+    ) -> CompareResult {
+        let progress = |_: &str, _: u64| -> Box<dyn Progress + Send> { Box::new(NoProgress) };
+        let runner = Runner {
+            connect: &toy,
+            jobs: 2,
+            server: "in-process",
+            progress: &progress,
+            keep: Keep::Finished,
+        };
+        compare_observed(config, &runner, out, &|r| {
+            assert_eq!(r.kept, r.model.is_none());
+            assert_eq!(r.purchases.len() as u64, r.summary.tally.annotations());
+            seen.lock().unwrap().push((r.config.seed, r.kept));
+        })
+        .unwrap()
+    }
+
+    #[test]
+    fn a_comparison_run_again_keeps_its_finished_runs_and_runs_what_is_missing() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut base = RunConfig::new(Algo::Stagger, "hybrid-toy", "tabular", 200, 0);
+        base.eval.every = 100;
+        base.eval.episodes = 3;
+        let mut config = CompareConfig::of_algos(&[Algo::BcSampled, Algo::Stagger], &base, 2, 0);
+        let seen = Mutex::new(Vec::new());
+        let first = run_kept(&config, dir.path(), &seen);
+        assert_eq!(first.kept, 0);
+        // Again: every run is read back, with the same curves, table and statistics.
+        let again = run_kept(&config, dir.path(), &seen);
+        assert_eq!(again.kept, 4);
+        assert_eq!(again.curve, first.curve);
+        assert_eq!(again.table, first.table);
+        assert_eq!(again.paired, first.paired);
+        // With a third seed only its two runs are made now.
+        config.seeds = 3;
+        let more = run_kept(&config, dir.path(), &seen);
+        assert_eq!(more.kept, 4);
+        assert_eq!(more.runs.len(), 6);
+        let mut seen = seen.into_inner().unwrap();
+        seen.sort();
+        let fresh: Vec<u64> = seen.iter().filter(|s| !s.1).map(|s| s.0).collect();
+        assert_eq!(fresh, vec![0, 0, 1, 1, 2, 2]);
+        // Another configuration in the same folder is run again, not kept.
+        config.variants[1].eval.episodes = 4;
+        let other = run_kept(&config, dir.path(), &Mutex::new(Vec::new()));
+        assert_eq!(other.kept, 3, "only bc-sampled's three runs are unchanged");
+        // A finished run's files that cannot be read are an error, not a silent rerun.
+        std::fs::write(dir.path().join("bc-sampled/seed-0/compute.json"), "{").unwrap();
+        let progress = |_: &str, _: u64| -> Box<dyn Progress + Send> { Box::new(NoProgress) };
+        let runner = Runner {
+            connect: &toy,
+            jobs: 1,
+            server: "in-process",
+            progress: &progress,
+            keep: Keep::Finished,
+        };
+        let e = compare_observed(&config, &runner, dir.path(), &|_| {})
+            .err()
+            .expect("an unreadable kept run is an error");
+        assert!(e.to_string().contains("compute.json"), "{e}");
     }
 
     fn run(jobs: usize, out: &Path) -> CompareResult {

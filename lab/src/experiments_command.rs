@@ -8,6 +8,7 @@ use stagger_learner::{Annotator, BarProgress, GrpcAnnotator, LearnerError, Progr
 
 use crate::bars::FinishingBar;
 use crate::cli::ExperimentsArgs;
+use crate::compare::Keep;
 use crate::endpoint::grpc_config;
 use crate::studies::{self, Lab};
 
@@ -58,6 +59,11 @@ pub fn run_experiments(args: ExperimentsArgs) -> Result<()> {
         tasks: args.tasks.clone(),
         seeds: args.seeds,
         progress: &make,
+        keep: if args.fresh {
+            Keep::Nothing
+        } else {
+            Keep::Finished
+        },
     };
     let mut failed = 0;
     for &study in &args.studies {

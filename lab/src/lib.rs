@@ -5,6 +5,8 @@
 //!
 //! - [`outputs`]: the files of a run directory.
 //! - [`export`]: the record of every bought state as the run's dataset, JSON lines and Parquet.
+//! - [`kept`]: a finished run as a comparison sees it, fresh or read back from its directory (so
+//!   that a study run again keeps what an earlier sitting finished).
 //! - [`resume`]: what a run directory records at the start so that `--resume` continues the run.
 //! - [`compare`]: several algorithms over several seeds, pooled into one plot and table.
 //! - [`report`]: curve files, plots and the end-of-run table.
@@ -32,6 +34,7 @@ pub mod endpoint;
 pub mod experiments_command;
 pub mod export;
 pub mod interrupt;
+pub mod kept;
 pub mod outputs;
 pub mod recoverability_command;
 pub mod report;

@@ -40,6 +40,9 @@ pub mod files {
     pub const DATASET_PARQUET: &str = "dataset.parquet";
     /// What resuming the run needs, written when it starts ([`crate::resume::ResumeRecord`]).
     pub const RESUME: &str = "resume.json";
+    /// What the run cost the machine: wall time, peak memory, every policy update timed (written
+    /// by a comparison, read back when a study keeps the run; see [`crate::kept`]).
+    pub const COMPUTE: &str = "compute.json";
     /// The embedded server's ledger (its data directory), unless `--data-dir` names another.
     pub const LEDGER_DIR: &str = "ledger";
 }

@@ -69,6 +69,7 @@ fn part_one(k: usize) {
             Resample::Perturb {
                 pool: pool.clone(),
                 m: 100.0,
+                draw: stagger_learner::PerturbationDraw::Poisson,
             },
         ),
     ] {

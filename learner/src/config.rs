@@ -316,6 +316,18 @@ impl Default for DaggerConfig {
     }
 }
 
+/// How MFTPL-P sizes each member's perturbation set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum PerturbationDraw {
+    /// `Poisson(m)` states per member and fit, as the algorithm is stated (the default).
+    #[default]
+    Poisson,
+    /// Exactly `round(m)` states per member and fit, as the Bootstrap-DAgger paper's code does
+    /// (its `additional_sample_budget`).
+    Fixed,
+}
+
 /// Where MFTPL-P's perturbation states come from.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case")]
@@ -360,8 +372,12 @@ pub struct EnsembleConfig {
     /// (the default) scales the papers' 50 labels per 1000-step rollout to the horizon: every
     /// `max(1, H / 50)` steps.
     pub label_every: Option<usize>,
-    /// MFTPL-P: mean size `m` of each member's Poisson(m) perturbation set (default 100).
+    /// MFTPL-P: size `m` of each member's perturbation set (its mean under
+    /// [`PerturbationDraw::Poisson`]; default 100).
     pub perturbation: f64,
+    /// MFTPL-P: how the size of a member's perturbation set is drawn.
+    #[serde(default)]
+    pub perturbation_draw: PerturbationDraw,
     /// MFTPL-P: where the perturbation states come from (required for mftpl).
     pub pool: Option<PoolSource>,
 }
@@ -372,6 +388,7 @@ impl Default for EnsembleConfig {
             members: 5,
             label_every: None,
             perturbation: 100.0,
+            perturbation_draw: PerturbationDraw::default(),
             pool: None,
         }
     }

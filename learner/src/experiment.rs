@@ -2,7 +2,7 @@
 //! learner's environments, run the algorithm in a [`Session`], and check the learner's tally against
 //! the server's usage.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use stagger_core::registry::{self, EnvEntry};
 use std::sync::Arc;
 
@@ -140,7 +140,7 @@ pub struct RunResult {
 }
 
 /// A perturbation pool the run did not pay for (an earlier run's labels, read from a file).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FreePool {
     /// The file it was read from.
     pub file: std::path::PathBuf,
@@ -151,7 +151,7 @@ pub struct FreePool {
 }
 
 /// The machine-readable summary of a run (`summary.json`).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RunSummary {
     /// Algorithm.
     pub algo: String,
@@ -180,7 +180,7 @@ pub struct RunSummary {
     /// Labelled states the policy was trained on.
     pub dataset_size: usize,
     /// MFTPL-P's pool read from an earlier run's labels, not charged to this run.
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub free_pool: Option<FreePool>,
 }
 
@@ -292,6 +292,7 @@ pub fn build_model(
                     Resample::Perturb {
                         pool,
                         m: config.ensemble.perturbation,
+                        draw: config.ensemble.perturbation_draw,
                     },
                     Combine::Mixture,
                 ),

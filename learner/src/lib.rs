@@ -48,7 +48,8 @@ pub use annotator::{
 };
 pub use config::{
     Acting, Algo, BetaSchedule, DaggerConfig, EnsembleConfig, EvalConfig, FullFit, IterativeConfig,
-    LearnerSettings, PoolSource, RefitConfig, RunConfig, Selection, StaggerOutput, WarmStart,
+    LearnerSettings, PerturbationDraw, PoolSource, RefitConfig, RunConfig, Selection,
+    StaggerOutput, WarmStart,
 };
 pub use error::LearnerError;
 pub use evaluation::evaluate_policy;

@@ -10,13 +10,16 @@
 //!   bought first, then every visited state labelled) is its own variant, `dagger-dense`.
 //! - Bootstrap-DAgger (`bd-K`) labels like that DAgger, one member drawn at every step of its
 //!   rollouts; `bd-1` is included. MFTPL-P (`mp-K`) perturbs with a fixed pool of the labels of an
-//!   earlier DAgger run (another seed), read from its run directory and not charged to the run.
+//!   earlier DAgger run (another seed), read from its run directory and not charged to the run;
+//!   each member's perturbation set is a fixed number of pool states, the run's label budget over
+//!   [`PERTURBATION_RATE`] (the code's `additional_sample_budget`). `mp-K-poisson` is the
+//!   algorithm as stated, with `Poisson(m)` states of the same mean.
 //!
 //! The comparisons against them are judged on paired seeds ([`super::task`]).
 
 use std::path::{Path, PathBuf};
 
-use stagger_learner::config::{Algo, EnsembleConfig, PoolSource, RunConfig};
+use stagger_learner::config::{Algo, EnsembleConfig, PerturbationDraw, PoolSource, RunConfig};
 use stagger_learner::error::LearnerError;
 
 use super::Lab;
@@ -30,12 +33,22 @@ pub const SPARSE_EVERY: usize = 20;
 /// shares a seed with the runs it serves).
 pub const POOL_SEED_OFFSET: u64 = 1_000;
 
+/// The Bootstrap-DAgger code's `additional_sample_rate`: a perturbation set holds the run's label
+/// budget divided by it (the 15 of the paper's `MP-25(15)`).
+pub const PERTURBATION_RATE: f64 = 15.0;
+
+/// The papers' perturbation-set size for a run of `labels` annotations.
+pub fn papers_perturbation(labels: u64) -> f64 {
+    (labels as f64 / PERTURBATION_RATE).round().max(1.0)
+}
+
 /// What the studies' notes say of the baselines.
 pub const BASELINES_NOTE: &str = "the papers' baselines: bc = one state per expert trajectory \
      (bc-full buys whole trajectories), dagger = cold start, no mixing, one label every 20 steps \
      of each rollout from a random phase (dagger-dense = Algorithm 1: one expert trajectory first, \
      every visited state labelled), bd-K labels every 20 steps too, mp-K's pool is the labels of \
-     an earlier DAgger run of another seed (not charged to the MFTPL-P run)";
+     an earlier DAgger run of another seed (not charged to the MFTPL-P run), each member's \
+     perturbation set exactly labels / 15 of its states (mp-K-poisson: Poisson of that mean)";
 
 /// The papers' BC on `base`.
 pub fn papers_bc(base: &RunConfig) -> RunConfig {
@@ -95,31 +108,62 @@ pub fn papers_bd(narrow: &RunConfig, members: usize) -> RunConfig {
     }
 }
 
-/// MFTPL-P of `members`, labelling like the papers' DAgger, its perturbation pool the file `pool`.
-pub fn papers_mp(narrow: &RunConfig, members: usize, pool: PathBuf) -> RunConfig {
+/// MFTPL-P of `members`, labelling like the papers' DAgger, its perturbation pool the file `pool`,
+/// each member's perturbation set `size` states drawn as `draw` says (named `mp-K`, or
+/// `mp-K-poisson` for Poisson sizes).
+pub fn papers_mp(
+    narrow: &RunConfig,
+    members: usize,
+    pool: PathBuf,
+    size: f64,
+    draw: PerturbationDraw,
+) -> RunConfig {
+    let label = match draw {
+        PerturbationDraw::Fixed => format!("mp-{members}"),
+        PerturbationDraw::Poisson => format!("mp-{members}-poisson"),
+    };
     RunConfig {
         algo: Algo::Mftpl,
-        label: Some(format!("mp-{members}")),
+        label: Some(label),
         ensemble: EnsembleConfig {
             members,
             label_every: Some(SPARSE_EVERY),
+            perturbation: size,
+            perturbation_draw: draw,
             pool: Some(PoolSource::File { path: pool }),
-            ..EnsembleConfig::default()
         },
         ..narrow.clone()
     }
 }
 
-/// The non-realizable comparison on the narrow learner: `bc`, `dagger`, `bd-1`, `bd-K` and
-/// `mp-K` (its perturbation pool the file `pool`).
-pub fn papers_non_realizable(narrow: &RunConfig, members: usize, pool: PathBuf) -> Vec<RunConfig> {
-    vec![
+/// The non-realizable comparison on the narrow learner of `labels` annotations: `bc`, `dagger`,
+/// `bd-1`, `bd-K` and `mp-K` (its perturbation pool the file `pool`), and with `variants`
+/// `mp-K-poisson`.
+pub fn papers_non_realizable(
+    narrow: &RunConfig,
+    members: usize,
+    pool: PathBuf,
+    labels: u64,
+    variants: bool,
+) -> Vec<RunConfig> {
+    let size = papers_perturbation(labels);
+    let mut out = vec![
         papers_bc(narrow),
         papers_dagger(narrow),
         papers_bd(narrow, 1),
         papers_bd(narrow, members),
-        papers_mp(narrow, members, pool),
-    ]
+        papers_mp(narrow, members, pool.clone(), size, PerturbationDraw::Fixed),
+    ];
+    if variants {
+        out.push(papers_mp(
+            narrow,
+            members,
+            pool,
+            size,
+            PerturbationDraw::Poisson,
+        ));
+    }
+    out
 }
 
 /// Runs the earlier DAgger run whose labels are MFTPL-P's pool on `env` (the papers' DAgger on the
@@ -143,7 +187,7 @@ pub fn pool_run(
         seeds: 1,
         first_seed: seed,
     };
-    lab.compare(&config, &out, &|_, _| {})?;
+    lab.compare(&config, &out, &|_| {})?;
     if !labels.is_file() {
         return Err(LearnerError::Setup(format!(
             "the pool run wrote no {}",

@@ -14,11 +14,12 @@
 
 use std::path::Path;
 
-use stagger_learner::config::{Acting, Algo, RunConfig, sampled_name};
+use stagger_learner::config::{Acting, Algo, PerturbationDraw, RunConfig, sampled_name};
 use stagger_learner::error::LearnerError;
 
 use super::baselines::{
-    papers_bc, papers_bd, papers_dagger, papers_mp, papers_realizable, pool_run,
+    papers_bc, papers_bd, papers_dagger, papers_mp, papers_perturbation, papers_realizable,
+    pool_run,
 };
 use super::figure::{self, Axes, Series};
 use super::task::{RunCompute, compare_task, ensemble_claims, realizable_claims};
@@ -224,7 +225,13 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
         if s.mftpl {
             let k = *s.members.iter().max().expect("members");
             let pool = pool_run(lab, dir, task.env, &narrow)?;
-            variants.push(papers_mp(&narrow, k, pool));
+            variants.push(papers_mp(
+                &narrow,
+                k,
+                pool,
+                papers_perturbation(labels),
+                PerturbationDraw::Fixed,
+            ));
         }
         let names: Vec<String> = variants.iter().map(RunConfig::display_name).collect();
         let n = compare_task(

@@ -100,7 +100,10 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
         let mut narrow = base.clone();
         narrow.learner.hidden = Some(vec![NARROW]);
         let pool = pool_run(lab, dir, task.env, &narrow)?;
-        let non_realizable = papers_non_realizable(&narrow, 5, pool);
+        // The study's prices: 2 credits per annotation.
+        let labels = task.budget / 2;
+        let non_realizable =
+            papers_non_realizable(&narrow, 5, pool, labels, lab.scale == Scale::Full);
         let n = compare_task(
             lab,
             dir,

@@ -39,7 +39,9 @@ use serde::Serialize;
 use stagger_learner::error::LearnerError;
 use stagger_learner::progress::{NoProgress, Progress};
 
-use crate::compare::{AnnotatorFactory, CompareResult, RunObserver, compare_observed};
+use crate::compare::{
+    AnnotatorFactory, CompareResult, Keep, RunObserver, Runner, compare_observed,
+};
 use crate::outputs;
 
 /// The studies, in report order.
@@ -109,6 +111,9 @@ pub struct Lab<'a> {
     pub seeds: Option<u64>,
     /// Shows each run's progress (default: nothing).
     pub progress: &'a (dyn Fn(&str, u64) -> Box<dyn Progress + Send> + Sync),
+    /// Whether runs an earlier sitting finished with the same configuration are kept (the
+    /// default of `experiments`; `--fresh` runs everything again).
+    pub keep: Keep,
 }
 
 /// A quiet progress factory for [`Lab::progress`].
@@ -117,22 +122,43 @@ pub fn quiet(_: &str, _: u64) -> Box<dyn Progress + Send> {
 }
 
 impl Lab<'_> {
-    /// Runs one comparison into `out`, showing every finished run to `observe`.
+    /// Runs one comparison into `out`, showing every finished run to `observe`, keeping runs
+    /// finished earlier as [`Lab::keep`] says.
     pub fn compare(
         &self,
         config: &crate::compare::CompareConfig,
         out: &Path,
         observe: &RunObserver<'_>,
     ) -> Result<CompareResult, LearnerError> {
-        compare_observed(
-            config,
-            self.connect,
-            self.jobs,
-            out,
-            &self.server,
-            self.progress,
-            observe,
-        )
+        self.compare_keeping(config, out, self.keep, observe)
+    }
+
+    /// [`Lab::compare`] that runs every run now: for a study whose observer needs the trained
+    /// policies, which a kept run does not hold in memory.
+    pub fn compare_fresh(
+        &self,
+        config: &crate::compare::CompareConfig,
+        out: &Path,
+        observe: &RunObserver<'_>,
+    ) -> Result<CompareResult, LearnerError> {
+        self.compare_keeping(config, out, Keep::Nothing, observe)
+    }
+
+    fn compare_keeping(
+        &self,
+        config: &crate::compare::CompareConfig,
+        out: &Path,
+        keep: Keep,
+        observe: &RunObserver<'_>,
+    ) -> Result<CompareResult, LearnerError> {
+        let runner = Runner {
+            connect: self.connect,
+            jobs: self.jobs,
+            server: &self.server,
+            progress: self.progress,
+            keep,
+        };
+        compare_observed(config, &runner, out, observe)
     }
 }
 

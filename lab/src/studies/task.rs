@@ -58,15 +58,23 @@ pub fn compare_task(
         first_seed: lab.seed,
     };
     let records: Mutex<Vec<RunCompute>> = Mutex::new(Vec::new());
-    let result = lab.compare(&config, &dir.join(tag), &|r, cost| {
+    let result = lab.compare(&config, &dir.join(tag), &|r| {
         records.lock().expect("records").push(RunCompute {
             algo: r.config.display_name(),
             seed: r.config.seed,
-            cost: cost.clone(),
+            cost: r.cost.clone(),
             fits: r.fits.clone(),
-            annotations: r.tally.annotations(),
+            annotations: r.summary.tally.annotations(),
         });
     })?;
+    if result.kept > 0 {
+        report.notes.push(format!(
+            "{title}: {} of the {} runs were kept from an earlier sitting (finished with the same \
+             configuration), the rest ran now",
+            result.kept,
+            result.runs.len()
+        ));
+    }
     let expert = result.expert_return.ok_or_else(|| {
         LearnerError::Setup(format!(
             "{tag}: the server published no reference return for the expert"

@@ -148,7 +148,7 @@ fn run_size(
     // Coverage: per run, the share of E and E' labelled at each 1/20 of the budget.
     let grid: Vec<u64> = (1..=20).map(|k| size.budget * k / 20).collect();
     let coverage: Mutex<Vec<Coverage>> = Mutex::new(Vec::new());
-    let result = lab.compare(&config, dir, &|r, _| {
+    let result = lab.compare(&config, dir, &|r| {
         let (mut spent, mut e, mut ep) = (0u64, HashSet::new(), HashSet::new());
         let mut at = Vec::with_capacity(grid.len());
         let mut next = 0;

@@ -97,7 +97,18 @@ pub struct XorPoint {
     pub disagreement: f64,
 }
 
-const ALGOS: [Algo; 3] = [Algo::Bc, Algo::Dagger, Algo::Stagger];
+const ALGOS: [Algo; 5] = [
+    Algo::Bc,
+    Algo::Dagger,
+    Algo::Stagger,
+    Algo::Forward,
+    Algo::Smile,
+];
+
+/// The learners the lecture gives `u T epsilon` when the expert recovers: labelled on their own
+/// states (DAgger, Stagger) or on the states of their own earlier policies (Forward Training's
+/// per-step policies, SMILe's mixture).
+const INTERACTIVE: [Algo; 4] = [Algo::Dagger, Algo::Stagger, Algo::Forward, Algo::Smile];
 const TASKS: [(&str, &str); 2] = [("xor", "tabular"), ("xor-feedback", "mlp")];
 
 /// Seeds per learner of the reduced scale: BC's extrapolation differs between seeds, so even the
@@ -121,6 +132,17 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
         "measured: each learned policy erring with epsilon = {} per step, {} Monte Carlo episodes per \
          horizon T in {:?} (common random numbers)",
         s.epsilon, s.episodes, s.horizons
+    ));
+    report.notes.push(format!(
+        "forward trains one policy per step of the training horizon ({}, with {} rollouts per \
+         step so that it spends the budget); at longer horizons its last step's policy acts, on \
+         states no step was labelled on. smile: one rollout per iteration, alpha {}",
+        stagger_core::registry::horizon("xor").map_err(|e| LearnerError::Config(e.to_string()))?,
+        (s.budget
+            / (2 * stagger_core::registry::horizon("xor")
+                .map_err(|e| LearnerError::Config(e.to_string()))? as u64))
+            .max(1),
+        stagger_learner::config::IterativeConfig::default().alpha
     ));
     let mut points = Vec::new();
     for (env, policy) in TASKS {
@@ -202,12 +224,9 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
         e("xor-feedback", Algo::Bc) >= 1.6,
         format!("exponent {:.2}", e("xor-feedback", Algo::Bc)),
     ));
-    for (id, algo) in [
-        ("feedback-dagger-linear", Algo::Dagger),
-        ("feedback-stagger-linear", Algo::Stagger),
-    ] {
+    for algo in INTERACTIVE {
         report.claims.push(Claim::new(
-            id,
+            &format!("feedback-{}-linear", algo.name()),
             format!(
                 "With a recovering expert, {}'s excess loss grows like T epsilon (exponent <= 1.3)",
                 algo.name()
@@ -227,24 +246,31 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
             at("xor-feedback", Algo::Dagger)
         ),
     ));
-    let plain: Vec<f64> = ALGOS.iter().map(|&a| e("xor", a)).collect();
-    report.claims.push(Claim::new(
-        "plain-no-recovery",
-        "On the plain XOR task the expert never recovers, so every learner pays T^2 epsilon, DAgger \
-         too (all exponents >= 1.6)",
-        plain.iter().all(|&x| x >= 1.6),
-        format!(
-            "bc {:.2}, dagger {:.2}, stagger {:.2}",
-            plain[0], plain[1], plain[2]
-        ),
-    ));
+    // On the plain task the expert's rule passes a mistake on for ever (u = T): each learner's
+    // exponent, judged on its own.
+    for algo in ALGOS {
+        report.claims.push(Claim::new(
+            &format!("plain-{}-quadratic", algo.name()),
+            format!(
+                "On the plain XOR task the expert never recovers, so {} pays T^2 epsilon too \
+                 (exponent >= 1.6)",
+                algo.name()
+            ),
+            e("xor", algo) >= 1.6,
+            format!("exponent {:.2}", e("xor", algo)),
+        ));
+    }
     // The error the interactive learners minimise, on their own states, adds up linearly; so does
-    // everyone's on the plain task, where the expert's labels are the XOR rule itself.
+    // everyone's on the plain task, where the expert's labels are the XOR rule itself. Forward
+    // Training is left out: past the training horizon its last step's policy acts on states no
+    // step was labelled on (its exponents are in the table).
+    let stationary: Vec<Algo> = ALGOS.into_iter().filter(|&a| a != Algo::Forward).collect();
+    let labelled_on_own: Vec<Algo> = INTERACTIVE
+        .into_iter()
+        .filter(|&a| a != Algo::Forward)
+        .collect();
     let mut dis = Vec::new();
-    for (env, algos) in [
-        ("xor", &ALGOS[..]),
-        ("xor-feedback", &[Algo::Dagger, Algo::Stagger][..]),
-    ] {
+    for (env, algos) in [("xor", &stationary), ("xor-feedback", &labelled_on_own)] {
         for a in algos {
             dis.push((
                 format!("{env}/{}", a.name()),
@@ -327,14 +353,27 @@ fn train(
     base.eval.every = (s.budget / 4).max(1);
     base.eval.episodes = 20;
     base.action_noise = s.train_noise;
-    let config = CompareConfig::of_algos(&ALGOS, &base, s.seeds, lab.seed);
+    let mut config = CompareConfig::of_algos(&ALGOS, &base, s.seeds, lab.seed);
+    // Forward Training stops after its H iterations: enough rollouts per iteration that it too
+    // spends the budget (one label each, at 2 credits). SMILe iterates (one rollout each) until
+    // the budget is spent.
+    let horizon = stagger_core::registry::horizon(env)
+        .map_err(|e| LearnerError::Config(e.to_string()))? as u64;
+    for v in &mut config.variants {
+        if v.algo == Algo::Forward {
+            v.iterative.rollouts = (s.budget / (2 * horizon)).max(1) as u32;
+        }
+    }
     let models: Mutex<Vec<Learned>> = Mutex::new(Vec::new());
-    let result = lab.compare(&config, &dir.join(env), &|r, _| {
-        models.lock().expect("models").push((
-            r.config.display_name(),
-            r.config.seed,
-            r.model.boxed_clone(),
-        ));
+    // The study scores the trained policies themselves, which a kept run does not hold.
+    let result = lab.compare_fresh(&config, &dir.join(env), &|r| {
+        if let Some(model) = &r.model {
+            models.lock().expect("models").push((
+                r.config.display_name(),
+                r.config.seed,
+                model.boxed_clone(),
+            ));
+        }
     })?;
     let mut models = models.into_inner().expect("models");
     models.sort_by_key(|m| m.1);
@@ -384,19 +423,24 @@ fn measure(
             Box::new(XorFeedbackExpert::new()),
         )
     };
-    let policy = Erring {
-        inner: model as &dyn Policy,
-        actions: 2,
-        epsilon: s.epsilon,
-    };
     let (mut wrong, mut disagree) = (0u64, 0u64);
     for i in 0..s.episodes {
         let mut rng = ChaCha8Rng::seed_from_u64(derive_seed(seed, 0x0_5e_ed_0a, i));
+        // A mixture over episodes acts with the component it draws now (every other policy draws
+        // nothing, so the random numbers stay common across learners).
+        let chosen = model.episode_policy(&mut rng);
+        let policy = Erring {
+            inner: chosen.unwrap_or(model as &dyn Policy),
+            actions: 2,
+            epsilon: s.epsilon,
+        };
         let mut obs = task
             .reset(derive_seed(seed, 0x0e_0e, i))
             .map_err(LearnerError::Environment)?;
-        for _ in 0..h {
-            let a = policy.act(&obs, &mut rng);
+        for t in 0..h {
+            // Forward Training's policy is one per step (beyond the training horizon, its last
+            // step's acts); every other learner's is the same at every step.
+            let a = policy.act_at(t, &obs, &mut rng);
             if a != expert.act(&obs) {
                 disagree += 1;
             }

@@ -7,8 +7,9 @@
 //!   average, and it persists and grows as labels arrive, so warm refits keep each member on its
 //!   own resample instead of a fresh one per refit (which would erase the members' differences).
 //! - **Perturb** (MFTPL-P): each member sees the whole aggregate plus its own perturbation set of
-//!   `Poisson(m)` states drawn with replacement from an explorative pool of labelled states. A new
-//!   perturbation set is drawn at every from-scratch fit; warm refits keep the current one.
+//!   `Poisson(m)` states (or exactly `m`, as the Bootstrap-DAgger paper's code does) drawn with
+//!   replacement from an explorative pool of labelled states. A new perturbation set is drawn at
+//!   every from-scratch fit; warm refits keep the current one.
 //!
 //! Rollouts act with a uniformly drawn member at every step ([`Policy::sample`]); the ensemble's own
 //! action ([`Policy::act`], used for evaluation and as the returned policy) is the members' mean
@@ -23,6 +24,7 @@ use rand_distr::{Distribution, Poisson};
 use stagger_core::{Action, Dataset, FitError, FitReport, Model, Policy};
 
 use super::bundle_models;
+use crate::config::PerturbationDraw;
 use crate::seeds::{derive_seed, stream};
 
 /// How each member's training data is drawn from the aggregate.
@@ -30,12 +32,14 @@ use crate::seeds::{derive_seed, stream};
 pub enum Resample {
     /// Poisson(1) counts per (member, state): the online bootstrap.
     Bootstrap,
-    /// The aggregate plus `Poisson(m)` states of `pool` per member.
+    /// The aggregate plus `Poisson(m)` (or `m`) states of `pool` per member.
     Perturb {
         /// The explorative pool of labelled states.
         pool: Arc<Dataset>,
-        /// Mean size of a perturbation set.
+        /// Size of a perturbation set (its mean when drawn).
         m: f64,
+        /// How the size is drawn.
+        draw: PerturbationDraw,
     },
 }
 
@@ -141,12 +145,15 @@ impl Ensemble {
         self.seen = 0;
         for (k, data) in self.data.iter_mut().enumerate() {
             *data = Dataset::new();
-            if let Resample::Perturb { pool, m } = &self.resample {
+            if let Resample::Perturb { pool, m, draw } = &self.resample {
                 let s = derive_seed(self.seed, stream::ENSEMBLE, self.full_fits << 32 | k as u64);
                 let mut rng = ChaCha8Rng::seed_from_u64(s);
-                let size = Poisson::new(*m)
-                    .map_err(|e| FitError::Config(format!("perturbation size: {e}")))?
-                    .sample(&mut rng) as usize;
+                let size = match draw {
+                    PerturbationDraw::Poisson => Poisson::new(*m)
+                        .map_err(|e| FitError::Config(format!("perturbation size: {e}")))?
+                        .sample(&mut rng) as usize,
+                    PerturbationDraw::Fixed => m.round() as usize,
+                };
                 if !pool.is_empty() {
                     for _ in 0..size {
                         data.push(pool.items[rng.random_range(0..pool.len())].clone());
@@ -410,8 +417,9 @@ mod tests {
             item.kind = AnnotationKind::Offline;
         }
         let resample = Resample::Perturb {
-            pool: Arc::new(pool),
+            pool: Arc::new(pool.clone()),
             m: 20.0,
+            draw: PerturbationDraw::Poisson,
         };
         let mut e = Ensemble::new(members(3), resample, Combine::Mixture, 4).unwrap();
         let d = data(100);
@@ -434,6 +442,33 @@ mod tests {
             e.member_data(),
             &first[..],
             "a full fit draws new perturbations"
+        );
+    }
+
+    #[test]
+    fn a_fixed_perturbation_set_has_exactly_m_pool_states_per_member() {
+        let mut pool = data(30);
+        for item in &mut pool.items {
+            item.kind = AnnotationKind::Offline;
+        }
+        let resample = Resample::Perturb {
+            pool: Arc::new(pool),
+            m: 13.4,
+            draw: PerturbationDraw::Fixed,
+        };
+        let mut e = Ensemble::new(members(4), resample, Combine::Mixture, 4).unwrap();
+        let d = data(50);
+        for _ in 0..3 {
+            e.fit(&d).unwrap();
+            for m in e.member_data() {
+                assert_eq!(m.count(AnnotationKind::Offline), 13);
+                assert_eq!(m.count(AnnotationKind::Interactive), 50);
+            }
+        }
+        assert_ne!(
+            e.member_data()[0],
+            e.member_data()[1],
+            "each member draws its own"
         );
     }
 
