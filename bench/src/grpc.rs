@@ -85,6 +85,7 @@ pub async fn demonstrate(
         .demonstrate(
             lane,
             pb::DemonstrateRequest {
+                every: 0,
                 run_id: run_id.into(),
                 idempotency_key: key.into(),
                 episodes,

@@ -254,7 +254,8 @@ pub struct Common {
     /// bootstrap-dagger, mftpl: label one state every this many steps (default H/50: 50 labels per
     /// full rollout); dagger, logloss-dagger: the same from an offset drawn per rollout (default:
     /// every visited state). With --dagger-initial-demos 0 this is DAgger as the Bootstrap-DAgger
-    /// paper's code runs it (K = 20 on the PyBullet tasks).
+    /// paper's code runs it (K = 20 on the PyBullet tasks). bc, logloss-bc: buy every K-th state of
+    /// each expert trajectory from a phase drawn per trajectory (the Bootstrap-DAgger code's BC).
     #[arg(long)]
     pub label_every: Option<usize>,
     /// mftpl: size m of each member's perturbation set (its mean with --perturbation-draw poisson).
@@ -346,6 +347,9 @@ impl Common {
         c.dagger.initial_demos = self.dagger_initial_demos;
         c.dagger.rollouts = self.dagger_rollouts;
         c.dagger.label_every = self.label_every;
+        c.bc_label_every = self
+            .label_every
+            .map(|k| u32::try_from(k).unwrap_or(u32::MAX));
         c.selection = self.select;
         c.holdout = self.holdout;
         c.stagger_output = self.stagger_output;

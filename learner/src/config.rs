@@ -552,6 +552,11 @@ pub struct RunConfig {
     pub warm_start: WarmStart,
     /// Expert trajectories per demonstration request for BC (default 1: one round per trajectory).
     pub bc_episodes_per_request: u32,
+    /// BC (and LogLossBC): buy every this many states of each expert trajectory, from a phase
+    /// drawn per trajectory, instead of all of them (the Bootstrap-DAgger code's BC, 20; `None`:
+    /// whole trajectories).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bc_label_every: Option<u32>,
     /// Largest number of states in one annotation or sampled-demonstration request (default 256).
     pub max_batch: usize,
     /// Training loss of the policy class (default: the class's own, log loss; `logloss-bc` always
@@ -606,6 +611,7 @@ impl RunConfig {
             dagger: DaggerConfig::default(),
             warm_start: WarmStart::default(),
             bc_episodes_per_request: 1,
+            bc_label_every: None,
             max_batch: 256,
             loss: None,
             refit_steps: None,
@@ -689,6 +695,9 @@ impl RunConfig {
         if matches!(self.algo, Algo::Dagger | Algo::LoglossDagger)
             && self.dagger.label_every == Some(0)
         {
+            return bad("--label-every must be at least 1 step");
+        }
+        if matches!(self.algo, Algo::Bc | Algo::LoglossBc) && self.bc_label_every == Some(0) {
             return bad("--label-every must be at least 1 step");
         }
         if self.algo.is_ensemble() {

@@ -527,8 +527,16 @@ fn run_session(
         progress,
     });
     let ran = match config.algo {
-        Algo::Bc => algos::bc::run(&mut s, config.bc_episodes_per_request),
-        Algo::LoglossBc => algos::logloss_bc::run(&mut s, config.bc_episodes_per_request),
+        Algo::Bc => algos::bc::run(
+            &mut s,
+            config.bc_episodes_per_request,
+            config.bc_label_every,
+        ),
+        Algo::LoglossBc => algos::logloss_bc::run(
+            &mut s,
+            config.bc_episodes_per_request,
+            config.bc_label_every,
+        ),
         Algo::BcSampled => algos::bc_sampled::run(&mut s, chunk),
         Algo::Dagger => algos::dagger::run(&mut s, &config.dagger),
         Algo::LoglossDagger => algos::logloss_dagger::run(&mut s, &config.dagger),

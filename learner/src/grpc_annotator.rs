@@ -230,12 +230,14 @@ impl Annotator for GrpcAnnotator {
     ) -> Result<Demonstration, AnnotatorError> {
         let key = self.next_key()?;
         let run = self.run()?.clone();
+        let (mode, every) = stagger_proto::convert::demo_mode_fields(mode);
         let req = v1::DemonstrateRequest {
             run_id: run.run_id.clone(),
             idempotency_key: key.clone(),
             episodes,
             seed,
-            mode: v1::DemonstrationMode::from(mode) as i32,
+            mode: mode as i32,
+            every,
         };
         let messages = self.call(|c| {
             let req = req.clone();

@@ -164,29 +164,24 @@ impl From<v1::Usage> for Usage {
     }
 }
 
-impl From<DemoMode> for v1::DemonstrationMode {
-    fn from(m: DemoMode) -> Self {
-        match m {
-            DemoMode::Full => v1::DemonstrationMode::Full,
-            DemoMode::OneStatePerEpisode => v1::DemonstrationMode::OneStatePerEpisode,
-        }
+/// A demonstration mode as the request's `mode` and `every` fields.
+pub fn demo_mode_fields(m: DemoMode) -> (v1::DemonstrationMode, u32) {
+    match m {
+        DemoMode::Full => (v1::DemonstrationMode::Full, 0),
+        DemoMode::OneStatePerEpisode => (v1::DemonstrationMode::OneStatePerEpisode, 0),
+        DemoMode::Subsampled { every } => (v1::DemonstrationMode::Subsampled, every),
     }
 }
 
-impl From<v1::DemonstrationMode> for DemoMode {
-    fn from(m: v1::DemonstrationMode) -> Self {
-        match m {
-            v1::DemonstrationMode::Full => DemoMode::Full,
-            v1::DemonstrationMode::OneStatePerEpisode => DemoMode::OneStatePerEpisode,
-        }
+/// The demonstration mode of a request's `mode` field (prost keeps enum fields as `i32`) and its
+/// `every` field (read by the subsampled mode only).
+pub fn demo_mode(number: i32, every: u32) -> Result<DemoMode, ConversionError> {
+    match v1::DemonstrationMode::try_from(number) {
+        Ok(v1::DemonstrationMode::Full) => Ok(DemoMode::Full),
+        Ok(v1::DemonstrationMode::OneStatePerEpisode) => Ok(DemoMode::OneStatePerEpisode),
+        Ok(v1::DemonstrationMode::Subsampled) => Ok(DemoMode::Subsampled { every }),
+        Err(_) => Err(ConversionError::UnknownMode(number)),
     }
-}
-
-/// The demonstration mode of a message's `mode` field (prost keeps enum fields as `i32`).
-pub fn demo_mode(number: i32) -> Result<DemoMode, ConversionError> {
-    v1::DemonstrationMode::try_from(number)
-        .map(DemoMode::from)
-        .map_err(|_| ConversionError::UnknownMode(number))
 }
 
 impl From<DemoStep> for v1::DemoStep {
@@ -304,8 +299,13 @@ mod tests {
             interactive: 5,
         };
         assert_eq!(Prices::from(v1::Prices::from(prices)), prices);
-        for m in [DemoMode::Full, DemoMode::OneStatePerEpisode] {
-            assert_eq!(demo_mode(v1::DemonstrationMode::from(m) as i32), Ok(m));
+        for m in [
+            DemoMode::Full,
+            DemoMode::OneStatePerEpisode,
+            DemoMode::Subsampled { every: 20 },
+        ] {
+            let (mode, every) = demo_mode_fields(m);
+            assert_eq!(demo_mode(mode as i32, every), Ok(m));
         }
         let t = DemoTrajectory {
             episode: 2,
@@ -367,6 +367,6 @@ mod tests {
         };
         let e = DemoStep::try_from(step).unwrap_err();
         assert_eq!(e.to_string(), "demonstration step without an action");
-        assert_eq!(demo_mode(7), Err(ConversionError::UnknownMode(7)));
+        assert_eq!(demo_mode(7, 0), Err(ConversionError::UnknownMode(7)));
     }
 }

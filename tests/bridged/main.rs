@@ -143,6 +143,7 @@ async fn the_server_demonstrates_each_bridged_task_with_its_expert() {
             .into_inner();
         let mut stream = c
             .demonstrate(pb::DemonstrateRequest {
+                every: 0,
                 run_id: run.run_id.clone(),
                 idempotency_key: format!("demo-{expert}"),
                 episodes: 1,
@@ -180,6 +181,7 @@ async fn failed_demo(c: &mut Client, expert: &str, environment: &str) -> tonic::
         .into_inner();
     let status = match c
         .demonstrate(pb::DemonstrateRequest {
+            every: 0,
             run_id: run.run_id.clone(),
             idempotency_key: format!("d-{environment}"),
             episodes: 1,

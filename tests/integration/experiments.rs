@@ -237,6 +237,18 @@ async fn classic_runs_the_papers_baselines_and_judges_claims_on_paired_seeds() {
     assert_eq!(pool_states, pool_run.len() as u64);
     assert_eq!(mp["tally"]["offline"], 0);
     assert_eq!(mp["usage_matches"], true);
+    // Its perturbation sets have the papers' fixed size: the run's labels (2 credits each) / 15.
+    let resolved: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(classic.join("cartpole-narrow/mp-5/seed-0/config.json")).unwrap(),
+    )
+    .unwrap();
+    let run = &resolved["run"];
+    assert_eq!(run["ensemble"]["perturbation_draw"], "fixed");
+    let labels = run["budget"].as_f64().unwrap() / 2.0;
+    assert_eq!(
+        run["ensemble"]["perturbation"].as_f64().unwrap(),
+        (labels / 15.0).round()
+    );
     // Every claim is a paired interval over the two seeds.
     for id in [
         "cartpole-stagger-half-of-bc",

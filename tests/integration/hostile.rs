@@ -400,6 +400,7 @@ fn arbitrary_bytes_as_grpc_messages_are_refused_without_a_charge() {
         }
         .encode_to_vec(),
         pb::DemonstrateRequest {
+            every: 0,
             run_id: run.clone(),
             idempotency_key: "d".into(),
             episodes: 1,
@@ -774,6 +775,7 @@ async fn every_bad_request_of_the_table_gets_its_exact_status_and_charges_nothin
     };
     let demo = |c: Client, run: &str, episodes: u32, mode: i32| -> GrpcFuture {
         let req = pb::DemonstrateRequest {
+            every: 0,
             run_id: run.to_owned(),
             idempotency_key: format!("demo-{episodes}-{mode}"),
             episodes,

@@ -192,6 +192,45 @@ async fn every_algorithm_runs_end_to_end_on_hybrid_toy_with_the_tabular_learner(
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bc_with_label_every_k_buys_every_kth_state_of_each_trajectory_over_the_server() {
+    let ts = TestServer::start().await;
+    let (_, key) = ts.account("bd-bc", 1_000).await;
+    let mut c = cartpole(Algo::Bc, 120, 2);
+    c.bc_label_every = Some(20);
+    let r = learn(ts.server().grpc_url(), key.clone(), c).await.unwrap();
+    r.check_usage().unwrap();
+    assert_eq!(r.tally.interactive, 0);
+    assert!(
+        r.tally.offline > 0 && r.tally.offline <= 120,
+        "{:?}",
+        r.tally
+    );
+    let u = server_usage(&ts, &key, &r.run_id).await;
+    assert_eq!(u.offline_count, r.tally.offline);
+    // The cartpole expert's episodes last 500 steps: 25 states each, 20 apart from a phase < 20.
+    let mut by_episode = std::collections::BTreeMap::<u64, Vec<u32>>::new();
+    for p in &r.purchases {
+        by_episode.entry(p.episode).or_default().push(p.t);
+    }
+    assert!(by_episode.len() >= 4, "{by_episode:?}");
+    for ts in by_episode.values() {
+        assert!(ts[0] < 20, "{ts:?}");
+        assert!(ts.windows(2).all(|w| w[1] - w[0] == 20), "{ts:?}");
+    }
+    let phases: std::collections::HashSet<u32> = by_episode.values().map(|ts| ts[0]).collect();
+    assert!(phases.len() > 1, "a phase per trajectory: {phases:?}");
+    // An interval of 0 is a configuration error, before anything is bought.
+    let mut zero = cartpole(Algo::Bc, 120, 2);
+    zero.bc_label_every = Some(0);
+    let e = learn(ts.server().grpc_url(), key.clone(), zero)
+        .await
+        .err()
+        .unwrap();
+    assert!(e.to_string().contains("--label-every"), "{e}");
+    assert_eq!(server_usage(&ts, &key, "").await.spent, u.spent);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_setups_fail_fast_and_charge_nothing() {
     let ts = TestServer::start().await;
     let (_, key) = ts.account("careful", 1_000).await;

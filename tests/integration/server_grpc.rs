@@ -43,6 +43,7 @@ async fn demonstrate(
 ) -> Result<Vec<pb::Trajectory>, tonic::Status> {
     let mut stream = c
         .demonstrate(pb::DemonstrateRequest {
+            every: 0,
             run_id: run.into(),
             idempotency_key: key.into(),
             episodes,
@@ -189,6 +190,138 @@ async fn one_state_per_episode_charges_one_per_episode_and_replays() {
         .unwrap_err();
     assert_eq!(e.code(), Code::FailedPrecondition, "{e:?}");
     assert_eq!(usage(&mut c, &run.run_id).await.spent, 7);
+}
+
+/// A subsampled demonstration request (`every` K) over gRPC.
+async fn demonstrate_every(
+    c: &mut Client,
+    run: &str,
+    key: &str,
+    seed: u64,
+    every: u32,
+) -> Result<Vec<pb::Trajectory>, tonic::Status> {
+    let mut stream = c
+        .demonstrate(pb::DemonstrateRequest {
+            run_id: run.into(),
+            idempotency_key: key.into(),
+            episodes: 3,
+            seed,
+            mode: pb::DemonstrationMode::Subsampled as i32,
+            every,
+        })
+        .await?
+        .into_inner();
+    let mut out = Vec::new();
+    while let Some(t) = stream.next().await {
+        out.push(t?);
+    }
+    Ok(out)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn subsampled_demonstrations_deliver_every_kth_state_and_replay_free_on_both_transports() {
+    let t = TestServer::start().await;
+    let (_, key) = t.account("sub", 10_000).await;
+    let mut c = t.client(Some(&key)).await;
+    let run = open(&mut c, "cartpole", None).await;
+    let full = demonstrate(
+        &mut c,
+        &run.run_id,
+        "full",
+        3,
+        5,
+        pb::DemonstrationMode::Full,
+    )
+    .await
+    .unwrap();
+    let spent_full = usage(&mut c, &run.run_id).await.spent;
+    let sub = demonstrate_every(&mut c, &run.run_id, "sub", 5, 20)
+        .await
+        .unwrap();
+    assert_eq!(sub.len(), 3);
+    let mut phases = HashSet::new();
+    for (f, s) in full.iter().zip(&sub) {
+        assert_eq!(
+            (s.env_seed, s.episode_length),
+            (f.env_seed, f.episode_length)
+        );
+        let phase = s.steps[0].t % 20;
+        phases.insert(phase);
+        let want: Vec<&pb::DemoStep> = f.steps.iter().filter(|d| d.t % 20 == phase).collect();
+        assert_eq!(
+            s.steps.iter().collect::<Vec<_>>(),
+            want,
+            "every 20th from its phase"
+        );
+        assert_eq!(s.charged, s.steps.len() as u64);
+    }
+    assert!(
+        phases.len() > 1,
+        "the phase is drawn per episode: {phases:?}"
+    );
+    let bought = delivered(&sub);
+    let u = usage(&mut c, &run.run_id).await;
+    assert_eq!(u.spent, spent_full + bought);
+    assert_eq!(u.offline_count, delivered(&full) + bought);
+    // A replay charges nothing and gives the same states; another interval under the key is refused.
+    let again = demonstrate_every(&mut c, &run.run_id, "sub", 5, 20)
+        .await
+        .unwrap();
+    assert!(again.iter().all(|t| t.replayed));
+    assert_eq!(
+        again.iter().map(|t| t.steps.clone()).collect::<Vec<_>>(),
+        sub.iter().map(|t| t.steps.clone()).collect::<Vec<_>>()
+    );
+    let e = demonstrate_every(&mut c, &run.run_id, "sub", 5, 10)
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::FailedPrecondition, "{e:?}");
+    // An interval of 0 is refused with nothing charged.
+    let e = demonstrate_every(&mut c, &run.run_id, "zero", 5, 0)
+        .await
+        .unwrap_err();
+    assert_eq!(e.code(), Code::InvalidArgument, "{e:?}");
+    assert!(e.message().contains("every"), "{e:?}");
+    assert_eq!(usage(&mut c, &run.run_id).await.spent, spent_full + bought);
+
+    // Over HTTP/JSON: the mode as {"subsampled": {"every": K}}; the same seed gives the same
+    // states, and the same refusal for 0.
+    let h = crate::harness::Http::new(&t);
+    let d = h
+        .ok_post(
+            &format!("/v1/runs/{}/demonstrate", run.run_id),
+            &key,
+            &serde_json::json!({"idempotency_key": "http-sub", "episodes": 3, "seed": 5,
+                "mode": {"subsampled": {"every": 20}}}),
+        )
+        .await;
+    let trajectories = d["trajectories"].as_array().expect("trajectories");
+    for (j, s) in trajectories.iter().zip(&sub) {
+        let ts: Vec<u64> = j["steps"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|st| st["t"].as_u64().unwrap())
+            .collect();
+        assert_eq!(
+            ts,
+            s.steps.iter().map(|st| u64::from(st.t)).collect::<Vec<_>>()
+        );
+    }
+    assert_eq!(d["charged"].as_u64(), Some(bought));
+    let (status, body) = h
+        .post(
+            &format!("/v1/runs/{}/demonstrate", run.run_id),
+            Some(&key),
+            &serde_json::json!({"idempotency_key": "http-zero", "episodes": 1, "seed": 5,
+                "mode": {"subsampled": {"every": 0}}}),
+        )
+        .await;
+    assert_eq!(status.as_u16(), 400, "{body}");
+    assert_eq!(
+        usage(&mut c, &run.run_id).await.spent,
+        spent_full + 2 * bought
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -800,6 +933,7 @@ async fn count_every_grpc_call() {
     assert_eq!(demo.len(), 3);
     // An unknown mode fails in the conversion, before the service is called.
     let bad_mode = pb::DemonstrateRequest {
+        every: 0,
         run_id: run.run_id.clone(),
         idempotency_key: "d2".into(),
         episodes: 1,

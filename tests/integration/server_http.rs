@@ -134,6 +134,7 @@ async fn http_serves_the_same_operations_and_charges_as_grpc() {
         .await;
     let mut stream = g
         .demonstrate(pb::DemonstrateRequest {
+            every: 0,
             run_id: grun.clone(),
             idempotency_key: "d1".into(),
             episodes: 2,

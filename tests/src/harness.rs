@@ -158,6 +158,7 @@ pub fn pb_states(states: &[Vec<f32>]) -> Vec<pb::State> {
 /// A request for `episodes` full demonstrations rolled out from `seed` in run `run`.
 pub fn demo_request(run: &str, key: &str, episodes: u32, seed: u64) -> pb::DemonstrateRequest {
     pb::DemonstrateRequest {
+        every: 0,
         run_id: run.into(),
         idempotency_key: key.into(),
         episodes,

@@ -87,6 +87,30 @@ def test_demonstrate_and_annotate_numpy_states_give_the_experts_actions_and_usag
         assert client.usage().spent == usage.spent
 
 
+def test_a_subsampled_demonstration_delivers_every_kth_step_of_the_full_one(
+    url: str, account: Account
+) -> None:
+    with stagger_client.connect(url, account()) as client:
+        run = client.open_run("cartpole")
+        full = run.demonstrate(2, seed=4)
+        sub = run.demonstrate(2, seed=4, mode="subsampled", every=20)
+        for f, s in zip(full.trajectories, sub.trajectories):
+            phase = int(s.t[0])
+            assert 0 <= phase < 20 and s.episode_length == f.episode_length
+            keep = (f.t % 20) == phase
+            np.testing.assert_array_equal(s.t, f.t[keep])
+            np.testing.assert_array_equal(s.states, f.states[keep])
+            assert s.charged == int(keep.sum())
+        assert run.usage().spent == full.charged + sub.charged
+        with pytest.raises(ValueError):
+            run.demonstrate(1, mode="subsampled")
+        with pytest.raises(ValueError):
+            run.demonstrate(1, mode="subsampled", every=0)
+        with pytest.raises(ValueError):
+            run.demonstrate(1, every=5)
+        assert run.usage().spent == full.charged + sub.charged
+
+
 def test_continuous_actions_come_back_as_float_arrays(
     url: str, account: Account, expected: dict[str, Any]
 ) -> None:

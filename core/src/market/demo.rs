@@ -14,6 +14,32 @@ pub enum DemoMode {
     Full,
     /// One uniformly drawn state per episode (state-sampled behaviour cloning).
     OneStatePerEpisode,
+    /// Every `every`-th state of each episode from a phase drawn per episode in `0..every`
+    /// (steps `phase, phase + every, ...`), as the Bootstrap-DAgger code subsamples its
+    /// demonstrations (`subsample_frequency`, 20). An episode that ends before its phase delivers
+    /// nothing and costs nothing.
+    Subsampled {
+        /// The interval, at least 1 (1 is every state).
+        every: u32,
+    },
+}
+
+impl DemoMode {
+    /// Checks the mode's parameters: a subsampling interval is at least 1.
+    pub fn validate(&self) -> Result<(), String> {
+        match self {
+            DemoMode::Subsampled { every: 0 } => {
+                Err("a subsampled demonstration needs an interval `every` of at least 1".into())
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// Whether every episode delivers at least one state (so a request of `n` episodes costs at
+    /// least `n` states).
+    pub fn delivers_every_episode(&self) -> bool {
+        !matches!(self, DemoMode::Subsampled { every } if *every > 1)
+    }
 }
 
 /// One step of an expert demonstration.
@@ -34,7 +60,8 @@ pub struct DemoStep {
     pub truncated: bool,
 }
 
-/// One delivered expert trajectory, or in [`DemoMode::OneStatePerEpisode`] the one sampled step of it.
+/// One delivered expert trajectory, or in [`DemoMode::OneStatePerEpisode`] the one sampled step of
+/// it, or in [`DemoMode::Subsampled`] its subsampled steps.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "utoipa", derive(utoipa::ToSchema))]
 pub struct DemoTrajectory {
@@ -70,6 +97,9 @@ pub enum DemoError {
     /// The environment failed during the rollout (nothing of the request may be charged).
     #[error(transparent)]
     Env(#[from] crate::env::EnvFault),
+    /// The request's mode is not valid (a subsampling interval of 0).
+    #[error("{0}")]
+    Mode(String),
     /// The demonstration would deliver more than the buyer can pay for; the rollout stopped there.
     #[error("the demonstration delivers more than the {affordable} states that can be paid for")]
     Unaffordable {
@@ -94,7 +124,8 @@ pub struct DemoSpec {
 /// the seller delivers a demonstration: episode `i` is reset with
 /// [`demo_episode_seed`](crate::seed::demo_episode_seed)`(seed, i)`, every state is labelled with the
 /// expert's action, and in [`DemoMode::OneStatePerEpisode`] only the step
-/// [`demo_sampled_step`](crate::seed::demo_sampled_step) picks is delivered. Each delivered state
+/// [`demo_sampled_step`](crate::seed::demo_sampled_step) picks is delivered (in
+/// [`DemoMode::Subsampled`] the steps from the phase it picks in `0..every`). Each delivered state
 /// costs `price`. The same arguments always give the same trajectories, which is how a replayed
 /// demonstration is regenerated instead of stored.
 ///
@@ -115,6 +146,9 @@ pub fn roll_out_demonstration(
         seed,
         mode,
     } = spec;
+    if let Err(e) = mode.validate() {
+        return Err(DemoError::Mode(e));
+    }
     let mut out = Vec::with_capacity(episodes as usize);
     let mut delivered = 0u64;
     let over = |delivered: u64| affordable.is_some_and(|n| delivered > n);
@@ -122,7 +156,15 @@ pub fn roll_out_demonstration(
         let env_seed = demo_episode_seed(seed, episode);
         let mut obs = env.reset(env_seed)?;
         let mut steps = Vec::new();
+        // Subsampled: only steps `phase + j * every` are kept (and paid for).
+        let keep = |t: u32| match mode {
+            DemoMode::Subsampled { every } => {
+                t % every == demo_sampled_step(env_seed, every as usize) as u32
+            }
+            _ => true,
+        };
         let mut episode_return = 0.0;
+        let mut episode_length = 0u32;
         let cap = max_steps.clamp(1, u32::MAX as usize) as u32;
         for t in 0..cap {
             let action = expert.act(&obs);
@@ -132,15 +174,19 @@ pub fn roll_out_demonstration(
             let step = env.step(&action)?;
             episode_return += step.reward;
             let done = step.done();
-            steps.push(DemoStep {
-                t,
-                state: std::mem::replace(&mut obs, step.obs),
-                action,
-                reward: step.reward,
-                terminated: step.terminated,
-                truncated: step.truncated,
-            });
-            if mode == DemoMode::Full && over(delivered + steps.len() as u64) {
+            let state = std::mem::replace(&mut obs, step.obs);
+            episode_length = t + 1;
+            if keep(t) {
+                steps.push(DemoStep {
+                    t,
+                    state,
+                    action,
+                    reward: step.reward,
+                    terminated: step.terminated,
+                    truncated: step.truncated,
+                });
+            }
+            if mode != DemoMode::OneStatePerEpisode && over(delivered + steps.len() as u64) {
                 return Err(DemoError::Unaffordable {
                     affordable: affordable.unwrap_or(0),
                 });
@@ -149,7 +195,6 @@ pub fn roll_out_demonstration(
                 break;
             }
         }
-        let episode_length = steps.len() as u32;
         if mode == DemoMode::OneStatePerEpisode && !steps.is_empty() {
             let k = demo_sampled_step(env_seed, steps.len());
             steps = vec![steps.swap_remove(k)];
@@ -235,6 +280,64 @@ mod tests {
         )
         .unwrap();
         assert_eq!(capped[0].steps.len(), 7);
+    }
+
+    #[test]
+    fn a_subsampled_demonstration_delivers_every_kth_step_of_the_full_episode_from_its_phase() {
+        let mut env = make_env("cartpole").unwrap();
+        let expert = make_expert("cartpole").unwrap();
+        let mut roll = |mode, affordable| {
+            roll_out_demonstration(
+                env.as_mut(),
+                expert.as_ref(),
+                spec(4, mode),
+                3,
+                500,
+                affordable,
+            )
+        };
+        let full = roll(DemoMode::Full, None).unwrap();
+        let sub = roll(DemoMode::Subsampled { every: 20 }, None).unwrap();
+        let mut phases = std::collections::HashSet::new();
+        for (f, s) in full.iter().zip(&sub) {
+            let phase = demo_sampled_step(f.env_seed, 20);
+            phases.insert(phase);
+            let want: Vec<&DemoStep> = f
+                .steps
+                .iter()
+                .filter(|d| d.t as usize % 20 == phase)
+                .collect();
+            assert!(!want.is_empty());
+            assert_eq!(s.steps.iter().collect::<Vec<_>>(), want);
+            assert_eq!(s.charged, 3 * want.len() as u64);
+            assert_eq!(
+                (s.episode_length, s.episode_return),
+                (f.episode_length, f.episode_return)
+            );
+        }
+        assert!(
+            phases.len() > 1,
+            "the phase is drawn per episode: {phases:?}"
+        );
+        // Every state is the full demonstration; an interval of 0 is refused.
+        let every = roll(DemoMode::Subsampled { every: 1 }, None).unwrap();
+        assert_eq!(every, full);
+        assert!(matches!(
+            roll(DemoMode::Subsampled { every: 0 }, None),
+            Err(DemoError::Mode(_))
+        ));
+        // It stops as soon as it would deliver more than can be paid for.
+        let states: u64 = sub.iter().map(|t| t.steps.len() as u64).sum();
+        assert_eq!(
+            roll(DemoMode::Subsampled { every: 20 }, Some(states)).as_ref(),
+            Ok(&sub)
+        );
+        assert_eq!(
+            roll(DemoMode::Subsampled { every: 20 }, Some(states - 1)),
+            Err(DemoError::Unaffordable {
+                affordable: states - 1
+            })
+        );
     }
 
     fn spec(episodes: u32, mode: DemoMode) -> DemoSpec {

@@ -6,6 +6,10 @@ use crate::error::LearnerError;
 use crate::run_loop::Session;
 
 /// Runs behaviour cloning on a model that the caller built with the log loss.
-pub fn run(s: &mut Session<'_>, episodes_per_request: u32) -> Result<(), LearnerError> {
-    super::bc::run(s, episodes_per_request)
+pub fn run(
+    s: &mut Session<'_>,
+    episodes_per_request: u32,
+    label_every: Option<u32>,
+) -> Result<(), LearnerError> {
+    super::bc::run(s, episodes_per_request, label_every)
 }

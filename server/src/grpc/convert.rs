@@ -96,7 +96,7 @@ pub fn annotation(a: Annotation) -> pb::AnnotateResponse {
 
 /// A demonstrate request; an unknown mode number is refused.
 pub fn demonstrate(r: pb::DemonstrateRequest) -> Result<DemonstrateParams, Status> {
-    let mode = stagger_proto::convert::demo_mode(r.mode).map_err(|e| {
+    let mode = stagger_proto::convert::demo_mode(r.mode, r.every).map_err(|e| {
         super::to_status(&crate::error::ServiceError::InvalidArgument(e.to_string()))
     })?;
     Ok(DemonstrateParams {

@@ -141,6 +141,7 @@ impl Service {
                 p.episodes
             )));
         }
+        p.mode.validate().map_err(ServiceError::InvalidArgument)?;
         let run = self.own_run(caller, &p.run_id).await?;
         let _slot = self.admission.enter_demo(account)?;
         // A demonstration, a replay too, is rolled out again by its expert in its environment.
@@ -175,11 +176,16 @@ impl Service {
             key: &p.idempotency_key,
             payload_hash: demonstrate_hash(&run.run_id, &p),
             // A rollout of up to `max_demo_episodes` episodes costs far more than one read, and
-            // every episode delivers at least one state.
+            // every episode delivers at least one state, except in a subsampled demonstration,
+            // where an episode that ends before its phase delivers none (the rollout still stops
+            // once it delivers more than is left to pay for).
             check: KeyCheck::BeforeWork {
-                least_cost: run
-                    .prices()
-                    .cost(AnnotationKind::Offline, u64::from(p.episodes)),
+                least_cost: if p.mode.delivers_every_episode() {
+                    run.prices()
+                        .cost(AnnotationKind::Offline, u64::from(p.episodes))
+                } else {
+                    0
+                },
             },
         };
         let spec = DemoSpec {

@@ -40,6 +40,7 @@ pub(super) fn roll_out(
             requested: affordable.saturating_add(1).saturating_mul(price),
         },
         (DemoError::Env(fault), _) => env_fault(fault),
+        (DemoError::Mode(m), _) => ServiceError::InvalidArgument(m),
         (e, _) => ServiceError::Internal(e.to_string()),
     })
 }

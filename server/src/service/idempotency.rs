@@ -268,10 +268,14 @@ pub(super) fn demonstrate_hash(run_id: &str, p: &DemonstrateParams) -> String {
     h.update([0]);
     h.update(p.episodes.to_le_bytes());
     h.update(p.seed.to_le_bytes());
-    h.update([match p.mode {
-        DemoMode::Full => 0u8,
-        DemoMode::OneStatePerEpisode => 1,
-    }]);
+    match p.mode {
+        DemoMode::Full => h.update([0u8]),
+        DemoMode::OneStatePerEpisode => h.update([1u8]),
+        DemoMode::Subsampled { every } => {
+            h.update([2u8]);
+            h.update(every.to_le_bytes());
+        }
+    }
     hex::encode(h.finalize())
 }
 

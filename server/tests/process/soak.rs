@@ -179,6 +179,7 @@ async fn client(s: Arc<Shared>, task: usize, until: Instant) {
             3 => {
                 let full = n.is_multiple_of(10);
                 let req = pb::DemonstrateRequest {
+                    every: 0,
                     run_id: run.clone(),
                     idempotency_key: idem,
                     episodes: rng.random_range(1..=3),

@@ -284,24 +284,37 @@ class Run:
         episodes: int,
         *,
         seed: int = 0,
-        mode: Literal["full", "one_state_per_episode"] = "full",
+        mode: Literal["full", "one_state_per_episode", "subsampled"] = "full",
+        every: Optional[int] = None,
         idempotency_key: Optional[str] = None,
     ) -> Demonstration:
         """Offline demonstrations: the server rolls the expert out for ``episodes`` episodes
         (episode ``i`` seeded from ``(seed, i)``) and returns every trajectory, each delivered
         state charged at the run's offline price. In ``one_state_per_episode`` mode each episode
-        delivers one uniformly drawn step. The whole request is charged before the first
-        trajectory leaves, or refused whole (:class:`~stagger_client.BudgetExhausted`).
+        delivers one uniformly drawn step; in ``subsampled`` mode every ``every``-th step from a
+        phase drawn per episode in ``0..every`` (an episode that ends before its phase delivers
+        none). The whole request is charged before the first trajectory leaves, or refused whole
+        (:class:`~stagger_client.BudgetExhausted`).
         """
         modes = {
             "full": pb.DEMONSTRATION_MODE_FULL,
             "one_state_per_episode": pb.DEMONSTRATION_MODE_ONE_STATE_PER_EPISODE,
+            "subsampled": pb.DEMONSTRATION_MODE_SUBSAMPLED,
         }
         if mode not in modes:
             raise ValueError(f"mode must be one of {sorted(modes)}, not {mode!r}")
+        if (mode == "subsampled") != (every is not None):
+            raise ValueError("`every` is given with mode='subsampled' and only with it")
+        if every is not None and (isinstance(every, bool) or not isinstance(every, int) or every < 1):
+            raise ValueError(f"every must be an integer of at least 1, not {every!r}")
         key = idempotency_key or _new_key()
         req = pb.DemonstrateRequest(
-            run_id=self.run_id, idempotency_key=key, episodes=episodes, seed=seed, mode=modes[mode]
+            run_id=self.run_id,
+            idempotency_key=key,
+            episodes=episodes,
+            seed=seed,
+            mode=modes[mode],
+            every=every or 0,
         )
         stub = self.client._stub
 

@@ -233,7 +233,8 @@ class Labels:
 
 @dataclass(frozen=True)
 class Trajectory:
-    """One expert demonstration episode (in ``one_state_per_episode`` mode: its one sampled step)."""
+    """One expert demonstration episode (in ``one_state_per_episode`` mode: its one sampled step;
+    in ``subsampled`` mode: its every ``every``-th step)."""
 
     episode: int
     env_seed: int

@@ -11,8 +11,10 @@ class DemonstrationMode(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
     DEMONSTRATION_MODE_FULL: _ClassVar[DemonstrationMode]
     DEMONSTRATION_MODE_ONE_STATE_PER_EPISODE: _ClassVar[DemonstrationMode]
+    DEMONSTRATION_MODE_SUBSAMPLED: _ClassVar[DemonstrationMode]
 DEMONSTRATION_MODE_FULL: DemonstrationMode
 DEMONSTRATION_MODE_ONE_STATE_PER_EPISODE: DemonstrationMode
+DEMONSTRATION_MODE_SUBSAMPLED: DemonstrationMode
 
 class Space(_message.Message):
     __slots__ = ("discrete", "box")
@@ -157,18 +159,20 @@ class Run(_message.Message):
     def __init__(self, run_id: _Optional[str] = ..., account_id: _Optional[str] = ..., expert: _Optional[str] = ..., environment: _Optional[str] = ..., prices: _Optional[_Union[Prices, _Mapping]] = ..., budget_cap: _Optional[int] = ..., closed: _Optional[bool] = ..., label: _Optional[str] = ..., created_at_ms: _Optional[int] = ..., usage: _Optional[_Union[Usage, _Mapping]] = ...) -> None: ...
 
 class DemonstrateRequest(_message.Message):
-    __slots__ = ("run_id", "idempotency_key", "episodes", "seed", "mode")
+    __slots__ = ("run_id", "idempotency_key", "episodes", "seed", "mode", "every")
     RUN_ID_FIELD_NUMBER: _ClassVar[int]
     IDEMPOTENCY_KEY_FIELD_NUMBER: _ClassVar[int]
     EPISODES_FIELD_NUMBER: _ClassVar[int]
     SEED_FIELD_NUMBER: _ClassVar[int]
     MODE_FIELD_NUMBER: _ClassVar[int]
+    EVERY_FIELD_NUMBER: _ClassVar[int]
     run_id: str
     idempotency_key: str
     episodes: int
     seed: int
     mode: DemonstrationMode
-    def __init__(self, run_id: _Optional[str] = ..., idempotency_key: _Optional[str] = ..., episodes: _Optional[int] = ..., seed: _Optional[int] = ..., mode: _Optional[_Union[DemonstrationMode, str]] = ...) -> None: ...
+    every: int
+    def __init__(self, run_id: _Optional[str] = ..., idempotency_key: _Optional[str] = ..., episodes: _Optional[int] = ..., seed: _Optional[int] = ..., mode: _Optional[_Union[DemonstrationMode, str]] = ..., every: _Optional[int] = ...) -> None: ...
 
 class DemoStep(_message.Message):
     __slots__ = ("t", "state", "action", "reward", "terminated", "truncated")
