@@ -113,12 +113,11 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
             seeds,
             &mut report,
         )?;
-        ensemble_claims(
-            &mut report,
-            task.env,
-            &n,
-            &["bd-1".to_string(), "bd-5".to_string(), "mp-5".to_string()],
-        );
+        let mut ensembles = vec!["bd-1".to_string(), "bd-5".to_string(), "mp-5".to_string()];
+        if lab.scale == Scale::Full {
+            ensembles.push("mp-5-poisson".to_string());
+        }
+        ensemble_claims(&mut report, task.env, &n, &ensembles);
     }
     Ok(report)
 }
