@@ -158,6 +158,9 @@ pub struct FitTime {
     pub data: usize,
     /// Whether it was a fit from scratch (else warm refits).
     pub from_scratch: bool,
+    /// Optimiser steps (gradient steps or table updates) of the update.
+    #[serde(default)]
+    pub steps: u64,
     /// Wall time of the update, in seconds.
     pub seconds: f64,
 }
@@ -606,15 +609,16 @@ impl<'a> Session<'a> {
         };
         let started = std::time::Instant::now();
         let from_scratch = !self.fitted || full_due;
+        let mut steps = 0u64;
         if from_scratch {
-            self.model.fit(&self.data)?;
+            steps += self.model.fit(&self.data)?.steps as u64;
             self.fitted = true;
             self.last_full_fit = n;
             self.unrefitted = 0;
         } else {
             self.unrefitted += new;
             while self.unrefitted >= self.refit.refit_every {
-                self.model.refit(&self.data)?;
+                steps += self.model.refit(&self.data)?.steps as u64;
                 self.unrefitted -= self.refit.refit_every;
             }
         }
@@ -622,6 +626,7 @@ impl<'a> Session<'a> {
             annotations: n,
             data: self.data.len(),
             from_scratch,
+            steps,
             seconds: started.elapsed().as_secs_f64(),
         });
         if let Some(iterates) = &mut self.iterates {

@@ -137,6 +137,55 @@ async fn xor_bc_compounds_quadratically_and_dagger_recovers_linearly_when_the_ex
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn refits_compare_warm_and_from_scratch_refits_on_paired_seeds_with_their_cost() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = run_studies(vec![Study::Refits], dir.path()).await.remove(0);
+    assert_files(dir.path(), &r);
+    for algo in ["stagger", "dagger"] {
+        let id = format!("cartpole-{algo}-warm-as-scratch");
+        holds(&r, &id);
+        let c = r.claim(&id).unwrap();
+        assert!(c.figures.contains("over 2 seeds"), "{c:?}");
+    }
+    // From scratch after every label: one full fit per label, each at least the 500 steps of
+    // the learner's schedule; the warm runs fit from scratch only when the aggregate doubled.
+    let compute = |run: &str| -> serde_json::Value {
+        let path = dir
+            .path()
+            .join("refits/cartpole")
+            .join(run)
+            .join("compute.json");
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+    };
+    let scratch = compute("stagger-scratch/seed-0");
+    let fits = scratch["fits"].as_array().unwrap();
+    assert_eq!(fits.len(), 100, "200 credits at 2 per label");
+    assert!(
+        fits.iter()
+            .all(|f| f["from_scratch"] == true && f["steps"].as_u64().unwrap() >= 500)
+    );
+    let warm = compute("stagger/seed-0");
+    let warm_fits = warm["fits"].as_array().unwrap();
+    let full = warm_fits
+        .iter()
+        .filter(|f| f["from_scratch"] == true)
+        .count();
+    assert!((1..=8).contains(&full), "doubling: {full}");
+    let steps = |fits: &[serde_json::Value]| -> u64 {
+        fits.iter().map(|f| f["steps"].as_u64().unwrap()).sum()
+    };
+    assert!(
+        steps(warm_fits) * 4 < steps(fits),
+        "warm refits are bounded work"
+    );
+    assert!(
+        r.tables
+            .iter()
+            .any(|(t, _)| t.contains("what the refits cost"))
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn toy_warm_stagger_ends_above_bc_and_stagger_at_two_sizes() {
     let dir = tempfile::tempdir().unwrap();
     let r = run_studies(vec![Study::Toy], dir.path()).await.remove(0);

@@ -9,6 +9,8 @@
 //! - [`bullet`]: study 4, the papers' PyBullet tasks with the papers' settings, and study 6, what
 //!   each of those runs cost the machine, beside the Bootstrap-DAgger paper's table.
 //! - [`embedding`]: study 5, a 2-D t-SNE embedding of the states each algorithm bought.
+//! - [`refits`]: study 7, warm refits against from-scratch refits after every label (the papers'
+//!   procedure), with what each costs.
 //! - [`reach`]: the table every study ends with: the annotations and the cost at which each
 //!   algorithm first reaches 95 % of the expert's return.
 //! - [`task`]: one task's comparison with its figures and tables, and the papers' claims judged
@@ -28,6 +30,7 @@ pub mod classic;
 pub mod embedding;
 pub mod figure;
 pub mod reach;
+pub mod refits;
 pub mod task;
 pub mod toy;
 pub mod xor;
@@ -58,16 +61,19 @@ pub enum Study {
     Bullet,
     /// Study 5: where the bought states lie (t-SNE of a PyBullet task's states).
     Embedding,
+    /// Study 7: warm refits against from-scratch refits after every label.
+    Refits,
 }
 
 impl Study {
     /// Every study, in report order.
-    pub const ALL: [Study; 5] = [
+    pub const ALL: [Study; 6] = [
         Study::Xor,
         Study::Toy,
         Study::Classic,
         Study::Bullet,
         Study::Embedding,
+        Study::Refits,
     ];
 
     /// The study's folder name.
@@ -78,6 +84,7 @@ impl Study {
             Study::Classic => "classic",
             Study::Bullet => "bullet",
             Study::Embedding => "embedding",
+            Study::Refits => "refits",
         }
     }
 }
@@ -260,6 +267,7 @@ pub fn run_study(study: Study, lab: &Lab<'_>, out: &Path) -> Result<StudyReport,
         Study::Classic => classic::run(lab, &dir)?,
         Study::Bullet => bullet::run(lab, &dir)?,
         Study::Embedding => embedding::run(lab, &dir)?,
+        Study::Refits => refits::run(lab, &dir)?,
     };
     outputs::write_json(&dir.join("report.json"), &report)?;
     write_text(&dir.join("report.md"), &report.markdown())?;
