@@ -93,7 +93,7 @@ pub struct ExperimentsArgs {
         long = "study",
         value_enum,
         value_delimiter = ',',
-        default_value = "xor,toy,classic,bullet,embedding,refits"
+        default_value = "xor,toy,classic,bullet,embedding,refits,warm"
     )]
     pub studies: Vec<Study>,
     /// full: the report's runs (hours); ci: the reduced version the test suite checks.

@@ -3,12 +3,13 @@
 
 use anyhow::Result;
 use indicatif::MultiProgress;
+use stagger_learner::annotator::Prices;
 use stagger_learner::embedded::{EmbeddedConfig, EmbeddedServer};
 use stagger_learner::{Annotator, BarProgress, GrpcAnnotator, LearnerError, Progress};
 
 use crate::bars::FinishingBar;
 use crate::cli::ExperimentsArgs;
-use crate::compare::Keep;
+use crate::compare::{AnnotatorFactory, Keep};
 use crate::endpoint::grpc_config;
 use crate::studies::{self, Lab};
 
@@ -46,12 +47,33 @@ pub fn run_experiments(args: ExperimentsArgs) -> Result<()> {
         ))?))
     };
     drop(connect()?);
+    // Accounts at other prices (a study that sweeps C) on the embedded server.
+    let accounts = |prices: Prices| -> Result<Box<AnnotatorFactory<'static>>, LearnerError> {
+        let server = server.as_ref().ok_or_else(|| {
+            LearnerError::Config(
+                "a study at other prices needs an account at them: run it on the embedded server \
+                 (without --server)"
+                    .into(),
+            )
+        })?;
+        let name = format!("stagger-lab-{}-{}", prices.offline, prices.interactive);
+        let key = server.open_account(&name, 1_000_000_000_000, prices)?;
+        let url = url.clone();
+        Ok(Box::new(
+            move || -> Result<Box<dyn Annotator>, LearnerError> {
+                Ok(Box::new(GrpcAnnotator::connect(grpc_config(
+                    &url, &key, &None,
+                ))?))
+            },
+        ))
+    };
     let multi = MultiProgress::new();
     let make = |label: &str, budget: u64| -> Box<dyn Progress + Send> {
         Box::new(FinishingBar(BarProgress::new(label, budget, Some(&multi))))
     };
     let lab = Lab {
         connect: &connect,
+        accounts: Some(&accounts),
         jobs: args.jobs,
         server: label.clone(),
         seed: args.seed,

@@ -18,6 +18,7 @@ pub struct EmbeddedServer {
     rt: tokio::runtime::Runtime,
     server: Option<LocalServer>,
     url: String,
+    admin_key: String,
     api_key: String,
     account_id: String,
     data_dir: PathBuf,
@@ -73,6 +74,27 @@ fn authorized<T>(admin_key: &str, message: T) -> Result<tonic::Request<T>, Strin
     Ok(req)
 }
 
+/// Creates an account through the admin API: its id and API key.
+fn create_account(
+    rt: &tokio::runtime::Runtime,
+    url: &str,
+    admin_key: &str,
+    request: v1::CreateAccountRequest,
+) -> Result<(String, String), String> {
+    rt.block_on(async {
+        let mut admin = AdminClient::connect(url.to_owned())
+            .await
+            .map_err(|e| e.to_string())?;
+        let r = admin
+            .create_account(authorized(admin_key, request)?)
+            .await
+            .map_err(|s| s.message().to_string())?
+            .into_inner();
+        let id = r.account.map(|a| a.account_id).unwrap_or_default();
+        Ok((id, r.api_key))
+    })
+}
+
 fn setup(what: &str, e: impl std::fmt::Display) -> LearnerError {
     LearnerError::Setup(format!("embedded server: {what}: {e}"))
 }
@@ -110,27 +132,18 @@ impl EmbeddedServer {
         let url = server.grpc_url();
         let admin_key = server.admin_key().to_string();
         let (account_id, api_key) = match &config.account {
-            None => {
-                let request = v1::CreateAccountRequest {
+            None => create_account(
+                &rt,
+                &url,
+                &admin_key,
+                v1::CreateAccountRequest {
                     name: "stagger-learner".into(),
                     budget: config.budget,
                     offline_price: config.offline_price,
                     interactive_price: config.interactive_price,
-                };
-                rt.block_on(async {
-                    let mut admin = AdminClient::connect(url.clone())
-                        .await
-                        .map_err(|e| e.to_string())?;
-                    let r = admin
-                        .create_account(authorized(&admin_key, request)?)
-                        .await
-                        .map_err(|s| s.message().to_string())?
-                        .into_inner();
-                    let id = r.account.map(|a| a.account_id).unwrap_or_default();
-                    Ok::<_, String>((id, r.api_key))
-                })
-                .map_err(|e| setup("cannot create the learner's account", e))?
-            }
+                },
+            )
+            .map_err(|e| setup("cannot create the learner's account", e))?,
             Some(id) => {
                 let request = v1::CreateApiKeyRequest {
                     account_id: id.clone(),
@@ -163,11 +176,34 @@ impl EmbeddedServer {
             rt,
             server: Some(server),
             url,
+            admin_key,
             api_key,
             account_id,
             data_dir,
             _temp: temp,
         })
+    }
+
+    /// Creates another account named `name` with `budget` credits at `prices`; its API key.
+    pub fn open_account(
+        &self,
+        name: &str,
+        budget: u64,
+        prices: crate::annotator::Prices,
+    ) -> Result<String, LearnerError> {
+        create_account(
+            &self.rt,
+            &self.url,
+            &self.admin_key,
+            v1::CreateAccountRequest {
+                name: name.into(),
+                budget,
+                offline_price: Some(prices.offline),
+                interactive_price: Some(prices.interactive),
+            },
+        )
+        .map(|(_, key)| key)
+        .map_err(|e| setup(&format!("cannot create account {name}"), e))
     }
 
     /// The gRPC address.

@@ -11,6 +11,7 @@ use std::path::Path;
 
 use stagger_lab::compare::Keep;
 use stagger_lab::studies::{self, Lab, Scale, Study, StudyReport};
+use stagger_learner::annotator::Prices;
 use stagger_learner::{Annotator, GrpcAnnotator, GrpcConfig, LearnerError};
 
 use crate::harness::TestServer;
@@ -46,8 +47,26 @@ async fn sittings(list: Vec<Study>, out: &Path, n: usize) -> Vec<Sitting> {
     let (_, key) = ts.account("lab", budget).await;
     let url = ts.server().grpc_url();
     let http = crate::harness::Http::new(&ts);
+    // Accounts at the other prices a study may sweep (offline 1, interactive 1, 2 and 4).
+    let mut priced = std::collections::BTreeMap::new();
+    for interactive in [1u64, 2, 4] {
+        let r = ts
+            .admin()
+            .await
+            .create_account(stagger_proto::v1::CreateAccountRequest {
+                name: format!("lab-c{interactive}"),
+                budget,
+                offline_price: Some(1),
+                interactive_price: Some(interactive),
+            })
+            .await
+            .expect("priced account")
+            .into_inner();
+        priced.insert((1u64, interactive), r.api_key);
+    }
     let mut done = Vec::new();
     for _ in 0..n {
+        let priced = priced.clone();
         let (url, run_key, out, list) = (url.clone(), key.clone(), out.to_path_buf(), list.clone());
         let reports = tokio::task::spawn_blocking(move || {
             let connect = || -> Result<Box<dyn Annotator>, LearnerError> {
@@ -56,8 +75,27 @@ async fn sittings(list: Vec<Study>, out: &Path, n: usize) -> Vec<Sitting> {
                     run_key.clone(),
                 ))?))
             };
+            let accounts = |p: Prices| -> Result<
+                Box<stagger_lab::compare::AnnotatorFactory<'static>>,
+                LearnerError,
+            > {
+                let key = priced
+                    .get(&(p.offline, p.interactive))
+                    .cloned()
+                    .ok_or_else(|| LearnerError::Config(format!("no account at {p:?}")))?;
+                let url = url.clone();
+                Ok(Box::new(
+                    move || -> Result<Box<dyn Annotator>, LearnerError> {
+                        Ok(Box::new(GrpcAnnotator::connect(GrpcConfig::new(
+                            url.clone(),
+                            key.clone(),
+                        ))?))
+                    },
+                ))
+            };
             let lab = Lab {
                 connect: &connect,
+                accounts: Some(&accounts),
                 jobs: 2,
                 server: "test server".into(),
                 seed: 0,
@@ -183,6 +221,32 @@ async fn refits_compare_warm_and_from_scratch_refits_on_paired_seeds_with_their_
             .iter()
             .any(|(t, _)| t.contains("what the refits cost"))
     );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn warm_sweeps_the_price_ratio_from_accounts_at_those_prices() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = run_studies(vec![Study::Warm], dir.path()).await.remove(0);
+    assert_files(dir.path(), &r);
+    // Each C is bought from an account at offline 1 / interactive C, with C / 2 times the credits;
+    // WSD (1/4) buys floor(B / (1 + 3 C)) offline states first.
+    for (c, budget) in [(1u64, 150u64), (4, 600)] {
+        let run = dir
+            .path()
+            .join(format!("warm/cartpole-c{c}/wsd-1-4/seed-0"));
+        let s = summary(&run);
+        assert_eq!(s["prices"]["offline"], 1);
+        assert_eq!(s["prices"]["interactive"], c);
+        let offline = budget / (1 + 3 * c);
+        assert_eq!(s["tally"]["offline"], offline);
+        // The rest in queries at C each, as many as the credits pay for.
+        assert_eq!(s["tally"]["interactive"], (budget - offline) / c);
+        assert_eq!(s["usage_matches"], true);
+        let id = format!("cartpole-c{c}-wsd-1/4-cost-efficient");
+        holds(&r, &id);
+        assert!(r.claim(&id).unwrap().figures.contains("over 2 seeds"));
+    }
+    assert!(r.tables[0].0.contains("more cost-efficient"));
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

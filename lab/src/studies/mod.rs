@@ -11,6 +11,8 @@
 //! - [`embedding`]: study 5, a 2-D t-SNE embedding of the states each algorithm bought.
 //! - [`refits`]: study 7, warm refits against from-scratch refits after every label (the papers'
 //!   procedure), with what each costs.
+//! - [`warm`]: study 8, Warm-Stagger's offline share (1/8, 1/4, 1/2) against the price ratio `C`
+//!   (1, 2, 4) beside BC and Stagger.
 //! - [`reach`]: the table every study ends with: the annotations and the cost at which each
 //!   algorithm first reaches 95 % of the expert's return.
 //! - [`task`]: one task's comparison with its figures and tables, and the papers' claims judged
@@ -33,12 +35,14 @@ pub mod reach;
 pub mod refits;
 pub mod task;
 pub mod toy;
+pub mod warm;
 pub mod xor;
 
 use std::path::Path;
 
 use serde::Serialize;
 
+use stagger_learner::annotator::Prices;
 use stagger_learner::error::LearnerError;
 use stagger_learner::progress::{NoProgress, Progress};
 
@@ -63,17 +67,20 @@ pub enum Study {
     Embedding,
     /// Study 7: warm refits against from-scratch refits after every label.
     Refits,
+    /// Study 8: Warm-Stagger's offline share against the price ratio C.
+    Warm,
 }
 
 impl Study {
     /// Every study, in report order.
-    pub const ALL: [Study; 6] = [
+    pub const ALL: [Study; 7] = [
         Study::Xor,
         Study::Toy,
         Study::Classic,
         Study::Bullet,
         Study::Embedding,
         Study::Refits,
+        Study::Warm,
     ];
 
     /// The study's folder name.
@@ -85,6 +92,7 @@ impl Study {
             Study::Bullet => "bullet",
             Study::Embedding => "embedding",
             Study::Refits => "refits",
+            Study::Warm => "warm",
         }
     }
 }
@@ -99,11 +107,20 @@ pub enum Scale {
     Full,
 }
 
+/// Makes the connection factory of an account that buys at the given prices (a study that sweeps
+/// the price ratio `C`), or says why the server cannot give one.
+pub type Accounts<'a> =
+    dyn Fn(Prices) -> Result<Box<AnnotatorFactory<'static>>, LearnerError> + Sync + 'a;
+
 /// Where a study gets its labels and how it runs them.
 #[derive(Clone)]
 pub struct Lab<'a> {
-    /// Makes one annotator connection (each worker thread gets its own).
+    /// Makes one annotator connection (each worker thread gets its own), of the account at the
+    /// studies' prices (offline 1, interactive 2).
     pub connect: &'a AnnotatorFactory<'a>,
+    /// Accounts at other prices, when the server can make them (the embedded server can; a remote
+    /// one without its admin key cannot: `None`).
+    pub accounts: Option<&'a Accounts<'a>>,
     /// Runs in parallel.
     pub jobs: usize,
     /// The server's description, written into every run directory.
@@ -149,6 +166,33 @@ impl Lab<'_> {
         observe: &RunObserver<'_>,
     ) -> Result<CompareResult, LearnerError> {
         self.compare_keeping(config, out, Keep::Nothing, observe)
+    }
+
+    /// Runs `f` with this lab buying from a new account at `prices` (its runs are labelled with
+    /// them in their `config.json`).
+    pub fn at_prices<T>(
+        &self,
+        prices: Prices,
+        f: impl FnOnce(&Lab<'_>) -> Result<T, LearnerError>,
+    ) -> Result<T, LearnerError> {
+        let accounts = self.accounts.ok_or_else(|| {
+            LearnerError::Config(format!(
+                "this study buys at offline {} / interactive {} credits as well: it needs a server \
+                 that can open an account at those prices (the embedded one; run without \
+                 --server)",
+                prices.offline, prices.interactive
+            ))
+        })?;
+        let connect = accounts(prices)?;
+        let lab = Lab {
+            connect: connect.as_ref(),
+            server: format!(
+                "{} (account at offline {} / interactive {})",
+                self.server, prices.offline, prices.interactive
+            ),
+            ..self.clone()
+        };
+        f(&lab)
     }
 
     fn compare_keeping(
@@ -268,6 +312,7 @@ pub fn run_study(study: Study, lab: &Lab<'_>, out: &Path) -> Result<StudyReport,
         Study::Bullet => bullet::run(lab, &dir)?,
         Study::Embedding => embedding::run(lab, &dir)?,
         Study::Refits => refits::run(lab, &dir)?,
+        Study::Warm => warm::run(lab, &dir)?,
     };
     outputs::write_json(&dir.join("report.json"), &report)?;
     write_text(&dir.join("report.md"), &report.markdown())?;

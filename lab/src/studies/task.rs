@@ -150,7 +150,7 @@ fn paired_verdict(d: &Option<PairedDifference>, below: bool) -> (bool, String) {
 
 /// Whether `variant`'s normalised area under `points`' curves is above each of `others`' (paired
 /// 95 % intervals above zero), and the figures; `seed` seeds the first bootstrap.
-fn area_above_all(
+pub(crate) fn area_above_all(
     points: &[report::CurvePoint],
     scale: f64,
     variant: &str,
