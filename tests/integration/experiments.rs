@@ -250,7 +250,7 @@ async fn warm_sweeps_the_price_ratio_from_accounts_at_those_prices() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn toy_warm_stagger_ends_above_bc_and_stagger_at_two_sizes() {
+async fn toy_warm_stagger_ends_above_bc_and_stagger_at_three_sizes() {
     let dir = tempfile::tempdir().unwrap();
     let r = run_studies(vec![Study::Toy], dir.path()).await.remove(0);
     assert_files(dir.path(), &r);
@@ -268,8 +268,14 @@ async fn toy_warm_stagger_ends_above_bc_and_stagger_at_two_sizes() {
         }
     }
     // Every run's spending was checked against the server's ledger by the comparison.
-    let summary = std::fs::read_to_string(dir.path().join("toy/size-1/summary.json")).unwrap();
-    assert!(!summary.contains("\"usage_matches\":false"));
+    let pooled = std::fs::read_to_string(dir.path().join("toy/size-1/summary.json")).unwrap();
+    assert!(!pooled.contains("\"usage_matches\":false"));
+    // The paper's protocol (size 3) buys at C = 1 from an account at those prices: Stagger's
+    // 800 credits are 800 queries.
+    holds(&r, "size3-warm-beats-bc-and-stagger");
+    let stagger = summary(&dir.path().join("toy/size-3/stagger/seed-0"));
+    assert_eq!(stagger["prices"]["interactive"], 1);
+    assert_eq!(stagger["tally"]["interactive"], 800);
 }
 
 /// The bought states of one run, from its `dataset.jsonl`.

@@ -41,17 +41,26 @@ async fn demonstrate(
     seed: u64,
     mode: pb::DemonstrationMode,
 ) -> Result<Vec<pb::Trajectory>, tonic::Status> {
-    let mut stream = c
-        .demonstrate(pb::DemonstrateRequest {
+    demonstrate_with(
+        c,
+        pb::DemonstrateRequest {
             every: 0,
             run_id: run.into(),
             idempotency_key: key.into(),
             episodes,
             seed,
             mode: mode as i32,
-        })
-        .await?
-        .into_inner();
+        },
+    )
+    .await
+}
+
+/// Sends `req` and collects its stream of trajectories.
+async fn demonstrate_with(
+    c: &mut Client,
+    req: pb::DemonstrateRequest,
+) -> Result<Vec<pb::Trajectory>, tonic::Status> {
+    let mut stream = c.demonstrate(req).await?.into_inner();
     let mut out = Vec::new();
     while let Some(t) = stream.next().await {
         out.push(t?);
@@ -200,22 +209,18 @@ async fn demonstrate_every(
     seed: u64,
     every: u32,
 ) -> Result<Vec<pb::Trajectory>, tonic::Status> {
-    let mut stream = c
-        .demonstrate(pb::DemonstrateRequest {
+    demonstrate_with(
+        c,
+        pb::DemonstrateRequest {
             run_id: run.into(),
             idempotency_key: key.into(),
             episodes: 3,
             seed,
             mode: pb::DemonstrationMode::Subsampled as i32,
             every,
-        })
-        .await?
-        .into_inner();
-    let mut out = Vec::new();
-    while let Some(t) = stream.next().await {
-        out.push(t?);
-    }
-    Ok(out)
+        },
+    )
+    .await
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

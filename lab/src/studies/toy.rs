@@ -6,7 +6,8 @@
 //!
 //! The claim: with `O(S/H)` offline trajectories and few interactive queries Warm-Stagger matches
 //! the expert at total cost `O(S)`, while BC and Stagger with the same budget have not; checked at
-//! the paper's size and at a smaller one.
+//! the paper's size and at a smaller one, and at the paper's own protocol: `C = 1` (bought from an
+//! account at offline 1 / interactive 1), 22,000 annotations (220 rounds of 100), 200 seeds.
 
 use std::collections::HashSet;
 use std::path::Path;
@@ -33,6 +34,10 @@ pub struct ToySize {
     pub budget: u64,
     /// Seeds per algorithm.
     pub seeds: u64,
+    /// Credits per interactive state (offline 1): the lab's 2, or another account's.
+    pub interactive_price: u64,
+    /// Annotations between evaluations (default: a fortieth of the budget).
+    pub eval_every: Option<u64>,
 }
 
 /// The sizes studied at `scale`.
@@ -44,11 +49,23 @@ pub fn sizes(scale: Scale) -> Vec<ToySize> {
                 env: "hybrid-toy".into(),
                 budget: 12_000,
                 seeds: 40,
+                interactive_price: 2,
+                eval_every: None,
             },
             ToySize {
                 env: format!("{TOY_PREFIX}good=50,recovery=250,actions=20,horizon=50"),
                 budget: 3_000,
                 seeds: 200,
+                interactive_price: 2,
+                eval_every: None,
+            },
+            // The paper's protocol: C = 1, 220 rounds of 100 annotations, 200 seeds.
+            ToySize {
+                env: "hybrid-toy".into(),
+                budget: 22_000,
+                seeds: 200,
+                interactive_price: 1,
+                eval_every: Some(100),
             },
         ],
         Scale::Ci => vec![
@@ -56,11 +73,22 @@ pub fn sizes(scale: Scale) -> Vec<ToySize> {
                 env: format!("{TOY_PREFIX}good=20,recovery=100,actions=10,horizon=30"),
                 budget: 1_200,
                 seeds: 6,
+                interactive_price: 2,
+                eval_every: None,
             },
             ToySize {
                 env: format!("{TOY_PREFIX}good=40,recovery=160,actions=10,horizon=40"),
                 budget: 1_600,
                 seeds: 6,
+                interactive_price: 2,
+                eval_every: None,
+            },
+            ToySize {
+                env: format!("{TOY_PREFIX}good=20,recovery=100,actions=10,horizon=30"),
+                budget: 800,
+                seeds: 3,
+                interactive_price: 1,
+                eval_every: Some(40),
             },
         ],
     }
@@ -83,13 +111,16 @@ pub fn run(lab: &Lab<'_>, dir: &Path) -> Result<StudyReport, LearnerError> {
     let mut report = StudyReport::new(Study::Toy, lab.scale);
     for (i, mut size) in sizes(lab.scale).into_iter().enumerate() {
         size.seeds = lab.seeds.unwrap_or(size.seeds);
-        run_size(
-            lab,
-            &dir.join(format!("size-{}", i + 1)),
-            &size,
-            i + 1,
-            &mut report,
-        )?;
+        let out = dir.join(format!("size-{}", i + 1));
+        if size.interactive_price == 2 {
+            run_size(lab, &out, &size, i + 1, &mut report)?;
+        } else {
+            let prices = stagger_learner::annotator::Prices {
+                offline: 1,
+                interactive: size.interactive_price,
+            };
+            lab.at_prices(prices, |lab| run_size(lab, &out, &size, i + 1, &mut report))?;
+        }
     }
     Ok(report)
 }
@@ -104,7 +135,7 @@ fn run_size(
     let p = params(&size.env)?;
     let states = p.num_states();
     let mut base = RunConfig::new(Algo::Bc, &size.env, "tabular", size.budget, lab.seed);
-    base.eval.every = (size.budget / 40).max(1);
+    base.eval.every = size.eval_every.unwrap_or(size.budget / 40).max(1);
     base.eval.episodes = 20;
     let mut variants = Vec::new();
     for algo in [Algo::Bc, Algo::Dagger, Algo::Stagger] {
@@ -133,7 +164,7 @@ fn run_size(
     };
     report.notes.push(format!(
         "size {index}: {} (|E|={}, |E'|={}, |A|={}, H={}, gamma={:.3}); {} seeds, {} credits per \
-         run at offline 1 / interactive 2, tabular learner, evaluation every {} annotations on 20 \
+         run at offline 1 / interactive {}, tabular learner, evaluation every {} annotations on 20 \
          episodes",
         size.env,
         p.num_good,
@@ -143,6 +174,7 @@ fn run_size(
         p.gamma,
         size.seeds,
         size.budget,
+        size.interactive_price,
         base.eval.every
     ));
     // Coverage: per run, the share of E and E' labelled at each 1/20 of the budget.
