@@ -4,9 +4,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::space::Action;
 
-/// How the seller samples states from each demonstration episode.
+/// How the seller samples states from each demonstration episode. As JSON: `"full"`,
+/// `"one_state_per_episode"` or `{"subsampled": {"every": K}}`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[cfg_attr(feature = "utoipa", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum DemoMode {
     /// Every state of every episode (one offline annotation per state).
@@ -23,6 +23,51 @@ pub enum DemoMode {
         every: u32,
     },
 }
+
+/// The schema of [`DemoMode`], written out because the derive leaves the subsampled variant's
+/// object open to other keys, which the externally tagged form refuses, and cannot bound its
+/// interval.
+#[cfg(feature = "utoipa")]
+impl utoipa::PartialSchema for DemoMode {
+    fn schema() -> utoipa::openapi::RefOr<utoipa::openapi::schema::Schema> {
+        use utoipa::openapi::schema::{AdditionalProperties, ObjectBuilder, OneOfBuilder, Type};
+        let named = ObjectBuilder::new()
+            .schema_type(Type::String)
+            .enum_values(Some(["full", "one_state_per_episode"]))
+            .description(Some(
+                "full: every state of every episode; one_state_per_episode: one uniformly drawn \
+                 state per episode.",
+            ));
+        let every = ObjectBuilder::new()
+            .schema_type(Type::Integer)
+            .minimum(Some(1))
+            .maximum(Some(u32::MAX))
+            .description(Some("The interval, at least 1 (1 is every state)."));
+        let subsampled = ObjectBuilder::new()
+            .property(
+                "subsampled",
+                ObjectBuilder::new()
+                    .property("every", every)
+                    .required("every"),
+            )
+            .required("subsampled")
+            .additional_properties(Some(AdditionalProperties::FreeForm(false)))
+            .description(Some(
+                "Every `every`-th state of each episode from a phase drawn per episode in \
+                 0..every; an episode that ends before its phase delivers nothing.",
+            ));
+        OneOfBuilder::new()
+            .item(named)
+            .item(subsampled)
+            .description(Some(
+                "How the seller samples states from each demonstration episode.",
+            ))
+            .into()
+    }
+}
+
+#[cfg(feature = "utoipa")]
+impl utoipa::ToSchema for DemoMode {}
 
 impl DemoMode {
     /// Checks the mode's parameters: a subsampling interval is at least 1.
